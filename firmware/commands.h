@@ -1,0 +1,9 @@
+/* The commands pearlrig dispatches to; argv[0] is the command name. Each returns an exit
+ * status from enum pearlrig_exit. */
+#ifndef PEARLRIG_COMMANDS_H
+#define PEARLRIG_COMMANDS_H
+
+int cmd_film(int argc, char **argv);
+int cmd_nacre(int argc, char **argv);
+
+#endif

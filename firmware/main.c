@@ -1,0 +1,40 @@
+/* pearlrig: the command-line entry point. Each command lives in its own cmd_*.c. */
+#include <stdio.h>
+#include <string.h>
+
+#include "cli.h"
+#include "commands.h"
+
+static const struct pearlrig_command commands[] = {
+	{ "film", "reflectance and transmittance of a multilayer stack file", cmd_film },
+	{ "nacre", "the default nacre's spectrum, colour and tables", cmd_nacre },
+};
+
+static void usage(FILE *out)
+{
+	fprintf(out, "Usage: pearlrig <command> [options]\n"
+		     "       pearlrig <command> --help\n\n"
+		     "Pearlrig inspects, simulates and grades pearls.\n\nCommands:\n");
+	for (size_t i = 0; i < sizeof(commands) / sizeof(commands[0]); i++)
+		fprintf(out, "  %-10s %s\n", commands[i].name, commands[i].summary);
+	fprintf(out, "\nExit status: 0 success, 1 failed, 2 bad input, 3 hardware fault, "
+		     "4 internal error.\n");
+}
+
+int main(int argc, char **argv)
+{
+	if (argc < 2) {
+		usage(stderr);
+		return PEARLRIG_EXIT_BAD_INPUT;
+	}
+	if (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h") || !strcmp(argv[1], "help")) {
+		usage(stdout);
+		return PEARLRIG_EXIT_OK;
+	}
+	for (size_t i = 0; i < sizeof(commands) / sizeof(commands[0]); i++) {
+		if (!strcmp(argv[1], commands[i].name))
+			return commands[i].run(argc - 1, argv + 1);
+	}
+	fprintf(stderr, "pearlrig: unknown command '%s' (see pearlrig --help)\n", argv[1]);
+	return PEARLRIG_EXIT_BAD_INPUT;
+}
