@@ -19,7 +19,7 @@ void nacre_default(struct nacre *nacre)
 	*nacre = (struct nacre){
 		.aragonite_index = 1.68,
 		.aragonite_nm = 360.0,
-		.aragonite_jitter_nm = 10.0,
+		.aragonite_jitter_nm = 30.0,
 		.organic_index = 1.43,
 		.organic_nm = 20.0,
 		.organic_jitter_nm = 5.0,
