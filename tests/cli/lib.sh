@@ -91,8 +91,8 @@ expect_status() {
 	fi
 }
 
-# expect_error N TEXT NAME ARGS...: pearlrig ARGS exits N and its stderr contains TEXT
-# (a fixed string).
+# expect_error N TEXT NAME ARGS...: pearlrig ARGS exits N, its stderr contains TEXT (a fixed
+# string) and it prints nothing on stdout.
 expect_error() {
 	_want=$1
 	_text=$2
@@ -105,6 +105,9 @@ expect_error() {
 	elif ! grep -qF -- "$_text" "$tmp/err"; then
 		fail "$_name" "stderr does not contain '$_text': pearlrig $*"
 		diag_file "$tmp/err"
+	elif [ -s "$tmp/out" ]; then
+		fail "$_name" "printed on stdout as well: pearlrig $*"
+		diag_file "$tmp/out"
 	else
 		pass "$_name"
 	fi

@@ -34,8 +34,8 @@ missing=
 for o in --stack --theta --pol --lambda --mode --jitter --samples --seed --illuminant --format; do
 	grep -qe "$o" "$tmp/out" || missing="$missing $o"
 done
-result "pearlrig film --help mentions every option" "${missing:+1}${missing:-0}" \
-	"missing:$missing"
+[ -z "$missing" ]
+result "pearlrig film --help mentions every option" $? "missing:$missing"
 help_check "pearlrig nacre --help exits 0 with usage on stdout" nacre --help
 grep -q -e '--periods' "$tmp/out" && grep -q -e '--no-cache' "$tmp/out"
 result "pearlrig nacre --help mentions --periods and --no-cache" $?
@@ -163,21 +163,26 @@ nacre_run "$cache"
 stderr_says "nacre: second run loads the tables" loaded
 same_stdout "nacre: loaded tables print the same report" "$tmp/nacre.first"
 
-size=$(wc -c < "$cache_file")
-printf 'CORRUPTCORRUPT' | dd of="$cache_file" bs=1 seek=$((size / 2)) conv=notrunc 2> /dev/null
+if [ -s "$cache_file" ]; then
+	size=$(wc -c < "$cache_file")
+	printf 'CORRUPTCORRUPT' |
+		dd of="$cache_file" bs=1 seek=$((size / 2)) conv=notrunc 2> /dev/null
+fi
 nacre_run "$cache"
 stderr_says "nacre: a cache file corrupted in the middle is rebuilt" rebuilt
 same_stdout "nacre: rebuilt (corrupted) tables print the same report" "$tmp/nacre.first"
 nacre_run "$cache"
 stderr_says "nacre: the rebuilt cache file is loaded next time" loaded
 
-dd if="$cache_file" of="$tmp/half" bs=$((size / 2)) count=1 2> /dev/null
-cp "$tmp/half" "$cache_file"
+if [ -s "$cache_file" ]; then
+	dd if="$cache_file" of="$tmp/half" bs=$((size / 2)) count=1 2> /dev/null
+	cp "$tmp/half" "$cache_file"
+fi
 nacre_run "$cache"
 stderr_says "nacre: a truncated cache file is rebuilt" rebuilt
 same_stdout "nacre: rebuilt (truncated) tables print the same report" "$tmp/nacre.first"
 
-: > "$cache_file"
+[ -f "$cache_file" ] && : > "$cache_file"
 nacre_run "$cache"
 stderr_says "nacre: an empty cache file is rebuilt" rebuilt
 same_stdout "nacre: rebuilt (empty) tables print the same report" "$tmp/nacre.first"
