@@ -13,35 +13,19 @@
 
 #include "bench_util.h"
 #include "film.h"
+#include "film_abeles.h"
 #include "nacre.h"
 
 #define RUNS 21
 
-/* Baseline: the textbook characteristic-matrix product (Macleod §2.2.3), unpolarised. */
+/* Baseline: the textbook characteristic-matrix product, unpolarised. */
 static double matrix_method_R(const struct film_stack *st, double lambda_nm, double theta)
 {
-	double beta = creal(st->ambient_index) * sin(theta), R = 0.0;
+	double Rs, Rp, T;
 
-	for (int pol = 0; pol < 2; pol++) {
-		double complex q0 = film_normal_index(st->ambient_index, beta);
-		double complex qs = film_normal_index(st->substrate_index, beta);
-		double complex eta0 = pol ? st->ambient_index * st->ambient_index / q0 : q0;
-		double complex B = 1.0, C = pol ? st->substrate_index * st->substrate_index / qs : qs;
-
-		for (int j = st->layer_count - 1; j >= 0; j--) {
-			double complex n = st->layers[j].index;
-			double complex q = film_normal_index(n, beta);
-			double complex eta = pol ? n * n / q : q;
-			double complex b = 2.0 * M_PI / lambda_nm * q * st->layers[j].thickness_nm;
-			double complex cb = ccos(b), sb = csin(b);
-			double complex B2 = cb * B - I * sb / eta * C;
-
-			C = -I * eta * sb * B + cb * C;
-			B = B2;
-		}
-		R += 0.5 * pow(cabs((eta0 * B - C) / (eta0 * B + C)), 2);
-	}
-	return R;
+	film_abeles_rt(st, lambda_nm, theta, 0, &Rs, &T);
+	film_abeles_rt(st, lambda_nm, theta, 1, &Rp, &T);
+	return 0.5 * (Rs + Rp);
 }
 
 int main(void)

@@ -10,6 +10,7 @@
 #include <stdlib.h>
 
 #include "film.h"
+#include "film_abeles.h"
 #include "rng.h"
 #include "test_util.h"
 
@@ -234,33 +235,6 @@ static void test_s_equals_p_at_normal_incidence(void **state)
 	film_stack_free(&st);
 }
 
-/* Abelès characteristic matrices (Macleod §2.2.3): [B C]ᵀ = Π M_j [1 η_s]ᵀ,
- * r = (η0 B − C)/(η0 B + C), T = 4 Re η0 Re η_s / |η0 B + C|². */
-static void characteristic_matrix(const struct film_stack *st, double lambda_nm,
-				  double theta_rad, int pol, double *R, double *T)
-{
-	double beta = creal(st->ambient_index) * sin(theta_rad);
-	double complex q0 = film_normal_index(st->ambient_index, beta);
-	double complex qs = film_normal_index(st->substrate_index, beta);
-	double complex eta0 = pol ? st->ambient_index * st->ambient_index / q0 : q0;
-	double complex etas = pol ? st->substrate_index * st->substrate_index / qs : qs;
-	double complex B = 1.0, C = etas;
-
-	for (int j = st->layer_count - 1; j >= 0; j--) {
-		double complex n = st->layers[j].index;
-		double complex q = film_normal_index(n, beta);
-		double complex eta = pol ? n * n / q : q;
-		double complex b = 2.0 * M_PI / lambda_nm * q * st->layers[j].thickness_nm;
-		double complex B2 = ccos(b) * B - I * csin(b) / eta * C;
-		double complex C2 = -I * eta * csin(b) * B + ccos(b) * C;
-
-		B = B2;
-		C = C2;
-	}
-	*R = pow(cabs((eta0 * B - C) / (eta0 * B + C)), 2);
-	*T = 4.0 * creal(eta0) * creal(etas) / pow(cabs(eta0 * B + C), 2);
-}
-
 static void test_against_characteristic_matrix(void **state)
 {
 	(void)state;
@@ -275,7 +249,7 @@ static void test_against_characteristic_matrix(void **state)
 				double R, T;
 				struct film_rt c = coherent(&st, lambda, th, pol);
 
-				characteristic_matrix(&st, lambda, th, pol, &R, &T);
+				film_abeles_rt(&st, lambda, th, pol, &R, &T);
 				assert_double_equal(c.R, R, 1e-11);
 				assert_double_equal(c.T, T, 1e-11);
 			}
@@ -374,7 +348,7 @@ static void test_stability_evanescent_thick_stack(void **state)
 
 		assert_physical(c);
 		assert_double_equal(c.R, 1.0, 1e-12);
-		characteristic_matrix(&st, 500.0, 80.0 * DEG, pol, &R, &T);
+		film_abeles_rt(&st, 500.0, 80.0 * DEG, pol, &R, &T);
 		assert_false(isfinite(R) && isfinite(T));
 	}
 	/* the same stack seen from inside nacre: propagating and evanescent layers alternate */
