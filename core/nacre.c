@@ -288,7 +288,7 @@ int nacre_tables_get(const struct nacre *n, const struct nacre_table_spec *spec,
 		*source = NACRE_TABLES_LOADED;
 		return 0;
 	}
-	if (ret != -ENOENT)
+	if (ret == -ESTALE || ret == -EBADMSG)
 		*source = NACRE_TABLES_REBUILT;
 	ret = nacre_tables_build(n, spec, t);
 	if (ret) {

@@ -140,8 +140,16 @@ write_lines() { # FILE LINE...
 	done
 }
 
+# python3 for JSON checks: the real interpreter (sys.executable), not a slow wrapper such as a
+# pyenv shim; empty when there is none. Use as "$PYTHON".
+PYTHON=
+if command -v python3 > /dev/null 2>&1; then
+	PYTHON=$(python3 -c 'import json, sys; print(sys.executable)' 2> /dev/null)
+	[ -n "$PYTHON" ] && [ -x "$PYTHON" ] || PYTHON=
+fi
+
 have_python() {
-	command -v python3 > /dev/null 2>&1 && python3 -c 'import json' > /dev/null 2>&1
+	[ -n "$PYTHON" ]
 }
 
 # End of a test file: exit status 1 when any check failed.

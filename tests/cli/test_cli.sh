@@ -91,6 +91,10 @@ bad_film --lambda 380:780:-5
 bad_film --lambda 380:780
 bad_film --lambda 380:780:5:1
 bad_film --lambda a:b:c
+bad_film --lambda 99:500:1
+bad_film --lambda 380:5001:5
+bad_film --lambda 100:5000:0.01
+bad_film --lambda 380::5
 bad_film --samples 0
 bad_film --samples -3
 bad_film --samples 2.5
@@ -199,12 +203,25 @@ set -- "$tmp/explicit"/*
 [ -s "$1" ] && [ ! -e "$tmp/unused" ]
 result "nacre: --cache-dir writes there and not to PEARLRIG_CACHE_DIR" $?
 
+# A cache directory that cannot exist (a regular file is in the way): still a report, a warning,
+# and "built" (there was no stale or corrupt file to rebuild).
+: > "$tmp/not-a-dir"
+nacre_run "$tmp/not-a-dir"
+if [ "$status" -eq 0 ] && cmp -s "$tmp/out" "$tmp/nacre.first" && grep -q warning "$tmp/err"
+then
+	pass "nacre: an unusable cache directory warns and prints the same report"
+else
+	fail "nacre: an unusable cache directory warns and prints the same report" "exit $status"
+	diag_file "$tmp/err"
+fi
+stderr_says "nacre: an unusable cache directory says built, not rebuilt" built
+
 nacre_run "$cache" --periods 21
 stderr_says "nacre: other parameters do not load the cached tables" built
 
 if have_python; then
 	nacre_run "$cache" --format json
-	if [ "$status" -eq 0 ] && python3 -c '
+	if [ "$status" -eq 0 ] && "$PYTHON" -c '
 import json, sys
 d = json.load(sys.stdin)
 for k in ("lambda_nm", "R", "color", "body", "highlight"):
