@@ -34,7 +34,7 @@ done
 for t in tests/cli/test_*.sh; do
 	[ -f "$t" ] || continue
 	PEARLRIG="$build/pearlrig" sh "$t" > "$log" 2>&1
-	count "$(basename "$t" .sh)" $?
+	count "cli/$(basename "$t" .sh)" $?
 done
 
 [ -n "$failures" ] && echo "failed suites:$failures" >&2
