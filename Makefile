@@ -13,23 +13,32 @@ SANFLAGS :=
 endif
 
 CC ?= cc
+CXX ?= g++
 OPTFLAGS ?= -O2 -g
 WARNFLAGS := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes
 CPPFLAGS += -Icore -I$(BUILD)/gen -D_DEFAULT_SOURCE -MMD -MP
 CFLAGS += -std=c11 -fcx-fortran-rules $(OPTFLAGS) $(WARNFLAGS) -fopenmp $(SANFLAGS)
+CXXFLAGS += -std=c++17 $(OPTFLAGS) -Wall -Wextra -fopenmp $(SANFLAGS)
 LDFLAGS += -fopenmp $(SANFLAGS)
 LDLIBS += -lm
 
 CMOCKA_CFLAGS := $(shell pkg-config --cflags cmocka 2>/dev/null)
 CMOCKA_LIBS := $(shell pkg-config --libs cmocka 2>/dev/null || echo -lcmocka)
+# Debian 12's small libopencv-*-dev packages ship no opencv4.pc; only libopencv-dev does.
+OPENCV_CFLAGS := $(shell pkg-config --cflags opencv4 2>/dev/null || echo -I/usr/include/opencv4)
+OPENCV_LIBS := $(shell pkg-config --libs opencv4 2>/dev/null || \
+	echo -lopencv_imgcodecs -lopencv_imgproc -lopencv_core)
+LDLIBS += $(OPENCV_LIBS)
 
 DATA_CSV := $(sort $(wildcard data/*.csv))
 CORE_SRC := $(sort $(wildcard core/*.c))
+CORE_CXX_SRC := $(sort $(wildcard core/*.cpp))
 FIRMWARE_SRC := $(sort $(wildcard firmware/*.c))
 TEST_SRC := $(sort $(wildcard tests/core/test_*.c))
 BENCH_SRC := $(sort $(wildcard bench/bench_*.c))
 
-CORE_OBJ := $(CORE_SRC:%.c=$(BUILD)/%.o) $(BUILD)/gen/data_tables.o
+CORE_OBJ := $(CORE_SRC:%.c=$(BUILD)/%.o) $(CORE_CXX_SRC:%.cpp=$(BUILD)/%.o) \
+	$(BUILD)/gen/data_tables.o
 FIRMWARE_OBJ := $(FIRMWARE_SRC:%.c=$(BUILD)/%.o)
 CORE_LIB := $(BUILD)/libpearlcore.a
 TEST_BIN := $(TEST_SRC:tests/core/%.c=$(BUILD)/tests/%)
@@ -38,6 +47,8 @@ PEARLRIG := $(BUILD)/pearlrig
 
 .PHONY: all deps test test-run run run-main bench bench-run clean install tests
 .DEFAULT_GOAL := all
+# keep test and bench objects between runs
+.SECONDARY:
 
 all: $(PEARLRIG)
 
@@ -53,6 +64,11 @@ $(BUILD)/%.o: %.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
 
+# C++ only in the shims for libraries with no C API (core/image_cv.cpp; see shared/DESIGN.md).
+$(BUILD)/%.o: %.cpp
+	@mkdir -p $(@D)
+	$(CXX) $(CPPFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
+
 $(BUILD)/gen/data_tables.o: $(BUILD)/gen/data_tables.c
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
 
@@ -61,21 +77,21 @@ $(CORE_LIB): $(CORE_OBJ)
 	ar rcs $@ $^
 
 $(PEARLRIG): $(FIRMWARE_OBJ) $(CORE_LIB)
-	$(CC) $(LDFLAGS) $^ $(LDLIBS) -o $@
+	$(CXX) $(LDFLAGS) $^ $(LDLIBS) -o $@
 
 $(BUILD)/tests/%.o: tests/core/%.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CMOCKA_CFLAGS) $(CFLAGS) -c $< -o $@
 
 $(BUILD)/tests/%: $(BUILD)/tests/%.o $(CORE_LIB)
-	$(CC) $(LDFLAGS) $^ $(CMOCKA_LIBS) $(LDLIBS) -o $@
+	$(CXX) $(LDFLAGS) $^ $(CMOCKA_LIBS) $(LDLIBS) -o $@
 
 $(BUILD)/bench/%.o: bench/%.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -Ibench -c $< -o $@
 
 $(BUILD)/bench/%: $(BUILD)/bench/%.o $(CORE_LIB)
-	$(CC) $(LDFLAGS) $^ $(LDLIBS) -o $@
+	$(CXX) $(LDFLAGS) $^ $(LDLIBS) -o $@
 
 tests: $(PEARLRIG) $(TEST_BIN)
 

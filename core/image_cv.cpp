@@ -1,0 +1,159 @@
+// The OpenCV shim behind core/image_cv.h: the one C++ translation unit of core/image.
+// Every OpenCV and standard-library exception is caught here and turned into an error return.
+#include "image_cv.h"
+
+#include <cerrno>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <new>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace {
+
+void set_err(char *err, size_t err_len, const char *what, const char *detail = nullptr)
+{
+	if (!err || !err_len)
+		return;
+	if (detail)
+		std::snprintf(err, err_len, "%s: %s", what, detail);
+	else
+		std::snprintf(err, err_len, "%s", what);
+}
+
+int write_u8(const unsigned char *pixels, int w, int h, int channels, const char *path,
+	     char *err, size_t err_len)
+{
+	if (!pixels || !path || w <= 0 || h <= 0 ||
+	    (channels != 1 && channels != 3 && channels != 4)) {
+		set_err(err, err_len, "bad image for the encoder");
+		return -EINVAL;
+	}
+	// OpenCV only reads the buffer here; the const_cast does not let it write.
+	const cv::Mat src(h, w, CV_8UC(channels), const_cast<unsigned char *>(pixels));
+	cv::Mat bgr;
+	if (channels == 3)
+		cv::cvtColor(src, bgr, cv::COLOR_RGB2BGR);
+	else if (channels == 4)
+		cv::cvtColor(src, bgr, cv::COLOR_RGBA2BGRA);
+	else
+		bgr = src;
+	const std::vector<int> params = { cv::IMWRITE_JPEG_QUALITY, 95 };
+	if (!cv::imwrite(path, bgr, params)) {
+		set_err(err, err_len, "the encoder failed (missing directory, no permission, "
+				      "or a full disk?)");
+		return -EIO;
+	}
+	return 0;
+}
+
+int read_image(const char *path, int want_float, float **pixels_out, int *w, int *h,
+	       int *channels, char *err, size_t err_len)
+{
+	const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
+	if (bgr.empty()) {
+		set_err(err, err_len, "not an image OpenCV can decode (unknown format or "
+				      "corrupt data)");
+		return -EINVAL;
+	}
+	double scale;
+	switch (bgr.depth()) {
+	case CV_8U:
+		scale = 1.0 / 255.0;
+		break;
+	case CV_16U:
+		scale = 1.0 / 65535.0;
+		break;
+	case CV_32F:
+		scale = 1.0;
+		break;
+	default:
+		set_err(err, err_len, "unsupported sample type");
+		return -EINVAL;
+	}
+	if (want_float && bgr.depth() != CV_32F) {
+		set_err(err, err_len, "not a floating-point image (read it as 8-bit)");
+		return -EINVAL;
+	}
+	if (!want_float && bgr.depth() == CV_32F) {
+		set_err(err, err_len, "a floating-point image (read it as HDR)");
+		return -EINVAL;
+	}
+
+	cv::Mat rgb;
+	cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+	const size_t count = (size_t)rgb.rows * (size_t)rgb.cols * 3;
+	float *pixels = static_cast<float *>(std::malloc(count * sizeof(float)));
+	if (!pixels) {
+		set_err(err, err_len, "out of memory");
+		return -ENOMEM;
+	}
+	// Convert straight into the malloc'd buffer: no copy, and C can free() it.
+	cv::Mat out(rgb.rows, rgb.cols, CV_32FC3, pixels);
+
+	try {
+		rgb.convertTo(out, CV_32F, scale);
+	} catch (...) {
+		std::free(pixels);
+		throw;
+	}
+	if (out.data != reinterpret_cast<uchar *>(pixels)) { // cannot happen: sizes match
+		std::free(pixels);
+		set_err(err, err_len, "internal error: OpenCV reallocated the output");
+		return -EINVAL;
+	}
+	*pixels_out = pixels;
+	*w = rgb.cols;
+	*h = rgb.rows;
+	*channels = 3;
+	return 0;
+}
+
+} // namespace
+
+extern "C" int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels,
+				 const char *path, char *err, size_t err_len)
+{
+	try {
+		return write_u8(pixels, w, h, channels, path, err, err_len);
+	} catch (const std::bad_alloc &) {
+		set_err(err, err_len, "out of memory");
+		return -ENOMEM;
+	} catch (const cv::Exception &e) {
+		set_err(err, err_len, "OpenCV error", e.err.c_str());
+		return -EIO;
+	} catch (const std::exception &e) {
+		set_err(err, err_len, "error", e.what());
+		return -EIO;
+	} catch (...) {
+		set_err(err, err_len, "unknown exception in the encoder");
+		return -EIO;
+	}
+}
+
+extern "C" int image_cv_read(const char *path, int want_float, float **pixels_out, int *w,
+			     int *h, int *channels, char *err, size_t err_len)
+{
+	*pixels_out = nullptr;
+	*w = *h = *channels = 0;
+	try {
+		return read_image(path, want_float, pixels_out, w, h, channels, err, err_len);
+	} catch (const std::bad_alloc &) {
+		set_err(err, err_len, "out of memory");
+		return -ENOMEM;
+	} catch (const cv::Exception &e) {
+		set_err(err, err_len, "OpenCV error", e.err.c_str());
+		return -EINVAL;
+	} catch (const std::exception &e) {
+		set_err(err, err_len, "error", e.what());
+		return -EINVAL;
+	} catch (...) {
+		set_err(err, err_len, "unknown exception in the decoder");
+		return -EINVAL;
+	}
+}

@@ -1,0 +1,30 @@
+/* Private to core/image.c: the OpenCV shim (core/image_cv.cpp). Plain C types only; no
+ * exception crosses it. Pixels are RGB(A) or grey, row-major, top row first. */
+#ifndef PEARLRIG_IMAGE_CV_H
+#define PEARLRIG_IMAGE_CV_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Encode w x h pixels of `channels` (1, 3 or 4) bytes to `path`, the format chosen by its
+ * extension (OpenCV's imwrite). JPEG is written at quality 95. Returns 0, -EINVAL (bad
+ * arguments), -EIO (encoder or file failure), -ENOMEM; messages go to err. */
+int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels, const char *path,
+		      char *err, size_t err_len);
+
+/* Decode `path` to 3-channel RGB floats in a buffer malloc'd here (the caller frees it).
+ * want_float = 0: an 8- or 16-bit image, values scaled to [0, 1] (still encoded).
+ * want_float = 1: a floating-point image (e.g. Radiance .hdr), values as stored.
+ * Returns 0, -EINVAL (unreadable, corrupt, wrong depth), -ENOMEM; err says why, without
+ * naming the file (the caller does). */
+int image_cv_read(const char *path, int want_float, float **pixels_out, int *w, int *h,
+		  int *channels, char *err, size_t err_len);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
