@@ -29,6 +29,8 @@ OPENCV_CFLAGS := $(shell pkg-config --cflags opencv4 2>/dev/null || echo -I/usr/
 OPENCV_LIBS := $(shell pkg-config --libs opencv4 2>/dev/null || \
 	echo -lopencv_imgcodecs -lopencv_imgproc -lopencv_core)
 LDLIBS += $(OPENCV_LIBS)
+INIH_LIBS := $(shell pkg-config --libs inih 2>/dev/null || echo -linih)
+LDLIBS += $(INIH_LIBS)
 
 DATA_CSV := $(sort $(wildcard data/*.csv))
 CORE_SRC := $(sort $(wildcard core/*.c))

@@ -1,0 +1,600 @@
+/* The renderer core: the physics each component must show, robustness, determinism, alpha. */
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <setjmp.h>
+#include <cmocka.h>
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "film.h"
+#include "nacre.h"
+#include "render.h"
+#include "rng.h"
+#include "test_util.h"
+
+static struct nacre_tables tables;
+
+static int setup_tables(void **state)
+{
+	struct nacre n;
+	struct nacre_table_spec spec;
+
+	(void)state;
+	nacre_default(&n);
+	n.periods = 30;
+	nacre_table_spec_default(&spec);
+	spec.angle_count = 31;
+	spec.samples = 4;
+	return nacre_tables_build(&n, &spec, &tables);
+}
+
+static int teardown_tables(void **state)
+{
+	(void)state;
+	nacre_tables_free(&tables);
+	return 0;
+}
+
+/* A smooth sphere (no grain, no spots) of size px with one light. */
+static void plain_scene(struct render_scene *s, int px, double az_deg, double el_deg)
+{
+	render_scene_default(s);
+	s->pearl.tables = &tables;
+	s->camera.width = px;
+	s->camera.height = px;
+	s->pearl.grain_strength = 0;
+	s->pearl.grain_sheen = 0;
+	s->pearl.blemish_density_per_mm2 = 0;
+	s->lights[0].az_deg = az_deg;
+	s->lights[0].el_deg = el_deg;
+}
+
+static void render_scene_out(const struct render_scene *s, struct render_output *out)
+{
+	struct render_context *ctx;
+
+	assert_int_equal(render_prepare(s, &ctx), 0);
+	assert_int_equal(render_output_init(out, s), 0);
+	assert_int_equal(render_components(ctx, out), 0);
+	render_context_free(ctx);
+}
+
+static double lum(const struct image *img, int x, int y)
+{
+	const float *p = image_at(img, x, y);
+
+	return 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
+}
+
+static void argmax(const struct image *img, int *bx, int *by)
+{
+	double best = -1;
+
+	for (int y = 0; y < img->height; y++)
+		for (int x = 0; x < img->width; x++)
+			if (lum(img, x, y) > best) {
+				best = lum(img, x, y);
+				*bx = x;
+				*by = y;
+			}
+}
+
+static void test_interference_ignores_light_direction(void **state)
+{
+	(void)state;
+	struct render_scene a, b;
+	struct render_output oa, ob;
+	size_t bytes = sizeof(float) * 3 * 96 * 96;
+
+	render_scene_default(&a);
+	a.pearl.tables = &tables;
+	a.camera.width = a.camera.height = 96;
+	a.light_count = 2;
+	a.lights[1] = a.lights[0];
+	b = a;
+	a.lights[0].az_deg = 0;
+	a.lights[0].el_deg = 10;
+	a.lights[1].az_deg = 100;
+	a.lights[1].el_deg = 70;
+	b.lights[0].az_deg = 250;
+	b.lights[0].el_deg = 45;
+	b.lights[1].az_deg = 30;
+	b.lights[1].el_deg = 150; /* behind the pearl */
+	render_scene_out(&a, &oa);
+	render_scene_out(&b, &ob);
+	assert_memory_equal(oa.component[RENDER_INTERFERENCE].pixels,
+			    ob.component[RENDER_INTERFERENCE].pixels, bytes);
+	/* while the light-driven components do change */
+	assert_memory_not_equal(oa.component[RENDER_DIFFUSE].pixels,
+				ob.component[RENDER_DIFFUSE].pixels, bytes);
+	render_output_free(&oa);
+	render_output_free(&ob);
+}
+
+/* Bilinear sample at image coordinates (pixel centres at integer + 0.5). */
+static void sample(const struct image *img, double fx, double fy, double rgb[3])
+{
+	int x0 = (int)floor(fx - 0.5), y0 = (int)floor(fy - 0.5);
+	double tx = fx - 0.5 - x0, ty = fy - 0.5 - y0;
+
+	for (int c = 0; c < 3; c++) {
+		double a = image_at(img, x0, y0)[c], b = image_at(img, x0 + 1, y0)[c];
+		double d = image_at(img, x0, y0 + 1)[c], e = image_at(img, x0 + 1, y0 + 1)[c];
+
+		rgb[c] = (1 - ty) * ((1 - tx) * a + tx * b) + ty * ((1 - tx) * d + tx * e);
+	}
+}
+
+static void test_interference_concentric(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output o;
+	const struct image *img;
+	int n = 128;
+	double r_px = 0.4 * n, centre_rgb[3], rim_rgb[3];
+
+	plain_scene(&s, n, 30, 50);
+	s.mask = RENDER_MASK(RENDER_INTERFERENCE);
+	render_scene_out(&s, &o);
+	img = &o.component[RENDER_INTERFERENCE];
+	/* exact: the pixel grid's 8 symmetries about the centre */
+	for (int y = 0; y < n / 2; y++)
+		for (int x = 0; x < n / 2; x++) {
+			const float *p = image_at(img, x, y);
+			const float *q[7] = {
+				image_at(img, n - 1 - x, y), image_at(img, x, n - 1 - y),
+				image_at(img, n - 1 - x, n - 1 - y), image_at(img, y, x),
+				image_at(img, n - 1 - y, x), image_at(img, y, n - 1 - x),
+				image_at(img, n - 1 - y, n - 1 - x),
+			};
+
+			for (int k = 0; k < 7; k++)
+				for (int c = 0; c < 3; c++)
+					assert_double_equal(q[k][c], p[c], 1e-7 + 1e-6 * p[c]);
+		}
+	/* any angle, within the bilinear interpolation's error */
+	for (double rf = 0.1; rf < 0.95; rf += 0.2) {
+		double ref[3], rgb[3];
+
+		sample(img, n / 2 + rf * r_px, n / 2, ref);
+		for (double a = 0.2; a < 2 * M_PI; a += 0.7) {
+			sample(img, n / 2 + rf * r_px * cos(a), n / 2 - rf * r_px * sin(a), rgb);
+			for (int c = 0; c < 3; c++)
+				assert_double_equal(rgb[c], ref[c], 0.02 * ref[c] + 1e-6);
+		}
+	}
+	/* and there are rings: the hue changes from centre to rim */
+	sample(img, n / 2, n / 2, centre_rgb);
+	sample(img, n / 2 + 0.85 * r_px, n / 2, rim_rgb);
+	assert_true(fabs(centre_rgb[0] / centre_rgb[1] - rim_rgb[0] / rim_rgb[1]) > 1e-3 ||
+		    fabs(centre_rgb[2] / centre_rgb[1] - rim_rgb[2] / rim_rgb[1]) > 1e-3);
+	render_output_free(&o);
+}
+
+static void test_highlight_peak_at_mirror_direction(void **state)
+{
+	(void)state;
+	static const double lights[][2] = { { 0, 30 }, { 90, 40 }, { 210, 60 }, { 315, 20 } };
+	struct render_controls shiny = { 0.5, 1.0, 0.0 };
+	int n = 128, last_x = -1, last_y = -1;
+
+	for (size_t i = 0; i < sizeof(lights) / sizeof(lights[0]); i++) {
+		struct render_scene s;
+		struct render_output o;
+		double az = lights[i][0] * M_PI / 180, el = lights[i][1] * M_PI / 180;
+		double r = 0.4 * n * sin(el / 2);
+		double ex = n / 2 + r * cos(az) - 0.5, ey = n / 2 - r * sin(az) - 0.5;
+		int bx = 0, by = 0;
+
+		plain_scene(&s, n, lights[i][0], lights[i][1]);
+		render_controls_apply(&shiny, &s);
+		s.mask = RENDER_MASK(RENDER_HIGHLIGHT);
+		render_scene_out(&s, &o);
+		argmax(&o.component[RENDER_HIGHLIGHT], &bx, &by);
+		assert_true(hypot(bx - ex, by - ey) <= 1.5);
+		assert_true(bx != last_x || by != last_y); /* it moves with the light */
+		last_x = bx;
+		last_y = by;
+		render_output_free(&o);
+	}
+}
+
+static void moments(const struct image *img, double cx, double cy, double *mx, double *my,
+		    double *m2)
+{
+	double w = 0, sx = 0, sy = 0, s2 = 0;
+
+	for (int y = 0; y < img->height; y++)
+		for (int x = 0; x < img->width; x++) {
+			double l = lum(img, x, y);
+
+			w += l;
+			sx += l * x;
+			sy += l * y;
+			s2 += l * ((x - cx) * (x - cx) + (y - cy) * (y - cy));
+		}
+	*mx = sx / w;
+	*my = sy / w;
+	*m2 = s2 / w;
+}
+
+static void test_blur_wider_than_highlight_and_centred(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output o;
+	struct render_controls c = { 0.5, 0.8, 0.0 };
+	int n = 128, hx = 0, hy = 0, bx = 0, by = 0;
+	double hmx, hmy, h2, bmx, bmy, b2;
+
+	/* light from the camera: the peak at the centre, nothing clipped by the terminator */
+	plain_scene(&s, n, 0, 0);
+	render_controls_apply(&c, &s);
+	render_scene_out(&s, &o);
+	argmax(&o.component[RENDER_HIGHLIGHT], &hx, &hy);
+	argmax(&o.component[RENDER_BLUR], &bx, &by);
+	moments(&o.component[RENDER_HIGHLIGHT], hx, hy, &hmx, &hmy, &h2);
+	moments(&o.component[RENDER_BLUR], hx, hy, &bmx, &bmy, &b2);
+	assert_true(hypot(bx - hx, by - hy) <= 1.5);
+	assert_true(hypot(bmx - hmx, bmy - hmy) <= 1.0);
+	assert_true(b2 > 2 * h2);
+	render_output_free(&o);
+
+	/* an oblique light: the blur's peak still sits on the highlight's */
+	plain_scene(&s, n, 60, 40);
+	render_controls_apply(&c, &s);
+	render_scene_out(&s, &o);
+	argmax(&o.component[RENDER_HIGHLIGHT], &hx, &hy);
+	argmax(&o.component[RENDER_BLUR], &bx, &by);
+	moments(&o.component[RENDER_HIGHLIGHT], hx, hy, &hmx, &hmy, &h2);
+	moments(&o.component[RENDER_BLUR], hx, hy, &bmx, &bmy, &b2);
+	assert_true(hypot(bx - hx, by - hy) <= 2.0);
+	assert_true(b2 > 2 * h2);
+	render_output_free(&o);
+}
+
+static void test_no_negative_or_nan(void **state)
+{
+	(void)state;
+	struct rng rng;
+
+	rng_seed(&rng, 42);
+	for (int trial = 0; trial < 24; trial++) {
+		struct render_scene s;
+		struct render_output o;
+		struct render_controls c = { rng_uniform(&rng), rng_uniform(&rng),
+					     rng_uniform(&rng) };
+		int n = 48 + (int)(rng_uniform(&rng) * 24);
+
+		render_scene_default(&s);
+		s.pearl.tables = &tables;
+		s.camera.width = n;
+		s.camera.height = n + trial % 5;
+		s.camera.fill = trial % 3 ? 0.3 + 0.7 * rng_uniform(&rng) : 1.0;
+		render_controls_apply(&c, &s);
+		s.pearl.grain_strength = trial % 2 ? 0.5 * rng_uniform(&rng) : s.pearl.grain_strength;
+		s.pearl.blemish_density_per_mm2 = 0.2 * rng_uniform(&rng);
+		s.pearl.seed = trial;
+		for (int k = 0; k < 3; k++)
+			s.pearl.body_rgb[k] = trial == 0 ? 0 : rng_uniform(&rng);
+		s.surroundings.kind = RENDER_SURROUNDINGS_GRADIENT;
+		s.surroundings.top_rgb[1] = rng_uniform(&rng);
+		s.light_count = 1 + (int)(rng_uniform(&rng) * RENDER_MAX_LIGHTS);
+		for (int k = 0; k < s.light_count; k++) {
+			s.lights[k].az_deg = 360 * rng_uniform(&rng);
+			/* include grazing lights exactly at 90° and lights behind */
+			s.lights[k].el_deg = k == 0 ? 90.0 : 180 * rng_uniform(&rng);
+			s.lights[k].power = 3 * rng_uniform(&rng);
+			s.lights[k].spectrum.kind = (enum illuminant_kind)(k % 5);
+		}
+		render_rotation_axis_angle((double[3]){ 1, 2, 3 }, 360 * rng_uniform(&rng),
+					   s.pearl.orientation);
+		render_scene_out(&s, &o);
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+			for (size_t i = 0; i < (size_t)n * (n + trial % 5) * 3; i++) {
+				float v = o.component[j].pixels[i];
+
+				if (!(isfinite(v) && v >= 0))
+					fail_msg("trial %d %s[%zu] = %g", trial,
+						 render_component_name(j), i, v);
+			}
+		for (size_t i = 0; i < (size_t)n * (n + trial % 5) * 4; i++) {
+			float v = o.composite.pixels[i];
+
+			assert_true(isfinite(v) && v >= 0 && (i % 4 != 3 || v <= 1));
+		}
+		render_output_free(&o);
+	}
+}
+
+static void test_mirror_fresnel_weight(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_context *ctx;
+	struct render_output o;
+	double out[RENDER_COMPONENT_COUNT][3], f0 = pow((1.68 - 1) / (1.68 + 1), 2), prev = 0;
+	const double v[3] = { 0, 0, 1 };
+	int n = 64;
+
+	plain_scene(&s, n, 0, 30);
+	s.mask = RENDER_MASK(RENDER_MIRROR) | RENDER_MASK_COMPOSITE;
+	for (int c = 0; c < 3; c++)
+		s.surroundings.top_rgb[c] = 0.5;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	render_shade(ctx, (double[3]){ 0, 0, 1 }, v, out);
+	for (int c = 0; c < 3; c++)
+		assert_double_equal(out[RENDER_MIRROR][c], f0 * 0.5, 1e-6);
+	/* toward grazing the weight follows Fresnel (within the cos θ table's interpolation)
+	 * and rises monotonically to 1 */
+	for (double th = 0; th < 89.95; th += 0.5) {
+		double t = th * M_PI / 180, p[3] = { sin(t), 0, cos(t) };
+		struct film_rt rt = fresnel_power(1.0, 1.68, t, FILM_POL_UNPOLARISED);
+
+		render_shade(ctx, p, v, out);
+		assert_true(out[RENDER_MIRROR][0] >= prev - 1e-7);
+		assert_double_equal(out[RENDER_MIRROR][0], 0.5 * rt.R, 2e-3);
+		prev = out[RENDER_MIRROR][0];
+	}
+	render_shade(ctx, (double[3]){ sin(89.9 * M_PI / 180), 0, cos(89.9 * M_PI / 180) }, v, out);
+	assert_true(out[RENDER_MIRROR][0] > 0.5 * 0.98);
+	render_shade(ctx, (double[3]){ 1, 0, 0 }, v, out);
+	assert_double_equal(out[RENDER_MIRROR][0], 0.5, 1e-6);
+	/* in the image: the centre pixels, and the rim */
+	assert_int_equal(render_output_init(&o, &s), 0);
+	assert_int_equal(render_components(ctx, &o), 0);
+	assert_double_equal(image_at(&o.component[RENDER_MIRROR], n / 2, n / 2)[0], f0 * 0.5,
+			    1e-4);
+	assert_true(image_at(&o.component[RENDER_MIRROR], n / 2 + (int)(0.4 * n), n / 2)[0] >
+		    0.5 * 0.5);
+	render_output_free(&o);
+	render_context_free(ctx);
+}
+
+/* The integrator: ∫ f(h) dω_h over the hemisphere in polar coordinates about z, midpoint. */
+#define NT 400
+#define NP 256
+
+/* Directional albedo of a Cook–Torrance lobe with F = 1 (Walter 2007 eq. 20):
+ * a(l) = ∫ D(h) G1(l) G1(v) / (4 (n·l)(n·v)) (n·v) dω_v, and with dω_v = 4 (v·h) dω_h,
+ * a(l) = ∫ D(h) G1(l) G1(v) (l·h) / (n·l) dω_h over the h whose reflection v has n·v > 0. */
+static double lobe_albedo(double m, double theta_l)
+{
+	double l[3] = { sin(theta_l), 0, cos(theta_l) }, tmax = fmin(M_PI / 2, 10 * m);
+	double sum = 0, dt = tmax / NT, dp = 2 * M_PI / NP;
+
+	for (int i = 0; i < NT; i++) {
+		double t = (i + 0.5) * dt;
+
+		for (int j = 0; j < NP; j++) {
+			double p = (j + 0.5) * dp;
+			double h[3] = { sin(t) * cos(p), sin(t) * sin(p), cos(t) };
+			double lh = l[0] * h[0] + l[1] * h[1] + l[2] * h[2], vz;
+
+			if (lh <= 0)
+				continue;
+			vz = 2 * lh * h[2] - l[2];
+			if (vz <= 0)
+				continue;
+			sum += render_beckmann_d(h[2], m) * render_beckmann_g1(l[2], m) *
+			       render_beckmann_g1(vz, m) * lh / l[2] * sin(t) * dt * dp;
+		}
+	}
+	return sum;
+}
+
+static void test_white_furnace(void **state)
+{
+	(void)state;
+	static const double ms[] = { 0.05, 0.1, 0.2, 0.35, 0.8, 1.5 };
+	static const double thetas_deg[] = { 0, 30, 60, 80, 88 };
+
+	/* (a) every lobe the highlight and blur use returns at most what falls on it, and D is
+	 * normalised (∫ D cos δ dω = 1: the integrator itself is right) */
+	for (size_t i = 0; i < sizeof(ms) / sizeof(ms[0]); i++) {
+		double norm = 0, tmax = fmin(M_PI / 2, 10 * ms[i]), dt = tmax / 4000;
+
+		for (int k = 0; k < 4000; k++) {
+			double t = (k + 0.5) * dt;
+
+			norm += render_beckmann_d(cos(t), ms[i]) * cos(t) * sin(t) * 2 * M_PI * dt;
+		}
+		assert_double_equal(norm, 1.0, 2e-3);
+		for (size_t j = 0; j < sizeof(thetas_deg) / sizeof(thetas_deg[0]); j++) {
+			double a = lobe_albedo(ms[i], thetas_deg[j] * M_PI / 180);
+
+			if (!(a <= 1.005 && a > 0.2))
+				fail_msg("m %g theta %g: albedo %g", ms[i], thetas_deg[j], a);
+		}
+	}
+
+	/* (b) the shading itself: a non-absorbing pearl (albedo 1) whose light-driven weights sum
+	 * to 1 (diffuse 0.4 + blur 0.3 + highlight 0.3 × its tint ≤ 1), one light of power 1 at
+	 * θ_l from the normal: the reflected flux ∫ L(v) cos θ_v dω_v over every view direction
+	 * is at most the irradiance P cos θ_l (per channel, relative to the light's white).
+	 * Uniform light from many directions is the sum of such lights, so it holds for it too.
+	 * The luminous body (interference) and the mirror are driven by the light inside the
+	 * pearl and by the enclosure, not locally by l: they are masked off here; the mirror's
+	 * weight is Fresnel ≤ 1 (test_mirror_fresnel_weight). */
+	for (size_t j = 0; j < sizeof(thetas_deg) / sizeof(thetas_deg[0]); j++) {
+		struct render_scene s;
+		struct render_context *ctx;
+		double th = thetas_deg[j] * M_PI / 180, flux[3] = { 0, 0, 0 }, white[3];
+		double dt = (M_PI / 2) / 180, dp = 2 * M_PI / 180;
+		double out[RENDER_COMPONENT_COUNT][3];
+		const double n[3] = { 0, 0, 1 };
+
+		plain_scene(&s, 16, 0, thetas_deg[j]);
+		render_controls_apply(&(struct render_controls){ 0.5, 0.3, 0 }, &s);
+		for (int c = 0; c < 3; c++)
+			s.pearl.body_rgb[c] = 1;
+		s.pearl.diffuse_strength = 0.4;
+		s.blur.strength = 0.3;
+		s.pearl.highlight_strength = 0.3;
+		s.mask = RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_HIGHLIGHT) |
+			 RENDER_MASK(RENDER_BLUR) | RENDER_MASK(RENDER_TEXTURE);
+		assert_int_equal(render_prepare(&s, &ctx), 0);
+		/* the light's white: diffuse at normal view, times π / 0.4 / cos θ_l */
+		render_shade(ctx, n, n, out);
+		for (int c = 0; c < 3; c++)
+			white[c] = out[RENDER_DIFFUSE][c] * M_PI / 0.4 / fmax(cos(th), 1e-9);
+		for (int a = 0; a < 180; a++) {
+			double t = (a + 0.5) * dt;
+
+			for (int b = 0; b < 180; b++) {
+				double p = (b + 0.5) * dp;
+				double v[3] = { sin(t) * cos(p), sin(t) * sin(p), cos(t) };
+
+				render_shade(ctx, n, v, out);
+				for (int k = 0; k < RENDER_COMPONENT_COUNT; k++)
+					for (int c = 0; c < 3; c++)
+						flux[c] += out[k][c] * cos(t) * sin(t) * dt * dp;
+			}
+		}
+		if (thetas_deg[j] < 88)
+			for (int c = 0; c < 3; c++)
+				if (!(flux[c] <= 1.01 * cos(th) * white[c]))
+					fail_msg("theta %g channel %d: out %g > in %g", thetas_deg[j], c,
+						 flux[c], cos(th) * white[c]);
+		render_context_free(ctx);
+	}
+}
+
+static void test_seed_determinism(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b, c;
+	size_t bytes = sizeof(float) * 3 * 80 * 80;
+
+	render_scene_default(&s);
+	s.pearl.tables = &tables;
+	s.camera.width = s.camera.height = 80;
+	s.pearl.blemish_density_per_mm2 = 0.1;
+	s.pearl.grain_strength = 0.1;
+	render_scene_out(&s, &a);
+	render_scene_out(&s, &b);
+	s.pearl.seed = 2;
+	render_scene_out(&s, &c);
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		assert_memory_equal(a.component[j].pixels, b.component[j].pixels, bytes);
+	assert_memory_equal(a.composite.pixels, b.composite.pixels, bytes / 3 * 4);
+	assert_memory_not_equal(a.component[RENDER_TEXTURE].pixels,
+				c.component[RENDER_TEXTURE].pixels, bytes);
+	render_output_free(&a);
+	render_output_free(&b);
+	render_output_free(&c);
+}
+
+/* The texture is attached to the pearl: turning the pearl 90° about the camera axis under a
+ * light from the camera turns the texture image by 90°. */
+static void test_texture_turns_with_pearl(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b;
+	int n = 64, differ = 0;
+
+	plain_scene(&s, n, 0, 0);
+	s.pearl.grain_sheen = 0.05;
+	s.pearl.grain_strength = 0.05;
+	s.pearl.blemish_density_per_mm2 = 0.1;
+	s.mask = RENDER_MASK(RENDER_TEXTURE);
+	render_scene_out(&s, &a);
+	render_rotation_axis_angle((double[3]){ 0, 0, 1 }, 90, s.pearl.orientation);
+	render_scene_out(&s, &b);
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			/* turned +90° (counter-clockwise as seen), a feature at image (x, y)
+			 * moves to (y, n−1−x) */
+			const float *p = image_at(&a.component[RENDER_TEXTURE], x, y);
+			const float *q = image_at(&b.component[RENDER_TEXTURE], y, n - 1 - x);
+
+			for (int c = 0; c < 3; c++)
+				assert_double_equal(q[c], p[c], 1e-4 * (p[c] + 1e-3));
+			differ |= p[0] != image_at(&b.component[RENDER_TEXTURE], x, y)[0];
+		}
+	assert_true(differ);
+	render_output_free(&a);
+	render_output_free(&b);
+}
+
+static void test_alpha_coverage(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output o;
+	int n = 100, edge = 0;
+	double radius = 0.4 * n;
+
+	plain_scene(&s, n, 20, 40);
+	s.pearl.grain_strength = 0.2;
+	render_scene_out(&s, &o);
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			const float *p = image_at(&o.composite, x, y);
+			double r = hypot(x + 0.5 - n / 2.0, y + 0.5 - n / 2.0);
+
+			if (r < radius - 0.5 - 1e-3) {
+				assert_true(p[3] == 1.0f);
+			} else if (r > radius + 0.5 + 1e-3) {
+				assert_true(p[3] == 0.0f);
+				assert_true(p[0] == 0 && p[1] == 0 && p[2] == 0);
+			} else if (r > radius - 0.49 && r < radius + 0.49) {
+				assert_true(p[3] > 0 && p[3] < 1);
+				edge++;
+			}
+		}
+	assert_true(edge > 100);
+	render_output_free(&o);
+}
+
+static void test_prepare_rejects(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_context *ctx;
+
+	render_scene_default(&s);
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL); /* no tables */
+	assert_null(ctx);
+	s.pearl.tables = &tables;
+	s.blur.model = RENDER_BLUR_MONTE_CARLO_TABLE;
+	assert_int_equal(render_prepare(&s, &ctx), -EOPNOTSUPP);
+	render_blur_default(&s.blur);
+	s.pearl.roughness_m = 0;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.roughness_m = 0.1;
+	s.light_count = RENDER_MAX_LIGHTS + 1;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.light_count = 1;
+	s.pearl.orientation[0][1] = 0.5;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.orientation[0][1] = 0;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	render_context_free(ctx);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_interference_ignores_light_direction),
+		cmocka_unit_test(test_interference_concentric),
+		cmocka_unit_test(test_highlight_peak_at_mirror_direction),
+		cmocka_unit_test(test_blur_wider_than_highlight_and_centred),
+		cmocka_unit_test(test_no_negative_or_nan),
+		cmocka_unit_test(test_mirror_fresnel_weight),
+		cmocka_unit_test(test_white_furnace),
+		cmocka_unit_test(test_seed_determinism),
+		cmocka_unit_test(test_texture_turns_with_pearl),
+		cmocka_unit_test(test_alpha_coverage),
+		cmocka_unit_test(test_prepare_rejects),
+	};
+
+	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);
+}
