@@ -5,5 +5,6 @@
 
 int cmd_film(int argc, char **argv);
 int cmd_nacre(int argc, char **argv);
+int cmd_render(int argc, char **argv);
 
 #endif

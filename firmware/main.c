@@ -8,6 +8,8 @@
 static const struct pearlrig_command commands[] = {
 	{ "film", "reflectance and transmittance of a multilayer stack file", cmd_film },
 	{ "nacre", "the default nacre's spectrum, colour and tables", cmd_nacre },
+	{ "render", "render a synthetic pearl, its components, or a pearl onto a photo",
+	  cmd_render },
 };
 
 static void usage(FILE *out)
