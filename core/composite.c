@@ -7,9 +7,11 @@ void composite_contact_shadow(struct image *photo, double cx, double cy, double 
 {
 	const double sx = 0.35 * diameter_px, sy = 0.12 * diameter_px;
 	const double sy_centre = cy + 0.45 * diameter_px;
-	/* beyond 3.5 standard deviations the shadow is below 0.3 % of its peak */
-	int x_lo = (int)floor(cx - 3.5 * sx), x_hi = (int)ceil(cx + 3.5 * sx);
-	int y_lo = (int)floor(sy_centre - 3.5 * sy), y_hi = (int)ceil(sy_centre + 3.5 * sy);
+	/* pixel centres within 3.5 standard deviations (beyond, below 0.3 % of the peak):
+	 * x + 0.5 in [cx − 3.5 sx, cx + 3.5 sx], a window symmetric about cx */
+	int x_lo = (int)ceil(cx - 3.5 * sx - 0.5), x_hi = (int)floor(cx + 3.5 * sx - 0.5);
+	int y_lo = (int)ceil(sy_centre - 3.5 * sy - 0.5);
+	int y_hi = (int)floor(sy_centre + 3.5 * sy - 0.5);
 
 	if (x_lo < 0)
 		x_lo = 0;

@@ -444,14 +444,15 @@ static int place_onto_photo(const struct render_args *a, const struct render_out
 	return ret;
 }
 
+/* --pfm and --components always hold the pearl alone; --out holds the photo with --onto. */
 static int write_outputs(const struct render_args *a, const struct render_output *out)
 {
-	if (a->onto_path)
-		return place_onto_photo(a, out) == 0 ? PEARLRIG_EXIT_OK : PEARLRIG_EXIT_FAILED;
 	if (a->components_dir && write_components(out, a->components_dir, a->exposure))
 		return PEARLRIG_EXIT_FAILED;
 	if (a->pfm_path && write_pfm_rgb(&out->composite, a->exposure, a->pfm_path))
 		return PEARLRIG_EXIT_FAILED;
+	if (a->onto_path)
+		return place_onto_photo(a, out) == 0 ? PEARLRIG_EXIT_OK : PEARLRIG_EXIT_FAILED;
 	if (a->out_path && write_8bit(&out->composite, a->exposure, a->out_path))
 		return PEARLRIG_EXIT_FAILED;
 	return PEARLRIG_EXIT_OK;

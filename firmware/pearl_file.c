@@ -83,17 +83,6 @@ struct parse_state {
 	struct entry entries[MAX_ENTRIES];
 };
 
-/* inih reads through this so the handler knows which line it is on. */
-static char *read_line(char *str, int num, void *stream)
-{
-	struct parse_state *st = stream;
-	char *s = fgets(str, num, st->file);
-
-	if (s)
-		st->line++;
-	return s;
-}
-
 static int fail(struct parse_state *st, const char *fmt, const char *a, const char *b)
 {
 	if (!st->error_line) {
@@ -101,6 +90,51 @@ static int fail(struct parse_state *st, const char *fmt, const char *a, const ch
 		snprintf(st->error, sizeof(st->error), fmt, a, b);
 	}
 	return 0;
+}
+
+static int known_section(const char *name, size_t len)
+{
+	for (size_t i = 0; i < KEY_COUNT; i++)
+		if (strlen(pearl_keys[i].section) == len &&
+		    strncasecmp(name, pearl_keys[i].section, len) == 0)
+			return 1;
+	return 0;
+}
+
+/* Checks inih cannot make as built: a section header is known on its own line (inih only
+ * reports keys), and no line is indented (inih would take it as a continuation). */
+static void check_line(struct parse_state *st, const char *line)
+{
+	const char *p = line + strspn(line, " \t");
+	char name[64];
+
+	if (*p == '\0' || *p == '\n' || *p == '\r' || *p == '#' || *p == ';')
+		return;
+	if (p != line) {
+		fail(st, "a line may not start with spaces or tabs%s%s", "", "");
+		return;
+	}
+	if (*p == '[') {
+		size_t len = strcspn(p + 1, "]");
+
+		if (p[1 + len] == ']' && !known_section(p + 1, len)) {
+			snprintf(name, sizeof(name), "%.*s", (int)(len < 60 ? len : 60), p + 1);
+			fail(st, "unknown section [%s]%s", name, "");
+		}
+	}
+}
+
+/* inih reads through this so the handler knows which line it is on. */
+static char *read_line(char *str, int num, void *stream)
+{
+	struct parse_state *st = stream;
+	char *s = fgets(str, num, st->file);
+
+	if (s) {
+		st->line++;
+		check_line(st, s);
+	}
+	return s;
 }
 
 static int on_key(void *user, const char *section, const char *name, const char *value)
@@ -176,13 +210,29 @@ static int apply_entry(const struct entry *e, struct render_scene *scene, struct
 		return 0;
 	}
 	case KEY_RGB: {
-		char copy[VALUE_MAX], *save = NULL, *tok = strtok_r(strcpy(copy, e->value), ",", &save);
+		const char *p = e->value;
 		int n = 0;
 
-		for (; tok && n < 3; tok = strtok_r(NULL, ",", &save), n++)
-			if (parse_number(tok + strspn(tok, " \t"), &v[n]) || v[n] < k->min || v[n] > k->max)
+		/* exactly three comma-separated numbers; an empty field is an error */
+		for (;;) {
+			char field_text[VALUE_MAX];
+			size_t len = strcspn(p, ",");
+
+			if (n == 3 || len >= sizeof(field_text))
 				break;
-		if (n != 3 || tok) {
+			memcpy(field_text, p, len);
+			field_text[len] = '\0';
+			if (parse_number(field_text + strspn(field_text, " \t"), &v[n]) ||
+			    v[n] < k->min || v[n] > k->max)
+				break;
+			n++;
+			if (p[len] == '\0') {
+				p = NULL;
+				break;
+			}
+			p += len + 1;
+		}
+		if (n != 3 || p) {
 			snprintf(err, err_len, "%s = '%s' is not three numbers R, G, B in [%g, %g]",
 				 k->name, e->value, k->min, k->max);
 			return -EINVAL;
@@ -228,6 +278,8 @@ int pearl_file_load(const char *path, struct render_scene *scene, struct nacre *
 	}
 	line = ini_parse_stream(read_line, st, on_key, st);
 	fclose(st->file);
+	if (line == 0 && st->error_line)
+		line = st->error_line; /* found by check_line, which inih does not hear of */
 	if (line != 0) {
 		ret = line < 0 ? -ENOMEM : -EINVAL;
 		if (st->error_line && st->error_line <= line)

@@ -152,6 +152,25 @@ have_python() {
 	[ -n "$PYTHON" ]
 }
 
+# The first N bytes of FILE as lower-case hex pairs separated by single spaces ("89 50 4e").
+magic_bytes() { # FILE N
+	od -An -tx1 -N"$2" "$1" 2> /dev/null | tr -s ' \n' '  ' | sed 's/^ *//; s/ *$//'
+}
+
+# "W H" of a PNG from its IHDR chunk (bytes 17-24, big-endian); empty when FILE is no PNG.
+png_size() { # FILE
+	[ "$(magic_bytes "$1" 8)" = "89 50 4e 47 0d 0a 1a 0a" ] || return 1
+	od -An -tu1 -j16 -N8 "$1" | awk '{ n = 0; for (i = 1; i <= NF; i++) v[n++] = $i }
+		END { if (n != 8) exit 1
+			print v[0] * 16777216 + v[1] * 65536 + v[2] * 256 + v[3],
+			      v[4] * 16777216 + v[5] * 65536 + v[6] * 256 + v[7] }'
+}
+
+# The size of FILE in bytes.
+file_bytes() { # FILE
+	wc -c < "$1" | tr -d ' '
+}
+
 # End of a test file: exit status 1 when any check failed.
 finish() {
 	[ "$tests_failed" -eq 0 ]
