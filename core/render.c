@@ -12,6 +12,8 @@
 
 #include "colour.h"
 #include "film.h"
+#include "render_geometry.h"
+#include "render_noise.h"
 #include "rng.h"
 
 #define COS_LUT_N 256     /* entries uniform in cos θ on [0, 1], linear interpolation */
@@ -20,6 +22,7 @@
 #define LOBE_LUT_MAX 16384
 #define MAX_BLEMISHES 4096
 #define MAX_BLUR_LAYERS 32
+#define AA_GRID 4           /* silhouette supersampling: AA_GRID × AA_GRID rays */
 
 struct lobe_lut {
 	int count;       /* samples at s = tan δ = i / inv_step */
@@ -30,10 +33,20 @@ struct lobe_lut {
 
 struct render_context {
 	struct render_scene scene;
-	float radius_px;  /* pearl radius in pixels */
-	float cx_px, cy_px; /* image centre in pixel coordinates */
+	struct render_geometry geom;
+	float radius_px;  /* sphere radius in pixels (orthographic) */
+	float cx_px, cy_px; /* the pearl's centre in pixel coordinates (orthographic) */
+	float mm_per_px;  /* orthographic */
+	float pos_mm[3];  /* the pearl's centre, world frame */
+	float margin_mm;  /* a pixel's half diagonal (and some) at the pearl: silhouette band */
+	float cam_w[3];   /* pinhole: camera position − pearl centre, world frame */
+	float cam_right[3], cam_up[3], cam_back[3]; /* pinhole basis, world frame */
+	float pitch_mm, focal_mm;
 	int light_count;
-	float l[RENDER_MAX_LIGHTS][3];
+	int light_kind[RENDER_MAX_LIGHTS];
+	float l[RENDER_MAX_LIGHTS][3];    /* distant: unit direction toward the light, world */
+	float lrel[RENDER_MAX_LIGHTS][3]; /* disc: centre − pearl centre, world, mm */
+	float disc_r2[RENDER_MAX_LIGHTS]; /* disc radius², mm² */
 	float prgb[RENDER_MAX_LIGHTS][3]; /* P_k × the light's white in linear sRGB */
 	float power[RENDER_MAX_LIGHTS];
 	float *hl_tint;                   /* [k][COS_LUT_N][3]: highlight table under light k */
@@ -41,15 +54,16 @@ struct render_context {
 	float fresnel[COS_LUT_N];         /* air → aragonite, unpolarised, at cos θ_v */
 	float g1c_hl[COS_LUT_N];          /* G1(c)/c for the surface m */
 	float g1c_blur[COS_LUT_N];        /* G1(c)/c for the widest blur lobe */
-	struct lobe_lut d_hl;             /* D_m(tan δ) */
-	struct lobe_lut d_blur;           /* Σ_i w_i tint_i D_{m_i}(tan δ), RGB */
+	struct lobe_lut d_hl;             /* D_m(tan δ) cos⁴δ */
+	struct lobe_lut d_blur;           /* Σ_i w_i tint_i D_{m_i}(tan δ) cos⁴δ, RGB */
+	float widen_hl, widen_blur;       /* 1/(8 m²) for the surface and the first blur lobe */
 	float diffuse_rgb[3];             /* diffuse_strength × albedo / π */
 	float hl_strength, mirror_strength;
 	float env_bottom[3], env_top[3];
+	const struct image *env;          /* lat-long environment, or NULL */
 	float grain_strength, grain_freq, sheen; /* sheen already / π */
-	uint8_t perm[256];                /* seeded permutation (grain noise) */
-	float lattice_value[256];         /* seeded lattice values in [−1, 1] */
-	float rot[3][3];                  /* pearl → camera */
+	struct render_noise grain;        /* seeded grain lattice */
+	float rot[3][3];                  /* pearl → world */
 	int blemish_count;
 	float *blemish;                   /* [i][3] unit centres, pearl frame */
 	float blemish_chord2;             /* squared chord of the spot radius */
@@ -131,9 +145,17 @@ void render_scene_default(struct render_scene *scene)
 	p->seed = 1;
 	for (int i = 0; i < 3; i++)
 		p->orientation[i][i] = 1.0;
+	p->shape = RENDER_SHAPE_SPHERE;
+	p->axis_ratio = 1.0;
+	p->relief_seed = 1;
 	scene->camera.width = 256;
 	scene->camera.height = 256;
 	scene->camera.fill = 0.8;
+	scene->camera.kind = RENDER_CAMERA_ORTHOGRAPHIC;
+	scene->camera.focal_length_mm = 50.0;
+	scene->camera.sensor_width_mm = 36.0;
+	scene->camera.position_mm[2] = 500.0;
+	scene->camera.up[1] = 1.0;
 	scene->light_count = 1;
 	scene->lights[0].az_deg = 45.0;
 	scene->lights[0].el_deg = 30.0;
@@ -187,36 +209,34 @@ static double g1_over_cos(double c, double m)
 	return render_beckmann_g1(c, m) / c;
 }
 
+/* max/min that compile to one instruction (fmaxf and fminf are libm calls at -O2 without
+ * -ffinite-math-only); a NaN in a gives b. */
+static inline float maxf(float a, float b)
+{
+	return a > b ? a : b;
+}
+
+static inline float minf(float a, float b)
+{
+	return a < b ? a : b;
+}
+
 static inline float lut_cos(const float *lut, float c)
 {
-	float f;
-	int i;
+	float f = minf(maxf(c, 0), 1) * (COS_LUT_N - 1);
+	int i = (int)f;
 
-	if (!(c > 0))
-		return lut[0];
-	if (c >= 1)
-		return lut[COS_LUT_N - 1];
-	f = c * (COS_LUT_N - 1);
-	i = (int)f;
-	if (i > COS_LUT_N - 2)
-		i = COS_LUT_N - 2;
+	i = i > COS_LUT_N - 2 ? COS_LUT_N - 2 : i;
 	f -= (float)i;
 	return lut[i] + f * (lut[i + 1] - lut[i]);
 }
 
 static inline void lut_cos3(const float (*lut)[3], float c, float w, float acc[3])
 {
-	float f;
-	int i;
+	float f = minf(maxf(c, 0), 1) * (COS_LUT_N - 1);
+	int i = (int)f;
 
-	if (!(c > 0))
-		c = 0;
-	if (c > 1)
-		c = 1;
-	f = c * (COS_LUT_N - 1);
-	i = (int)f;
-	if (i > COS_LUT_N - 2)
-		i = COS_LUT_N - 2;
+	i = i > COS_LUT_N - 2 ? COS_LUT_N - 2 : i;
 	f -= (float)i;
 	for (int k = 0; k < 3; k++)
 		acc[k] += w * (lut[i][k] + f * (lut[i + 1][k] - lut[i][k]));
@@ -234,46 +254,6 @@ static inline int lobe_index(const struct lobe_lut *t, float s, float *frac)
 	i = (int)f;
 	*frac = f - (float)i;
 	return i;
-}
-
-/* --- texture: seeded value noise (Perlin 1985 "value" variant, quintic fade) --- */
-
-/* Lattice values: Perlin's permutation hashing (Perlin 1985/2002) of a seeded permutation of
- * 0..255 into seeded values in [−1, 1]; the lattice repeats every 256 cells. */
-static inline float lattice(const struct render_context *ctx, int32_t x, int32_t y, int32_t z)
-{
-	const uint8_t *p = ctx->perm;
-
-	return ctx->lattice_value[p[(p[(p[x & 255] + y) & 255] + z) & 255]];
-}
-
-/* Value noise in [−1, 1] at q and its gradient (C2: fade 6t⁵ − 15t⁴ + 10t³). */
-static float value_noise(const struct render_context *ctx, const float q[3], float grad[3])
-{
-	float fl[3], t[3], w[3], dw[3], v[8];
-	int32_t i0[3];
-
-	for (int k = 0; k < 3; k++) {
-		fl[k] = floorf(q[k]);
-		i0[k] = (int32_t)fl[k];
-		t[k] = q[k] - fl[k];
-		w[k] = t[k] * t[k] * t[k] * (t[k] * (t[k] * 6 - 15) + 10);
-		dw[k] = 30 * t[k] * t[k] * (t[k] * (t[k] - 2) + 1);
-	}
-	for (int c = 0; c < 8; c++)
-		v[c] = lattice(ctx, i0[0] + (c & 1), i0[1] + ((c >> 1) & 1), i0[2] + (c >> 2));
-	{
-		float x00 = v[0] + w[0] * (v[1] - v[0]), x10 = v[2] + w[0] * (v[3] - v[2]);
-		float x01 = v[4] + w[0] * (v[5] - v[4]), x11 = v[6] + w[0] * (v[7] - v[6]);
-		float y0 = x00 + w[1] * (x10 - x00), y1 = x01 + w[1] * (x11 - x01);
-		float dx00 = v[1] - v[0], dx10 = v[3] - v[2], dx01 = v[5] - v[4], dx11 = v[7] - v[6];
-		float dxy0 = dx00 + w[1] * (dx10 - dx00), dxy1 = dx01 + w[1] * (dx11 - dx01);
-
-		grad[0] = dw[0] * (dxy0 + w[2] * (dxy1 - dxy0));
-		grad[1] = dw[1] * ((x10 - x00) + w[2] * ((x11 - x01) - (x10 - x00)));
-		grad[2] = dw[2] * (y1 - y0);
-		return y0 + w[2] * (y1 - y0);
-	}
 }
 
 /* Blemish coverage β at the pearl-frame point p: 1 within 0.7 of the spot radius, a smooth
@@ -299,27 +279,63 @@ static float blemish_coverage(const struct render_context *ctx, const float p[3]
 	return beta;
 }
 
-/* Shade one point. p0: geometric normal (camera frame, unit); v: unit view direction.
- * out[c][3]: radiance of each component. Only masked components are computed. */
-static void shade(const struct render_context *ctx, const float p0[3], const float v[3],
-		  float out[RENDER_COMPONENT_COUNT][3])
+/* Bilinear lookup of the lat-long environment in the direction r (unit, world frame); the
+ * convention is render.h's (struct render_surroundings). */
+static void env_lookup(const struct image *img, const float r[3], float out[3])
+{
+	float ry = minf(maxf(r[1], -1), 1);
+	float u = 0.5f + atan2f(r[0], -r[2]) * (float)(0.5 / M_PI);
+	float v = acosf(ry) * (float)(1 / M_PI);
+	float fx = u * (float)img->width - 0.5f, fy = v * (float)img->height - 0.5f;
+	float x0f = floorf(fx), y0f = floorf(fy), tx = fx - x0f, ty = fy - y0f;
+	int x0 = (int)x0f, y0 = (int)y0f, x1, y1, w = img->width, h = img->height;
+	const float *a, *b, *c, *d;
+
+	x0 = ((x0 % w) + w) % w;
+	x1 = x0 + 1 == w ? 0 : x0 + 1;
+	y1 = y0 + 1;
+	y0 = y0 < 0 ? 0 : y0 > h - 1 ? h - 1 : y0;
+	y1 = y1 < 0 ? 0 : y1 > h - 1 ? h - 1 : y1;
+	a = image_at(img, x0, y0);
+	b = image_at(img, x1, y0);
+	c = image_at(img, x0, y1);
+	d = image_at(img, x1, y1);
+	for (int k = 0; k < 3; k++)
+		out[k] = (1 - ty) * (a[k] + tx * (b[k] - a[k])) + ty * (c[k] + tx * (d[k] - c[k]));
+}
+
+/* Shade one point. pos: the point relative to the pearl's centre (world, mm); p0: geometric
+ * normal (world, unit); tex: the pearl-frame texture point (NULL: Rᵀ p0, the sphere's);
+ * v: unit view direction. out[c][3]: radiance of each component. Only masked components are
+ * computed. */
+static void shade(const struct render_context *ctx, const float pos[3], const float p0[3],
+		  const float *tex, const float v[3], float out[RENDER_COMPONENT_COUNT][3])
 {
 	unsigned mask = ctx->mask;
 	float n[3] = { p0[0], p0[1], p0[2] }, pp[3], beta = 0, noise = 0, keep, nv;
-	float irr[3] = { 0, 0, 0 };  /* Σ P_k max(0, n·l_k) rgb_k */
+	float irr[3] = { 0, 0, 0 };  /* Σ E_k max(0, n·l_k) rgb_k */
+	float g1v_hl = 0, g1v_blur = 0;
 	int need_tex = ctx->grain_strength > 0 || ctx->sheen > 0 || ctx->blemish_count > 0;
+	int spec = (mask & (RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR))) != 0;
 
 	memset(out, 0, sizeof(float) * RENDER_COMPONENT_COUNT * 3);
 	if (need_tex) {
-		/* the point in the pearl's frame: x_pearl = Rᵀ x_camera */
-		for (int k = 0; k < 3; k++)
-			pp[k] = ctx->rot[0][k] * p0[0] + ctx->rot[1][k] * p0[1] + ctx->rot[2][k] * p0[2];
+		if (tex) {
+			pp[0] = tex[0];
+			pp[1] = tex[1];
+			pp[2] = tex[2];
+		} else {
+			/* the point in the pearl's frame: x_pearl = Rᵀ x_world */
+			for (int k = 0; k < 3; k++)
+				pp[k] = ctx->rot[0][k] * p0[0] + ctx->rot[1][k] * p0[1] +
+					ctx->rot[2][k] * p0[2];
+		}
 		if (ctx->grain_strength > 0 || ctx->sheen > 0) {
 			float q[3] = { pp[0] * ctx->grain_freq, pp[1] * ctx->grain_freq,
 				       pp[2] * ctx->grain_freq };
 			float g[3], gc[3], gn, len;
 
-			noise = value_noise(ctx, q, g);
+			noise = render_noise_eval(&ctx->grain, q, g);
 			if (ctx->grain_strength > 0) {
 				/* bump: tilt the normal against the tangential noise gradient */
 				for (int k = 0; k < 3; k++)
@@ -338,18 +354,49 @@ static void shade(const struct render_context *ctx, const float p0[3], const flo
 	}
 	keep = 1 - beta;
 	nv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
+	if (nv > 0 && spec) {
+		g1v_hl = lut_cos(ctx->g1c_hl, nv);
+		g1v_blur = lut_cos(ctx->g1c_blur, nv);
+	} else {
+		spec = 0;
+	}
 
 	for (int k = 0; k < ctx->light_count; k++) {
+		float lv[3], h[3], hl, nh, s, s2c, fr, common, e = 1, ik_hl = 1, ik_blur = 1, nl;
 		const float *l = ctx->l[k];
-		float nl = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
-		float h[3], hl, nh, s, fr, g1l, common;
 		int i;
 
+		if (ctx->light_kind[k] == RENDER_LIGHT_DISC) {
+			/* a point light at the disc's centre: E = P cos θ / d² */
+			float dl[3] = { ctx->lrel[k][0] - pos[0], ctx->lrel[k][1] - pos[1],
+					ctx->lrel[k][2] - pos[2] };
+			float d2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2], id = 1 / sqrtf(d2);
+			float t2;
+
+			for (int c = 0; c < 3; c++)
+				lv[c] = dl[c] * id;
+			l = lv;
+			e = id * id;
+			/* The disc's size, by widening the lobe (a moment-matching approximation):
+			 * Beckmann slopes are Gaussian with variance m²/2 per axis. Light from a
+			 * uniform disc of angular radius α spreads the mirror half vector uniformly
+			 * over a disc of radius α/2 in slope, variance (α/2)²/4 per axis; convolving
+			 * the two Gaussian-like slope distributions adds the variances, so the lobe is
+			 * taken as Beckmann with m'² = m² + tan²α/8, tan α = radius/d as seen from
+			 * the surface point. It stays normalised: D_{m'}(s) cos⁴δ = k⁻² T(s/k) with
+			 * k = m'/m and T the table's D_m cos⁴δ. A point light (radius 0) has k = 1.
+			 * The blur's summed table is widened by the k of its first (narrowest)
+			 * lobe, an overestimate for its wider lobes, which the disc barely widens. */
+			t2 = ctx->disc_r2[k] * e;
+			ik_hl = 1 / sqrtf(1 + t2 * ctx->widen_hl);
+			ik_blur = 1 / sqrtf(1 + t2 * ctx->widen_blur);
+		}
+		nl = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
 		if (nl <= 0)
 			continue;
 		for (int c = 0; c < 3; c++)
-			irr[c] += nl * ctx->prgb[k][c];
-		if (nv <= 0 || !(mask & (RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR))))
+			irr[c] += nl * e * ctx->prgb[k][c];
+		if (!spec)
 			continue;
 		h[0] = l[0] + v[0];
 		h[1] = l[1] + v[1];
@@ -360,31 +407,32 @@ static void shade(const struct render_context *ctx, const float p0[3], const flo
 		nh = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]) / hl;
 		if (nh <= 0)
 			continue;
-		/* s = tan δ, δ the angle between n and h */
-		s = sqrtf(fmaxf(1 - nh * nh, 0)) / nh;
+		/* s = tan δ, δ the angle between n and h; (1 + s²)² = 1/cos⁴δ */
+		s = sqrtf(maxf(1 - nh * nh, 0)) / nh;
+		s2c = (1 + s * s) * (1 + s * s);
 		if (mask & RENDER_MASK(RENDER_HIGHLIGHT)) {
 			/* Cook–Torrance / Walter 2007: P (n·l) D G F / (4 (n·l)(n·v)), F = the
 			 * stack's partially coherent reflectance at θ_d = ∠(l, h) */
-			i = lobe_index(&ctx->d_hl, s, &fr);
+			i = lobe_index(&ctx->d_hl, s * ik_hl, &fr);
 			if (i >= 0) {
 				float d = ctx->d_hl.v[i] + fr * (ctx->d_hl.v[i + 1] - ctx->d_hl.v[i]);
 				float lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl;
 
-				g1l = lut_cos(ctx->g1c_hl, nl) * nl;
-				common = ctx->hl_strength * ctx->power[k] * 0.25f * d * g1l *
-					 lut_cos(ctx->g1c_hl, nv);
+				d *= ik_hl * ik_hl * s2c;
+				common = ctx->hl_strength * e * ctx->power[k] * 0.25f * d *
+					 lut_cos(ctx->g1c_hl, nl) * nl * g1v_hl;
 				lut_cos3((const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3),
 					 lh, common, out[RENDER_HIGHLIGHT]);
 			}
 		}
 		if (mask & RENDER_MASK(RENDER_BLUR)) {
 			/* layered blur: Σ_i w_i tint_i D_{m_i}, shadowed by the widest lobe's G */
-			i = lobe_index(&ctx->d_blur, s, &fr);
+			i = lobe_index(&ctx->d_blur, s * ik_blur, &fr);
 			if (i >= 0) {
 				const float *a = ctx->d_blur.v + 3 * i;
 
-				g1l = lut_cos(ctx->g1c_blur, nl) * nl;
-				common = 0.25f * g1l * lut_cos(ctx->g1c_blur, nv);
+				common = 0.25f * e * lut_cos(ctx->g1c_blur, nl) * nl * g1v_blur *
+					 ik_blur * ik_blur * s2c;
 				for (int c = 0; c < 3; c++)
 					out[RENDER_BLUR][c] += common * ctx->prgb[k][c] *
 							       (a[c] + fr * (a[c + 3] - a[c]));
@@ -398,13 +446,24 @@ static void shade(const struct render_context *ctx, const float p0[3], const flo
 		lut_cos3(ctx->body, nv, 1.0f, out[RENDER_INTERFERENCE]);
 	if ((mask & RENDER_MASK(RENDER_MIRROR)) && nv >= 0) {
 		/* Fresnel(θ_v) × L_env(r), r = 2 (n·v) n − v */
-		float ry = 2 * nv * n[1] - v[1], t = 0.5f * (ry + 1), f;
+		float f = ctx->mirror_strength * lut_cos(ctx->fresnel, nv);
 
-		t = t < 0 ? 0 : t > 1 ? 1 : t;
-		f = ctx->mirror_strength * lut_cos(ctx->fresnel, nv);
-		for (int c = 0; c < 3; c++)
-			out[RENDER_MIRROR][c] = f * (ctx->env_bottom[c] +
-						     t * (ctx->env_top[c] - ctx->env_bottom[c]));
+		if (ctx->env) {
+			float r[3] = { 2 * nv * n[0] - v[0], 2 * nv * n[1] - v[1],
+				       2 * nv * n[2] - v[2] }, L[3];
+
+			env_lookup(ctx->env, r, L);
+			for (int c = 0; c < 3; c++)
+				out[RENDER_MIRROR][c] = f * maxf(L[c], 0);
+		} else {
+			float ry = 2 * nv * n[1] - v[1], t = 0.5f * (ry + 1);
+
+			t = t < 0 ? 0 : t > 1 ? 1 : t;
+			for (int c = 0; c < 3; c++)
+				out[RENDER_MIRROR][c] =
+					f * (ctx->env_bottom[c] +
+					     t * (ctx->env_top[c] - ctx->env_bottom[c]));
+		}
 	}
 	if (beta > 0)
 		for (int j = 0; j < RENDER_TEXTURE; j++)
@@ -421,13 +480,14 @@ static void shade(const struct render_context *ctx, const float p0[3], const flo
 void render_shade(const struct render_context *ctx, const double point[3], const double view[3],
 		  double out[RENDER_COMPONENT_COUNT][3])
 {
-	float p[3], v[3], o[RENDER_COMPONENT_COUNT][3];
+	float p[3], v[3], pos[3], o[RENDER_COMPONENT_COUNT][3];
 
 	for (int k = 0; k < 3; k++) {
 		p[k] = (float)point[k];
 		v[k] = (float)view[k];
+		pos[k] = ctx->geom.a_mm * p[k];
 	}
-	shade(ctx, p, v, o);
+	shade(ctx, pos, p, NULL, v, o);
 	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
 		for (int c = 0; c < 3; c++)
 			out[j][c] = o[j][c];
@@ -476,18 +536,51 @@ static int validate(const struct render_scene *s)
 			if (!(fabs(d - (i == j)) < 1e-6))
 				return -EINVAL;
 		}
+	if (render_geometry_check(p))
+		return -EINVAL;
 	if (s->camera.width < 1 || s->camera.height < 1 || s->camera.width > IMAGE_MAX_SIZE ||
 	    s->camera.height > IMAGE_MAX_SIZE || !(s->camera.fill > 0 && s->camera.fill <= 1))
 		return -EINVAL;
+	if (s->camera.kind == RENDER_CAMERA_PINHOLE) {
+		const struct render_camera *c = &s->camera;
+
+		if (!(isfinite(c->focal_length_mm) && c->focal_length_mm > 0) ||
+		    !(isfinite(c->sensor_width_mm) && c->sensor_width_mm > 0))
+			return -EINVAL;
+		for (int k = 0; k < 3; k++)
+			if (!isfinite(c->position_mm[k]) || !isfinite(c->target_mm[k]) ||
+			    !isfinite(c->up[k]))
+				return -EINVAL;
+	} else if (s->camera.kind != RENDER_CAMERA_ORTHOGRAPHIC) {
+		return -EINVAL;
+	}
 	if (s->light_count < 0 || s->light_count > RENDER_MAX_LIGHTS)
 		return -EINVAL;
-	for (int k = 0; k < s->light_count; k++)
-		if (!finite_nonneg(s->lights[k].power) || !isfinite(s->lights[k].az_deg) ||
-		    !isfinite(s->lights[k].el_deg))
+	for (int k = 0; k < s->light_count; k++) {
+		const struct render_light *l = &s->lights[k];
+
+		if (!finite_nonneg(l->power) || !isfinite(l->az_deg) || !isfinite(l->el_deg))
 			return -EINVAL;
-	if (s->surroundings.kind != RENDER_SURROUNDINGS_UNIFORM &&
-	    s->surroundings.kind != RENDER_SURROUNDINGS_GRADIENT)
+		if (l->kind == RENDER_LIGHT_DISC) {
+			if (!finite_nonneg(l->radius_mm))
+				return -EINVAL;
+			for (int c = 0; c < 3; c++)
+				if (!isfinite(l->position_mm[c]))
+					return -EINVAL;
+		} else if (l->kind != RENDER_LIGHT_DISTANT) {
+			return -EINVAL;
+		}
+	}
+	if (s->surroundings.kind == RENDER_SURROUNDINGS_IMAGE) {
+		const struct image *img = s->surroundings.image;
+
+		if (!img || !img->pixels || img->channels != 3 || img->width < 1 ||
+		    img->height < 1)
+			return -EINVAL;
+	} else if (s->surroundings.kind != RENDER_SURROUNDINGS_UNIFORM &&
+		   s->surroundings.kind != RENDER_SURROUNDINGS_GRADIENT) {
 		return -EINVAL;
+	}
 	for (int c = 0; c < 3; c++)
 		if (!finite_nonneg(s->surroundings.top_rgb[c]) ||
 		    !finite_nonneg(s->surroundings.bottom_rgb[c]))
@@ -535,14 +628,32 @@ static int prepare_light(struct render_context *ctx, int k, double *xyz, double 
 	int n = t->spec.angle_count;
 	struct colour_weights cw;
 	double white_xyz[3], white[3], el = light->el_deg * M_PI / 180.0;
-	double az = light->az_deg * M_PI / 180.0;
+	double az = light->az_deg * M_PI / 180.0, lc[3], body_power = light->power;
 	int err = colour_weights_init(&cw, &t->spec.grid, &light->spectrum);
 
 	if (err)
 		return err;
-	ctx->l[k][0] = (float)(sin(el) * cos(az));
-	ctx->l[k][1] = (float)(sin(el) * sin(az));
-	ctx->l[k][2] = (float)cos(el);
+	ctx->light_kind[k] = light->kind;
+	lc[0] = sin(el) * cos(az);
+	lc[1] = sin(el) * sin(az);
+	lc[2] = cos(el);
+	/* camera frame → world: the identity for the orthographic camera */
+	for (int c = 0; c < 3; c++)
+		ctx->l[k][c] = (float)(lc[0] * ctx->cam_right[c] + lc[1] * ctx->cam_up[c] +
+				       lc[2] * ctx->cam_back[c]);
+	if (light->kind == RENDER_LIGHT_DISC) {
+		double d2 = 0;
+
+		for (int c = 0; c < 3; c++) {
+			double dc = light->position_mm[c] - ctx->scene.pearl.position_mm[c];
+
+			ctx->lrel[k][c] = (float)dc;
+			d2 += dc * dc;
+		}
+		ctx->disc_r2[k] = (float)(light->radius_mm * light->radius_mm);
+		/* the luminous body sees the irradiance at the centre, P / d_centre² */
+		body_power = light->power / d2;
+	}
 	ctx->power[k] = (float)light->power;
 	colour_spectrum_to_xyz(&cw, ones, white_xyz);
 	colour_xyz_to_srgb_linear(white_xyz, white);
@@ -552,7 +663,7 @@ static int prepare_light(struct render_context *ctx, int k, double *xyz, double 
 	nacre_table_to_xyz(t, t->body, &cw, xyz);
 	for (int a = 0; a < n; a++)
 		colour_xyz_to_srgb_linear(xyz + 3 * a, rgb + 3 * a);
-	resample_to_cos(rgb, n, light->power * ctx->scene.pearl.interference_strength / M_PI,
+	resample_to_cos(rgb, n, body_power * ctx->scene.pearl.interference_strength / M_PI,
 			ctx->body);
 
 	nacre_table_to_xyz(t, t->highlight, &cw, xyz);
@@ -579,10 +690,11 @@ static int lobe_init(struct lobe_lut *t, double m_narrow, double m_wide, int cha
 	return t->v ? 0 : -ENOMEM;
 }
 
-/* D at s = tan δ: cos⁴δ = 1/(1 + s²)². */
+/* D cos⁴δ at s = tan δ (D = this × (1 + s²)²): the tables hold it, so that a lobe widened
+ * by k is k⁻² T(s/k) (1 + s²)². */
 static double beckmann_d_tan(double s, double m)
 {
-	return exp(-s * s / (m * m)) * (1 + s * s) * (1 + s * s) / (M_PI * m * m);
+	return exp(-s * s / (m * m)) / (M_PI * m * m);
 }
 
 static int prepare_lobes(struct render_context *ctx)
@@ -617,6 +729,8 @@ static int prepare_lobes(struct render_context *ctx)
 					(float)(d * pow(s->pearl.body_rgb[c], (double)(i + 1) / nl));
 		}
 	}
+	ctx->widen_hl = (float)(1 / (8 * m * m));
+	ctx->widen_blur = (float)(1 / (8 * mi[0] * mi[0]));
 	for (int j = 0; j < COS_LUT_N; j++) {
 		double c = (double)j / (COS_LUT_N - 1);
 
@@ -635,19 +749,8 @@ static void prepare_texture(struct render_context *ctx)
 	ctx->grain_strength = (float)p->grain_strength;
 	ctx->grain_freq = (float)(r_mm / p->grain_size_mm);
 	ctx->sheen = (float)(p->grain_sheen / M_PI);
-	/* grain lattice: Fisher–Yates shuffle and values from stream 2 of the seed */
-	rng_stream(&rng, p->seed, 2);
-	for (int i = 0; i < 256; i++) {
-		ctx->perm[i] = (uint8_t)i;
-		ctx->lattice_value[i] = (float)(2 * rng_uniform(&rng) - 1);
-	}
-	for (int i = 255; i > 0; i--) {
-		int j = (int)(rng_uniform(&rng) * (i + 1));
-		uint8_t t = ctx->perm[i];
-
-		ctx->perm[i] = ctx->perm[j];
-		ctx->perm[j] = t;
-	}
+	/* grain lattice from stream 2 of the seed */
+	render_noise_init(&ctx->grain, p->seed, 2);
 	for (int i = 0; i < 3; i++)
 		for (int j = 0; j < 3; j++)
 			ctx->rot[i][j] = (float)p->orientation[i][j];
@@ -664,6 +767,86 @@ static void prepare_texture(struct render_context *ctx)
 	chord = alpha >= M_PI ? 2 : 2 * sin(alpha / 2);
 	ctx->blemish_chord2 = (float)(chord * chord);
 	ctx->blemish_grey = (float)(p->blemish_albedo / M_PI);
+}
+
+static void normalize3(double v[3])
+{
+	double len = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+
+	for (int k = 0; k < 3; k++)
+		v[k] /= len;
+}
+
+static void cross3(const double a[3], const double b[3], double c[3])
+{
+	c[0] = a[1] * b[2] - a[2] * b[1];
+	c[1] = a[2] * b[0] - a[0] * b[2];
+	c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* The camera's framing and basis; the lights outside the pearl. 0 or -EINVAL. */
+static int prepare_camera(struct render_context *ctx)
+{
+	const struct render_scene *s = &ctx->scene;
+	const struct render_camera *cam = &s->camera;
+	double rmax = ctx->geom.r_max_mm, half_px;
+
+	for (int k = 0; k < 3; k++)
+		ctx->pos_mm[k] = (float)s->pearl.position_mm[k];
+	for (int k = 0; k < s->light_count; k++) {
+		double d2 = 0;
+
+		if (s->lights[k].kind != RENDER_LIGHT_DISC)
+			continue;
+		for (int c = 0; c < 3; c++)
+			d2 += pow(s->lights[k].position_mm[c] - s->pearl.position_mm[c], 2);
+		if (!(sqrt(d2) > rmax * 1.001))
+			return -EINVAL;
+	}
+	if (cam->kind == RENDER_CAMERA_ORTHOGRAPHIC) {
+		/* the bounding diameter spans fill × min(width, height) pixels */
+		half_px = 0.5 * cam->fill * (cam->width < cam->height ? cam->width : cam->height);
+		ctx->mm_per_px = (float)(rmax / half_px);
+		ctx->radius_px = (float)(ctx->geom.a_mm / ctx->mm_per_px);
+		ctx->cx_px = (float)(0.5 * cam->width + s->pearl.position_mm[0] / ctx->mm_per_px);
+		ctx->cy_px = (float)(0.5 * cam->height - s->pearl.position_mm[1] / ctx->mm_per_px);
+		ctx->margin_mm = 0.75f * ctx->mm_per_px;
+		for (int k = 0; k < 3; k++) {
+			ctx->cam_right[k] = k == 0;
+			ctx->cam_up[k] = k == 1;
+			ctx->cam_back[k] = k == 2;
+		}
+	} else {
+		double back[3], right[3], up[3], w[3], dist;
+
+		for (int k = 0; k < 3; k++) {
+			back[k] = cam->position_mm[k] - cam->target_mm[k];
+			w[k] = cam->position_mm[k] - s->pearl.position_mm[k];
+		}
+		dist = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+		if (!(sqrt(back[0] * back[0] + back[1] * back[1] + back[2] * back[2]) > 0) ||
+		    !(dist > rmax * 1.001))
+			return -EINVAL;
+		normalize3(back);
+		cross3(cam->up, back, right);
+		if (!(sqrt(right[0] * right[0] + right[1] * right[1] + right[2] * right[2]) > 1e-9))
+			return -EINVAL;
+		normalize3(right);
+		cross3(back, right, up);
+		ctx->pitch_mm = (float)(cam->sensor_width_mm / cam->width);
+		ctx->focal_mm = (float)cam->focal_length_mm;
+		for (int k = 0; k < 3; k++) {
+			ctx->cam_back[k] = (float)back[k];
+			ctx->cam_right[k] = (float)right[k];
+			ctx->cam_up[k] = (float)up[k];
+			ctx->cam_w[k] = (float)w[k];
+		}
+		/* a pixel's half diagonal at the far side of the pearl, doubled for the longer
+		 * off-axis rays */
+		ctx->margin_mm = (float)(2 * 0.75 * ctx->pitch_mm * (dist + rmax) /
+					 cam->focal_length_mm);
+	}
+	return 0;
 }
 
 int render_prepare(const struct render_scene *scene, struct render_context **out)
@@ -684,11 +867,12 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 	t = scene->pearl.tables;
 	n = t->spec.angle_count;
 	d = scene->pearl.diameter_mm;
-	ctx->radius_px = (float)(0.5 * scene->camera.fill *
-				 (scene->camera.width < scene->camera.height ?
-				  scene->camera.width : scene->camera.height));
-	ctx->cx_px = 0.5f * scene->camera.width;
-	ctx->cy_px = 0.5f * scene->camera.height;
+	render_geometry_init(&ctx->geom, &scene->pearl);
+	err = prepare_camera(ctx);
+	if (err) {
+		free(ctx);
+		return err;
+	}
 	ctx->light_count = scene->light_count;
 	ctx->blemish_count = (int)lround(scene->pearl.blemish_density_per_mm2 * M_PI * d * d);
 	ctx->hl_tint = calloc((size_t)(scene->light_count ? scene->light_count : 1) * COS_LUT_N * 3,
@@ -721,6 +905,8 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 		ctx->fresnel[j] = (float)(isfinite(rt.R) ? fmin(fmax(rt.R, 0), 1) : 1);
 	}
 	ctx->fresnel[0] = 1.0f; /* grazing limit */
+	if (scene->surroundings.kind == RENDER_SURROUNDINGS_IMAGE)
+		ctx->env = scene->surroundings.image;
 	for (int c = 0; c < 3; c++) {
 		ctx->diffuse_rgb[c] = (float)(scene->pearl.diffuse_strength *
 					      scene->pearl.body_rgb[c] / M_PI);
@@ -785,72 +971,258 @@ static int image_matches(const struct image *img, int w, int h, int channels)
 	return img->pixels && img->width == w && img->height == h && img->channels == channels;
 }
 
+/* The output planes of one render. */
+struct frame {
+	float *comp[RENDER_COMPONENT_COUNT];
+	float *composite;
+	int width;
+};
+
+/* Store one pixel: every component, and the composite (the sum, 0 where alpha is 0). */
+static inline void store(const struct frame *f, size_t i, float o[RENDER_COMPONENT_COUNT][3],
+			 float cov)
+{
+	float sum[3] = { 0, 0, 0 };
+
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
+		if (!f->comp[j])
+			continue;
+		for (int c = 0; c < 3; c++) {
+			f->comp[j][3 * i + c] = o[j][c];
+			sum[c] += o[j][c];
+		}
+	}
+	if (f->composite) {
+		if (cov <= 0)
+			sum[0] = sum[1] = sum[2] = 0;
+		f->composite[4 * i] = sum[0];
+		f->composite[4 * i + 1] = sum[1];
+		f->composite[4 * i + 2] = sum[2];
+		f->composite[4 * i + 3] = cov;
+	}
+}
+
+/* Zero pixels [x0, x1) of row y. */
+static void clear_span(const struct frame *f, int y, int x0, int x1)
+{
+	size_t i = (size_t)y * f->width + x0, n;
+
+	if (x1 <= x0)
+		return;
+	n = (size_t)(x1 - x0);
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		if (f->comp[j])
+			memset(f->comp[j] + 3 * i, 0, sizeof(float) * 3 * n);
+	if (f->composite)
+		memset(f->composite + 4 * i, 0, sizeof(float) * 4 * n);
+}
+
+/* Orthographic sphere: exact coverage from the signed distance to the outline, in pixels,
+ * and shading at the nearest point inside the disc. */
+static void row_ortho_sphere(const struct render_context *ctx, const struct frame *f, int y)
+{
+	static const float view[3] = { 0, 0, 1 };
+	float radius = ctx->radius_px, py = ctx->cy_px - (y + 0.5f), a = ctx->geom.a_mm;
+	float reach = radius + 0.5f, half;
+	int x0, x1, w = f->width;
+
+	if (fabsf(py) >= reach) {
+		clear_span(f, y, 0, w);
+		return;
+	}
+	/* the pixels whose centre is within radius + 0.5 of the centre, and one more */
+	half = sqrtf(reach * reach - py * py);
+	x0 = (int)floorf(ctx->cx_px - half - 0.5f) - 1;
+	x1 = (int)ceilf(ctx->cx_px + half - 0.5f) + 2;
+	x0 = x0 < 0 ? 0 : x0 > w ? w : x0;
+	x1 = x1 < x0 ? x0 : x1 > w ? w : x1;
+	clear_span(f, y, 0, x0);
+	clear_span(f, y, x1, w);
+	for (int x = x0; x < x1; x++) {
+		float px = (x + 0.5f) - ctx->cx_px;
+		float r = sqrtf(px * px + py * py);
+		float cov = minf(maxf(0.5f + (radius - r), 0), 1);
+		float o[RENDER_COMPONENT_COUNT][3];
+
+		if (cov > 0) {
+			float u = px / radius, v = py / radius, rho2 = u * u + v * v, p[3], pos[3];
+
+			if (rho2 > 1) {
+				float sc = 1 / sqrtf(rho2);
+
+				u *= sc;
+				v *= sc;
+				rho2 = 1;
+			}
+			p[0] = u;
+			p[1] = v;
+			p[2] = sqrtf(maxf(1 - rho2, 0));
+			pos[0] = a * p[0];
+			pos[1] = a * p[1];
+			pos[2] = a * p[2];
+			shade(ctx, pos, p, NULL, view, o);
+		} else {
+			memset(o, 0, sizeof(o));
+		}
+		store(f, (size_t)y * w + x, o, cov);
+	}
+}
+
+/* The ray through image point (fx, fy) (pixel units, top-left origin): q the point closest to
+ * the pearl's centre (relative to it), d the unit direction. 0 when the pearl is behind. */
+static inline int ray_ortho(const struct render_context *ctx, float fx, float fy, float q[3],
+			    float d[3])
+{
+	q[0] = (fx - 0.5f * ctx->scene.camera.width) * ctx->mm_per_px - ctx->pos_mm[0];
+	q[1] = (0.5f * ctx->scene.camera.height - fy) * ctx->mm_per_px - ctx->pos_mm[1];
+	q[2] = 0;
+	d[0] = 0;
+	d[1] = 0;
+	d[2] = -1;
+	return 1;
+}
+
+static inline int ray_pinhole(const struct render_context *ctx, float fx, float fy, float q[3],
+			      float d[3])
+{
+	float xs = (fx - 0.5f * ctx->scene.camera.width) * ctx->pitch_mm;
+	float ys = (0.5f * ctx->scene.camera.height - fy) * ctx->pitch_mm, len, c[3], tc;
+	const float *w = ctx->cam_w;
+
+	for (int k = 0; k < 3; k++)
+		d[k] = xs * ctx->cam_right[k] + ys * ctx->cam_up[k] - ctx->focal_mm * ctx->cam_back[k];
+	len = sqrtf(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+	for (int k = 0; k < 3; k++)
+		d[k] /= len;
+	tc = -(w[0] * d[0] + w[1] * d[1] + w[2] * d[2]);
+	if (!(tc > 0))
+		return 0;
+	/* q = w + t_c d = d × (w × d), without the cancellation of a far camera */
+	c[0] = w[1] * d[2] - w[2] * d[1];
+	c[1] = w[2] * d[0] - w[0] * d[2];
+	c[2] = w[0] * d[1] - w[1] * d[0];
+	q[0] = d[1] * c[2] - d[2] * c[1];
+	q[1] = d[2] * c[0] - d[0] * c[2];
+	q[2] = d[0] * c[1] - d[1] * c[0];
+	return 1;
+}
+
+/* Any shape, any camera: one ray per pixel inside the shape's inner bound; AA_GRID² coverage
+ * rays in the band where the pixel may straddle the outline (shaded once, at the centre ray's
+ * hit or else the first covering ray's). The camera is chosen once per frame (template by
+ * inlining). */
+static inline void row_generic(const struct render_context *ctx, const struct frame *f, int y,
+			       int pinhole)
+{
+	const struct render_geometry *g = &ctx->geom;
+	float lo = g->r_min_mm - ctx->margin_mm, hi = g->r_max_mm + ctx->margin_mm;
+	float lo2 = lo > 0 ? lo * lo : -1, hi2 = hi * hi;
+	int w = f->width;
+
+	for (int x = 0; x < w; x++) {
+		float q[3], d[3], v[3], b2, o[RENDER_COMPONENT_COUNT][3], cov = 0;
+		struct render_hit hit;
+		int have = 0, ok;
+
+		ok = pinhole ? ray_pinhole(ctx, x + 0.5f, y + 0.5f, q, d) :
+			       ray_ortho(ctx, x + 0.5f, y + 0.5f, q, d);
+		b2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+		if (!ok || b2 >= hi2) {
+			clear_span(f, y, x, x + 1);
+			continue;
+		}
+		if (render_geometry_hit(g, q, d, &hit)) {
+			have = 1;
+			for (int k = 0; k < 3; k++)
+				v[k] = -d[k];
+		}
+		if (b2 < lo2) {
+			cov = have ? 1 : 0;
+		} else {
+			int n = 0, corners = 0;
+
+			/* the four outer rays of the grid first: when they and the centre ray agree,
+			 * the smooth outline does not cross the pixel */
+			for (int c = 0; c < 4; c++) {
+				float fx = x + ((c & 1) * (AA_GRID - 1) + 0.5f) / AA_GRID;
+				float fy = y + ((c >> 1) * (AA_GRID - 1) + 0.5f) / AA_GRID, qs[3], ds[3];
+				int in = pinhole ? ray_pinhole(ctx, fx, fy, qs, ds) :
+						   ray_ortho(ctx, fx, fy, qs, ds);
+
+				corners += in && render_geometry_covers(g, qs, ds);
+			}
+			if (corners == 4 * have) {
+				cov = (float)have;
+				goto done;
+			}
+			for (int sy = 0; sy < AA_GRID; sy++)
+				for (int sx = 0; sx < AA_GRID; sx++) {
+					float fx = x + (sx + 0.5f) / AA_GRID;
+					float fy = y + (sy + 0.5f) / AA_GRID, qs[3], ds[3];
+					int in;
+
+					in = pinhole ? ray_pinhole(ctx, fx, fy, qs, ds) :
+						       ray_ortho(ctx, fx, fy, qs, ds);
+					if (!in)
+						continue;
+					if (!have) {
+						if (!render_geometry_hit(g, qs, ds, &hit))
+							continue;
+						have = 1;
+						for (int k = 0; k < 3; k++)
+							v[k] = -ds[k];
+					} else if (!render_geometry_covers(g, qs, ds)) {
+						continue;
+					}
+					n++;
+				}
+			cov = (float)n / (AA_GRID * AA_GRID);
+		}
+done:
+		if (have && cov > 0)
+			shade(ctx, hit.pos_mm, hit.normal, hit.tex, v, o);
+		else
+			memset(o, 0, sizeof(o));
+		store(f, (size_t)y * w + x, o, cov);
+	}
+}
+
+static void row_ortho_generic(const struct render_context *ctx, const struct frame *f, int y)
+{
+	row_generic(ctx, f, y, 0);
+}
+
+static void row_pinhole(const struct render_context *ctx, const struct frame *f, int y)
+{
+	row_generic(ctx, f, y, 1);
+}
+
 int render_components(const struct render_context *ctx, struct render_output *out)
 {
 	int w = ctx->scene.camera.width, h = ctx->scene.camera.height;
-	float *comp[RENDER_COMPONENT_COUNT] = { NULL }, *composite = NULL;
-	const float view[3] = { 0, 0, 1 };
-	float radius = ctx->radius_px;
+	void (*row)(const struct render_context *, const struct frame *, int);
+	struct frame f = { .width = w };
 
 	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
 		if (ctx->mask & RENDER_MASK(j)) {
 			if (!image_matches(&out->component[j], w, h, 3))
 				return -EINVAL;
-			comp[j] = out->component[j].pixels;
+			f.comp[j] = out->component[j].pixels;
 		}
 	if (ctx->mask & RENDER_MASK_COMPOSITE) {
 		if (!image_matches(&out->composite, w, h, 4))
 			return -EINVAL;
-		composite = out->composite.pixels;
+		f.composite = out->composite.pixels;
 	}
+	if (ctx->scene.camera.kind == RENDER_CAMERA_PINHOLE)
+		row = row_pinhole;
+	else if (ctx->geom.shape == RENDER_SHAPE_SPHERE) /* also baroque of amplitude 0 */
+		row = row_ortho_sphere;
+	else
+		row = row_ortho_generic;
 
-#pragma omp parallel for schedule(static)
-	for (int y = 0; y < h; y++) {
-		float py = ctx->cy_px - (y + 0.5f); /* image y up */
-
-		for (int x = 0; x < w; x++) {
-			float px = (x + 0.5f) - ctx->cx_px;
-			float r = sqrtf(px * px + py * py);
-			/* coverage from the signed distance to the outline, in pixels */
-			float cov = fminf(fmaxf(0.5f + (radius - r), 0), 1);
-			float o[RENDER_COMPONENT_COUNT][3], sum[3] = { 0, 0, 0 };
-			size_t i = (size_t)y * w + x;
-
-			if (cov > 0) {
-				/* shade at the nearest point inside the disc */
-				float u = px / radius, v = py / radius, rho2 = u * u + v * v, p[3];
-
-				if (rho2 > 1) {
-					float sc = 1 / sqrtf(rho2);
-
-					u *= sc;
-					v *= sc;
-					rho2 = 1;
-				}
-				p[0] = u;
-				p[1] = v;
-				p[2] = sqrtf(fmaxf(1 - rho2, 0));
-				shade(ctx, p, view, o);
-			} else {
-				memset(o, 0, sizeof(o));
-			}
-			for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
-				if (!comp[j])
-					continue;
-				for (int c = 0; c < 3; c++) {
-					comp[j][3 * i + c] = o[j][c];
-					sum[c] += o[j][c];
-				}
-			}
-			if (composite) {
-				if (cov <= 0)
-					sum[0] = sum[1] = sum[2] = 0;
-				composite[4 * i] = sum[0];
-				composite[4 * i + 1] = sum[1];
-				composite[4 * i + 2] = sum[2];
-				composite[4 * i + 3] = cov;
-			}
-		}
-	}
+#pragma omp parallel for schedule(dynamic, 4)
+	for (int y = 0; y < h; y++)
+		row(ctx, &f, y);
 	return 0;
 }

@@ -1,12 +1,17 @@
-/* The pearl renderer core: a sphere of nacre under distant lights, seen by an orthographic
- * camera, rendered as the model's component images (diffuse, interference, highlight, mirror,
- * blur, texture) and their composite with alpha. Pure computation: no file I/O; everything a
- * render needs is precomputed once by render_prepare, so pixels only read lookup tables.
+/* The pearl renderer core: a pearl of nacre (sphere, oval, button, drop or baroque) under
+ * distant lights and small disc LEDs, seen by an orthographic camera that frames it or by a
+ * pinhole rig camera, rendered as the model's component images (diffuse, interference,
+ * highlight, mirror, blur, texture) and their composite with alpha. Pure computation: no file
+ * I/O; everything a render needs is precomputed once by render_prepare, so pixels only read
+ * lookup tables.
  *
  * Frames: the camera frame has x to the image right, y up, z toward the camera (the camera
- * looks along −z); the view direction is v = (0, 0, 1) everywhere. Pixel values are radiance
- * in the units of the lights' power (irradiance on a surface facing the light), linear sRGB:
- * a white Lambertian surface facing a light of power P gives P/π. */
+ * looks along −z). With the orthographic camera the world ("rig") frame is the camera frame
+ * and the view direction is v = (0, 0, 1) everywhere; with the pinhole camera the world is the
+ * rig frame in which the camera is posed, and v = −(ray direction) varies per pixel. The
+ * pearl's centre is at position_mm in the world frame. Pixel values are radiance in the units
+ * of the lights' power (irradiance on a surface facing the light), linear sRGB: a white
+ * Lambertian surface facing a light of power P gives P/π. */
 #ifndef PEARLRIG_RENDER_H
 #define PEARLRIG_RENDER_H
 
@@ -55,8 +60,24 @@ struct render_blur {
 	double strength; /* Σ w_i, >= 0 */
 };
 
+/* Pearl shapes, all star-shaped about the centre, in the pearl's own frame (z its axis):
+ *   SPHERE   radius R = diameter/2;
+ *   OVAL     prolate spheroid: semi-axes R, R, axis_ratio R along z (axis_ratio > 1);
+ *   BUTTON   oblate spheroid: the same with axis_ratio < 1;
+ *   DROP     the spheroid (any axis_ratio) tapered: r(u) = r_spheroid(u) (1 + taper u_z), u the
+ *            unit direction, |taper| <= 0.3 (smooth and convex);
+ *   BAROQUE  r(u) = R (1 + relief_amplitude n(1.5 u)), n the seeded value noise of
+ *            render_noise.h in [−1, 1] (relief_seed), amplitude in [0, 0.25]. */
+enum render_shape {
+	RENDER_SHAPE_SPHERE,
+	RENDER_SHAPE_OVAL,
+	RENDER_SHAPE_BUTTON,
+	RENDER_SHAPE_DROP,
+	RENDER_SHAPE_BAROQUE,
+};
+
 struct render_pearl {
-	double diameter_mm;
+	double diameter_mm; /* the equator's diameter (perpendicular to the pearl's own z) */
 	const struct nacre_tables *tables; /* built by the caller; must outlive the context */
 	double body_rgb[3];                /* linear RGB albedo in [0, 1] */
 	double roughness_m;                /* Beckmann m of the outer surface, > 0 */
@@ -71,34 +92,77 @@ struct render_pearl {
 	double blemish_radius_mm;          /* spot radius on the surface, > 0 */
 	double blemish_albedo;             /* dull grey albedo of a spot, in [0, 1] */
 	uint64_t seed;                     /* texture (grain and spots) */
-	/* Rotation from the pearl's own frame to the camera frame (row-major, orthonormal):
-	 * x_camera = orientation · x_pearl. Texture is attached to the pearl frame. */
+	/* Rotation from the pearl's own frame to the world frame (the camera frame for the
+	 * orthographic camera; row-major, orthonormal): x_world = orientation · x_pearl. Shape
+	 * and texture are attached to the pearl frame and turn together. */
 	double orientation[3][3];
+	enum render_shape shape;   /* default SPHERE */
+	double axis_ratio;         /* OVAL, BUTTON, DROP: polar / equatorial radius; default 1 */
+	double taper;              /* DROP: in [−0.3, 0.3] */
+	double relief_amplitude;   /* BAROQUE: in [0, 0.25] */
+	uint64_t relief_seed;      /* BAROQUE relief */
+	/* The centre in the world frame, mm. For the orthographic camera x, y shift the pearl in
+	 * the image plane (z does not matter). Default 0. */
+	double position_mm[3];
 };
 
-/* Orthographic camera looking along −z; the pearl is centred and its diameter spans
- * fill × min(width, height) pixels. */
+enum render_camera_kind { RENDER_CAMERA_ORTHOGRAPHIC, RENDER_CAMERA_PINHOLE };
+
+/* ORTHOGRAPHIC (the default): looking along −z at the image centre; the pearl's bounding
+ * diameter (the diameter for a sphere; 2 × the largest radius the shape can reach otherwise)
+ * spans fill × min(width, height) pixels, and the pearl sits at position_mm from the centre.
+ * PINHOLE: a rig camera at position_mm looking at target_mm, image up along up (need not be
+ * unit or exactly perpendicular), square pixels of sensor_width_mm / width, focal length
+ * focal_length_mm; it must be outside the pearl's bounding sphere. */
 struct render_camera {
 	int width, height;
-	double fill; /* (0, 1]; default 0.8 */
+	double fill; /* (0, 1]; default 0.8; orthographic only */
+	enum render_camera_kind kind;
+	double focal_length_mm, sensor_width_mm; /* pinhole, > 0 */
+	double position_mm[3], target_mm[3], up[3]; /* pinhole pose in the rig frame */
 };
 
-/* A distant light: l = (sin EL cos AZ, sin EL sin AZ, cos EL) in the camera frame. */
+enum render_light_kind { RENDER_LIGHT_DISTANT, RENDER_LIGHT_DISC };
+
+/* DISTANT (the default): l = (sin EL cos AZ, sin EL sin AZ, cos EL) in the camera frame
+ * (turned into the rig frame by the camera's pose for the pinhole camera); power is the
+ * irradiance on a surface facing the light.
+ * DISC: a small LED of radius_mm at position_mm (world frame) facing the pearl, shaded as a
+ * point light at its centre: irradiance E = power cos θ / d², d the distance in mm (so power
+ * is the irradiance at 1 mm, i.e. an intensity in irradiance × mm²); its size widens the
+ * highlight (see render.c). The luminous body (interference) is driven by the irradiance at
+ * the pearl's centre, power / d_centre². az_deg and el_deg are unused. */
 struct render_light {
 	double az_deg; /* around the camera axis: 0 image right, 90 image up */
 	double el_deg; /* from the camera axis: 0 light from the camera */
-	double power;  /* irradiance on a surface facing the light, >= 0 */
+	double power;  /* >= 0; see above */
 	struct illuminant spectrum;
+	enum render_light_kind kind;
+	double position_mm[3]; /* DISC */
+	double radius_mm;      /* DISC, >= 0 (0: a point light) */
 };
 
-enum render_surroundings_kind { RENDER_SURROUNDINGS_UNIFORM, RENDER_SURROUNDINGS_GRADIENT };
+enum render_surroundings_kind {
+	RENDER_SURROUNDINGS_UNIFORM,
+	RENDER_SURROUNDINGS_GRADIENT,
+	RENDER_SURROUNDINGS_IMAGE,
+};
 
-/* The enclosure seen in the mirror: uniform top_rgb, or a vertical gradient in the reflected
- * direction's y: L = bottom + (top − bottom)(r_y + 1)/2. Radiance, linear RGB, >= 0. */
+/* The enclosure seen in the mirror, radiance in the reflected direction r (world frame),
+ * linear RGB, >= 0: UNIFORM top_rgb; GRADIENT a vertical gradient in r_y,
+ * L = bottom + (top − bottom)(r_y + 1)/2; IMAGE a lat-long environment `image` (3 channels,
+ * linear, e.g. from image_read_hdr or image_read_pfm; it must outlive the context), sampled
+ * bilinearly (wrapping in azimuth, clamped at the poles) at
+ *   u = 0.5 + atan2(r_x, −r_z)/(2π)   (column: u × width; the image centre column looks along
+ *                                      −z, away from the camera; u = 0.75 is +x, image right;
+ *                                      the edges u = 0, 1 look back toward the camera, +z),
+ *   v = acos(r_y)/π                   (row: v × height; the top row is +y, up).
+ * Pixel centres are at (column + 0.5, row + 0.5). */
 struct render_surroundings {
 	enum render_surroundings_kind kind;
 	double bottom_rgb[3];
 	double top_rgb[3];
+	const struct image *image; /* IMAGE */
 };
 
 struct render_scene {
@@ -118,9 +182,12 @@ struct render_controls {
 	double grain;  /* きめ感 */
 };
 
-/* Defaults: 8 mm white sphere (body 0.9, 0.88, 0.84), tables NULL (the caller sets them), one
- * D65 light of power 1 at AZ 45°, EL 30°, 256 × 256 at fill 0.8, a dim grey uniform
- * enclosure, identity orientation, every component, and controls (0.5, 0.5, 0.5) applied. */
+/* Defaults: 8 mm white sphere (body 0.9, 0.88, 0.84; axis_ratio 1, taper and relief 0,
+ * relief_seed 1, at the origin), tables NULL (the caller sets them), one distant D65 light of
+ * power 1 at AZ 45°, EL 30°, an orthographic 256 × 256 camera at fill 0.8 (pinhole fields
+ * preset to a 50 mm lens, 36 mm sensor, at (0, 0, 500) mm looking at the origin, y up), a dim
+ * grey uniform enclosure, identity orientation, every component, and controls
+ * (0.5, 0.5, 0.5) applied. */
 void render_scene_default(struct render_scene *scene);
 void render_blur_default(struct render_blur *blur);
 
@@ -159,8 +226,10 @@ void render_output_free(struct render_output *out);
 int render_components(const struct render_context *ctx, struct render_output *out);
 
 /* Shade one surface point for an arbitrary view direction, exactly as a pixel is shaded:
- * point is the geometric normal (a unit vector in the camera frame), view a unit vector
- * toward the viewer. out[c] is each component's radiance (0 for masked-off ones). */
+ * point is the geometric normal (a unit vector in the world frame: the camera frame for the
+ * orthographic camera) of the point centre + R point of a sphere of the pearl's diameter
+ * (which disc lights see), view a unit vector toward the viewer. out[c] is each component's
+ * radiance (0 for masked-off ones). */
 void render_shade(const struct render_context *ctx, const double point[3], const double view[3],
 		  double out[RENDER_COMPONENT_COUNT][3]);
 

@@ -13,6 +13,7 @@
 #include "film.h"
 #include "nacre.h"
 #include "render.h"
+#include "render_geometry.h"
 #include "rng.h"
 #include "test_util.h"
 
@@ -580,6 +581,459 @@ static void test_prepare_rejects(void **state)
 	render_context_free(ctx);
 }
 
+/* Alpha summed along the row and the column through pixel (cx, cy): the silhouette's width
+ * and height in pixels. */
+static void extent(const struct image *a, int cx, int cy, double *w, double *h)
+{
+	*w = 0;
+	*h = 0;
+	for (int x = 0; x < a->width; x++)
+		*w += image_at(a, x, cy)[3];
+	for (int y = 0; y < a->height; y++)
+		*h += image_at(a, cx, y)[3];
+}
+
+static void shape_scene(struct render_scene *s, int n, enum render_shape shape, double ratio)
+{
+	plain_scene(s, n, 20, 40);
+	s->pearl.shape = shape;
+	s->pearl.axis_ratio = ratio;
+	s->mask = RENDER_MASK_ALL;
+}
+
+static void test_spheroid_silhouette_ratio(void **state)
+{
+	(void)state;
+	static const double ratios[] = { 1.5, 1.2, 0.6, 0.8 };
+	int n = 160;
+
+	for (size_t i = 0; i < sizeof(ratios) / sizeof(ratios[0]); i++) {
+		struct render_scene s;
+		struct render_output o;
+		double w, h;
+
+		shape_scene(&s, n, ratios[i] > 1 ? RENDER_SHAPE_OVAL : RENDER_SHAPE_BUTTON,
+			    ratios[i]);
+		/* the axis (pearl z) turned onto the image's y */
+		render_rotation_axis_angle((double[3]){ 1, 0, 0 }, 90, s.pearl.orientation);
+		render_scene_out(&s, &o);
+		extent(&o.composite, n / 2, n / 2, &w, &h);
+		if (!(fabs(h - ratios[i] * w) <= 1.0))
+			fail_msg("ratio %g: %g x %g", ratios[i], w, h);
+		render_output_free(&o);
+	}
+}
+
+static void test_oval_orientation_turns_silhouette(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b, c;
+	double r1[3][3], r2[3][3], wa, ha, wb, hb, wc, hc;
+	int n = 128;
+
+	shape_scene(&s, n, RENDER_SHAPE_OVAL, 1.4);
+	render_scene_out(&s, &a); /* the axis toward the camera: a circle */
+	render_rotation_axis_angle((double[3]){ 1, 0, 0 }, 90, r1);
+	memcpy(s.pearl.orientation, r1, sizeof(r1));
+	render_scene_out(&s, &b); /* the axis along y */
+	render_rotation_axis_angle((double[3]){ 0, 0, 1 }, 90, r2);
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++) {
+			s.pearl.orientation[i][j] = 0;
+			for (int k = 0; k < 3; k++)
+				s.pearl.orientation[i][j] += r2[i][k] * r1[k][j];
+		}
+	render_scene_out(&s, &c); /* then turned 90° about the camera axis: along x */
+	extent(&a.composite, n / 2, n / 2, &wa, &ha);
+	extent(&b.composite, n / 2, n / 2, &wb, &hb);
+	extent(&c.composite, n / 2, n / 2, &wc, &hc);
+	assert_true(fabs(wa - ha) <= 0.5);
+	assert_true(hb > 1.3 * wb);
+	assert_true(fabs(wc - hb) <= 0.5 && fabs(hc - wb) <= 0.5);
+	render_output_free(&a);
+	render_output_free(&b);
+	render_output_free(&c);
+}
+
+static void test_baroque_zero_amplitude_is_sphere(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b, c;
+	int n = 96;
+	size_t bytes = sizeof(float) * 3 * n * n;
+
+	render_scene_default(&s);
+	s.pearl.tables = &tables;
+	s.camera.width = s.camera.height = n;
+	s.pearl.blemish_density_per_mm2 = 0.1;
+	render_rotation_axis_angle((double[3]){ 1, 1, 0 }, 40, s.pearl.orientation);
+	render_scene_out(&s, &a);
+	s.pearl.shape = RENDER_SHAPE_BAROQUE;
+	s.pearl.relief_seed = 7;
+	render_scene_out(&s, &b);
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		assert_memory_equal(a.component[j].pixels, b.component[j].pixels, bytes);
+	assert_memory_equal(a.composite.pixels, b.composite.pixels, bytes / 3 * 4);
+	/* a vanishing relief, through the marching path, converges on the same image */
+	s.pearl.relief_amplitude = 1e-7;
+	render_scene_out(&s, &c);
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			double r = hypot(x + 0.5 - n / 2.0, y + 0.5 - n / 2.0);
+
+			if (r < 0.4 * n - 1.5)
+				for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+					for (int k = 0; k < 3; k++) {
+						float p = image_at(&a.component[j], x, y)[k];
+						float q = image_at(&c.component[j], x, y)[k];
+
+						if (!(fabs(p - q) <= 2e-3 * p + 1e-5))
+							fail_msg("%s (%d, %d): %g %g",
+								 render_component_name(j), x, y, p,
+								 q);
+					}
+			assert_double_equal(image_at(&c.composite, x, y)[3],
+					    image_at(&a.composite, x, y)[3], 0.13);
+		}
+	render_output_free(&a);
+	render_output_free(&b);
+	render_output_free(&c);
+}
+
+/* Every shape, many orientations: the normals of the hits of an orthographic ray grid are unit
+ * and face the camera; hits and coverage agree. */
+static void test_shape_normals(void **state)
+{
+	(void)state;
+	struct rng rng;
+
+	rng_seed(&rng, 5);
+	for (int trial = 0; trial < 20; trial++) {
+		struct render_scene s;
+		struct render_geometry g;
+		int shape = trial % 5, hits = 0;
+
+		render_scene_default(&s);
+		s.pearl.shape = (enum render_shape)shape;
+		s.pearl.axis_ratio = shape == RENDER_SHAPE_OVAL ? 1 + 1.5 * rng_uniform(&rng) :
+				     shape == RENDER_SHAPE_BUTTON ? 0.4 + 0.5 * rng_uniform(&rng) :
+				     0.7 + 0.6 * rng_uniform(&rng);
+		s.pearl.taper = 0.6 * rng_uniform(&rng) - 0.3;
+		s.pearl.relief_amplitude = 0.25 * rng_uniform(&rng);
+		s.pearl.relief_seed = trial;
+		render_rotation_axis_angle((double[3]){ rng_uniform(&rng) - 0.5,
+							rng_uniform(&rng) - 0.5, 1 },
+					   360 * rng_uniform(&rng), s.pearl.orientation);
+		assert_int_equal(render_geometry_check(&s.pearl), 0);
+		render_geometry_init(&g, &s.pearl);
+		for (int iy = 0; iy < 120; iy++)
+			for (int ix = 0; ix < 120; ix++) {
+				float q[3] = { (ix + 0.5f) / 60 - 1, (iy + 0.5f) / 60 - 1, 0 };
+				float d[3] = { 0, 0, -1 };
+				struct render_hit h;
+				int hit, cov;
+
+				for (int k = 0; k < 2; k++)
+					q[k] *= g.r_max_mm * 1.05f;
+				hit = render_geometry_hit(&g, q, d, &h);
+				cov = render_geometry_covers(&g, q, d);
+				assert_int_equal(hit, cov);
+				if (!hit)
+					continue;
+				hits++;
+				assert_double_equal(h.normal[0] * h.normal[0] +
+						    h.normal[1] * h.normal[1] +
+						    h.normal[2] * h.normal[2], 1.0, 1e-4);
+				if (!(h.normal[2] > -1e-3))
+					fail_msg("shape %d trial %d: n_z %g at (%g, %g)", shape,
+						 trial, h.normal[2], q[0], q[1]);
+				/* the hit is on the ray */
+				assert_double_equal(h.pos_mm[0], q[0], 1e-4);
+				assert_double_equal(h.pos_mm[1], q[1], 1e-4);
+			}
+		assert_true(hits > 120 * 120 / 8);
+	}
+}
+
+static void assert_sane(const struct render_output *o, int w, int h, const char *what)
+{
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		for (size_t i = 0; i < (size_t)w * h * 3; i++) {
+			float v = o->component[j].pixels[i];
+
+			if (!(isfinite(v) && v >= 0))
+				fail_msg("%s %s[%zu] = %g", what, render_component_name(j), i, v);
+		}
+	for (size_t i = 0; i < (size_t)w * h * 4; i++) {
+		float v = o->composite.pixels[i];
+
+		if (!(isfinite(v) && v >= 0 && (i % 4 != 3 || v <= 1)))
+			fail_msg("%s composite[%zu] = %g", what, i, v);
+	}
+}
+
+static void test_shapes_no_negative_or_nan(void **state)
+{
+	(void)state;
+	struct rng rng;
+
+	rng_seed(&rng, 9);
+	for (int trial = 0; trial < 20; trial++) {
+		struct render_scene s;
+		struct render_output o;
+		int n = 40 + trial, shape = trial % 5;
+		char what[32];
+
+		render_scene_default(&s);
+		s.pearl.tables = &tables;
+		s.camera.width = n;
+		s.camera.height = n + 3;
+		s.pearl.shape = (enum render_shape)shape;
+		s.pearl.axis_ratio = shape == RENDER_SHAPE_OVAL ? 2.5 :
+				     shape == RENDER_SHAPE_BUTTON ? 0.35 : 1.2;
+		s.pearl.taper = 0.3;
+		s.pearl.relief_amplitude = 0.25;
+		s.pearl.grain_strength = 0.3;
+		s.pearl.blemish_density_per_mm2 = 0.1;
+		s.pearl.position_mm[0] = 2 * rng_uniform(&rng) - 1;
+		if (trial % 2) {
+			s.camera.kind = RENDER_CAMERA_PINHOLE;
+			s.camera.position_mm[0] = 30;
+			s.camera.position_mm[2] = 40;
+			s.camera.sensor_width_mm = 10;
+		}
+		render_rotation_axis_angle((double[3]){ 1, 2, 3 }, 360 * rng_uniform(&rng),
+					   s.pearl.orientation);
+		s.light_count = 4;
+		for (int k = 0; k < 4; k++) {
+			s.lights[k] = s.lights[0];
+			s.lights[k].az_deg = 90 * k;
+			s.lights[k].el_deg = k == 0 ? 90 : k == 1 ? 120 : 89.99;
+		}
+		s.lights[3].kind = RENDER_LIGHT_DISC;
+		s.lights[3].position_mm[0] = 60;
+		s.lights[3].position_mm[2] = -1;
+		s.lights[3].radius_mm = 3;
+		s.lights[3].power = 2500;
+		render_scene_out(&s, &o);
+		snprintf(what, sizeof(what), "shape %d trial %d", shape, trial);
+		assert_sane(&o, n, n + 3, what);
+		render_output_free(&o);
+	}
+}
+
+/* A pinhole camera far away with a narrow field sees what the orthographic camera sees. */
+static void test_pinhole_far_equals_orthographic(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b;
+	int n = 96, shapes[] = { RENDER_SHAPE_SPHERE, RENDER_SHAPE_OVAL };
+
+	for (int t = 0; t < 2; t++) {
+		render_scene_default(&s);
+		s.pearl.tables = &tables;
+		s.camera.width = s.camera.height = n;
+		s.pearl.blemish_density_per_mm2 = 0.1;
+		s.pearl.shape = (enum render_shape)shapes[t];
+		s.pearl.axis_ratio = t ? 1.3 : 1;
+		render_rotation_axis_angle((double[3]){ 1, 0.3, 0 }, 70, s.pearl.orientation);
+		s.surroundings.kind = RENDER_SURROUNDINGS_GRADIENT;
+		s.surroundings.top_rgb[0] = 0.4;
+		s.light_count = 2;
+		s.lights[1] = s.lights[0];
+		s.lights[1].az_deg = 200;
+		s.lights[1].el_deg = 60;
+		render_scene_out(&s, &a);
+		/* 1 km away (at 10 m perspective still moves the blemishes' steep edges by a few
+		 * per cent); the field spans the pearl's bounding diameter / fill */
+		s.camera.kind = RENDER_CAMERA_PINHOLE;
+		s.camera.position_mm[2] = 1e6;
+		s.camera.focal_length_mm = 1e5;
+		s.camera.sensor_width_mm = 1e5 * (s.pearl.diameter_mm * (t ? 1.3 : 1) / 0.8) / 1e6;
+		render_scene_out(&s, &b);
+		for (int y = 0; y < n; y++)
+			for (int x = 0; x < n; x++) {
+				float al = image_at(&a.composite, x, y)[3];
+
+				assert_double_equal(image_at(&b.composite, x, y)[3], al, 0.13);
+				if (al < 1 || image_at(&b.composite, x, y)[3] < 1)
+					continue;
+				for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+					for (int k = 0; k < 3; k++) {
+						float p = image_at(&a.component[j], x, y)[k];
+						float q = image_at(&b.component[j], x, y)[k];
+
+						if (!(fabs(p - q) <= 1e-2 * p + 1e-4))
+							fail_msg("%d %s (%d, %d): %g %g", t,
+								 render_component_name(j), x, y, p,
+								 q);
+					}
+			}
+		render_output_free(&a);
+		render_output_free(&b);
+	}
+}
+
+/* A disc LED's highlight sits at the mirror reflection of its centre and is wider than a
+ * point light's there. */
+static void test_disc_light_highlight(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b;
+	struct render_controls shiny = { 0.5, 1.0, 0.0 };
+	const double led[3] = { 30, 25, 60 };
+	int n = 160, ax = 0, ay = 0, bx = 0, by = 0, ex = 0, ey = 0;
+	double best = -2, amx, amy, a2, bmx, bmy, b2, radius_px = 0.4 * n, rmm = 4;
+
+	plain_scene(&s, n, 0, 0);
+	render_controls_apply(&shiny, &s);
+	s.mask = RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK_COMPOSITE;
+	s.lights[0].kind = RENDER_LIGHT_DISC;
+	memcpy(s.lights[0].position_mm, led, sizeof(led));
+	s.lights[0].power = 5000;
+	s.lights[0].radius_mm = 0;
+	render_scene_out(&s, &a);
+	s.lights[0].radius_mm = 8;
+	render_scene_out(&s, &b);
+	/* the mirror point: the pixel whose normal best bisects v and the LED's direction */
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			double u = (x + 0.5 - n / 2.0) / radius_px, v = (n / 2.0 - y - 0.5) / radius_px;
+			double nn[3] = { u, v, sqrt(fmax(0, 1 - u * u - v * v)) }, l[3], h[3], hl, d;
+
+			if (u * u + v * v >= 1)
+				continue;
+			for (int k = 0; k < 3; k++)
+				l[k] = led[k] - rmm * nn[k];
+			d = sqrt(l[0] * l[0] + l[1] * l[1] + l[2] * l[2]);
+			h[0] = l[0] / d;
+			h[1] = l[1] / d;
+			h[2] = l[2] / d + 1;
+			hl = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+			d = (nn[0] * h[0] + nn[1] * h[1] + nn[2] * h[2]) / hl;
+			if (d > best) {
+				best = d;
+				ex = x;
+				ey = y;
+			}
+		}
+	argmax(&a.component[RENDER_HIGHLIGHT], &ax, &ay);
+	argmax(&b.component[RENDER_HIGHLIGHT], &bx, &by);
+	assert_true(hypot(ax - ex, ay - ey) <= 1.5);
+	assert_true(hypot(bx - ex, by - ey) <= 1.5);
+	moments(&a.component[RENDER_HIGHLIGHT], ex, ey, &amx, &amy, &a2);
+	moments(&b.component[RENDER_HIGHLIGHT], ex, ey, &bmx, &bmy, &b2);
+	assert_true(b2 > 1.5 * a2);
+	/* and the lobe stays normalised: about the same flux, a lower peak */
+	assert_true(lum(&b.component[RENDER_HIGHLIGHT], bx, by) <
+		    0.8 * lum(&a.component[RENDER_HIGHLIGHT], ax, ay));
+	render_output_free(&a);
+	render_output_free(&b);
+}
+
+static void test_environment_image(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output a, b, c;
+	struct image env;
+	int n = 96, ew = 64, eh = 32;
+	double radius_px = 0.4 * n;
+
+	plain_scene(&s, n, 30, 40);
+	s.mask = RENDER_MASK(RENDER_MIRROR) | RENDER_MASK_COMPOSITE;
+	for (int k = 0; k < 3; k++)
+		s.surroundings.top_rgb[k] = 0.3 + 0.1 * k;
+	render_scene_out(&s, &a);
+	/* a constant image is the uniform enclosure */
+	assert_int_equal(image_init(&env, ew, eh, 3), 0);
+	for (int i = 0; i < ew * eh; i++)
+		for (int k = 0; k < 3; k++)
+			env.pixels[3 * i + k] = (float)(0.3 + 0.1 * k);
+	s.surroundings.kind = RENDER_SURROUNDINGS_IMAGE;
+	s.surroundings.image = &env;
+	render_scene_out(&s, &b);
+	for (size_t i = 0; i < (size_t)n * n * 3; i++)
+		assert_double_equal(b.component[RENDER_MIRROR].pixels[i],
+				    a.component[RENDER_MIRROR].pixels[i], 1e-6);
+	/* bright only in the upper hemisphere (rows of polar angle < 90°): only the upper
+	 * half of the pearl mirrors it (r_y = 2 n_z n_y has the sign of n_y) */
+	for (int y = 0; y < eh; y++)
+		for (int i = 0; i < ew; i++)
+			for (int k = 0; k < 3; k++)
+				image_at(&env, i, y)[k] = y < eh / 2 ? 1.0f : 0.0f;
+	render_scene_out(&s, &c);
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			double u = (x + 0.5 - n / 2.0) / radius_px, v = (n / 2.0 - y - 0.5) / radius_px;
+			double nz = sqrt(fmax(0, 1 - u * u - v * v)), ry = 2 * nz * v;
+			float m = image_at(&c.component[RENDER_MIRROR], x, y)[0];
+
+			if (u * u + v * v > 0.95)
+				continue;
+			if (ry < -0.1)
+				assert_true(m == 0);
+			else if (ry > 0.1)
+				assert_true(m > 0.03);
+		}
+	render_output_free(&a);
+	render_output_free(&b);
+	render_output_free(&c);
+	image_free(&env);
+}
+
+static void test_prepare_rejects_new(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_context *ctx;
+
+	render_scene_default(&s);
+	s.pearl.tables = &tables;
+	s.pearl.shape = RENDER_SHAPE_OVAL; /* axis_ratio 1 is not an oval */
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.axis_ratio = 1.2;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	render_context_free(ctx);
+	s.pearl.shape = RENDER_SHAPE_BUTTON;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.shape = RENDER_SHAPE_DROP;
+	s.pearl.taper = 0.5;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.shape = RENDER_SHAPE_BAROQUE;
+	s.pearl.relief_amplitude = 0.3;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.pearl.shape = RENDER_SHAPE_SPHERE;
+	s.camera.kind = RENDER_CAMERA_PINHOLE;
+	s.camera.position_mm[2] = 3; /* inside the pearl */
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.camera.position_mm[2] = 100;
+	s.camera.up[0] = 0;
+	s.camera.up[1] = 0;
+	s.camera.up[2] = 1; /* up along the view axis */
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.camera.up[1] = 1;
+	s.camera.focal_length_mm = 0;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	render_scene_default(&s);
+	s.pearl.tables = &tables;
+	s.lights[0].kind = RENDER_LIGHT_DISC; /* at the centre */
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.lights[0].position_mm[2] = 50;
+	s.lights[0].radius_mm = -1;
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.lights[0].radius_mm = 1;
+	s.surroundings.kind = RENDER_SURROUNDINGS_IMAGE; /* no image */
+	assert_int_equal(render_prepare(&s, &ctx), -EINVAL);
+	s.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	render_context_free(ctx);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -594,6 +1048,15 @@ int main(void)
 		cmocka_unit_test(test_texture_turns_with_pearl),
 		cmocka_unit_test(test_alpha_coverage),
 		cmocka_unit_test(test_prepare_rejects),
+		cmocka_unit_test(test_spheroid_silhouette_ratio),
+		cmocka_unit_test(test_oval_orientation_turns_silhouette),
+		cmocka_unit_test(test_baroque_zero_amplitude_is_sphere),
+		cmocka_unit_test(test_shape_normals),
+		cmocka_unit_test(test_shapes_no_negative_or_nan),
+		cmocka_unit_test(test_pinhole_far_equals_orthographic),
+		cmocka_unit_test(test_disc_light_highlight),
+		cmocka_unit_test(test_environment_image),
+		cmocka_unit_test(test_prepare_rejects_new),
 	};
 
 	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);

@@ -1,0 +1,262 @@
+/* Pearl shapes: see render_geometry.h. */
+#include "render_geometry.h"
+
+#include <errno.h>
+#include <math.h>
+
+#define MARCH_STEPS 16
+#define REFINE_STEPS 20
+#define RELIEF_FREQ 1.5f
+
+int render_geometry_check(const struct render_pearl *p)
+{
+	switch (p->shape) {
+	case RENDER_SHAPE_SPHERE:
+	case RENDER_SHAPE_BAROQUE:
+		break;
+	case RENDER_SHAPE_OVAL:
+		if (!(p->axis_ratio > 1 && p->axis_ratio <= 3))
+			return -EINVAL;
+		break;
+	case RENDER_SHAPE_BUTTON:
+		if (!(p->axis_ratio >= 0.3 && p->axis_ratio < 1))
+			return -EINVAL;
+		break;
+	case RENDER_SHAPE_DROP:
+		if (!(p->axis_ratio >= 0.3 && p->axis_ratio <= 3) ||
+		    !(p->taper >= -0.3 && p->taper <= 0.3))
+			return -EINVAL;
+		break;
+	default:
+		return -EINVAL;
+	}
+	if (p->shape == RENDER_SHAPE_BAROQUE &&
+	    !(p->relief_amplitude >= 0 && p->relief_amplitude <= 0.25))
+		return -EINVAL;
+	for (int k = 0; k < 3; k++)
+		if (!isfinite(p->position_mm[k]))
+			return -EINVAL;
+	return 0;
+}
+
+void render_geometry_init(struct render_geometry *g, const struct render_pearl *p)
+{
+	double a = p->diameter_mm / 2, ratio = 1;
+
+	g->shape = p->shape;
+	/* a baroque pearl without relief is the sphere, and is rendered as one */
+	if (p->shape == RENDER_SHAPE_BAROQUE && p->relief_amplitude == 0)
+		g->shape = RENDER_SHAPE_SPHERE;
+	if (p->shape == RENDER_SHAPE_OVAL || p->shape == RENDER_SHAPE_BUTTON ||
+	    p->shape == RENDER_SHAPE_DROP)
+		ratio = p->axis_ratio;
+	g->a_mm = (float)a;
+	g->c_mm = (float)(a * ratio);
+	g->inv_a2 = (float)(1 / (a * a));
+	g->inv_c2 = (float)(1 / (a * ratio * a * ratio));
+	g->taper = p->shape == RENDER_SHAPE_DROP ? (float)p->taper : 0;
+	g->relief = p->shape == RENDER_SHAPE_BAROQUE ? (float)(a * p->relief_amplitude) : 0;
+	g->r_min_mm = (float)(fmin(a, a * ratio) * (1 - fabs(g->taper)) - g->relief);
+	g->r_max_mm = (float)(fmax(a, a * ratio) * (1 + fabs(g->taper)) + g->relief);
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++)
+			g->rot[i][j] = (float)p->orientation[i][j];
+	render_noise_init(&g->noise, p->relief_seed, 3);
+}
+
+static inline void to_pearl(const struct render_geometry *g, const float w[3], float p[3])
+{
+	for (int k = 0; k < 3; k++)
+		p[k] = g->rot[0][k] * w[0] + g->rot[1][k] * w[1] + g->rot[2][k] * w[2];
+}
+
+static inline void to_world(const struct render_geometry *g, const float p[3], float w[3])
+{
+	for (int k = 0; k < 3; k++)
+		w[k] = g->rot[k][0] * p[0] + g->rot[k][1] * p[1] + g->rot[k][2] * p[2];
+}
+
+float render_geometry_radius(const struct render_geometry *g, const float u[3], float grad[3])
+{
+	if (g->shape == RENDER_SHAPE_BAROQUE) {
+		/* r = R (1 + A n(F u)): ∂r/∂u = R A F ∇n */
+		float q[3] = { RELIEF_FREQ * u[0], RELIEF_FREQ * u[1], RELIEF_FREQ * u[2] }, gn[3];
+		float n = render_noise_eval(&g->noise, q, gn);
+
+		for (int k = 0; k < 3; k++)
+			grad[k] = g->relief * RELIEF_FREQ * gn[k];
+		return g->a_mm + g->relief * n;
+	} else {
+		/* spheroid r_s = (u_⊥²/a² + u_z²/c²)^(−1/2), ∂r_s/∂u = −r_s³ (u_x/a², u_y/a², u_z/c²);
+		 * taper r = r_s (1 + τ u_z), ∂r/∂u = (1 + τ u_z) ∂r_s/∂u + τ r_s e_z */
+		float s2 = (u[0] * u[0] + u[1] * u[1]) * g->inv_a2 + u[2] * u[2] * g->inv_c2;
+		float rs = 1 / sqrtf(s2), rs3 = rs * rs * rs, t = 1 + g->taper * u[2];
+
+		grad[0] = -t * rs3 * u[0] * g->inv_a2;
+		grad[1] = -t * rs3 * u[1] * g->inv_a2;
+		grad[2] = -t * rs3 * u[2] * g->inv_c2 + g->taper * rs;
+		return rs * t;
+	}
+}
+
+/* f(s) = |x| − r(x/|x|) at x = q + s d (pearl frame). */
+static inline float radial_f(const struct render_geometry *g, const float q[3], const float d[3],
+			     float s)
+{
+	float x[3] = { q[0] + s * d[0], q[1] + s * d[1], q[2] + s * d[2] }, gr[3], len, u[3];
+
+	len = sqrtf(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
+	if (!(len > 1e-20f))
+		return -g->r_min_mm;
+	for (int k = 0; k < 3; k++)
+		u[k] = x[k] / len;
+	return len - render_geometry_radius(g, u, gr);
+}
+
+/* Bracket the first sign change of f along the chord of the bounding sphere: 1 and [*s0, *s1]
+ * with f(s0) >= 0 > f(s1), or 0. */
+static int bracket(const struct render_geometry *g, const float q[3], const float d[3], float b2,
+		   float *s0, float *s1, float *f0, float *f1)
+{
+	float rmax2 = g->r_max_mm * g->r_max_mm, rmin2 = g->r_min_mm * g->r_min_mm, half, step;
+	float sp, fp;
+
+	if (b2 >= rmax2)
+		return 0;
+	half = sqrtf(rmax2 - b2);
+	sp = -half;
+	fp = radial_f(g, q, d, sp);
+	if (fp < 0)
+		fp = 0; /* the bounding sphere is outside the surface: rounding only */
+	if (b2 < rmin2) {
+		/* the ray enters the inner sphere, inside the surface */
+		*s0 = sp;
+		*f0 = fp;
+		*s1 = -sqrtf(rmin2 - b2);
+		*f1 = radial_f(g, q, d, *s1);
+		if (*f1 >= 0)
+			*f1 = -1e-6f * g->r_min_mm;
+		return 1;
+	}
+	step = 2 * half / MARCH_STEPS;
+	for (int i = 1; i <= MARCH_STEPS; i++) {
+		float s = -half + step * (float)i, f = radial_f(g, q, d, s);
+
+		if (f < 0) {
+			*s0 = sp;
+			*f0 = fp;
+			*s1 = s;
+			*f1 = f;
+			return 1;
+		}
+		sp = s;
+		fp = f;
+	}
+	return 0;
+}
+
+static int hit_spheroid(const struct render_geometry *g, const float qp[3], const float dp[3],
+			float *s_out)
+{
+	/* scaled to the unit sphere: X = (x/a, y/a, z/c); |Q + s D|² = 1 */
+	float ia = 1 / g->a_mm, ic = 1 / g->c_mm;
+	float Q[3] = { qp[0] * ia, qp[1] * ia, qp[2] * ic }, D[3] = { dp[0] * ia, dp[1] * ia,
+								     dp[2] * ic };
+	float A = D[0] * D[0] + D[1] * D[1] + D[2] * D[2];
+	float B = Q[0] * D[0] + Q[1] * D[1] + Q[2] * D[2];
+	float C = Q[0] * Q[0] + Q[1] * Q[1] + Q[2] * Q[2] - 1, disc = B * B - A * C;
+
+	if (disc < 0)
+		return 0;
+	*s_out = (-B - sqrtf(disc)) / A;
+	return 1;
+}
+
+static int is_spheroid(const struct render_geometry *g)
+{
+	return g->shape == RENDER_SHAPE_SPHERE || g->shape == RENDER_SHAPE_OVAL ||
+	       g->shape == RENDER_SHAPE_BUTTON;
+}
+
+int render_geometry_covers(const struct render_geometry *g, const float q[3], const float d[3])
+{
+	float qp[3], dp[3], s0, s1, f0, f1;
+
+	to_pearl(g, q, qp);
+	to_pearl(g, d, dp);
+	if (is_spheroid(g))
+		return hit_spheroid(g, qp, dp, &s0);
+	return bracket(g, qp, dp, qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2], &s0, &s1, &f0,
+		       &f1);
+}
+
+int render_geometry_hit(const struct render_geometry *g, const float q[3], const float d[3],
+			struct render_hit *hit)
+{
+	float qp[3], dp[3], x[3], np[3], s, len;
+
+	to_pearl(g, q, qp);
+	to_pearl(g, d, dp);
+	if (is_spheroid(g)) {
+		if (!hit_spheroid(g, qp, dp, &s))
+			return 0;
+		for (int k = 0; k < 3; k++)
+			x[k] = qp[k] + s * dp[k];
+		/* ∇(x²/a² + y²/a² + z²/c²) */
+		np[0] = x[0] * g->inv_a2;
+		np[1] = x[1] * g->inv_a2;
+		np[2] = x[2] * g->inv_c2;
+	} else {
+		float s0, s1, f0, f1, gr[3], u[3], r, gu;
+		int side = 0;
+
+		if (!bracket(g, qp, dp, qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2], &s0, &s1,
+			     &f0, &f1))
+			return 0;
+		/* Illinois regula falsi (Dowell & Jarratt 1971): the retained end's f is halved
+		 * when the same end is kept twice, so the bracket shrinks superlinearly */
+		s = s1;
+		for (int i = 0; i < REFINE_STEPS; i++) {
+			float f;
+
+			s = s0 + (s1 - s0) * f0 / (f0 - f1);
+			if (!(s > s0 && s < s1))
+				s = 0.5f * (s0 + s1);
+			f = radial_f(g, qp, dp, s);
+			if (f >= 0) {
+				s0 = s;
+				f0 = f;
+				if (side == 1)
+					f1 *= 0.5f;
+				side = 1;
+			} else {
+				s1 = s;
+				f1 = f;
+				if (side == -1)
+					f0 *= 0.5f;
+				side = -1;
+			}
+			if (fabsf(f) < 1e-5f * g->a_mm || s1 - s0 < 1e-5f * g->a_mm)
+				break;
+		}
+		for (int k = 0; k < 3; k++)
+			x[k] = qp[k] + s * dp[k];
+		len = sqrtf(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
+		for (int k = 0; k < 3; k++)
+			u[k] = x[k] / len;
+		/* ∇f = u − (∇r − (∇r·u) u)/|x| for f(x) = |x| − r(x/|x|) */
+		r = render_geometry_radius(g, u, gr);
+		(void)r;
+		gu = gr[0] * u[0] + gr[1] * u[1] + gr[2] * u[2];
+		for (int k = 0; k < 3; k++)
+			np[k] = u[k] - (gr[k] - gu * u[k]) / len;
+	}
+	len = sqrtf(np[0] * np[0] + np[1] * np[1] + np[2] * np[2]);
+	for (int k = 0; k < 3; k++) {
+		np[k] /= len;
+		hit->tex[k] = x[k] / g->a_mm;
+	}
+	to_world(g, np, hit->normal);
+	to_world(g, x, hit->pos_mm);
+	return 1;
+}
