@@ -1,5 +1,7 @@
 #include "pearl_preset.h"
 
+#include "render_controls.h"
+
 #include <errno.h>
 #include <string.h>
 #include <strings.h>

@@ -5,6 +5,8 @@
  * the result is the same whatever the thread count. */
 #include "render.h"
 
+#include "render_controls.h"
+
 #include <errno.h>
 #include <math.h>
 #include <stdlib.h>
@@ -104,25 +106,6 @@ void render_rotation_axis_angle(const double axis[3], double angle_deg, double r
 	r[0][0] = t * x * x + c;     r[0][1] = t * x * y - s * z; r[0][2] = t * x * z + s * y;
 	r[1][0] = t * x * y + s * z; r[1][1] = t * y * y + c;     r[1][2] = t * y * z - s * x;
 	r[2][0] = t * x * z - s * y; r[2][1] = t * y * z + s * x; r[2][2] = t * z * z + c;
-}
-
-static double clamp01(double x)
-{
-	return x < 0 ? 0 : x > 1 ? 1 : x;
-}
-
-void render_controls_apply(const struct render_controls *controls, struct render_scene *scene)
-{
-	double d = clamp01(controls->depth), l = clamp01(controls->luster);
-	double g = clamp01(controls->grain);
-
-	scene->pearl.interference_strength = 0.1 + 0.9 * d;
-	scene->pearl.diffuse_strength = 0.5 - 0.3 * d;
-	scene->pearl.roughness_m = 0.35 * pow(0.05 / 0.35, l);
-	scene->blur.growth = 1.2 - 0.9 * l;
-	scene->blur.strength = 0.3 - 0.15 * l;
-	scene->pearl.grain_strength = 0.12 * g;
-	scene->pearl.grain_sheen = 0.04 * g;
 }
 
 void render_scene_default(struct render_scene *scene)

@@ -191,14 +191,7 @@ struct render_controls {
 void render_scene_default(struct render_scene *scene);
 void render_blur_default(struct render_blur *blur);
 
-/* Map the controls to physical parameters (clamped to [0, 1]):
- *   depth  d: interference_strength = 0.1 + 0.9 d, diffuse_strength = 0.5 − 0.3 d
- *             (a deep pearl shows its luminous body more and its flat body colour less);
- *   luster l: roughness m = 0.35 (0.05/0.35)^l (0.35 at 0, 0.05 at 1, geometric),
- *             blur growth = 1.2 − 0.9 l (a dull pearl's glow spreads wider),
- *             blur strength = 0.3 − 0.15 l;
- *   grain  g: grain_strength = 0.12 g rad, grain_sheen = 0.04 g. */
-void render_controls_apply(const struct render_controls *controls, struct render_scene *scene);
+/* The mapping of the controls onto these parameters: core/render_controls.h. */
 
 /* Rotation matrix for a turn of angle_deg about axis (need not be unit). */
 void render_rotation_axis_angle(const double axis[3], double angle_deg, double r[3][3]);

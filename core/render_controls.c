@@ -31,3 +31,10 @@ void render_control_grain(struct render_scene *scene, double grain)
 	scene->pearl.grain_strength = 0.12 * g;
 	scene->pearl.grain_sheen = 0.04 * g;
 }
+
+void render_controls_apply(const struct render_controls *controls, struct render_scene *scene)
+{
+	render_control_depth(scene, controls->depth);
+	render_control_luster(scene, controls->luster);
+	render_control_grain(scene, controls->grain);
+}

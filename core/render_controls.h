@@ -14,4 +14,7 @@ void render_control_luster(struct render_scene *scene, double luster);
 /* grain (きめ感) g: grain_strength = 0.12 g rad, grain_sheen = 0.04 g. */
 void render_control_grain(struct render_scene *scene, double grain);
 
+/* All three at once. */
+void render_controls_apply(const struct render_controls *controls, struct render_scene *scene);
+
 #endif

@@ -13,6 +13,7 @@
 #include "film.h"
 #include "nacre.h"
 #include "render.h"
+#include "render_controls.h"
 #include "render_geometry.h"
 #include "rng.h"
 #include "test_util.h"
