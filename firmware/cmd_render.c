@@ -4,6 +4,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 
 #include "cli.h"
@@ -20,7 +21,7 @@ static const char render_usage[] =
 	"Usage: pearlrig render [--pearl FILE.ini | --preset NAME] [--size W[xH]]\n"
 	"                       [--light AZ,EL[,POWER]]... [--illuminant NAME]\n"
 	"                       [--depth X] [--luster X] [--grain X] [--body-color R,G,B]\n"
-	"                       [--aragonite-nm N] [--seed N] [--exposure X]\n"
+	"                       [--aragonite-nm N] [--env FILE.hdr|.pfm] [--seed N] [--exposure X]\n"
 	"                       [--out FILE.png|.jpg] [--pfm FILE.pfm] [--components DIR]\n"
 	"                       [--onto PHOTO --at X,Y --diameter PX]\n"
 	"                       [--cache-dir DIR | --no-cache] [--list-presets]\n"
@@ -38,6 +39,8 @@ static const char render_usage[] =
 	"  --depth, --luster, --grain   the paper's controls in [0, 1]\n"
 	"  --body-color R,G,B   body colour, linear RGB in [0, 1]\n"
 	"  --aragonite-nm N tablet thickness in nm: the interference colour\n"
+	"  --env FILE       surroundings for the mirror: a lat-long Radiance .hdr or PFM image\n"
+	"                   (centre column looks along -z, top row straight up; see render.h)\n"
 	"  --seed N         texture seed (grain and blemishes)\n"
 	"  --exposure X     scale applied to written images (default 1)\n"
 	"  --out FILE       the composite as 8-bit sRGB PNG (with alpha) or JPEG\n"
@@ -51,7 +54,7 @@ static const char render_usage[] =
 struct render_args {
 	const char *pearl_path, *preset;
 	const char *out_path, *pfm_path, *components_dir;
-	const char *onto_path;
+	const char *onto_path, *env_path;
 	double at_xy[2], onto_diameter_px;
 	int have_at, have_diameter;
 	double exposure;
@@ -144,7 +147,7 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 {
 	enum { O_PEARL = 256, O_PRESET, O_SIZE, O_LIGHT, O_ILLUM, O_DEPTH, O_LUSTER, O_GRAIN,
 	       O_BODY, O_ARAG, O_SEED, O_EXPOSURE, O_OUT, O_PFM, O_COMPONENTS, O_ONTO, O_AT,
-	       O_DIAMETER, O_CACHE, O_NO_CACHE, O_LIST };
+	       O_DIAMETER, O_CACHE, O_NO_CACHE, O_LIST, O_ENV };
 	static const struct option longopts[] = {
 		{ "pearl", required_argument, NULL, O_PEARL },
 		{ "preset", required_argument, NULL, O_PRESET },
@@ -167,6 +170,7 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 		{ "cache-dir", required_argument, NULL, O_CACHE },
 		{ "no-cache", no_argument, NULL, O_NO_CACHE },
 		{ "list-presets", no_argument, NULL, O_LIST },
+		{ "env", required_argument, NULL, O_ENV },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
@@ -251,6 +255,9 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 			bad = cli_parse_double("render", "--diameter", optarg, 4, 8192,
 					       &a->onto_diameter_px);
 			a->have_diameter = 1;
+			break;
+		case O_ENV:
+			a->env_path = optarg;
 			break;
 		case O_CACHE:
 			a->cache_dir = optarg;
@@ -458,12 +465,39 @@ static int write_outputs(const struct render_args *a, const struct render_output
 	return PEARLRIG_EXIT_OK;
 }
 
+/* A lat-long environment: Radiance .hdr or PFM by extension. */
+static int load_environment(const char *path, struct image *env)
+{
+	const char *dot = strrchr(path, '.');
+	char err[512];
+	int ret;
+
+	if (dot && !strcasecmp(dot, ".hdr")) {
+		ret = image_read_hdr(env, path, err, sizeof(err));
+	} else if (dot && !strcasecmp(dot, ".pfm")) {
+		ret = image_read_pfm(env, path, err, sizeof(err));
+		if (!ret && env->channels != 3) {
+			image_free(env);
+			snprintf(err, sizeof(err), "%s: a grey PFM; the environment must be colour (PF)",
+				 path);
+			ret = -EINVAL;
+		}
+	} else {
+		snprintf(err, sizeof(err), "%s: not a .hdr or .pfm file", path);
+		ret = -EINVAL;
+	}
+	if (ret)
+		cli_error("render", "--env %s", err);
+	return ret;
+}
+
 int cmd_render(int argc, char **argv)
 {
 	struct render_args a;
 	struct render_scene scene;
 	struct render_context *ctx = NULL;
 	struct render_output out;
+	struct image env = { 0 };
 	struct nacre nacre;
 	struct nacre_table_spec spec;
 	struct nacre_tables tables;
@@ -488,10 +522,18 @@ int cmd_render(int argc, char **argv)
 		image_free(&probe);
 	}
 
+	if (a.env_path) {
+		if (load_environment(a.env_path, &env))
+			return PEARLRIG_EXIT_BAD_INPUT;
+		scene.surroundings.kind = RENDER_SURROUNDINGS_IMAGE;
+		scene.surroundings.image = &env;
+	}
+
 	nacre_table_spec_default(&spec);
 	ret = nacre_tables_get(&nacre, &spec, a.cache_dir, &tables, &source, &store_error);
 	if (ret) {
 		cli_error("render", "cannot build the nacre tables: %s", strerror(-ret));
+		image_free(&env);
 		return PEARLRIG_EXIT_INTERNAL;
 	}
 	if (source != NACRE_TABLES_LOADED)
@@ -521,5 +563,6 @@ out_free_context:
 	render_context_free(ctx);
 out_free_tables:
 	nacre_tables_free(&tables);
+	image_free(&env);
 	return status;
 }

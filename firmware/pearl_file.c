@@ -11,7 +11,7 @@
 #include "pearl_preset.h"
 #include "render_controls.h"
 
-enum key_kind { KEY_DOUBLE, KEY_INT, KEY_SEED, KEY_RGB, KEY_PRESET };
+enum key_kind { KEY_DOUBLE, KEY_INT, KEY_SEED, KEY_VEC3, KEY_PRESET, KEY_SHAPE, KEY_ORIENTATION };
 enum key_target { TARGET_PEARL, TARGET_NACRE, TARGET_BLUR, TARGET_CONTROLS, TARGET_NONE };
 
 struct pearl_key {
@@ -32,8 +32,15 @@ struct pearl_key {
 static const struct pearl_key pearl_keys[] = {
 	{ "pearl", "preset", KEY_PRESET, TARGET_NONE, 0, NULL, 0, 0 },
 	{ "pearl", "diameter_mm", KEY_DOUBLE, PEARL(diameter_mm), 0.5, 40.0 },
-	{ "pearl", "body_color", KEY_RGB, PEARL(body_rgb), 0.0, 1.0 },
+	{ "pearl", "body_color", KEY_VEC3, PEARL(body_rgb), 0.0, 1.0 },
 	{ "pearl", "seed", KEY_SEED, PEARL(seed), 0, 0 },
+	{ "pearl", "shape", KEY_SHAPE, PEARL(shape), 0, 0 },
+	{ "pearl", "axis_ratio", KEY_DOUBLE, PEARL(axis_ratio), 0.3, 3.0 },
+	{ "pearl", "taper", KEY_DOUBLE, PEARL(taper), -0.3, 0.3 },
+	{ "pearl", "relief_amplitude", KEY_DOUBLE, PEARL(relief_amplitude), 0.0, 0.25 },
+	{ "pearl", "relief_seed", KEY_SEED, PEARL(relief_seed), 0, 0 },
+	{ "pearl", "position_mm", KEY_VEC3, PEARL(position_mm), -1000.0, 1000.0 },
+	{ "pearl", "orientation", KEY_ORIENTATION, PEARL(orientation), -360.0, 360.0 },
 	{ "controls", "depth", KEY_DOUBLE, CONTROL(render_control_depth), 0.0, 1.0 },
 	{ "controls", "luster", KEY_DOUBLE, CONTROL(render_control_luster), 0.0, 1.0 },
 	{ "controls", "grain", KEY_DOUBLE, CONTROL(render_control_grain), 0.0, 1.0 },
@@ -177,6 +184,29 @@ static int parse_number(const char *text, double *out)
 	return end != text && *end == '\0' && errno == 0 && isfinite(*out) ? 0 : -EINVAL;
 }
 
+/* Exactly `count` comma-separated numbers in [min, max]; an empty field is an error. */
+static int parse_numbers(const char *text, double *v, int count, double min, double max)
+{
+	const char *p = text;
+
+	for (int n = 0; n < count; n++) {
+		char field_text[VALUE_MAX];
+		size_t len = strcspn(p, ",");
+
+		if (len >= sizeof(field_text))
+			return -EINVAL;
+		memcpy(field_text, p, len);
+		field_text[len] = '\0';
+		if (parse_number(field_text + strspn(field_text, " \t"), &v[n]) || v[n] < min ||
+		    v[n] > max)
+			return -EINVAL;
+		if (p[len] == '\0')
+			return n == count - 1 ? 0 : -EINVAL;
+		p += len + 1;
+	}
+	return -EINVAL; /* more fields than wanted */
+}
+
 /* Set one key; message into err on failure. */
 static int apply_entry(const struct entry *e, struct render_scene *scene, struct nacre *nacre,
 		       char *err, size_t err_len)
@@ -209,36 +239,44 @@ static int apply_entry(const struct entry *e, struct render_scene *scene, struct
 		*(uint64_t *)(void *)field = s;
 		return 0;
 	}
-	case KEY_RGB: {
-		const char *p = e->value;
-		int n = 0;
+	case KEY_VEC3:
+	case KEY_ORIENTATION: {
+		int want = k->kind == KEY_VEC3 ? 3 : 4;
+		double axis_angle[4];
 
-		/* exactly three comma-separated numbers; an empty field is an error */
-		for (;;) {
-			char field_text[VALUE_MAX];
-			size_t len = strcspn(p, ",");
-
-			if (n == 3 || len >= sizeof(field_text))
-				break;
-			memcpy(field_text, p, len);
-			field_text[len] = '\0';
-			if (parse_number(field_text + strspn(field_text, " \t"), &v[n]) ||
-			    v[n] < k->min || v[n] > k->max)
-				break;
-			n++;
-			if (p[len] == '\0') {
-				p = NULL;
-				break;
-			}
-			p += len + 1;
-		}
-		if (n != 3 || p) {
-			snprintf(err, err_len, "%s = '%s' is not three numbers R, G, B in [%g, %g]",
-				 k->name, e->value, k->min, k->max);
+		if (parse_numbers(e->value, axis_angle, want, k->min, k->max)) {
+			snprintf(err, err_len, "%s = '%s' is not %s", k->name, e->value,
+				 k->kind == KEY_VEC3 ? "three comma-separated numbers" :
+				 "AXIS_X, AXIS_Y, AXIS_Z, ANGLE_DEG");
 			return -EINVAL;
 		}
-		memcpy(field, v, sizeof(v));
+		if (k->kind == KEY_VEC3) {
+			memcpy(field, axis_angle, 3 * sizeof(double));
+			return 0;
+		}
+		if (axis_angle[0] == 0 && axis_angle[1] == 0 && axis_angle[2] == 0) {
+			snprintf(err, err_len, "%s: the rotation axis is zero", k->name);
+			return -EINVAL;
+		}
+		render_rotation_axis_angle(axis_angle, axis_angle[3], scene->pearl.orientation);
 		return 0;
+	}
+	case KEY_SHAPE: {
+		static const struct { const char *name; enum render_shape shape; } shapes[] = {
+			{ "round", RENDER_SHAPE_SPHERE }, { "sphere", RENDER_SHAPE_SPHERE },
+			{ "oval", RENDER_SHAPE_OVAL }, { "button", RENDER_SHAPE_BUTTON },
+			{ "drop", RENDER_SHAPE_DROP }, { "baroque", RENDER_SHAPE_BAROQUE },
+		};
+
+		for (size_t i = 0; i < sizeof(shapes) / sizeof(shapes[0]); i++) {
+			if (strcasecmp(e->value, shapes[i].name) == 0) {
+				scene->pearl.shape = shapes[i].shape;
+				return 0;
+			}
+		}
+		snprintf(err, err_len, "shape = '%s' is not round, oval, button, drop or baroque",
+			 e->value);
+		return -EINVAL;
 	}
 	case KEY_DOUBLE:
 	case KEY_INT:

@@ -1,6 +1,9 @@
 /* Pearl description files (INI, read with libinih): every physical parameter of a pearl.
  *
- *   [pearl]      preset, diameter_mm, body_color = R, G, B (linear, 0..1), seed
+ *   [pearl]      preset, diameter_mm, body_color = R, G, B (linear, 0..1), seed,
+ *                shape = round|oval|button|drop|baroque, axis_ratio, taper,
+ *                relief_amplitude, relief_seed, position_mm = X, Y, Z,
+ *                orientation = AXIS_X, AXIS_Y, AXIS_Z, ANGLE_DEG
  *   [controls]   depth, luster, grain (0..1: the paper's controls, mapped by
  *                render_controls_apply)
  *   [nacre]      aragonite_index, aragonite_nm, aragonite_jitter_nm, organic_index,

@@ -312,4 +312,40 @@ expect_error 2 "$tmp/missing.png" "onto: a missing photo exits 2 naming it" \
 	render --pearl "$small" --onto "$tmp/missing.png" --at 60,60 --diameter 40 \
 	--out "$tmp/onto2.png"
 
+# --- shapes and the environment image ------------------------------------------------------
+
+for shape in oval button drop baroque; do
+	ratio=1.3
+	[ "$shape" = button ] && ratio=0.75
+	write_lines "$tmp/$shape.ini" "[nacre]" "periods = 20" "[pearl]" "shape = $shape" \
+		"axis_ratio = $ratio" "taper = 0.2" "relief_amplitude = 0.1" \
+		"orientation = 1, 0, 0, 60"
+	render_ok "shape: a $shape pearl renders" --pearl "$tmp/$shape.ini" --size 64 \
+		--pfm "$tmp/$shape.pfm"
+done
+! cmp -s "$tmp/oval.pfm" "$tmp/button.pfm"
+result "shape: oval and button differ" $?
+pearl_error "unknown shape" 2 "cube" "[pearl]" "shape = cube"
+pearl_error "orientation with three numbers" 2 "orientation" "[pearl]" "orientation = 1, 0, 0"
+pearl_error "orientation about a zero axis" 2 "axis" "[pearl]" "orientation = 0, 0, 0, 30"
+pearl_error "axis_ratio out of range" 2 "axis_ratio" "[pearl]" "axis_ratio = 9"
+
+# any colour PFM serves as a lat-long environment: use a render's own
+render_ok "env: make a colour PFM" --pearl "$small" --size 32x16 --pfm "$tmp/env.pfm"
+render_ok "env: the same pearl without --env" --pearl "$small" --size 64 \
+	--components "$tmp/noenvc"
+render_ok "env: --env FILE.pfm renders" --pearl "$small" --size 64 --env "$tmp/env.pfm" \
+	--components "$tmp/envc"
+cmp -s "$tmp/envc/diffuse.pfm" "$tmp/noenvc/diffuse.pfm"
+result "env: the environment leaves the diffuse component alone" $?
+! cmp -s "$tmp/envc/mirror.pfm" "$tmp/noenvc/mirror.pfm"
+result "env: the environment changes the mirror component" $?
+expect_error 2 "$tmp/missing.hdr" "env: a missing .hdr exits 2 naming it" \
+	render --pearl "$small" --size 64 --env "$tmp/missing.hdr" --out "$tmp/e.png"
+expect_error 2 "$tmp/text.png" "env: a file that is not .hdr or .pfm exits 2 naming it" \
+	render --pearl "$small" --size 64 --env "$tmp/text.png" --out "$tmp/e.png"
+echo "PF garbage" > "$tmp/bad.pfm"
+expect_error 2 "$tmp/bad.pfm" "env: a corrupt PFM exits 2 naming it" \
+	render --pearl "$small" --size 64 --env "$tmp/bad.pfm" --out "$tmp/e.png"
+
 finish
