@@ -1,5 +1,10 @@
 # Pearlrig build. `make` builds build/pearlrig; see README for the other targets.
 # SAN=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer into build/san/.
+#
+# Layers (docs/architecture.md): core/ (libpearlcore.a), hal/ + sim/ (libpearlhw.a),
+# firmware/ (libpearlfw.a + main.o). Unit tests: tests/core/ link core only; tests/hal/,
+# tests/sim/ and tests/firmware/ link every layer with the fakes in tests/fakes/ in place of
+# libgpiod (a link-time fake), so no GPIO chip is needed.
 
 PREFIX ?= /usr/local
 DESTDIR ?=
@@ -16,34 +21,50 @@ CC ?= cc
 CXX ?= g++
 OPTFLAGS ?= -O2 -g
 WARNFLAGS := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes
-CPPFLAGS += -Icore -I$(BUILD)/gen -D_DEFAULT_SOURCE -MMD -MP
-CFLAGS += -std=c11 -fcx-fortran-rules $(OPTFLAGS) $(WARNFLAGS) -fopenmp $(SANFLAGS)
-CXXFLAGS += -std=c++17 $(OPTFLAGS) -Wall -Wextra -fopenmp $(SANFLAGS)
-LDFLAGS += -fopenmp $(SANFLAGS)
-LDLIBS += -lm
+CPPFLAGS += -Icore -Ihal -Isim -Ifirmware -I$(BUILD)/gen -D_DEFAULT_SOURCE -MMD -MP
+CFLAGS += -std=c11 -fcx-fortran-rules $(OPTFLAGS) $(WARNFLAGS) -fopenmp -pthread $(SANFLAGS)
+CXXFLAGS += -std=c++17 $(OPTFLAGS) -Wall -Wextra -fopenmp -pthread $(SANFLAGS)
+LDFLAGS += -fopenmp -pthread $(SANFLAGS)
 
-CMOCKA_CFLAGS := $(shell pkg-config --cflags cmocka 2>/dev/null)
-CMOCKA_LIBS := $(shell pkg-config --libs cmocka 2>/dev/null || echo -lcmocka)
+# pkg-config where the package ships a .pc file, the plain library otherwise.
+pkg_libs = $(shell pkg-config --libs $(1) 2>/dev/null || echo $(2))
+pkg_cflags = $(shell pkg-config --cflags $(1) 2>/dev/null || echo $(2))
+
+CMOCKA_CFLAGS := $(call pkg_cflags,cmocka,)
+CMOCKA_LIBS := $(call pkg_libs,cmocka,-lcmocka)
 # Debian 12's small libopencv-*-dev packages ship no opencv4.pc; only libopencv-dev does.
-OPENCV_CFLAGS := $(shell pkg-config --cflags opencv4 2>/dev/null || echo -I/usr/include/opencv4)
-OPENCV_LIBS := $(shell pkg-config --libs opencv4 2>/dev/null || \
-	echo -lopencv_imgcodecs -lopencv_imgproc -lopencv_core)
-LDLIBS += $(OPENCV_LIBS)
-INIH_LIBS := $(shell pkg-config --libs inih 2>/dev/null || echo -linih)
-LDLIBS += $(INIH_LIBS)
+OPENCV_CFLAGS := $(call pkg_cflags,opencv4,-I/usr/include/opencv4)
+OPENCV_LIBS := $(call pkg_libs,opencv4,-lopencv_imgcodecs -lopencv_imgproc -lopencv_core)
+LIBCAMERA_CFLAGS := $(call pkg_cflags,libcamera,-I/usr/include/libcamera)
+LIBCAMERA_LIBS := $(call pkg_libs,libcamera,-lcamera -lcamera-base)
+GPIOD_LIBS := $(call pkg_libs,libgpiod,-lgpiod)
+COMMON_LIBS := $(OPENCV_LIBS) $(call pkg_libs,inih,-linih) $(call pkg_libs,nlopt,-lnlopt) \
+	$(call pkg_libs,sqlite3,-lsqlite3) $(call pkg_libs,libv4l2,-lv4l2) $(LIBCAMERA_LIBS) -lm
+# the program links the real libgpiod; hal/sim/firmware tests link tests/fakes instead
+LDLIBS += $(GPIOD_LIBS) $(COMMON_LIBS)
+TEST_LDLIBS := $(CMOCKA_LIBS) $(COMMON_LIBS)
 
 DATA_CSV := $(sort $(wildcard data/*.csv))
 CORE_SRC := $(sort $(wildcard core/*.c))
 CORE_CXX_SRC := $(sort $(wildcard core/*.cpp))
-FIRMWARE_SRC := $(sort $(wildcard firmware/*.c))
-TEST_SRC := $(sort $(wildcard tests/core/test_*.c))
+HW_SRC := $(sort $(wildcard hal/*.c sim/*.c))
+HW_CXX_SRC := $(sort $(wildcard hal/*.cpp))
+FIRMWARE_SRC := $(filter-out firmware/main.c,$(sort $(wildcard firmware/*.c)))
+FAKE_SRC := $(sort $(wildcard tests/fakes/*.c))
+CORE_TEST_SRC := $(sort $(wildcard tests/core/test_*.c))
+RIG_TEST_SRC := $(sort $(wildcard tests/hal/test_*.c tests/sim/test_*.c tests/firmware/test_*.c))
 BENCH_SRC := $(sort $(wildcard bench/bench_*.c))
 
 CORE_OBJ := $(CORE_SRC:%.c=$(BUILD)/%.o) $(CORE_CXX_SRC:%.cpp=$(BUILD)/%.o) \
 	$(BUILD)/gen/data_tables.o
+HW_OBJ := $(HW_SRC:%.c=$(BUILD)/%.o) $(HW_CXX_SRC:%.cpp=$(BUILD)/%.o)
 FIRMWARE_OBJ := $(FIRMWARE_SRC:%.c=$(BUILD)/%.o)
+FAKE_OBJ := $(FAKE_SRC:%.c=$(BUILD)/%.o)
 CORE_LIB := $(BUILD)/libpearlcore.a
-TEST_BIN := $(TEST_SRC:tests/core/%.c=$(BUILD)/tests/%)
+HW_LIB := $(BUILD)/libpearlhw.a
+FIRMWARE_LIB := $(BUILD)/libpearlfw.a
+CORE_TEST_BIN := $(patsubst tests/core/%.c,$(BUILD)/tests/%,$(CORE_TEST_SRC))
+RIG_TEST_BIN := $(foreach t,$(RIG_TEST_SRC),$(BUILD)/tests/$(basename $(notdir $(t))))
 BENCH_BIN := $(BENCH_SRC:bench/%.c=$(BUILD)/bench/%)
 PEARLRIG := $(BUILD)/pearlrig
 
@@ -64,12 +85,16 @@ $(BUILD)/gen/data_tables.c: tools/csv2c.awk $(DATA_CSV)
 
 $(BUILD)/%.o: %.c
 	@mkdir -p $(@D)
-	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+	$(CC) $(CPPFLAGS) $(CMOCKA_CFLAGS) $(CFLAGS) -c $< -o $@
 
-# C++ only in the shims for libraries with no C API (core/image_cv.cpp; see shared/DESIGN.md).
-$(BUILD)/%.o: %.cpp
+# C++ only in the shims for libraries with no C API (see docs/architecture.md).
+$(BUILD)/core/%.o: core/%.cpp
 	@mkdir -p $(@D)
 	$(CXX) $(CPPFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
+
+$(BUILD)/hal/%.o: hal/%.cpp
+	@mkdir -p $(@D)
+	$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(CXXFLAGS) -c $< -o $@
 
 $(BUILD)/gen/data_tables.o: $(BUILD)/gen/data_tables.c
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
@@ -78,24 +103,39 @@ $(CORE_LIB): $(CORE_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
-$(PEARLRIG): $(FIRMWARE_OBJ) $(CORE_LIB)
+$(HW_LIB): $(HW_OBJ)
+	@rm -f $@
+	ar rcs $@ $^
+
+$(FIRMWARE_LIB): $(FIRMWARE_OBJ)
+	@rm -f $@
+	ar rcs $@ $^
+
+$(PEARLRIG): $(BUILD)/firmware/main.o $(FIRMWARE_LIB) $(HW_LIB) $(CORE_LIB)
 	$(CXX) $(LDFLAGS) $^ $(LDLIBS) -o $@
 
 $(BUILD)/tests/%.o: tests/core/%.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CMOCKA_CFLAGS) $(CFLAGS) -c $< -o $@
 
-$(BUILD)/tests/%: $(BUILD)/tests/%.o $(CORE_LIB)
-	$(CXX) $(LDFLAGS) $^ $(CMOCKA_LIBS) $(LDLIBS) -o $@
+$(CORE_TEST_BIN): $(BUILD)/tests/%: $(BUILD)/tests/%.o $(CORE_LIB)
+	$(CXX) $(LDFLAGS) $^ $(TEST_LDLIBS) -o $@
+
+# tests/{hal,sim,firmware}/test_x.c -> build/tests/test_x, with every layer and the fakes
+define rig_test
+$(BUILD)/tests/$(basename $(notdir $(1))): $(BUILD)/$(1:.c=.o) $(FAKE_OBJ) $(FIRMWARE_LIB) $(HW_LIB) $(CORE_LIB)
+	$$(CXX) $$(LDFLAGS) $$^ $$(TEST_LDLIBS) -o $$@
+endef
+$(foreach t,$(RIG_TEST_SRC),$(eval $(call rig_test,$(t))))
 
 $(BUILD)/bench/%.o: bench/%.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -Ibench -c $< -o $@
 
-$(BUILD)/bench/%: $(BUILD)/bench/%.o $(CORE_LIB)
+$(BUILD)/bench/%: $(BUILD)/bench/%.o $(FIRMWARE_LIB) $(HW_LIB) $(CORE_LIB)
 	$(CXX) $(LDFLAGS) $^ $(LDLIBS) -o $@
 
-tests: $(PEARLRIG) $(TEST_BIN)
+tests: $(PEARLRIG) $(CORE_TEST_BIN) $(RIG_TEST_BIN)
 
 test: deps
 	@$(MAKE) --no-print-directory test-run
@@ -121,4 +161,6 @@ install: $(PEARLRIG)
 clean:
 	rm -rf build
 
--include $(CORE_OBJ:.o=.d) $(FIRMWARE_OBJ:.o=.d) $(TEST_BIN:=.d) $(BENCH_BIN:=.d)
+-include $(CORE_OBJ:.o=.d) $(HW_OBJ:.o=.d) $(FIRMWARE_OBJ:.o=.d) $(FAKE_OBJ:.o=.d) \
+	$(BUILD)/firmware/main.d $(CORE_TEST_BIN:=.d) $(BENCH_BIN:=.d) \
+	$(RIG_TEST_SRC:%.c=$(BUILD)/%.d)
