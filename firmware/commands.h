@@ -3,6 +3,7 @@
 #ifndef PEARLRIG_COMMANDS_H
 #define PEARLRIG_COMMANDS_H
 
+int cmd_brdf(int argc, char **argv);
 int cmd_film(int argc, char **argv);
 int cmd_nacre(int argc, char **argv);
 int cmd_render(int argc, char **argv);

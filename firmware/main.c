@@ -6,6 +6,8 @@
 #include "commands.h"
 
 static const struct pearlrig_command commands[] = {
+	{ "brdf", "the subsurface blur's BRDF: Monte Carlo or the layered approximation",
+	  cmd_brdf },
 	{ "film", "reflectance and transmittance of a multilayer stack file", cmd_film },
 	{ "nacre", "the default nacre's spectrum, colour and tables", cmd_nacre },
 	{ "render", "render a synthetic pearl, its components, or a pearl onto a photo",
