@@ -39,6 +39,14 @@ int cli_getopt(const char *command, int argc, char **argv, const char *optstring
 	return c;
 }
 
+int cli_reject_positional(const char *command, int argc, char **argv)
+{
+	if (optind >= argc)
+		return 0;
+	cli_error(command, "unexpected argument '%s' (see --help)", argv[optind]);
+	return -EINVAL;
+}
+
 int cli_parse_double(const char *command, const char *option, const char *text, double min,
 		     double max, double *out)
 {

@@ -30,6 +30,10 @@ void cli_error(const char *command, const char *fmt, ...)
 int cli_getopt(const char *command, int argc, char **argv, const char *optstring,
 	       const struct option *longopts);
 
+/* After option parsing: a stray positional argument is an error ("unexpected argument").
+ * Returns 0 or -EINVAL after printing the message. */
+int cli_reject_positional(const char *command, int argc, char **argv);
+
 /* Parse a number for `option` within [min, max]; prints a message and returns -EINVAL
  * otherwise. */
 int cli_parse_double(const char *command, const char *option, const char *text, double min,

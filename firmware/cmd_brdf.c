@@ -128,10 +128,8 @@ static int parse_brdf_args(int argc, char **argv, struct brdf_args *a)
 	}
 	if (bad)
 		return -EINVAL;
-	if (optind < argc) {
-		cli_error("brdf", "unexpected argument '%s' (see --help)", argv[optind]);
+	if (cli_reject_positional("brdf", argc, argv))
 		return -EINVAL;
-	}
 	if (!a->have_method || !a->have_theta) {
 		cli_error("brdf", "%s is required (see --help)",
 			  !a->have_method ? "--method mc|layered" : "--theta-in DEG");

@@ -167,10 +167,8 @@ static int parse_film_args(int argc, char **argv, struct film_args *a)
 			return -EINVAL;
 		}
 	}
-	if (optind < argc) {
-		cli_error("film", "unexpected argument '%s' (see --help)", argv[optind]);
+	if (cli_reject_positional("film", argc, argv))
 		return -EINVAL;
-	}
 	if (!a->stack_path || !a->have_theta) {
 		cli_error("film", "%s is required (see --help)",
 			  !a->stack_path ? "--stack FILE" : "--theta DEG");

@@ -144,10 +144,8 @@ static int parse_nacre_args(int argc, char **argv, struct nacre_args *a)
 	}
 	if (bad)
 		return -EINVAL;
-	if (optind < argc) {
-		cli_error("nacre", "unexpected argument '%s' (see --help)", argv[optind]);
+	if (cli_reject_positional("nacre", argc, argv))
 		return -EINVAL;
-	}
 	if (nacre_validate(n, err, sizeof(err))) {
 		cli_error("nacre", "%s", err);
 		return -EINVAL;

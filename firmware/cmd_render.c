@@ -282,10 +282,8 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 	}
 	if (bad)
 		return -EINVAL;
-	if (optind < argc) {
-		cli_error("render", "unexpected argument '%s' (see --help)", argv[optind]);
+	if (cli_reject_positional("render", argc, argv))
 		return -EINVAL;
-	}
 	if (a->pearl_path && a->preset) {
 		cli_error("render", "--pearl and --preset exclude each other");
 		return -EINVAL;

@@ -15,24 +15,6 @@
 #include "colour.h"
 #include "image.h"
 
-static char *make_temp_dir(void)
-{
-	char tmpl[] = "/tmp/pearlrig-test-XXXXXX";
-	char *dir = mkdtemp(tmpl);
-
-	assert_non_null(dir);
-	return strdup(dir);
-}
-
-static void remove_dir(char *dir)
-{
-	char cmd[512];
-
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", dir);
-	assert_int_equal(system(cmd), 0);
-	free(dir);
-}
-
 static void path_in(char *path, size_t len, const char *dir, const char *name)
 {
 	int n = snprintf(path, len, "%s/%s", dir, name);
@@ -125,7 +107,7 @@ static void test_init_validates(void **state)
 
 static void pfm_round_trip(int channels)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image a, b;
 
@@ -142,7 +124,7 @@ static void pfm_round_trip(int channels)
 	assert_memory_equal(a.pixels, b.pixels, 5 * 3 * (size_t)channels * sizeof(float));
 	image_free(&a);
 	image_free(&b);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_pfm_round_trip_colour(void **state)
@@ -162,7 +144,7 @@ static void test_pfm_rows_stored_bottom_to_top(void **state)
 {
 	static const char header[] = "Pf\n2 2\n-1.0\n";
 	static const float expect[4] = { 3.0f, 4.0f, 1.0f, 2.0f };
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512];
 	unsigned char *data;
 	struct image img;
@@ -190,14 +172,14 @@ static void test_pfm_rows_stored_bottom_to_top(void **state)
 	}
 	free(data);
 	image_free(&img);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* Positive scale: big-endian. 1 wide, 2 high, colour; stored bottom row first. */
 static void test_pfm_big_endian_read(void **state)
 {
 	static const float stored[6] = { 0.5f, -2.0f, 1.0e-3f, 7.25f, 8.0f, 1.0e6f };
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -218,7 +200,7 @@ static void test_pfm_big_endian_read(void **state)
 	assert_int_equal(image_read_pfm(&img, path, err, sizeof(err)), 0);
 	assert_true(image_at(&img, 0, 0)[2] == 1.0e6f);
 	image_free(&img);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_pfm_bad_headers_rejected(void **state)
@@ -231,7 +213,7 @@ static void test_pfm_bad_headers_rejected(void **state)
 		"",
 	};
 	static const float zeros[12];
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256];
 	struct image img;
 
@@ -245,13 +227,13 @@ static void test_pfm_bad_headers_rejected(void **state)
 		assert_null(img.pixels);
 		assert_mentions(err, path);
 	}
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* 40000 x 1 is over the limit: refused from the header, before any allocation. */
 static void test_pfm_size_over_limit_rejected(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -261,13 +243,13 @@ static void test_pfm_size_over_limit_rejected(void **state)
 	assert_int_equal(image_read_pfm(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, path);
 	assert_mentions(err, "32768");
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_pfm_truncated_or_trailing_rejected(void **state)
 {
 	static const float values[13];
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -281,13 +263,13 @@ static void test_pfm_truncated_or_trailing_rejected(void **state)
 	assert_int_equal(image_read_pfm(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, path);
 	assert_mentions(err, "trailing");
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_pfm_nan_and_inf_rejected(void **state)
 {
 	float values[4] = { 1.0f, 2.0f, 3.0f, 4.0f };
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -305,13 +287,13 @@ static void test_pfm_nan_and_inf_rejected(void **state)
 	write_pfm_raw(path, "Pf\n2 2\n1.0\n", values, 4, 1);
 	assert_int_equal(image_read_pfm(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, "infinite");
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* The writer refuses what the reader would: alpha, NaN. Nothing is left behind. */
 static void test_pfm_write_refuses_alpha_and_nan(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512];
 	struct image img;
 
@@ -325,7 +307,7 @@ static void test_pfm_write_refuses_alpha_and_nan(void **state)
 	assert_int_equal(image_write_pfm(&img, path), -EINVAL);
 	assert_int_equal(access(path, F_OK), -1);
 	image_free(&img);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* Sample k of the PNG pattern, 0..255 in every channel. */
@@ -337,7 +319,7 @@ static int png_code(int x, int y, int c)
 /* Linear values that are exactly 8-bit codes come back as those codes. */
 static void test_png_round_trip_8bit_exact(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image a, b;
 
@@ -361,13 +343,13 @@ static void test_png_round_trip_8bit_exact(void **state)
 						    png_code(x, y, c) / 255.0, 1e-6);
 	image_free(&a);
 	image_free(&b);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* Grey is written as grey and read back as three equal channels. */
 static void test_png_grey_expanded(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image a, b;
 
@@ -385,13 +367,13 @@ static void test_png_grey_expanded(void **state)
 					    1e-6);
 	image_free(&a);
 	image_free(&b);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* Straight alpha: colour is stored as given, not multiplied by alpha (which is dropped on read). */
 static void test_png_alpha_is_straight(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image a, b;
 	double want = colour_srgb_decode(200 / 255.0);
@@ -410,14 +392,14 @@ static void test_png_alpha_is_straight(void **state)
 		assert_double_equal(b.pixels[i], want, 1e-6);
 	image_free(&a);
 	image_free(&b);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* A flat colour survives JPEG (with its alpha dropped) within 2 codes. */
 static void test_jpeg_flat_colour(void **state)
 {
 	static const float linear[3] = { 0.2f, 0.5f, 0.8f };
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image a, b;
 
@@ -441,12 +423,12 @@ static void test_jpeg_flat_colour(void **state)
 						    colour_srgb_encode(linear[c]), 2.0 / 255.0);
 	image_free(&a);
 	image_free(&b);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_missing_file_rejected(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -463,13 +445,13 @@ static void test_missing_file_rejected(void **state)
 	path_in(path, sizeof(path), dir, "absent.hdr");
 	assert_int_equal(image_read_hdr(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, path);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_text_file_rejected(void **state)
 {
 	static const char text[] = "this is not an image\n";
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -486,13 +468,13 @@ static void test_text_file_rejected(void **state)
 	assert_mentions(err, path);
 	assert_int_equal(image_read_hdr(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, path);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_unknown_extension_rejected(void **state)
 {
 	static const char *const names[] = { "out.bmp", "out", "png", "out.png.txt", "x.jpg/" };
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256];
 	struct image img;
 
@@ -507,13 +489,13 @@ static void test_unknown_extension_rejected(void **state)
 		assert_int_equal(access(path, F_OK), -1);
 	}
 	image_free(&img);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* The encoder's failure (here: no such directory) is an error with the file's name, not a crash. */
 static void test_write_into_missing_directory_fails(void **state)
 {
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -525,7 +507,7 @@ static void test_write_into_missing_directory_fails(void **state)
 	assert_mentions(err, path);
 	assert_true(image_write_pfm(&img, path) < 0);
 	image_free(&img);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 /* A hand-made flat (non-RLE) Radiance file, 2 x 1: RGBE (128, 64, 32, 129) is (1, 0.5, 0.25). */
@@ -534,7 +516,7 @@ static void test_hdr_read_hand_made(void **state)
 	static const char header[] = "#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 1 +X 2\n";
 	static const unsigned char pixels[8] = { 128, 64, 32, 129, 64, 128, 0, 130 };
 	unsigned char file[sizeof(header) - 1 + sizeof(pixels)];
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	char path[512], err[256] = "";
 	struct image img;
 
@@ -557,7 +539,7 @@ static void test_hdr_read_hand_made(void **state)
 	/* An 8-bit file is not HDR, and HDR is not 8-bit. */
 	assert_int_equal(image_read_8bit(&img, path, err, sizeof(err)), -EINVAL);
 	assert_mentions(err, path);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 int main(void)

@@ -24,24 +24,6 @@ static void small_nacre(struct nacre *n, struct nacre_table_spec *spec)
 	spec->samples = 6;
 }
 
-static char *make_temp_dir(void)
-{
-	char tmpl[] = "/tmp/pearlrig-test-XXXXXX";
-	char *dir = mkdtemp(tmpl);
-
-	assert_non_null(dir);
-	return strdup(dir);
-}
-
-static void remove_dir(char *dir)
-{
-	char cmd[512];
-
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", dir);
-	assert_int_equal(system(cmd), 0);
-	free(dir);
-}
-
 static void test_stacks_have_the_described_layers(void **state)
 {
 	(void)state;
@@ -222,7 +204,7 @@ static void test_disorder_flattens_towards_incoherent(void **state)
 static void test_cache_roundtrip_stale_and_corrupt(void **state)
 {
 	(void)state;
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	struct table_cache_key a, b;
 	double payload[64], back[64];
 	char path_a[4096], path_b[4096];
@@ -276,7 +258,7 @@ static void test_cache_roundtrip_stale_and_corrupt(void **state)
 		fclose(f);
 		assert_int_equal(table_cache_load(dir, "demo", &a, back, sizeof(back)), -EBADMSG);
 	}
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_cache_keys_differ_by_every_parameter(void **state)
@@ -300,7 +282,7 @@ static void test_cache_keys_differ_by_every_parameter(void **state)
 static void test_nacre_tables_get_uses_and_repairs_the_cache(void **state)
 {
 	(void)state;
-	char *dir = make_temp_dir();
+	char *dir = test_make_temp_dir();
 	struct nacre n;
 	struct nacre_table_spec spec;
 	struct nacre_tables built, loaded, rebuilt, other;
@@ -339,7 +321,7 @@ static void test_nacre_tables_get_uses_and_repairs_the_cache(void **state)
 	nacre_tables_free(&loaded);
 	nacre_tables_free(&rebuilt);
 	nacre_tables_free(&other);
-	remove_dir(dir);
+	test_remove_temp_dir(dir);
 }
 
 static void test_tables_reduce_to_colour(void **state)
