@@ -41,11 +41,41 @@ struct pearl_measurement {
 	double highlight_fraction; /* share of pearl pixels above 0.95 of full scale */
 	double saturated_fraction; /* share at or above 0.999 */
 	double sharpness;          /* variance of the Laplacian inside the pearl */
+	double orientation_deg;    /* of the major axis, from x (right) toward y (down), [0, 180) */
+	double asymmetry;          /* largest |skewness| of the silhouette along any direction
+				    * (0 for an ellipse; drops and domed buttons are skewed) */
 };
 
-/* Measure the pearl in a linear RGB frame. Returns 0 (see pearl_count: 0 or > 1 means the
- * frame is not usable, and the fields describe the largest blob), -EINVAL, -ENOMEM. */
+/* Measure the pearl in a linear RGB frame (1, 3 or 4 channels; alpha ignored). Returns 0 (see
+ * pearl_count: 0 or > 1 means the frame is not usable, and the fields describe the largest
+ * blob; all zero when there is none), -EINVAL, -ENOMEM, -EIO (an OpenCV failure). mean_lab is
+ * the Lab of the mean linear colour of the interior (edge pixels excluded), relative to
+ * colour_d65_white_xyz. Safe from several threads (work buffers are per thread). */
 int vision_measure(const struct image *frame, const struct vision_params *params,
 		   struct pearl_measurement *m);
+
+/* The shape class from the silhouette's roundness, irregularity and asymmetry, and the angle
+ * (degrees) between the direction of that asymmetry and the major axis; thresholds in
+ * core/vision.c. */
+enum pearl_shape_class vision_shape_classify(double roundness, double irregularity,
+					     double asymmetry, double asymmetry_to_major_deg);
+
+/* mm per pixel from a frame of a reference ball of known diameter (params->mm_per_px is
+ * ignored). Returns 0, -EINVAL (bad arguments), -ENOENT (not exactly one ball whole in the
+ * frame), -ENOMEM, -EIO. */
+int vision_calibrate_scale(const struct image *frame_of_reference_ball, double ball_diameter_mm,
+			   const struct vision_params *p, double *mm_per_px);
+
+/* A flat-field gain map from a frame of a uniform white target: per channel, the channel's
+ * mean over the frame divided by the target at each pixel (not smoothed, so fixed-pattern
+ * pixel response is corrected too; average several white frames to keep noise out), so that
+ * multiplying by it makes the target flat at its mean. Pixels darker than 1/1000 of the mean
+ * get gain 0 (dead). gain_map is allocated here (the white frame's size and channels; the
+ * caller frees it with image_free). Returns 0, -EINVAL (bad frame, a channel with no light),
+ * -ENOMEM. */
+int vision_flat_field(const struct image *white_frame, struct image *gain_map);
+/* Multiply frame by the gain map in place. The map must have the frame's size and either its
+ * channel count or 1 channel (alpha is never touched); otherwise frame is left unchanged. */
+void vision_apply_flat_field(struct image *frame, const struct image *gain_map);
 
 #endif
