@@ -438,3 +438,32 @@ int image_read_hdr(struct image *img, const char *path, char *err, size_t err_le
 	}
 	return 0;
 }
+
+int image_decode_8bit(const void *data, size_t len, struct image *img, char *err,
+		      size_t err_len)
+{
+	char why[256] = "";
+	float *pixels;
+	int w, h, channels, ret;
+
+	memset(img, 0, sizeof(*img));
+	ret = image_cv_decode(data, len, &pixels, &w, &h, &channels, why, sizeof(why));
+	if (ret) {
+		if (err && err_len)
+			snprintf(err, err_len, "cannot decode image (%zu bytes in memory): %s", len,
+				 why);
+		return ret;
+	}
+	if (w > IMAGE_MAX_SIZE || h > IMAGE_MAX_SIZE || channels != 3) {
+		if (err && err_len)
+			snprintf(err, err_len, "cannot decode image (%zu bytes in memory): %dx%d "
+				 "is over the %d-pixel limit", len, w, h, IMAGE_MAX_SIZE);
+		free(pixels);
+		return -EINVAL;
+	}
+	img->width = w;
+	img->height = h;
+	img->channels = channels;
+	img->pixels = pixels;
+	return 0;
+}

@@ -58,4 +58,13 @@ int image_read_8bit(struct image *img, const char *path, char *err, size_t err_l
  * -ENOMEM. */
 int image_read_hdr(struct image *img, const char *path, char *err, size_t err_len);
 
+/* Decode an 8-bit (or 16-bit) image held in memory (a camera's MJPG frame, ...) in any format
+ * OpenCV decodes, into a new 3-channel image (grey expanded, alpha dropped). Unlike
+ * image_read_8bit the values are NOT linearised: they are the stored code values scaled to
+ * [0, 1], in whatever encoding the producer used. Returns 0, -EINVAL (no data, corrupt or
+ * undecodable data, a floating-point image, a size over IMAGE_MAX_SIZE), -ENOMEM; *img is
+ * empty on failure and err says "cannot decode image (N bytes in memory): what". */
+int image_decode_8bit(const void *data, size_t len, struct image *img, char *err,
+		      size_t err_len);
+
 #endif

@@ -3,6 +3,7 @@
 #include "image_cv.h"
 
 #include <cerrno>
+#include <climits>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -114,6 +115,61 @@ int read_image(const char *path, int want_float, float **pixels_out, int *w, int
 	return 0;
 }
 
+int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *h,
+		 int *channels, char *err, size_t err_len)
+{
+	if (!data || !len || len > (size_t)INT_MAX) {
+		set_err(err, err_len, "no data, or more than the decoder takes");
+		return -EINVAL;
+	}
+	// imdecode only reads the buffer; the const_cast does not let it write.
+	const cv::Mat encoded(1, (int)len, CV_8U, const_cast<void *>(data));
+	const cv::Mat bgr = cv::imdecode(encoded, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
+	if (bgr.empty()) {
+		set_err(err, err_len, "not an image OpenCV can decode (unknown format or "
+				      "corrupt data)");
+		return -EINVAL;
+	}
+	double scale;
+	switch (bgr.depth()) {
+	case CV_8U:
+		scale = 1.0 / 255.0;
+		break;
+	case CV_16U:
+		scale = 1.0 / 65535.0;
+		break;
+	default:
+		set_err(err, err_len, "unsupported sample type (not 8 or 16 bits)");
+		return -EINVAL;
+	}
+	float *pixels = static_cast<float *>(
+		std::malloc((size_t)bgr.rows * (size_t)bgr.cols * 3 * sizeof(float)));
+	if (!pixels) {
+		set_err(err, err_len, "out of memory");
+		return -ENOMEM;
+	}
+	try {
+		// BGR to RGB and to float straight into the malloc'd buffer, which C can free().
+		cv::Mat out(bgr.rows, bgr.cols, CV_32FC3, pixels);
+		cv::Mat rgb;
+		cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+		rgb.convertTo(out, CV_32F, scale);
+		if (out.data != reinterpret_cast<uchar *>(pixels)) { // cannot happen: sizes match
+			std::free(pixels);
+			set_err(err, err_len, "internal error: OpenCV reallocated the output");
+			return -EINVAL;
+		}
+	} catch (...) {
+		std::free(pixels);
+		throw;
+	}
+	*pixels_out = pixels;
+	*w = bgr.cols;
+	*h = bgr.rows;
+	*channels = 3;
+	return 0;
+}
+
 } // namespace
 
 extern "C" int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels,
@@ -143,6 +199,28 @@ extern "C" int image_cv_read(const char *path, int want_float, float **pixels_ou
 	*w = *h = *channels = 0;
 	try {
 		return read_image(path, want_float, pixels_out, w, h, channels, err, err_len);
+	} catch (const std::bad_alloc &) {
+		set_err(err, err_len, "out of memory");
+		return -ENOMEM;
+	} catch (const cv::Exception &e) {
+		set_err(err, err_len, "OpenCV error", e.err.c_str());
+		return -EINVAL;
+	} catch (const std::exception &e) {
+		set_err(err, err_len, "error", e.what());
+		return -EINVAL;
+	} catch (...) {
+		set_err(err, err_len, "unknown exception in the decoder");
+		return -EINVAL;
+	}
+}
+
+extern "C" int image_cv_decode(const void *data, size_t len, float **pixels_out, int *w, int *h,
+			       int *channels, char *err, size_t err_len)
+{
+	*pixels_out = nullptr;
+	*w = *h = *channels = 0;
+	try {
+		return decode_image(data, len, pixels_out, w, h, channels, err, err_len);
 	} catch (const std::bad_alloc &) {
 		set_err(err, err_len, "out of memory");
 		return -ENOMEM;

@@ -23,6 +23,13 @@ int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels, c
 int image_cv_read(const char *path, int want_float, float **pixels_out, int *w, int *h,
 		  int *channels, char *err, size_t err_len);
 
+/* Decode `len` bytes at `data` (a PNG, JPEG, ... in memory: OpenCV's imdecode) to 3-channel
+ * RGB floats in a buffer malloc'd here (the caller frees it): an 8- or 16-bit image, values
+ * scaled to [0, 1] (still encoded). Returns 0, -EINVAL (no data, undecodable, wrong depth),
+ * -ENOMEM; err says why. */
+int image_cv_decode(const void *data, size_t len, float **pixels_out, int *w, int *h,
+		    int *channels, char *err, size_t err_len);
+
 #ifdef __cplusplus
 }
 #endif
