@@ -1,8 +1,12 @@
 /* The pearl renderer core. The components follow ../shared/MODEL.md and issue 3; each physics
  * piece cites its source where it is computed. Every table a pixel reads is built once in
  * render_prepare; the per-pixel kernel is float arithmetic on lookup tables (no allocation,
- * no trigonometry, one sqrt per light), so each pixel is a pure function of its position and
- * the result is the same whatever the thread count. */
+ * no trigonometry), so each pixel is a pure function of its position and the result is the
+ * same whatever the thread count. Pixels are shaded in blocks of a row (struct block,
+ * struct-of-arrays), one light at a time over the block, with what is the same for every
+ * pixel of the block (a distant light's half vector and tint under the orthographic camera,
+ * the mask, the light's kind) decided once per block; the arithmetic per pixel is the same,
+ * in the same order, as shading it alone. */
 #include "render.h"
 
 #include "render_controls.h"
@@ -11,6 +15,9 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
 
 #include "colour.h"
 #include "film.h"
@@ -54,8 +61,8 @@ struct render_context {
 	float *hl_tint;                   /* [k][COS_LUT_N][3]: highlight table under light k */
 	float body[COS_LUT_N][3];         /* interference_strength/π Σ P_k body_k(cos θ_v) */
 	float fresnel[COS_LUT_N];         /* air → aragonite, unpolarised, at cos θ_v */
-	float g1c_hl[COS_LUT_N];          /* G1(c)/c for the surface m */
-	float g1c_blur[COS_LUT_N];        /* G1(c)/c for the widest blur lobe */
+	/* G1(c)/c interleaved: [j][0] for the surface m, [j][1] for the widest blur lobe */
+	float g1c[COS_LUT_N * 2];
 	struct lobe_lut d_hl;             /* D_m(tan δ) cos⁴δ */
 	struct lobe_lut d_blur;           /* Σ_i w_i tint_i D_{m_i}(tan δ) cos⁴δ, RGB */
 	float widen_hl, widen_blur;       /* 1/(8 m²) for the surface and the first blur lobe */
@@ -67,8 +74,9 @@ struct render_context {
 	struct render_noise grain;        /* seeded grain lattice */
 	float rot[3][3];                  /* pearl → world */
 	int blemish_count;
-	float *blemish;                   /* [i][3] unit centres, pearl frame */
+	float *blemish;                   /* [i][3] unit centres, pearl frame, sorted by z */
 	float blemish_chord2;             /* squared chord of the spot radius */
+	float blemish_chord;              /* the chord, a little widened: the z band searched */
 	float blemish_grey;               /* blemish_albedo / π */
 	unsigned mask;
 };
@@ -214,39 +222,27 @@ static inline float lut_cos(const float *lut, float c)
 	return lut[i] + f * (lut[i + 1] - lut[i]);
 }
 
-static inline void lut_cos3(const float (*lut)[3], float c, float w, float acc[3])
-{
-	float f = minf(maxf(c, 0), 1) * (COS_LUT_N - 1);
-	int i = (int)f;
-
-	i = i > COS_LUT_N - 2 ? COS_LUT_N - 2 : i;
-	f -= (float)i;
-	for (int k = 0; k < 3; k++)
-		acc[k] += w * (lut[i][k] + f * (lut[i + 1][k] - lut[i][k]));
-}
-
-/* Linear interpolation in a lobe table at s = tan δ; 0 beyond its end. Returns the sample
- * index and fraction through *frac, or -1. */
-static inline int lobe_index(const struct lobe_lut *t, float s, float *frac)
-{
-	float f = s * t->inv_step;
-	int i;
-
-	if (!(f < (float)(t->count - 1)))
-		return -1;
-	i = (int)f;
-	*frac = f - (float)i;
-	return i;
-}
-
 /* Blemish coverage β at the pearl-frame point p: 1 within 0.7 of the spot radius, a smooth
- * fall to 0 at the radius (in squared chord), the largest over the spots. */
+ * fall to 0 at the radius (in squared chord), the largest over the spots. The spots are sorted
+ * by z (prepare_texture), so only those within a chord of p in z are visited: the result does
+ * not depend on the order. */
 static float blemish_coverage(const struct render_context *ctx, const float p[3])
 {
-	float beta = 0;
+	const float *bl = ctx->blemish;
+	float beta = 0, zlo = p[2] - ctx->blemish_chord, zhi = p[2] + ctx->blemish_chord;
+	int lo = 0, hi = ctx->blemish_count;
 
-	for (int i = 0; i < ctx->blemish_count; i++) {
-		const float *c = ctx->blemish + 3 * i;
+	/* the first spot with z >= zlo */
+	while (lo < hi) {
+		int mid = (lo + hi) / 2;
+
+		if (bl[3 * mid + 2] < zlo)
+			lo = mid + 1;
+		else
+			hi = mid;
+	}
+	for (int i = lo; i < ctx->blemish_count && bl[3 * i + 2] <= zhi; i++) {
+		const float *c = bl + 3 * i;
 		float dx = p[0] - c[0], dy = p[1] - c[1], dz = p[2] - c[2];
 		float t = (dx * dx + dy * dy + dz * dz) / ctx->blemish_chord2, b, u;
 
@@ -287,79 +283,196 @@ static void env_lookup(const struct image *img, const float r[3], float out[3])
 		out[k] = (1 - ty) * (a[k] + tx * (b[k] - a[k])) + ty * (c[k] + tx * (d[k] - c[k]));
 }
 
-/* Shade one point. pos: the point relative to the pearl's centre (world, mm); p0: geometric
- * normal (world, unit); tex: the pearl-frame texture point (NULL: Rᵀ p0, the sphere's);
- * v: unit view direction. out[c][3]: radiance of each component. Only masked components are
- * computed. */
-static void shade(const struct render_context *ctx, const float pos[3], const float p0[3],
-		  const float *tex, const float v[3], float out[RENDER_COMPONENT_COUNT][3])
+/* A block of up to BLK surface points shaded together, struct-of-arrays so that the per-light
+ * loops vectorise. pos: the point relative to the pearl's centre (world, mm); p0: geometric
+ * normal (world, unit); tex: the pearl-frame texture point (when has_tex; else Rᵀ p0, the
+ * sphere's); v: unit view direction (only v[.][0] read when v_const). */
+#define BLK 64
+
+struct block {
+	int n;
+	int has_tex;
+	int v_const;
+	float pos[3][BLK];
+	float p0[3][BLK];
+	float tex[3][BLK];
+	float v[3][BLK];
+};
+
+/* Index and fraction into a uniform cos θ LUT, as lut_cos. */
+static inline float cos_index(float c, int *i)
 {
-	unsigned mask = ctx->mask;
-	float n[3] = { p0[0], p0[1], p0[2] }, pp[3], beta = 0, noise = 0, keep, nv;
-	float irr[3] = { 0, 0, 0 };  /* Σ E_k max(0, n·l_k) rgb_k */
-	float g1v_hl = 0, g1v_blur = 0;
-	int need_tex = ctx->grain_strength > 0 || ctx->sheen > 0 || ctx->blemish_count > 0;
-	int spec = (mask & (RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR))) != 0;
+	float f = minf(maxf(c, 0), 1) * (COS_LUT_N - 1);
+	int j = (int)f;
 
-	memset(out, 0, sizeof(float) * RENDER_COMPONENT_COUNT * 3);
-	if (need_tex) {
-		if (tex) {
-			pp[0] = tex[0];
-			pp[1] = tex[1];
-			pp[2] = tex[2];
-		} else {
-			/* the point in the pearl's frame: x_pearl = Rᵀ x_world */
-			for (int k = 0; k < 3; k++)
-				pp[k] = ctx->rot[0][k] * p0[0] + ctx->rot[1][k] * p0[1] +
-					ctx->rot[2][k] * p0[2];
-		}
-		if (ctx->grain_strength > 0 || ctx->sheen > 0) {
-			float q[3] = { pp[0] * ctx->grain_freq, pp[1] * ctx->grain_freq,
-				       pp[2] * ctx->grain_freq };
-			float g[3], gc[3], gn, len;
+	j = j > COS_LUT_N - 2 ? COS_LUT_N - 2 : j;
+	*i = j;
+	return f - (float)j;
+}
 
-			noise = render_noise_eval(&ctx->grain, q, g);
-			if (ctx->grain_strength > 0) {
-				/* bump: tilt the normal against the tangential noise gradient */
-				for (int k = 0; k < 3; k++)
-					gc[k] = ctx->rot[k][0] * g[0] + ctx->rot[k][1] * g[1] +
-						ctx->rot[k][2] * g[2];
-				gn = gc[0] * p0[0] + gc[1] * p0[1] + gc[2] * p0[2];
-				for (int k = 0; k < 3; k++)
-					n[k] = p0[k] - ctx->grain_strength * (gc[k] - gn * p0[k]);
-				len = sqrtf(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-				for (int k = 0; k < 3; k++)
-					n[k] /= len;
-			}
-		}
-		if (ctx->blemish_count > 0)
-			beta = blemish_coverage(ctx, pp);
-	}
-	keep = 1 - beta;
-	nv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
-	if (nv > 0 && spec) {
-		g1v_hl = lut_cos(ctx->g1c_hl, nv);
-		g1v_blur = lut_cos(ctx->g1c_blur, nv);
-	} else {
+/* Index and fraction into a lobe table at f = s × inv_step; ok = 0 beyond its end (then the
+ * index is 0). */
+static inline int lobe_at(const struct lobe_lut *t, float f, float *frac, int *ok)
+{
+	int in = f < (float)(t->count - 1), i;
+
+	f = in ? f : 0;
+	i = (int)f;
+	*frac = f - (float)i;
+	*ok = in;
+	return i;
+}
+
+/* The per-block scratch of shade_block. */
+struct shade_tmp {
+	float n[3][BLK], irr[3][BLK], nv[BLK], g1v[2][BLK], specw[BLK];
+	float l[3][BLK], e[BLK], ikh[BLK], ikb[BLK];
+	float nl[BLK], nh[BLK], arg[BLK], sq[BLK];
+	int ok[BLK];
+};
+
+/* d[t] = √s[t] for t < n, s[t] >= 0: a loop of its own so that the loops around it
+ * vectorise (sqrtf keeps errno, so it does not). Correctly rounded either way. */
+static inline void sqrt_n(float *restrict d, const float *restrict s, int n)
+{
+	int t = 0;
+
+#if defined(__SSE__)
+	for (; t + 4 <= n; t += 4)
+		_mm_storeu_ps(d + t, _mm_sqrt_ps(_mm_loadu_ps(s + t)));
+#endif
+	for (; t < n; t++)
+		d[t] = sqrtf(s[t]);
+}
+
+/* Light k over the block, the light's direction and the view the same at every point
+ * (a distant light, the orthographic camera): the half vector and the tint are per block. */
+static inline __attribute__((always_inline)) void
+light_const(const struct render_context *ctx, const struct block *b, struct shade_tmp *s,
+	    float (*o)[3][BLK], int k, int spec, int do_hl, int do_blur)
+{
+	const float *l = ctx->l[k], v[3] = { b->v[0][0], b->v[1][0], b->v[2][0] };
+	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
+	const float *dh = ctx->d_hl.v, *db = ctx->d_blur.v;
+	float h[3] = { l[0] + v[0], l[1] + v[1], l[2] + v[2] }, hl, lh, tint[3] = { 0, 0, 0 };
+	float c_hl = ctx->hl_strength * 1.0f * ctx->power[k] * 0.25f;
+	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step;
+	float lim_h = (float)(ctx->d_hl.count - 1), lim_b = (float)(ctx->d_blur.count - 1);
+	float pr0 = ctx->prgb[k][0], pr1 = ctx->prgb[k][1], pr2 = ctx->prgb[k][2];
+	int nn = b->n;
+
+	hl = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+	if (!(hl > 1e-6f))
 		spec = 0;
-	}
-
-	for (int k = 0; k < ctx->light_count; k++) {
-		float lv[3], h[3], hl, nh, s, s2c, fr, common, e = 1, ik_hl = 1, ik_blur = 1, nl;
-		const float *l = ctx->l[k];
+	if (spec && do_hl) {
+		const float (*lut)[3] = (const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3);
 		int i;
+		float f;
 
-		if (ctx->light_kind[k] == RENDER_LIGHT_DISC) {
+		lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl;
+		f = cos_index(lh, &i);
+		for (int c = 0; c < 3; c++)
+			tint[c] = lut[i][c] + f * (lut[i + 1][c] - lut[i][c]);
+	}
+	if (!spec) {
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
+			float nl = s->n[0][t] * l[0] + s->n[1][t] * l[1] + s->n[2][t] * l[2];
+			int lit = nl > 0;
+
+			s->irr[0][t] += (lit ? nl : 0.0f) * pr0;
+			s->irr[1][t] += (lit ? nl : 0.0f) * pr1;
+			s->irr[2][t] += (lit ? nl : 0.0f) * pr2;
+		}
+		return;
+	}
+#pragma omp simd
+	for (int t = 0; t < nn; t++) {
+		float nl = s->n[0][t] * l[0] + s->n[1][t] * l[1] + s->n[2][t] * l[2];
+		float nh = (s->n[0][t] * h[0] + s->n[1][t] * h[1] + s->n[2][t] * h[2]) / hl;
+		int lit = nl > 0, ok = lit & (s->specw[t] > 0) & (nh > 0);
+
+		s->irr[0][t] += (lit ? nl : 0.0f) * pr0;
+		s->irr[1][t] += (lit ? nl : 0.0f) * pr1;
+		s->irr[2][t] += (lit ? nl : 0.0f) * pr2;
+		s->nl[t] = nl;
+		nh = ok ? nh : 1;
+		s->ok[t] = ok;
+		s->nh[t] = nh;
+		s->arg[t] = maxf(1 - nh * nh, 0);
+	}
+	sqrt_n(s->sq, s->arg, nn);
+#pragma omp simd
+	for (int t = 0; t < nn; t++) {
+		float nl = s->nl[t], sn = s->sq[t] / s->nh[t], s2c, fr, g1h, g1b, f;
+		int ok = s->ok[t], ic, i, in;
+
+		s2c = (1 + sn * sn) * (1 + sn * sn);
+		fr = cos_index(nl, &ic);
+		g1h = g1c[ic][0] + fr * (g1c[ic + 1][0] - g1c[ic][0]);
+		g1b = g1c[ic][1] + fr * (g1c[ic + 1][1] - g1c[ic][1]);
+		if (do_hl) {
+			float d, common;
+
+			f = sn * ish;
+			in = ok & (f < lim_h);
+			f = in ? f : 0;
+			i = (int)f;
+			fr = f - (float)i;
+			d = dh[i] + fr * (dh[i + 1] - dh[i]);
+			d *= s2c;
+			common = c_hl * d * g1h * nl * s->g1v[0][t];
+			common = in ? common : 0.0f;
+			o[RENDER_HIGHLIGHT][0][t] += common * tint[0];
+			o[RENDER_HIGHLIGHT][1][t] += common * tint[1];
+			o[RENDER_HIGHLIGHT][2][t] += common * tint[2];
+		}
+		if (do_blur) {
+			float common;
+
+			f = sn * isb;
+			in = ok & (f < lim_b);
+			f = in ? f : 0;
+			i = (int)f;
+			fr = f - (float)i;
+			common = 0.25f * 1.0f * g1b * nl * s->g1v[1][t] * s2c;
+			common = in ? common : 0.0f;
+			o[RENDER_BLUR][0][t] += common * pr0 * (db[3 * i] + fr * (db[3 * i + 3] - db[3 * i]));
+			o[RENDER_BLUR][1][t] +=
+				common * pr1 * (db[3 * i + 1] + fr * (db[3 * i + 4] - db[3 * i + 1]));
+			o[RENDER_BLUR][2][t] +=
+				common * pr2 * (db[3 * i + 2] + fr * (db[3 * i + 5] - db[3 * i + 2]));
+		}
+	}
+}
+
+/* Light k over the block in general: a disc light, or a view that varies (pinhole). */
+static void light_general(const struct render_context *ctx, const struct block *b,
+			  struct shade_tmp *s, float (*o)[3][BLK], int k, int spec, int do_hl,
+			  int do_blur)
+{
+	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
+	const float (*lut)[3] = (const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3);
+	const float *dh = ctx->d_hl.v, *db = ctx->d_blur.v;
+	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step, P = ctx->power[k];
+	float pr[3] = { ctx->prgb[k][0], ctx->prgb[k][1], ctx->prgb[k][2] };
+	int nn = b->n, vstep = b->v_const ? 0 : 1;
+
+	if (ctx->light_kind[k] == RENDER_LIGHT_DISC) {
+		const float *lr = ctx->lrel[k];
+		float r2 = ctx->disc_r2[k], wh = ctx->widen_hl, wb = ctx->widen_blur;
+
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
 			/* a point light at the disc's centre: E = P cos θ / d² */
-			float dl[3] = { ctx->lrel[k][0] - pos[0], ctx->lrel[k][1] - pos[1],
-					ctx->lrel[k][2] - pos[2] };
+			float dl[3] = { lr[0] - b->pos[0][t], lr[1] - b->pos[1][t],
+					lr[2] - b->pos[2][t] };
 			float d2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2], id = 1 / sqrtf(d2);
-			float t2;
+			float e = id * id, t2;
 
 			for (int c = 0; c < 3; c++)
-				lv[c] = dl[c] * id;
-			l = lv;
-			e = id * id;
+				s->l[c][t] = dl[c] * id;
+			s->e[t] = e;
 			/* The disc's size, by widening the lobe (a moment-matching approximation):
 			 * Beckmann slopes are Gaussian with variance m²/2 per axis. Light from a
 			 * uniform disc of angular radius α spreads the mirror half vector uniformly
@@ -370,110 +483,266 @@ static void shade(const struct render_context *ctx, const float pos[3], const fl
 			 * k = m'/m and T the table's D_m cos⁴δ. A point light (radius 0) has k = 1.
 			 * The blur's summed table is widened by the k of its first (narrowest)
 			 * lobe, an overestimate for its wider lobes, which the disc barely widens. */
-			t2 = ctx->disc_r2[k] * e;
-			ik_hl = 1 / sqrtf(1 + t2 * ctx->widen_hl);
-			ik_blur = 1 / sqrtf(1 + t2 * ctx->widen_blur);
+			t2 = r2 * e;
+			s->ikh[t] = 1 / sqrtf(1 + t2 * wh);
+			s->ikb[t] = 1 / sqrtf(1 + t2 * wb);
 		}
-		nl = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
-		if (nl <= 0)
-			continue;
+	} else {
+		for (int t = 0; t < nn; t++) {
+			for (int c = 0; c < 3; c++)
+				s->l[c][t] = ctx->l[k][c];
+			s->e[t] = 1;
+			s->ikh[t] = 1;
+			s->ikb[t] = 1;
+		}
+	}
+#pragma omp simd
+	for (int t = 0; t < nn; t++) {
+		float l[3] = { s->l[0][t], s->l[1][t], s->l[2][t] }, e = s->e[t];
+		float nl = s->n[0][t] * l[0] + s->n[1][t] * l[1] + s->n[2][t] * l[2];
+		int lit = nl > 0;
+
 		for (int c = 0; c < 3; c++)
-			irr[c] += nl * e * ctx->prgb[k][c];
-		if (!spec)
-			continue;
-		h[0] = l[0] + v[0];
-		h[1] = l[1] + v[1];
-		h[2] = l[2] + v[2];
-		hl = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
-		if (!(hl > 1e-6f))
-			continue;
-		nh = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]) / hl;
-		if (nh <= 0)
-			continue;
-		/* s = tan δ, δ the angle between n and h; (1 + s²)² = 1/cos⁴δ */
-		s = sqrtf(maxf(1 - nh * nh, 0)) / nh;
-		s2c = (1 + s * s) * (1 + s * s);
-		if (mask & RENDER_MASK(RENDER_HIGHLIGHT)) {
-			/* Cook–Torrance / Walter 2007: P (n·l) D G F / (4 (n·l)(n·v)), F = the
-			 * stack's partially coherent reflectance at θ_d = ∠(l, h) */
-			i = lobe_index(&ctx->d_hl, s * ik_hl, &fr);
-			if (i >= 0) {
-				float d = ctx->d_hl.v[i] + fr * (ctx->d_hl.v[i + 1] - ctx->d_hl.v[i]);
-				float lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl;
+			s->irr[c][t] += lit ? nl * e * pr[c] : 0.0f;
+		if (spec) {
+			float h[3], hl, nh, sn, s2c, fr, g1h, g1b, ikh = s->ikh[t], ikb = s->ikb[t];
+			int ok, ic, i, in;
 
-				d *= ik_hl * ik_hl * s2c;
-				common = ctx->hl_strength * e * ctx->power[k] * 0.25f * d *
-					 lut_cos(ctx->g1c_hl, nl) * nl * g1v_hl;
-				lut_cos3((const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3),
-					 lh, common, out[RENDER_HIGHLIGHT]);
+			for (int c = 0; c < 3; c++)
+				h[c] = l[c] + b->v[c][t * vstep];
+			hl = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+			ok = lit && s->specw[t] > 0 && hl > 1e-6f;
+			hl = ok ? hl : 1;
+			nh = (s->n[0][t] * h[0] + s->n[1][t] * h[1] + s->n[2][t] * h[2]) / hl;
+			ok = ok && nh > 0;
+			nh = ok ? nh : 1;
+			sn = sqrtf(maxf(1 - nh * nh, 0)) / nh;
+			s2c = (1 + sn * sn) * (1 + sn * sn);
+			fr = cos_index(nl, &ic);
+			g1h = g1c[ic][0] + fr * (g1c[ic + 1][0] - g1c[ic][0]);
+			g1b = g1c[ic][1] + fr * (g1c[ic + 1][1] - g1c[ic][1]);
+			if (do_hl) {
+				/* Cook–Torrance / Walter 2007: P (n·l) D G F / (4 (n·l)(n·v)), F =
+				 * the stack's partially coherent reflectance at θ_d = ∠(l, h) */
+				float d, common, lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl, ft;
+				int it;
+
+				i = lobe_at(&ctx->d_hl, sn * ikh * ish, &fr, &in);
+				d = dh[i] + fr * (dh[i + 1] - dh[i]);
+				d *= ikh * ikh * s2c;
+				common = ctx->hl_strength * e * P * 0.25f * d * g1h * nl * s->g1v[0][t];
+				common = ok && in ? common : 0.0f;
+				ft = cos_index(lh, &it);
+				for (int c = 0; c < 3; c++)
+					o[RENDER_HIGHLIGHT][c][t] +=
+						common * (lut[it][c] + ft * (lut[it + 1][c] - lut[it][c]));
+			}
+			if (do_blur) {
+				/* layered blur: Σ_i w_i tint_i D_{m_i}, shadowed by the widest lobe's G */
+				const float *a;
+				float common;
+
+				i = lobe_at(&ctx->d_blur, sn * ikb * isb, &fr, &in);
+				a = db + 3 * i;
+				common = 0.25f * e * g1b * nl * s->g1v[1][t] * ikb * ikb * s2c;
+				common = ok && in ? common : 0.0f;
+				for (int c = 0; c < 3; c++)
+					o[RENDER_BLUR][c][t] += common * pr[c] * (a[c] + fr * (a[c + 3] - a[c]));
 			}
 		}
-		if (mask & RENDER_MASK(RENDER_BLUR)) {
-			/* layered blur: Σ_i w_i tint_i D_{m_i}, shadowed by the widest lobe's G */
-			i = lobe_index(&ctx->d_blur, s * ik_blur, &fr);
-			if (i >= 0) {
-				const float *a = ctx->d_blur.v + 3 * i;
+	}
+}
 
-				common = 0.25f * e * lut_cos(ctx->g1c_blur, nl) * nl * g1v_blur *
-					 ik_blur * ik_blur * s2c;
-				for (int c = 0; c < 3; c++)
-					out[RENDER_BLUR][c] += common * ctx->prgb[k][c] *
-							       (a[c] + fr * (a[c + 3] - a[c]));
+/* Shade a block: o[component][channel][point], radiance of each masked component (the others
+ * 0). */
+static void shade_block(const struct render_context *ctx, const struct block *b,
+			float (*o)[3][BLK])
+{
+	unsigned mask = ctx->mask;
+	struct shade_tmp s;
+	float pp[3][BLK], noise[BLK], beta[BLK], g[3][BLK];
+	int nn = b->n, grain = ctx->grain_strength > 0 || ctx->sheen > 0;
+	int need_tex = grain || ctx->blemish_count > 0;
+	int do_hl = (mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
+	int do_blur = (mask & RENDER_MASK(RENDER_BLUR)) != 0, spec = do_hl || do_blur;
+	int vstep = b->v_const ? 0 : 1;
+
+	memset(o, 0, sizeof(float) * RENDER_COMPONENT_COUNT * 3 * BLK);
+	for (int c = 0; c < 3; c++)
+		for (int t = 0; t < nn; t++) {
+			s.n[c][t] = b->p0[c][t];
+			s.irr[c][t] = 0;
+		}
+	for (int t = 0; t < nn; t++) {
+		noise[t] = 0;
+		beta[t] = 0;
+	}
+	if (need_tex) {
+		if (b->has_tex) {
+			memcpy(pp, b->tex, sizeof(pp));
+		} else {
+			/* the point in the pearl's frame: x_pearl = Rᵀ x_world */
+			for (int k = 0; k < 3; k++)
+#pragma omp simd
+				for (int t = 0; t < nn; t++)
+					pp[k][t] = ctx->rot[0][k] * b->p0[0][t] +
+						   ctx->rot[1][k] * b->p0[1][t] +
+						   ctx->rot[2][k] * b->p0[2][t];
+		}
+		if (grain) {
+			float fq = ctx->grain_freq, gs = ctx->grain_strength;
+
+			for (int t = 0; t < nn; t++) {
+				float q[3] = { pp[0][t] * fq, pp[1][t] * fq, pp[2][t] * fq }, gg[3];
+
+				noise[t] = render_noise_eval(&ctx->grain, q, gg);
+				g[0][t] = gg[0];
+				g[1][t] = gg[1];
+				g[2][t] = gg[2];
 			}
+			if (gs > 0) {
+				/* bump: tilt the normal against the tangential noise gradient */
+#pragma omp simd
+				for (int t = 0; t < nn; t++) {
+					float gc[3], gn, len, p0[3] = { b->p0[0][t], b->p0[1][t],
+									b->p0[2][t] }, n[3];
+
+					for (int k = 0; k < 3; k++)
+						gc[k] = ctx->rot[k][0] * g[0][t] +
+							ctx->rot[k][1] * g[1][t] +
+							ctx->rot[k][2] * g[2][t];
+					gn = gc[0] * p0[0] + gc[1] * p0[1] + gc[2] * p0[2];
+					for (int k = 0; k < 3; k++)
+						n[k] = p0[k] - gs * (gc[k] - gn * p0[k]);
+					len = sqrtf(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+					for (int k = 0; k < 3; k++)
+						s.n[k][t] = n[k] / len;
+				}
+			}
+		}
+		if (ctx->blemish_count > 0)
+			for (int t = 0; t < nn; t++) {
+				float p[3] = { pp[0][t], pp[1][t], pp[2][t] };
+
+				beta[t] = blemish_coverage(ctx, p);
+			}
+	}
+	{
+		const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
+
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
+			float nv = s.n[0][t] * b->v[0][t * vstep] + s.n[1][t] * b->v[1][t * vstep] +
+				   s.n[2][t] * b->v[2][t * vstep], f;
+			int i;
+
+			s.nv[t] = nv;
+			s.specw[t] = nv > 0 && spec ? 1.0f : 0.0f;
+			f = cos_index(nv, &i);
+			s.g1v[0][t] = g1c[i][0] + f * (g1c[i + 1][0] - g1c[i][0]);
+			s.g1v[1][t] = g1c[i][1] + f * (g1c[i + 1][1] - g1c[i][1]);
+		}
+	}
+	for (int k = 0; k < ctx->light_count; k++) {
+		if (b->v_const && ctx->light_kind[k] != RENDER_LIGHT_DISC) {
+			if (do_hl && do_blur)
+				light_const(ctx, b, &s, o, k, 1, 1, 1);
+			else
+				light_const(ctx, b, &s, o, k, spec, do_hl, do_blur);
+		} else {
+			light_general(ctx, b, &s, o, k, spec, do_hl, do_blur);
 		}
 	}
 	if (mask & RENDER_MASK(RENDER_DIFFUSE))
 		for (int c = 0; c < 3; c++)
-			out[RENDER_DIFFUSE][c] = ctx->diffuse_rgb[c] * irr[c];
-	if ((mask & RENDER_MASK(RENDER_INTERFERENCE)) && nv > 0)
-		lut_cos3(ctx->body, nv, 1.0f, out[RENDER_INTERFERENCE]);
-	if ((mask & RENDER_MASK(RENDER_MIRROR)) && nv >= 0) {
-		/* Fresnel(θ_v) × L_env(r), r = 2 (n·v) n − v */
-		float f = ctx->mirror_strength * lut_cos(ctx->fresnel, nv);
+#pragma omp simd
+			for (int t = 0; t < nn; t++)
+				o[RENDER_DIFFUSE][c][t] = ctx->diffuse_rgb[c] * s.irr[c][t];
+	if (mask & RENDER_MASK(RENDER_INTERFERENCE)) {
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
+			int i;
+			float f = cos_index(s.nv[t], &i);
 
-		if (ctx->env) {
-			float r[3] = { 2 * nv * n[0] - v[0], 2 * nv * n[1] - v[1],
-				       2 * nv * n[2] - v[2] }, L[3];
+			for (int c = 0; c < 3; c++) {
+				float x = ctx->body[i][c] + f * (ctx->body[i + 1][c] - ctx->body[i][c]);
 
-			env_lookup(ctx->env, r, L);
-			for (int c = 0; c < 3; c++)
-				out[RENDER_MIRROR][c] = f * maxf(L[c], 0);
-		} else {
-			float ry = 2 * nv * n[1] - v[1], t = 0.5f * (ry + 1);
-
-			t = t < 0 ? 0 : t > 1 ? 1 : t;
-			for (int c = 0; c < 3; c++)
-				out[RENDER_MIRROR][c] =
-					f * (ctx->env_bottom[c] +
-					     t * (ctx->env_top[c] - ctx->env_bottom[c]));
+				o[RENDER_INTERFERENCE][c][t] = s.nv[t] > 0 ? 0.0f + 1.0f * x : 0.0f;
+			}
 		}
 	}
-	if (beta > 0)
+	if (mask & RENDER_MASK(RENDER_MIRROR)) {
+		/* Fresnel(θ_v) × L_env(r), r = 2 (n·v) n − v */
+		if (ctx->env) {
+			for (int t = 0; t < nn; t++) {
+				float nv = s.nv[t], f, r[3], L[3];
+
+				if (!(nv >= 0))
+					continue;
+				f = ctx->mirror_strength * lut_cos(ctx->fresnel, nv);
+				for (int k = 0; k < 3; k++)
+					r[k] = 2 * nv * s.n[k][t] - b->v[k][t * vstep];
+				env_lookup(ctx->env, r, L);
+				for (int c = 0; c < 3; c++)
+					o[RENDER_MIRROR][c][t] = f * maxf(L[c], 0);
+			}
+		} else {
+#pragma omp simd
+			for (int t = 0; t < nn; t++) {
+				float nv = s.nv[t], ry = 2 * nv * s.n[1][t] - b->v[1][t * vstep], f, fr;
+				float tt = 0.5f * (ry + 1);
+				int i;
+
+				fr = cos_index(nv, &i);
+				f = ctx->mirror_strength *
+				    (ctx->fresnel[i] + fr * (ctx->fresnel[i + 1] - ctx->fresnel[i]));
+				tt = tt < 0 ? 0 : tt > 1 ? 1 : tt;
+				for (int c = 0; c < 3; c++)
+					o[RENDER_MIRROR][c][t] =
+						nv >= 0 ? f * (ctx->env_bottom[c] +
+							       tt * (ctx->env_top[c] - ctx->env_bottom[c])) :
+							  0.0f;
+			}
+		}
+	}
+	if (ctx->blemish_count > 0)
 		for (int j = 0; j < RENDER_TEXTURE; j++)
 			for (int c = 0; c < 3; c++)
-				out[j][c] *= keep;
+#pragma omp simd
+				for (int t = 0; t < nn; t++)
+					o[j][c][t] = beta[t] > 0 ? o[j][c][t] * (1 - beta[t]) :
+								   o[j][c][t];
 	if (mask & RENDER_MASK(RENDER_TEXTURE)) {
-		float w = keep * ctx->sheen * (0.5f + 0.5f * noise) + beta * ctx->blemish_grey;
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
+			float keep = 1 - beta[t];
+			float w = keep * ctx->sheen * (0.5f + 0.5f * noise[t]) +
+				  beta[t] * ctx->blemish_grey;
 
-		for (int c = 0; c < 3; c++)
-			out[RENDER_TEXTURE][c] = w * irr[c];
+			for (int c = 0; c < 3; c++)
+				o[RENDER_TEXTURE][c][t] = w * s.irr[c][t];
+		}
 	}
 }
 
 void render_shade(const struct render_context *ctx, const double point[3], const double view[3],
 		  double out[RENDER_COMPONENT_COUNT][3])
 {
-	float p[3], v[3], pos[3], o[RENDER_COMPONENT_COUNT][3];
+	struct block b;
+	float o[RENDER_COMPONENT_COUNT][3][BLK];
 
+	b.n = 1;
+	b.has_tex = 0;
+	b.v_const = 1;
 	for (int k = 0; k < 3; k++) {
-		p[k] = (float)point[k];
-		v[k] = (float)view[k];
-		pos[k] = ctx->geom.a_mm * p[k];
+		b.p0[k][0] = (float)point[k];
+		b.v[k][0] = (float)view[k];
+		b.pos[k][0] = ctx->geom.a_mm * b.p0[k][0];
 	}
-	shade(ctx, pos, p, NULL, v, o);
+	shade_block(ctx, &b, o);
 	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
 		for (int c = 0; c < 3; c++)
-			out[j][c] = o[j][c];
+			out[j][c] = o[j][c][0];
 }
 
 /* --- preparation --- */
@@ -717,10 +986,18 @@ static int prepare_lobes(struct render_context *ctx)
 	for (int j = 0; j < COS_LUT_N; j++) {
 		double c = (double)j / (COS_LUT_N - 1);
 
-		ctx->g1c_hl[j] = (float)g1_over_cos(c, m);
-		ctx->g1c_blur[j] = (float)g1_over_cos(c, mi[nl - 1]);
+		ctx->g1c[2 * j] = (float)g1_over_cos(c, m);
+		ctx->g1c[2 * j + 1] = (float)g1_over_cos(c, mi[nl - 1]);
 	}
 	return 0;
+}
+
+/* Order of spot centres (x, y, z) by z. */
+static int compare_z(const void *a, const void *b)
+{
+	float za = ((const float *)a)[2], zb = ((const float *)b)[2];
+
+	return (za > zb) - (za < zb);
 }
 
 static void prepare_texture(struct render_context *ctx)
@@ -747,8 +1024,12 @@ static void prepare_texture(struct render_context *ctx)
 		ctx->blemish[3 * i + 1] = (float)(rho * sin(phi));
 		ctx->blemish[3 * i + 2] = (float)z;
 	}
+	qsort(ctx->blemish, (size_t)ctx->blemish_count, 3 * sizeof(float), compare_z);
 	chord = alpha >= M_PI ? 2 : 2 * sin(alpha / 2);
 	ctx->blemish_chord2 = (float)(chord * chord);
+	/* widened past any rounding of t = |p − c|²/chord² at the band's edge: the spots left
+	 * out have t > 1 */
+	ctx->blemish_chord = (float)(chord * 1.001 + 1e-6);
 	ctx->blemish_grey = (float)(p->blemish_albedo / M_PI);
 }
 
@@ -961,27 +1242,48 @@ struct frame {
 	int width;
 };
 
-/* Store one pixel: every component, and the composite (the sum, 0 where alpha is 0). */
-static inline void store(const struct frame *f, size_t i, float o[RENDER_COMPONENT_COUNT][3],
-			 float cov)
+/* Store one pixel that was not shaded: colour 0, coverage cov. */
+static inline void store_zero(const struct frame *f, size_t i, float cov)
 {
-	float sum[3] = { 0, 0, 0 };
-
-	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
-		if (!f->comp[j])
-			continue;
-		for (int c = 0; c < 3; c++) {
-			f->comp[j][3 * i + c] = o[j][c];
-			sum[c] += o[j][c];
-		}
-	}
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		if (f->comp[j])
+			for (int c = 0; c < 3; c++)
+				f->comp[j][3 * i + c] = 0;
 	if (f->composite) {
-		if (cov <= 0)
-			sum[0] = sum[1] = sum[2] = 0;
-		f->composite[4 * i] = sum[0];
-		f->composite[4 * i + 1] = sum[1];
-		f->composite[4 * i + 2] = sum[2];
+		f->composite[4 * i] = 0;
+		f->composite[4 * i + 1] = 0;
+		f->composite[4 * i + 2] = 0;
 		f->composite[4 * i + 3] = cov;
+	}
+}
+
+/* Store a shaded block of row y at columns xs[t] (or x0 + t when xs is NULL): every
+ * component, and the composite (the sum, 0 where the coverage is 0). */
+static void store_block(const struct frame *f, int y, int x0, const int *xs, int nn,
+			float (*o)[3][BLK], const float *cov)
+{
+	for (int t = 0; t < nn; t++) {
+		size_t i = (size_t)y * f->width + (xs ? xs[t] : x0 + t);
+		float sum[3] = { 0, 0, 0 };
+
+		if (!(cov[t] > 0)) {
+			store_zero(f, i, cov[t]);
+			continue;
+		}
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
+			if (!f->comp[j])
+				continue;
+			for (int c = 0; c < 3; c++) {
+				f->comp[j][3 * i + c] = o[j][c][t];
+				sum[c] += o[j][c][t];
+			}
+		}
+		if (f->composite) {
+			f->composite[4 * i] = sum[0];
+			f->composite[4 * i + 1] = sum[1];
+			f->composite[4 * i + 2] = sum[2];
+			f->composite[4 * i + 3] = cov[t];
+		}
 	}
 }
 
@@ -1004,9 +1306,8 @@ static void clear_span(const struct frame *f, int y, int x0, int x1)
  * and shading at the nearest point inside the disc. */
 static void row_ortho_sphere(const struct render_context *ctx, const struct frame *f, int y)
 {
-	static const float view[3] = { 0, 0, 1 };
 	float radius = ctx->radius_px, py = ctx->cy_px - (y + 0.5f), a = ctx->geom.a_mm;
-	float reach = radius + 0.5f, half;
+	float reach = radius + 0.5f, half, cx = ctx->cx_px;
 	int x0, x1, w = f->width;
 
 	if (fabsf(py) >= reach) {
@@ -1021,15 +1322,24 @@ static void row_ortho_sphere(const struct render_context *ctx, const struct fram
 	x1 = x1 < x0 ? x0 : x1 > w ? w : x1;
 	clear_span(f, y, 0, x0);
 	clear_span(f, y, x1, w);
-	for (int x = x0; x < x1; x++) {
-		float px = (x + 0.5f) - ctx->cx_px;
-		float r = sqrtf(px * px + py * py);
-		float cov = minf(maxf(0.5f + (radius - r), 0), 1);
-		float o[RENDER_COMPONENT_COUNT][3];
+	for (int xb = x0; xb < x1; xb += BLK) {
+		struct block b;
+		float cov[BLK], o[RENDER_COMPONENT_COUNT][3][BLK];
+		int nn = x1 - xb < BLK ? x1 - xb : BLK;
 
-		if (cov > 0) {
-			float u = px / radius, v = py / radius, rho2 = u * u + v * v, p[3], pos[3];
+		b.n = nn;
+		b.has_tex = 0;
+		b.v_const = 1;
+		b.v[0][0] = 0;
+		b.v[1][0] = 0;
+		b.v[2][0] = 1;
+#pragma omp simd
+		for (int t = 0; t < nn; t++) {
+			float px = ((xb + t) + 0.5f) - cx;
+			float r = sqrtf(px * px + py * py);
+			float u = px / radius, v = py / radius, rho2 = u * u + v * v;
 
+			cov[t] = minf(maxf(0.5f + (radius - r), 0), 1);
 			if (rho2 > 1) {
 				float sc = 1 / sqrtf(rho2);
 
@@ -1037,17 +1347,15 @@ static void row_ortho_sphere(const struct render_context *ctx, const struct fram
 				v *= sc;
 				rho2 = 1;
 			}
-			p[0] = u;
-			p[1] = v;
-			p[2] = sqrtf(maxf(1 - rho2, 0));
-			pos[0] = a * p[0];
-			pos[1] = a * p[1];
-			pos[2] = a * p[2];
-			shade(ctx, pos, p, NULL, view, o);
-		} else {
-			memset(o, 0, sizeof(o));
+			b.p0[0][t] = u;
+			b.p0[1][t] = v;
+			b.p0[2][t] = sqrtf(maxf(1 - rho2, 0));
+			b.pos[0][t] = a * b.p0[0][t];
+			b.pos[1][t] = a * b.p0[1][t];
+			b.pos[2][t] = a * b.p0[2][t];
 		}
-		store(f, (size_t)y * w + x, o, cov);
+		shade_block(ctx, &b, o);
+		store_block(f, y, xb, NULL, nn, o, cov);
 	}
 }
 
@@ -1093,17 +1401,22 @@ static inline int ray_pinhole(const struct render_context *ctx, float fx, float 
 /* Any shape, any camera: one ray per pixel inside the shape's inner bound; AA_GRID² coverage
  * rays in the band where the pixel may straddle the outline (shaded once, at the centre ray's
  * hit or else the first covering ray's). The camera is chosen once per frame (template by
- * inlining). */
+ * inlining). Covered pixels are gathered into blocks and shaded together. */
 static inline void row_generic(const struct render_context *ctx, const struct frame *f, int y,
 			       int pinhole)
 {
 	const struct render_geometry *g = &ctx->geom;
 	float lo = g->r_min_mm - ctx->margin_mm, hi = g->r_max_mm + ctx->margin_mm;
 	float lo2 = lo > 0 ? lo * lo : -1, hi2 = hi * hi;
-	int w = f->width;
+	int w = f->width, xs[BLK];
+	struct block b;
+	float bcov[BLK], o[RENDER_COMPONENT_COUNT][3][BLK];
 
+	b.n = 0;
+	b.has_tex = 1;
+	b.v_const = !pinhole;
 	for (int x = 0; x < w; x++) {
-		float q[3], d[3], v[3], b2, o[RENDER_COMPONENT_COUNT][3], cov = 0;
+		float q[3], d[3], v[3], b2, cov = 0;
 		struct render_hit hit;
 		int have = 0, ok;
 
@@ -1111,7 +1424,7 @@ static inline void row_generic(const struct render_context *ctx, const struct fr
 			       ray_ortho(ctx, x + 0.5f, y + 0.5f, q, d);
 		b2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
 		if (!ok || b2 >= hi2) {
-			clear_span(f, y, x, x + 1);
+			store_zero(f, (size_t)y * w + x, 0);
 			continue;
 		}
 		if (render_geometry_hit(g, q, d, &hit)) {
@@ -1162,11 +1475,31 @@ static inline void row_generic(const struct render_context *ctx, const struct fr
 			cov = (float)n / (AA_GRID * AA_GRID);
 		}
 done:
-		if (have && cov > 0)
-			shade(ctx, hit.pos_mm, hit.normal, hit.tex, v, o);
-		else
-			memset(o, 0, sizeof(o));
-		store(f, (size_t)y * w + x, o, cov);
+		if (!(have && cov > 0)) {
+			store_zero(f, (size_t)y * w + x, cov);
+			continue;
+		}
+		{
+			int t = b.n++;
+
+			xs[t] = x;
+			bcov[t] = cov;
+			for (int k = 0; k < 3; k++) {
+				b.pos[k][t] = hit.pos_mm[k];
+				b.p0[k][t] = hit.normal[k];
+				b.tex[k][t] = hit.tex[k];
+				b.v[k][t] = v[k];
+			}
+		}
+		if (b.n == BLK) {
+			shade_block(ctx, &b, o);
+			store_block(f, y, 0, xs, b.n, o, bcov);
+			b.n = 0;
+		}
+	}
+	if (b.n > 0) {
+		shade_block(ctx, &b, o);
+		store_block(f, y, 0, xs, b.n, o, bcov);
 	}
 }
 

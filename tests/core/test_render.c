@@ -6,6 +6,7 @@
 #include <cmocka.h>
 
 #include <math.h>
+#include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -987,6 +988,49 @@ static void test_environment_image(void **state)
 	image_free(&env);
 }
 
+/* Dense spots (the z-sorted band search), grain, a disc light, every shape path: the same bytes
+ * on one thread and on every thread. */
+static void test_threads_same_bytes(void **state)
+{
+	(void)state;
+	static const enum render_shape shapes[] = { RENDER_SHAPE_SPHERE, RENDER_SHAPE_DROP,
+						    RENDER_SHAPE_BAROQUE };
+	int threads = omp_get_max_threads(), n = 72;
+
+	for (size_t i = 0; i < sizeof(shapes) / sizeof(shapes[0]); i++) {
+		struct render_scene s;
+		struct render_output a, b;
+
+		render_scene_default(&s);
+		s.pearl.tables = &tables;
+		s.camera.width = s.camera.height = n;
+		s.pearl.shape = shapes[i];
+		s.pearl.axis_ratio = 1.2;
+		s.pearl.taper = 0.2;
+		s.pearl.relief_amplitude = 0.2;
+		s.pearl.blemish_density_per_mm2 = 8;
+		s.pearl.grain_strength = 0.3;
+		s.light_count = 2;
+		s.lights[1] = s.lights[0];
+		s.lights[1].kind = RENDER_LIGHT_DISC;
+		s.lights[1].position_mm[0] = 30;
+		s.lights[1].position_mm[2] = 30;
+		s.lights[1].radius_mm = 2;
+		s.lights[1].power = 1000;
+		omp_set_num_threads(1);
+		render_scene_out(&s, &a);
+		omp_set_num_threads(threads > 1 ? threads : 2);
+		render_scene_out(&s, &b);
+		omp_set_num_threads(threads);
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+			assert_memory_equal(a.component[j].pixels, b.component[j].pixels,
+					    sizeof(float) * 3 * n * n);
+		assert_memory_equal(a.composite.pixels, b.composite.pixels, sizeof(float) * 4 * n * n);
+		render_output_free(&a);
+		render_output_free(&b);
+	}
+}
+
 static void test_prepare_rejects_new(void **state)
 {
 	(void)state;
@@ -1058,6 +1102,7 @@ int main(void)
 		cmocka_unit_test(test_disc_light_highlight),
 		cmocka_unit_test(test_environment_image),
 		cmocka_unit_test(test_prepare_rejects_new),
+		cmocka_unit_test(test_threads_same_bytes),
 	};
 
 	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);
