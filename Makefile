@@ -68,7 +68,7 @@ RIG_TEST_BIN := $(foreach t,$(RIG_TEST_SRC),$(BUILD)/tests/$(basename $(notdir $
 BENCH_BIN := $(BENCH_SRC:bench/%.c=$(BUILD)/bench/%)
 PEARLRIG := $(BUILD)/pearlrig
 
-.PHONY: all deps test test-run run run-main bench bench-run clean install tests
+.PHONY: all deps test test-run run run-main bench bench-run chart clean install tests
 .DEFAULT_GOAL := all
 # keep test and bench objects between runs
 .SECONDARY:
@@ -147,7 +147,7 @@ run: deps
 	@$(MAKE) --no-print-directory run-main
 
 run-main: $(PEARLRIG)
-	$(PEARLRIG) nacre
+	$(PEARLRIG) inspect --rig config/sim.ini --count 20
 
 bench: deps
 	@$(MAKE) --no-print-directory bench-run
@@ -155,8 +155,19 @@ bench: deps
 bench-run: $(PEARLRIG) $(BENCH_BIN)
 	@for b in $(BENCH_BIN); do $$b || exit 1; done
 
+# The speed-accuracy charts (issue 4): measures (minutes; converged tables cached in
+# $(BUILD)/chart/cache), then draws docs/speed-accuracy-{render,blur}.png. Not part of test.
+chart: $(PEARLRIG) $(BUILD)/bench/chart
+	$(BUILD)/bench/chart --out $(BUILD)/chart
+	gnuplot -e "dat='$(BUILD)/chart'; outdir='docs'" tools/chart.gp
+
 install: $(PEARLRIG)
 	install -D -m 0755 $(PEARLRIG) $(DESTDIR)$(PREFIX)/bin/pearlrig
+	@mkdir -p $(DESTDIR)$(PREFIX)/lib/systemd/system
+	sed -e 's|@BINDIR@|$(PREFIX)/bin|g' -e 's|@PREFIX@|$(PREFIX)|g' config/pearlrig.service \
+		> $(DESTDIR)$(PREFIX)/lib/systemd/system/pearlrig.service
+	install -d $(DESTDIR)$(PREFIX)/share/pearlrig
+	install -m 0644 config/*.ini $(DESTDIR)$(PREFIX)/share/pearlrig/
 
 clean:
 	rm -rf build

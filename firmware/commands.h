@@ -7,5 +7,10 @@ int cmd_brdf(int argc, char **argv);
 int cmd_film(int argc, char **argv);
 int cmd_nacre(int argc, char **argv);
 int cmd_render(int argc, char **argv);
+int cmd_inspect(int argc, char **argv);
+int cmd_lights(int argc, char **argv);
+int cmd_capture(int argc, char **argv);
+int cmd_calibrate(int argc, char **argv);
+int cmd_db_check(int argc, char **argv); /* hidden: for the whole-rig tests */
 
 #endif

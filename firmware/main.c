@@ -6,6 +6,13 @@
 #include "commands.h"
 
 static const struct pearlrig_command commands[] = {
+	{ "inspect", "run the inspection station: feed, light, grab, measure, store each pearl",
+	  cmd_inspect },
+	{ "lights", "switch the rig's lights to a pattern, or off", cmd_lights },
+	{ "capture", "grab one frame under one lighting pattern", cmd_capture },
+	{ "calibrate", "mm per pixel from a reference ball, a flat field from a white target",
+	  cmd_calibrate },
+	{ "db-check", NULL, cmd_db_check }, /* hidden: integrity of a results database */
 	{ "brdf", "the subsurface blur's BRDF: Monte Carlo or the layered approximation",
 	  cmd_brdf },
 	{ "film", "reflectance and transmittance of a multilayer stack file", cmd_film },
@@ -20,7 +27,8 @@ static void usage(FILE *out)
 		     "       pearlrig <command> --help\n\n"
 		     "Pearlrig inspects, simulates and grades pearls.\n\nCommands:\n");
 	for (size_t i = 0; i < sizeof(commands) / sizeof(commands[0]); i++)
-		fprintf(out, "  %-10s %s\n", commands[i].name, commands[i].summary);
+		if (commands[i].summary)
+			fprintf(out, "  %-10s %s\n", commands[i].name, commands[i].summary);
 	fprintf(out, "\nExit status: 0 success, 1 failed, 2 bad input, 3 hardware fault, "
 		     "4 internal error.\n");
 }
