@@ -167,7 +167,7 @@ install: $(PEARLRIG)
 	sed -e 's|@BINDIR@|$(PREFIX)/bin|g' -e 's|@PREFIX@|$(PREFIX)|g' config/pearlrig.service \
 		> $(DESTDIR)$(PREFIX)/lib/systemd/system/pearlrig.service
 	install -d $(DESTDIR)$(PREFIX)/share/pearlrig
-	install -m 0644 config/*.ini $(DESTDIR)$(PREFIX)/share/pearlrig/
+	install -m 0644 config/sim.ini config/rig-example.ini $(DESTDIR)$(PREFIX)/share/pearlrig/
 
 clean:
 	rm -rf build
