@@ -5,6 +5,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include <omp.h>
 
@@ -55,56 +56,105 @@ static double rel_rms_99(const struct subsurface_mc_table *t, int a, int *bins_u
 	return used ? sqrt(s2 / used) : NAN;
 }
 
+/* One build at p->samples; its wall time and the 99 %-energy relative RMS stderr of row 0. */
+static int build_rms(const struct subsurface_mc_params *p, double *dt, double *rms, int *bins)
+{
+	struct subsurface_mc_table t;
+	double t0 = bench_now_s();
+
+	if (subsurface_mc_build(p, &t))
+		return -1;
+	*dt = bench_now_s() - t0;
+	*rms = rel_rms_99(&t, 0, bins);
+	subsurface_mc_table_free(&t);
+	return 0;
+}
+
+/* Time to 2 %: a pilot build at N0 measures the relative RMS stderr r0; the N^−1/2 law
+ * predicts N = N0 (r0 / 0.02)² (5 % margin, whole chunks); one build at that N verifies it
+ * (re-predicted from the verifying build and retried, at most twice, if it falls short). */
+static int time_to_2pc(struct subsurface_mc_params *p, uint64_t n0, const char *what)
+{
+	double dt, rms;
+	int bins;
+
+	p->samples = n0;
+	if (build_rms(p, &dt, &rms, &bins))
+		return -1;
+	printf("brdf mc %s: pilot N %llu: %.2f s, rel RMS stderr %.2f %% over %d bins\n", what,
+	       (unsigned long long)p->samples, dt, 100 * rms, bins);
+	for (int tries = 0; tries < 3; tries++) {
+		double want = (double)p->samples * (rms / 0.02) * (rms / 0.02) * 1.05;
+		uint64_t n = ((uint64_t)want / SUBSURFACE_MC_CHUNK + 1) * SUBSURFACE_MC_CHUNK;
+
+		if (rms <= 0.02 && tries == 0)
+			n = p->samples; /* the pilot already meets it */
+		if (n > SUBSURFACE_MC_MAX_SAMPLES) {
+			printf("brdf mc %s: 2 %% needs N %.3g, past the limit\n", what, want);
+			return 0;
+		}
+		p->samples = n;
+		if (build_rms(p, &dt, &rms, &bins))
+			return -1;
+		printf("brdf mc %s: N %llu: %.2f s, rel RMS stderr %.2f %% over %d bins (99 %% "
+		       "energy)\n", what, (unsigned long long)p->samples, dt, 100 * rms, bins);
+		if (rms <= 0.02) {
+			printf("brdf mc %s: 2 %% reached at N = %llu in %.2f s (aim <= 10 s)\n", what,
+			       (unsigned long long)p->samples, dt);
+			return 0;
+		}
+	}
+	printf("brdf mc %s: 2 %% not reached\n", what);
+	return 0;
+}
+
 int main(void)
 {
 	struct subsurface_mc_params p;
 	struct subsurface_mc_table t;
-	double t0, dt, rate[3];
-	int bins = 0;
+	double t0, dt, rate[3], cpu_rate[3];
+	const int threads = omp_get_max_threads();
 
 	subsurface_mc_params_default(&p);
 	p.periods = 20;
 	p.theta_in_count = 1;
 	p.theta_in_deg[0] = 30;
-	p.samples = 1000000;
-	for (int r = 0; r < 3; r++) {
-		p.seed = 1 + r;
-		t0 = bench_now_s();
-		if (subsurface_mc_build(&p, &t))
-			return 1;
-		rate[r] = p.samples / (bench_now_s() - t0);
-		if (r == 0)
-			printf("brdf mc: 20 periods, sigma %.2f, theta_in 30: %.1f events/path, "
-			       "reflected %.4f, into nucleus %.4f, capped %.2g\n", p.sigma,
-			       t.energy[0].mean_events, t.energy[0].reflected, t.energy[0].nucleus,
-			       t.energy[0].capped);
-		subsurface_mc_table_free(&t);
-	}
-	printf("brdf mc: %.2f M paths/s on %d threads (aim >= 2)\n", bench_median(rate, 3) / 1e6,
-	       omp_get_max_threads());
+	/* paths per second: 1 thread, then every thread (median of 3 builds, 4 x 10^5 paths) */
+	for (int nt = 1; nt <= threads; nt = nt < threads ? threads : nt + 1) {
+		omp_set_num_threads(nt);
+		p.samples = 400000;
+		for (int r = 0; r < 3; r++) {
+			clock_t c0 = clock();
 
-	/* grow N until the bins carrying 99 % of the energy reach 2 % relative RMS stderr */
-	for (p.samples = 100000; p.samples <= 256000000; p.samples *= 2) {
-		double rms;
-
-		t0 = bench_now_s();
-		if (subsurface_mc_build(&p, &t))
-			return 1;
-		dt = bench_now_s() - t0;
-		rms = rel_rms_99(&t, 0, &bins);
-		subsurface_mc_table_free(&t);
-		printf("brdf mc: N %llu: %.2f s, rel RMS stderr %.2f %% over %d bins (99 %% energy)\n",
-		       (unsigned long long)p.samples, dt, 100 * rms, bins);
-		if (rms <= 0.02) {
-			printf("brdf mc: 2 %% reached at N = %llu in %.2f s (aim <= 10 s)\n",
-			       (unsigned long long)p.samples, dt);
-			break;
+			p.seed = 1 + r;
+			t0 = bench_now_s();
+			if (subsurface_mc_build(&p, &t))
+				return 1;
+			rate[r] = p.samples / (bench_now_s() - t0);
+			cpu_rate[r] = p.samples / ((double)(clock() - c0) / CLOCKS_PER_SEC);
+			if (r == 0 && nt == 1)
+				printf("brdf mc: 20 periods, sigma %.2f, theta_in 30: %.1f events/path, "
+				       "reflected %.4f, into nucleus %.4f, capped %.2g\n", p.sigma,
+				       t.energy[0].mean_events, t.energy[0].reflected,
+				       t.energy[0].nucleus, t.energy[0].capped);
+			subsurface_mc_table_free(&t);
 		}
-		if (dt > 20) {
-			printf("brdf mc: 2 %% not reached (stopped past 20 s per build)\n");
-			break;
-		}
+		/* the CPU-time rate shows what a thread does when the machine is shared */
+		printf("brdf mc: %.2f M paths/s on %d thread%s%s; %.2f M paths per CPU second\n",
+		       bench_median(rate, 3) / 1e6, nt, nt > 1 ? "s" : "",
+		       nt == threads ? " (aim >= 2)" : "", bench_median(cpu_rate, 3) / 1e6);
 	}
+	omp_set_num_threads(threads);
+	p.seed = 1;
+
+	/* time to a table whose bins carrying 99 % of the energy have <= 2 % relative RMS
+	 * stderr: on the default 40 x 24 layout and a coarser 20 x 12 one (both reported) */
+	if (time_to_2pc(&p, 2000000, "40x24"))
+		return 1;
+	p.theta_out_bins = 20;
+	p.phi_out_bins = 12;
+	if (time_to_2pc(&p, 1000000, "20x12"))
+		return 1;
 
 	/* fit the layered model to a 20-period table over θ_in = 0..80° */
 	{

@@ -7,11 +7,6 @@
 
 #define TWO_PI 6.283185307179586476925286766559
 
-static inline uint64_t rotl(uint64_t x, int k)
-{
-	return (x << k) | (x >> (64 - k));
-}
-
 /* One step of splitmix64: advances *x and returns a well-mixed 64-bit value. */
 static uint64_t splitmix64(uint64_t *x)
 {
@@ -39,31 +34,6 @@ void rng_stream(struct rng *rng, uint64_t seed, uint64_t index)
 	uint64_t x = index * 0x9e3779b97f4a7c15;
 
 	rng_seed(rng, seed ^ splitmix64(&x));
-}
-
-uint64_t rng_next(struct rng *rng)
-{
-	uint64_t *s = rng->s;
-	uint64_t result = rotl(s[1] * 5, 7) * 9;
-	uint64_t t = s[1] << 17;
-
-	s[2] ^= s[0];
-	s[3] ^= s[1];
-	s[1] ^= s[2];
-	s[0] ^= s[3];
-	s[2] ^= t;
-	s[3] = rotl(s[3], 45);
-	return result;
-}
-
-double rng_uniform(struct rng *rng)
-{
-	return (double)(rng_next(rng) >> 11) * 0x1.0p-53;
-}
-
-double rng_uniform_pos(struct rng *rng)
-{
-	return (double)((rng_next(rng) >> 11) + 1) * 0x1.0p-53;
 }
 
 double rng_gaussian(struct rng *rng)

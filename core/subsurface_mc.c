@@ -3,6 +3,7 @@
 
 #include <errno.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -12,9 +13,10 @@
 
 #include "table_cache.h"
 
-#define SUBSURFACE_MC_VERSION 1u
+#define SUBSURFACE_MC_VERSION 2u /* 2: ziggurat normals, inlined RNG (another stream) */
 #define TWO_PI 6.283185307179586476925286766559
 #define FIXED_SCALE 4294967296.0 /* 2^32: per-path contributions in fixed point */
+#define HOT static inline __attribute__((always_inline))
 
 /* Per-row integer tallies, in fixed point except the counts. */
 enum {
@@ -120,86 +122,222 @@ void subsurface_mc_fresnel(double n1, double n2, double cos_i, double *rs, doubl
 	*rp = b * b;
 }
 
+/* ---- Random numbers: rng.h's inline xoshiro256** on a local copy of the state, which the
+ * compiler keeps in registers for a whole chunk of paths. */
+
+/* Uniform in [0, 1) and in (0, 1] from the top 53 bits of a draw whose low bits serve
+ * elsewhere (the ziggurat's block index and sign). */
+HOT double u53(uint64_t r)
+{
+	return (double)(r >> 11) * 0x1.0p-53;
+}
+
+HOT double u53_pos(uint64_t r)
+{
+	return (double)((r >> 11) + 1) * 0x1.0p-53;
+}
+
+/* Standard normal by the ziggurat (Marsaglia & Tsang 2000, in the form of Doornik 2005,
+ * "An improved ziggurat method to generate normal random samples": 128 blocks of equal area V,
+ * the layer index from bits independent of the uniform, an exact wedge test and Marsaglia's
+ * exact tail beyond R). An exact method: one draw and one multiply for ≈ 98.8 % of samples,
+ * no log / sqrt / sincos. */
+#define ZIG_C 128
+#define ZIG_R 3.4426198558966514 /* R and V solved so the top block closes (to 5e-15) */
+#define ZIG_V 9.9125630353364812e-3
+
+static double zig_x[ZIG_C + 1], zig_ratio[ZIG_C];
+static pthread_once_t zig_once = PTHREAD_ONCE_INIT;
+
+static void zig_init(void)
+{
+	double f = exp(-0.5 * ZIG_R * ZIG_R);
+
+	zig_x[0] = ZIG_V / f; /* the base block: rectangle R × f(R) plus the tail, width V / f(R) */
+	zig_x[1] = ZIG_R;
+	zig_x[ZIG_C] = 0;
+	for (int i = 2; i < ZIG_C; i++) {
+		zig_x[i] = sqrt(-2 * log(ZIG_V / zig_x[i - 1] + f));
+		f = exp(-0.5 * zig_x[i] * zig_x[i]);
+	}
+	for (int i = 0; i < ZIG_C; i++)
+		zig_ratio[i] = zig_x[i + 1] / zig_x[i];
+}
+
+static __attribute__((noinline, cold)) double zig_slow(struct rng *x, double u, unsigned i)
+{
+	for (;;) {
+		double v, f0, f1;
+
+		if (i == 0) {
+			/* Marsaglia (1964) tail beyond R */
+			double a, b;
+
+			do {
+				a = log(rng_uniform_pos(x)) / ZIG_R;
+				b = log(rng_uniform_pos(x));
+			} while (-2 * b < a * a);
+			return u < 0 ? a - ZIG_R : ZIG_R - a;
+		}
+		/* wedge between blocks i and i + 1: accept under the density */
+		v = u * zig_x[i];
+		f0 = exp(-0.5 * (zig_x[i] * zig_x[i] - v * v));
+		f1 = exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - v * v));
+		if (f1 + rng_uniform(x) * (f0 - f1) < 1)
+			return v;
+		{
+			uint64_t r = rng_next(x);
+
+			u = 2 * u53(r) - 1;
+			i = (unsigned)r & (ZIG_C - 1);
+			if (fabs(u) < zig_ratio[i])
+				return u * zig_x[i];
+		}
+	}
+}
+
+HOT double normal_ziggurat(struct rng *x)
+{
+	uint64_t r = rng_next(x);
+	double u = 2 * u53(r) - 1; /* top 53 bits */
+	unsigned i = (unsigned)r & (ZIG_C - 1); /* low 7 bits, unused by u */
+
+	if (__builtin_expect(fabs(u) < zig_ratio[i], 1))
+		return u * zig_x[i];
+	{
+		/* the rare path works on a copy, so that *x never has its address taken */
+		struct rng t = *x;
+		double v = zig_slow(&t, u, i);
+
+		*x = t;
+		return v;
+	}
+}
+
 /* Slope component u (in units of σ) along the ray's horizontal direction, from the visible
  * density φ(u) max(0, 1 + c u) (Heitz & d'Eon 2014 restricted to the Gaussian slope model):
  * rejection from the mixture φ(u) + c |u| φ(u) ≥ φ(u)(1 + c u)^+, whose parts are a normal and a
- * two-sided Rayleigh of masses 1 and c √(2/π). Acceptance ≥ 1/2. g0 is a first normal draw. */
-static double visible_slope(struct rng *rng, double c, double g0)
+ * two-sided Rayleigh of masses 1 and c √(2/π). Acceptance ≥ 1/2. The acceptance test
+ * U (1 + c|u|) < 1 + c u is written U (1 − c u) < 1 + c u: the same for u < 0, always true for
+ * u >= 0, so one branch-free test serves both signs. */
+HOT double visible_slope(struct rng *x, double c)
 {
 	const double mass2 = c * 0.79788456080286535588; /* c ∫|u| φ(u) du */
-	double u;
 
 	for (;;) {
-		if (rng_uniform(rng) * (1 + mass2) < mass2) {
-			u = sqrt(-2 * log(rng_uniform_pos(rng))); /* Rayleigh(1), either sign */
-			if (rng_uniform(rng) < 0.5)
+		double u;
+
+		if (rng_uniform(x) * (1 + mass2) < mass2) {
+			uint64_t r = rng_next(x);
+
+			u = sqrt(-2 * log(u53_pos(r))); /* Rayleigh(1); its sign from bit 0 */
+			if (r & 1)
 				u = -u;
-		} else if (isfinite(g0)) {
-			u = g0; /* the caller's Box–Muller normal serves the first normal draw */
-			g0 = NAN;
 		} else {
-			u = rng_gaussian(rng);
+			u = normal_ziggurat(x);
 		}
-		if (u >= 0 || rng_uniform(rng) * (1 - c * u) < 1 + c * u)
+		if (__builtin_expect(rng_uniform(x) * (1 - c * u) < 1 + c * u, 1))
 			return u;
 	}
 }
 
-/* Box–Muller (MODEL.md): tan θ_m = σ √(−2 ln R1), φ_m = 2π R2 → slopes (σ g0, σ g1). */
-static inline void box_muller(struct rng *rng, double *g0, double *g1)
+/* A facet for the ray d (unit) on an interface of layer normal ±z: the slopes (p, q) of
+ * M = (−p, −q, n_z) (n_z = +1 for a ray going down, −1 going up), with c_m = −d·M =
+ * |d_z| + d_x p + d_y q and |M|² = 1 + p² + q².
+ *
+ * VISIBLE: the slope u (over σ) along e = d_⊥/|d_⊥| has density ∝ φ(u)(1 + c u)^+, c = σ tan θ_d,
+ * and the slope across e is an independent normal. For c < 1/8 (8 σ |d_⊥| < |d_z|, the common
+ * case) u is drawn without rejection: a = |normal|, then u = +a with probability
+ * min(1, (1 + c a)/2), else −a. That density is φ(u)(1 + c u)^+ exactly for u <= 1/c and
+ * 2 φ(u) above; the missing mass ∫_{1/c}^∞ φ(u)(c u − 1) du = c φ(1/c) − Q(1/c) is below 10^−17
+ * for 1/c >= 8, under the 2^−53 resolution of the uniforms, so this is the same distribution to
+ * the precision of the generator. It needs one uniform and no division (the test is made as
+ * 2 U |d_z| < |d_z| + σ |d_⊥| a). Steeper rays use the exact rejection sampler visible_slope.
+ * In the rotated frame c_m = |d_z| + σ |d_⊥| u and |M|² = 1 + σ² (u² + g²) need no 1/|d_⊥|. */
+HOT void facet_slopes(struct rng *x, double sigma, enum subsurface_mc_facet facet, double dx,
+		      double dy, double adz, double *pp, double *qq, double *cmp, double *m2p)
 {
-	double r = sqrt(-2 * log(rng_uniform_pos(rng))), ph = TWO_PI * rng_uniform(rng);
+	double p, q;
 
-	*g0 = r * cos(ph);
-	*g1 = r * sin(ph);
+	if (sigma == 0) {
+		*pp = *qq = 0;
+		*cmp = adz;
+		*m2p = 1;
+		return;
+	}
+	if (facet == SUBSURFACE_MC_FACET_PAPER) {
+		/* D cos θ_m (Box–Muller's pair of normals, here by the ziggurat), redrawn while
+		 * −d·m ∝ |d_z| + d_x p + d_y q <= 0 (back-facing) */
+		do {
+			p = sigma * normal_ziggurat(x);
+			q = sigma * normal_ziggurat(x);
+		} while (!(adz + dx * p + dy * q > 0));
+		*cmp = adz + dx * p + dy * q;
+		*m2p = 1 + p * p + q * q;
+	} else {
+		double g1 = normal_ziggurat(x), dp2 = dx * dx + dy * dy, ex = 1, ey = 0, u, sdp = 0, se, sg;
+
+		if (dp2 > 0) {
+			double dp = sqrt(dp2), idp;
+
+			sdp = sigma * dp;
+			if (8 * sdp < adz) {
+				double a = fabs(normal_ziggurat(x));
+
+				/* ± a without a branch (the sign is a fair-ish coin) */
+				u = a * (double)(2 * (2 * rng_uniform(x) * adz < adz + sdp * a) - 1);
+			} else {
+				double c = adz > 0 ? sdp / adz : 1e12;
+
+				u = visible_slope(x, c > 1e12 ? 1e12 : c);
+			}
+			idp = 1 / dp;
+			ex = dx * idp;
+			ey = dy * idp;
+		} else {
+			u = normal_ziggurat(x);
+		}
+		se = sigma * u;
+		sg = sigma * g1;
+		p = se * ex - sg * ey;
+		q = se * ey + sg * ex;
+		*cmp = adz + sdp * u;
+		*m2p = 1 + se * se + sg * sg;
+	}
+	*pp = p;
+	*qq = q;
 }
 
 void subsurface_mc_sample_facet(struct rng *rng, double sigma, enum subsurface_mc_facet facet,
 				const double d[3], double m[3])
 {
-	double nz = d[2] < 0 ? 1 : -1, adz = fabs(d[2]), dp = hypot(d[0], d[1]);
-	double p, q, g0, g1, inv;
+	double nz = d[2] < 0 ? 1 : -1, p, q, cm, m2, inv;
+	struct rng x;
 
-	if (sigma == 0) {
-		m[0] = m[1] = 0;
-		m[2] = nz;
-		return;
-	}
-	if (facet == SUBSURFACE_MC_FACET_PAPER) {
-		/* D cos θ_m, redrawn while −d·m ∝ |d_z| + d_x p + d_y q <= 0 (back-facing) */
-		do {
-			box_muller(rng, &g0, &g1);
-			p = sigma * g0;
-			q = sigma * g1;
-		} while (!(adz + d[0] * p + d[1] * q > 0));
-	} else {
-		/* −d·m ∝ |d_z| (1 + c u), u the slope along e = d_⊥/|d_⊥| over σ, c = σ tan θ_d */
-		double ex = 1, ey = 0, c, se;
-
-		box_muller(rng, &g0, &g1);
-		if (dp > 0) {
-			ex = d[0] / dp;
-			ey = d[1] / dp;
-			c = adz > 0 ? sigma * dp / adz : 1e300;
-			if (c > 1e12)
-				c = 1e12;
-			g0 = visible_slope(rng, c, g0);
-		}
-		se = sigma * g0;
-		p = se * ex - sigma * g1 * ey;
-		q = se * ey + sigma * g1 * ex;
-	}
+	pthread_once(&zig_once, zig_init);
+	x = *rng;
+	facet_slopes(&x, sigma, facet, d[0], d[1], fabs(d[2]), &p, &q, &cm, &m2);
+	*rng = x;
+	(void)cm;
 	/* m ∝ (−p, −q, n_z): the facet of slopes (p, q) on the interface facing the ray */
-	inv = 1 / sqrt(1 + p * p + q * q);
+	inv = 1 / sqrt(m2);
 	m[0] = -p * inv;
 	m[1] = -q * inv;
 	m[2] = nz * inv;
 }
 
+/* Interface i separates media i (above) and i + 1 (below); [0] going down, [1] going up. */
+struct iface {
+	double eta[2];  /* n_from / n_to */
+	double eta2[2];
+	int same;       /* equal indices: crossed unchanged */
+};
+
 struct stack {
 	int media;          /* 2P + 2 */
 	double *index;      /* [media] */
 	double *alpha;      /* [media] absorption per nm × thickness (optical depth at normal) */
+	struct iface *ifc;  /* [media − 1] */
 };
 
 struct trace_ctx {
@@ -216,61 +354,102 @@ static inline void tally(int64_t *sum1, int64_t *sum2, double x)
 		*sum2 += (int64_t)llrint(x * x * FIXED_SCALE);
 }
 
-/* One path; adds to bins[2 * cell] (Σw, Σw²) and row tallies. */
-static void trace_path(const struct trace_ctx *cx, struct rng *rng, double theta_in_rad,
-		       int polarisation, int64_t *bins, int64_t *row)
+/* One path; adds to bins[2 * cell] (Σw, Σw²) and row tallies. polarisation: 0 s, 1 p, 2 mean.
+ *
+ * Per event, with M = (−p, −q, n_z) the unnormalised facet normal, c_m = −d·M = |M| cos i > 0
+ * and |M|² = 1 + p² + q²: |M|² cos² t = |M|² − η² (|M|² − c_m²), so the TIR test needs no root;
+ * s_t = |M| cos t is the one root; the Fresnel ratios are homogeneous, so
+ * r = (A c_m − B s_t)/(A c_m + B s_t) with (A, B) = (η, 1) for s and (1, η) for p (s and p share
+ * the cosines), and U < r² is decided as U b² < a² (b > 0), without a division; the refraction
+ * η d + (η cos i − cos t) m̂ = η d + (η c_m − s_t) M / |M|² and the mirror d + 2 c_m M / |M|²
+ * share the one division 1/|M|². */
+HOT void trace_path(const struct trace_ctx *cx, struct rng *x, double theta_in_rad,
+			      int polarisation, int64_t *bins, int64_t *row)
 {
 	const struct subsurface_mc_params *p = cx->p;
-	const double *idx = cx->st.index, *alpha = cx->st.alpha;
-	const int last = cx->st.media - 1;
-	double d[3] = { sin(theta_in_rad), 0, -cos(theta_in_rad) }, m[3];
+	const struct iface *ifc = cx->st.ifc;
+	const double *alpha = cx->st.alpha;
+	const double sigma = p->sigma;
+	const enum subsurface_mc_facet facet = p->facet;
+	const int last = cx->st.media - 1, max_events = p->max_events, mean = polarisation == 2;
+	const double sel = polarisation == 0 ? 1 : 0; /* s: A = η, B = 1; p: A = 1, B = η */
+	double dx = sin(theta_in_rad), dy = 0, dz = -cos(theta_in_rad);
 	double w = 1, absorbed = 0, refl = 0, nuc = 0, cap = 0;
 	int medium = 0, iface = 0, ev, tir = 0;
 
 	for (ev = 0;; ev++) {
-		int other = medium == iface ? iface + 1 : iface, next;
-		double n1 = idx[medium], n2 = idx[other];
+		const int up = medium != iface; /* medium == iface: above the interface, going down */
+		const struct iface *f = &ifc[iface];
+		int next;
 
-		if (ev >= p->max_events) {
+		if (ev >= max_events) {
 			cap = w;
 			break;
 		}
-		if (n1 == n2) {
-			medium = other;
+		if (f->same) {
+			medium = up ? iface : iface + 1;
 		} else {
-			double ci, rs, rp, R, eta, s2t, len;
+			const double eta = f->eta[up], eta2 = f->eta2[up];
+			const double nz = dz < 0 ? 1 : -1, adz = fabs(dz);
+			double pp, qq, cm, m2, im2, sn2, qt, k;
 
-			subsurface_mc_sample_facet(rng, p->sigma, p->facet, d, m);
-			ci = -(d[0] * m[0] + d[1] * m[1] + d[2] * m[2]);
-			if (ci > 1)
-				ci = 1;
-			eta = n1 / n2;
-			s2t = eta * eta * (1 - ci * ci);
-			if (s2t >= 1) {
-				R = 1;
+			facet_slopes(x, sigma, facet, dx, dy, adz, &pp, &qq, &cm, &m2);
+			im2 = 1 / m2;
+			sn2 = m2 - cm * cm; /* |M|² sin² i */
+			if (sn2 < 0)
+				sn2 = 0; /* cos i <= 1 */
+			qt = m2 - eta2 * sn2; /* |M|² cos² t */
+			if (qt <= 0) {
 				tir++;
+				goto reflect;
 			} else {
-				subsurface_mc_fresnel(n1, n2, ci, &rs, &rp);
-				R = polarisation == 0 ? rs : polarisation == 1 ? rp : 0.5 * (rs + rp);
-			}
-			if (R >= 1 || rng_uniform(rng) < R) {
-				/* mirror about m: d' = d + 2 (−d·m) m */
-				for (int c = 0; c < 3; c++)
-					d[c] += 2 * ci * m[c];
-			} else {
-				/* Snell in vector form: t = η d + (η cos i − cos t) m */
-				double f = eta * ci - sqrt(1 - s2t);
+				const double st = sqrt(qt); /* |M| cos t; c_m = |M| cos i */
+				double u = rng_uniform(x);
+				int refl_now;
 
-				for (int c = 0; c < 3; c++)
-					d[c] = eta * d[c] + f * m[c];
-				medium = other;
+				if (mean) {
+					double na = eta * cm - st, da = eta * cm + st;
+					double nb = cm - eta * st, db = cm + eta * st;
+					double da2 = da * da, db2 = db * db;
+
+					refl_now = 2 * u * da2 * db2 < na * na * db2 + nb * nb * da2;
+				} else {
+					double A = 1 + sel * (eta - 1), B = eta - sel * (eta - 1);
+					double na = A * cm - B * st, da = A * cm + B * st;
+
+					refl_now = u * da * da < na * na;
+				}
+				if (refl_now)
+					goto reflect;
+				/* Snell in vector form: t = η d + (η cos i − cos t) m̂, m̂ = M / |M| */
+				k = (eta * cm - st) * im2;
+				dx = eta * dx - k * pp;
+				dy = eta * dy - k * qq;
+				dz = eta * dz + k * nz;
+				medium = up ? iface : iface + 1;
+				goto renorm;
 			}
-			len = 1 / sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-			for (int c = 0; c < 3; c++)
-				d[c] *= len;
+reflect:
+			/* mirror about m̂: d' = d + 2 (−d·m̂) m̂ = d + 2 c_m M / |M|² */
+			k = 2 * cm * im2;
+			dx -= k * pp;
+			dy -= k * qq;
+			dz += k * nz;
+renorm:
+			/* Both maps keep |d| = 1 up to rounding (a refraction scales |d|² − 1 by η², and
+			 * the η² telescope along a path), so one Newton step of 1/√|d|² every 8th
+			 * event keeps it there, off the chain of the other events. */
+			if ((ev & 7) == 7) {
+				double r2 = dx * dx + dy * dy + dz * dz;
+
+				k = 1.5 - 0.5 * r2;
+				dx *= k;
+				dy *= k;
+				dz *= k;
+			}
 		}
 		/* the interface the ray meets next: the medium's lower one going down, else upper */
-		next = d[2] < 0 ? medium : medium - 1;
+		next = dz < 0 ? medium : medium - 1;
 		if (next == iface)
 			continue; /* it still faces the same rough interface */
 		if (next < 0) {
@@ -283,13 +462,13 @@ static void trace_path(const struct trace_ctx *cx, struct rng *rng, double theta
 		}
 		if (alpha[medium] > 0) {
 			/* Beer–Lambert over the slanted crossing: w ← w exp(−α d / |cos θ|) */
-			double w1 = w * exp(-alpha[medium] / fabs(d[2]));
+			double w1 = w * exp(-alpha[medium] / fabs(dz));
 
 			absorbed += w - w1;
 			w = w1;
 			if (w < p->roulette_threshold) {
 				/* Russian roulette: survive with probability w / threshold */
-				if (rng_uniform(rng) * p->roulette_threshold >= w) {
+				if (rng_uniform(x) * p->roulette_threshold >= w) {
 					w = 0;
 					break;
 				}
@@ -299,7 +478,7 @@ static void trace_path(const struct trace_ctx *cx, struct rng *rng, double theta
 		iface = next;
 	}
 	if (refl > 0) {
-		double th = acos(d[2] > 1 ? 1 : d[2]), ph = fabs(atan2(d[1], d[0]));
+		double th = acos(dz > 1 ? 1 : dz), ph = fabs(atan2(dy, dx));
 		int j = (int)(th * cx->dtheta_bin), k = (int)(ph * cx->dphi_bin), cell;
 
 		j = j >= p->theta_out_bins ? p->theta_out_bins - 1 : j;
@@ -312,7 +491,7 @@ static void trace_path(const struct trace_ctx *cx, struct rng *rng, double theta
 	tally(&row[TALLY_ABS1], &row[TALLY_ABS2], absorbed);
 	tally(&row[TALLY_CAP1], NULL, cap);
 	tally(&row[TALLY_TOT1], &row[TALLY_TOT2], refl + nuc + absorbed + cap);
-	row[TALLY_CAPPED_PATHS] += cap > 0 || ev >= p->max_events;
+	row[TALLY_CAPPED_PATHS] += cap > 0 || ev >= max_events;
 	row[TALLY_TIR] += tir;
 	row[TALLY_EVENTS] += ev;
 }
@@ -324,9 +503,11 @@ static int stack_init(const struct subsurface_mc_params *p, struct stack *st)
 	st->media = 2 * p->periods + 2;
 	st->index = malloc(sizeof(double) * st->media);
 	st->alpha = malloc(sizeof(double) * st->media);
-	if (!st->index || !st->alpha) {
+	st->ifc = malloc(sizeof(*st->ifc) * (st->media - 1));
+	if (!st->index || !st->alpha || !st->ifc) {
 		free(st->index);
 		free(st->alpha);
+		free(st->ifc);
 		return -ENOMEM;
 	}
 	st->index[0] = 1;
@@ -340,6 +521,16 @@ static int stack_init(const struct subsurface_mc_params *p, struct stack *st)
 	}
 	st->index[st->media - 1] = n->nucleus_index;
 	st->alpha[st->media - 1] = 0;
+	/* per-interface constants, once per build rather than per event */
+	for (int i = 0; i < st->media - 1; i++) {
+		double a = st->index[i], b = st->index[i + 1];
+
+		st->ifc[i].eta[0] = a / b;
+		st->ifc[i].eta[1] = b / a;
+		st->ifc[i].eta2[0] = st->ifc[i].eta[0] * st->ifc[i].eta[0];
+		st->ifc[i].eta2[1] = st->ifc[i].eta[1] * st->ifc[i].eta[1];
+		st->ifc[i].same = a == b;
+	}
 	return 0;
 }
 
@@ -394,6 +585,7 @@ int subsurface_mc_build(const struct subsurface_mc_params *p, struct subsurface_
 
 	if (subsurface_mc_params_validate(p))
 		return -EINVAL;
+	pthread_once(&zig_once, zig_init);
 	ret = stack_init(p, &cx.st);
 	if (ret)
 		return ret;
@@ -426,6 +618,7 @@ int subsurface_mc_build(const struct subsurface_mc_params *p, struct subsurface_
 #pragma omp for schedule(dynamic, 1)
 			for (uint64_t c = 0; c < chunks; c++) {
 				struct rng rng;
+				struct rng x;
 				uint64_t first = c * SUBSURFACE_MC_CHUNK, end = first + SUBSURFACE_MC_CHUNK;
 
 				if (!my_bins)
@@ -433,13 +626,14 @@ int subsurface_mc_build(const struct subsurface_mc_params *p, struct subsurface_
 				if (end > p->samples)
 					end = p->samples;
 				rng_stream(&rng, p->seed, (uint64_t)a << 32 | c);
+				x = rng; /* the state lives in registers for the chunk */
 				for (uint64_t i = first; i < end; i++) {
 					int pol = p->pol == SUBSURFACE_MC_POL_SPLIT ? (int)(i & 1)
 						  : p->pol == SUBSURFACE_MC_POL_S   ? 0
 						  : p->pol == SUBSURFACE_MC_POL_P   ? 1
 										    : 2;
 
-					trace_path(&cx, &rng, th_rad, pol, my_bins, my_row);
+					trace_path(&cx, &x, th_rad, pol, my_bins, my_row);
 				}
 			}
 			/* integer sums: the same whatever the order the threads arrive in */
@@ -494,6 +688,7 @@ out:
 	free(bins);
 	free(cx.st.index);
 	free(cx.st.alpha);
+	free(cx.st.ifc);
 	if (ret)
 		table_free_arrays(t);
 	return ret;

@@ -22,6 +22,10 @@
  * from D(m) cos θ_m (the paper's Box–Muller tilt) and redraws back-facing facets: it also
  * conserves energy, but its BRDF carries cos θ_m / |d·m| in place of 1 / cos θ_l and is not
  * reciprocal (off by ≈ cos θ_in / cos θ_out).
+ * (How they are drawn, same distributions: the slope normals come from an exact ziggurat in
+ * place of Box–Muller; for c = σ tan θ_d < 1/8 the visible slope is drawn without rejection, a
+ * normal's magnitude with a sign chosen with probability (1 ± c|u|)/2, whose missing mass is
+ * below 10^−17; steeper rays keep the rejection sampler. See subsurface_mc.c.)
  *
  * Polarisation (enum subsurface_mc_pol): SPLIT (default) gives even-numbered paths the s and
  * odd-numbered paths the p Fresnel reflectance at every event (unpolarised light as the mean of

@@ -129,6 +129,96 @@ static void test_visible_facets_match_their_density(void **state)
 	assert_true(chi2(cnt, e, B, &dof) < chi2_crit_001(dof));
 }
 
+/* χ² of the visible slope u along the ray's horizontal direction against φ(u)(1 + c u)^+ / norm
+ * for a ray of polar angle th and azimuth az (u measured along the azimuth). */
+static void check_visible_density(double sigma, double th, double az, int n, uint64_t seed)
+{
+	enum { B = 40 };
+	const double d[3] = { sin(th) * cos(az), sin(th) * sin(az), -cos(th) }, c = sigma * tan(th);
+	const double lo = fmax(-1 / c, -4.5), hi = 4.5;
+	const double norm = cdf_n(1 / c) + c * phi_n(1 / c);
+	double cnt[B] = { 0 }, e[B], x2;
+	struct rng rng;
+	int dof;
+
+	rng_seed(&rng, seed);
+	for (int i = 0; i < n; i++) {
+		double m[3], u;
+
+		subsurface_mc_sample_facet(&rng, sigma, SUBSURFACE_MC_FACET_VISIBLE, d, m);
+		assert_true(d[0] * m[0] + d[1] * m[1] + d[2] * m[2] < 0);
+		assert_double_equal(m[0] * m[0] + m[1] * m[1] + m[2] * m[2], 1, 1e-12);
+		u = -(m[0] * cos(az) + m[1] * sin(az)) / m[2] / sigma;
+		cnt[(int)fmin(fmax((u - lo) / (hi - lo) * (B - 2) + 1, 0), B - 1)]++;
+	}
+	/* bin 0: u < lo, bins 1 .. B − 2 uniform over [lo, hi), bin B − 1: u >= hi */
+	for (int b = 0; b < B; b++) {
+		double x0 = b == 0 ? -1 / c : lo + (b - 1) * (hi - lo) / (B - 2);
+		double x1 = b == B - 1 ? INFINITY : lo + b * (hi - lo) / (B - 2);
+		double F0 = cdf_n(x0) - c * phi_n(x0), F1 = cdf_n(x1) - (isinf(x1) ? 0 : c * phi_n(x1));
+
+		e[b] = n * (F1 - F0) / norm;
+	}
+	x2 = chi2(cnt, e, B, &dof);
+	print_message("# sigma %.2f theta %.1f c %.3f: chi2 %.1f, %d dof (crit %.1f)\n", sigma,
+		      th * 180 / M_PI, c, x2, dof, chi2_crit_001(dof));
+	assert_true(x2 < chi2_crit_001(dof));
+}
+
+/* The visible sampler on both sides of its c = 1/8 switch (rejection-free below, rejection
+ * above), at the bench's σ = 0.1, at a rotated azimuth and at grazing incidence. */
+static void test_visible_facets_match_their_density_all_regimes(void **state)
+{
+	(void)state;
+	const double deg = M_PI / 180;
+
+	check_visible_density(0.1, 17 * deg, 0, 200000, 11);          /* c 0.031 */
+	check_visible_density(0.1, 30 * deg, 0, 200000, 12);          /* c 0.058 */
+	check_visible_density(0.1, atan(1.24), 0.7, 200000, 13);      /* c 0.124: just below */
+	check_visible_density(0.1, atan(1.26), -2.1, 200000, 14);     /* c 0.126: just above */
+	check_visible_density(0.3, 20 * deg, 2.5, 200000, 15);        /* c 0.109 */
+	check_visible_density(0.3, 75 * deg, 0.3, 200000, 16);        /* c 1.12 */
+	check_visible_density(0.05, 89 * deg, 0, 200000, 17);         /* c 2.86 */
+}
+
+/* The slopes at normal incidence are σ × standard normals (the ziggurat), tails included:
+ * χ² of both components over 60 bins in [−4.5, 4.5] plus the two open tails, 10^6 draws. */
+static void test_normal_slopes_are_gaussian(void **state)
+{
+	(void)state;
+	enum { N = 1000000, B = 62 };
+	const double sigma = 0.2, d[3] = { 0, 0, -1 }, lo = -4.5, hi = 4.5;
+	static double cnt[2][B];
+	double e[B], x2;
+	struct rng rng;
+	int dof;
+
+	memset(cnt, 0, sizeof(cnt));
+	rng_seed(&rng, 99);
+	for (int i = 0; i < N; i++) {
+		double m[3];
+
+		subsurface_mc_sample_facet(&rng, sigma, SUBSURFACE_MC_FACET_VISIBLE, d, m);
+		for (int k = 0; k < 2; k++) {
+			double u = -m[k] / m[2] / sigma;
+
+			cnt[k][(int)fmin(fmax((u - lo) / (hi - lo) * (B - 2) + 1, 0), B - 1)]++;
+		}
+	}
+	for (int b = 0; b < B; b++) {
+		double x0 = b == 0 ? -INFINITY : lo + (b - 1) * (hi - lo) / (B - 2);
+		double x1 = b == B - 1 ? INFINITY : lo + b * (hi - lo) / (B - 2);
+
+		e[b] = N * (cdf_n(x1) - cdf_n(x0));
+	}
+	for (int k = 0; k < 2; k++) {
+		x2 = chi2(cnt[k], e, B, &dof);
+		print_message("# slope %d: chi2 %.1f, %d dof (crit %.1f)\n", k, x2, dof,
+			      chi2_crit_001(dof));
+		assert_true(x2 < chi2_crit_001(dof));
+	}
+}
+
 static void test_fresnel_matches_film(void **state)
 {
 	(void)state;
@@ -264,6 +354,20 @@ static void test_single_rough_interface_reflects_fresnel(void **state)
 	subsurface_mc_fresnel(1, p.nacre.aragonite_index, cos(30 * M_PI / 180), &rs, &rp);
 	fr = 0.5 * (rs + rp);
 	assert_double_equal(t.energy[0].reflected, fr, 4 * t.energy[0].reflected_stderr + 0.01 * fr);
+	subsurface_mc_table_free(&t);
+
+	/* the same through the MEAN polarisation's Fresnel choice, and through s and p alone */
+	p.pol = SUBSURFACE_MC_POL_MEAN;
+	assert_int_equal(subsurface_mc_build(&p, &t), 0);
+	assert_double_equal(t.energy[0].reflected, fr, 4 * t.energy[0].reflected_stderr + 0.01 * fr);
+	subsurface_mc_table_free(&t);
+	p.pol = SUBSURFACE_MC_POL_S;
+	assert_int_equal(subsurface_mc_build(&p, &t), 0);
+	assert_double_equal(t.energy[0].reflected, rs, 4 * t.energy[0].reflected_stderr + 0.01 * rs);
+	subsurface_mc_table_free(&t);
+	p.pol = SUBSURFACE_MC_POL_P;
+	assert_int_equal(subsurface_mc_build(&p, &t), 0);
+	assert_double_equal(t.energy[0].reflected, rp, 4 * t.energy[0].reflected_stderr + 0.01 * rp);
 	subsurface_mc_table_free(&t);
 }
 
@@ -514,6 +618,8 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_facet_sampler_matches_its_density),
 		cmocka_unit_test(test_visible_facets_match_their_density),
+		cmocka_unit_test(test_visible_facets_match_their_density_all_regimes),
+		cmocka_unit_test(test_normal_slopes_are_gaussian),
 		cmocka_unit_test(test_fresnel_matches_film),
 		cmocka_unit_test(test_error_falls_as_inverse_sqrt_n),
 		cmocka_unit_test(test_flat_limit_is_incoherent_stack),
