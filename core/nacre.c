@@ -107,6 +107,7 @@ void nacre_table_spec_default(struct nacre_table_spec *spec)
 	spec->angle_count = 46;
 	spec->samples = 32;
 	spec->seed = 1;
+	spec->mode = NACRE_TABLE_PARTIAL;
 }
 
 double nacre_table_angle_deg(const struct nacre_table_spec *spec, int angle)
@@ -134,12 +135,23 @@ static int disordered_reflectance(const struct film_stack *stack, const double *
 		goto out_free_d;
 	for (int i = 0; i < count; i++)
 		out[i] = 0.0;
+	if (spec->mode == NACRE_TABLE_INCOHERENT) {
+		/* Katsidis & Siapkas 2002: the intensity recursion (docs/model.md) */
+		for (int i = 0; i < count; i++) {
+			struct film_rt rt[2];
+
+			film_setup_incoherent(&setup, wavelength_grid_nm(&spec->grid, i), rt);
+			out[i] = 0.5 * (rt[0].R + rt[1].R);
+		}
+		samples = 0;
+	}
 	for (int s = 0; s < samples; s++) {
 		struct rng rng;
 
 		rng_stream(&rng, spec->seed, (uint64_t)s);
 		for (int j = 0; j < stack->layer_count; j++) {
-			double x = stack->layers[j].thickness_nm + sigma[j] * rng_gaussian(&rng);
+			double sj = spec->mode == NACRE_TABLE_COHERENT ? 0.0 : sigma[j];
+			double x = stack->layers[j].thickness_nm + sj * rng_gaussian(&rng);
 
 			d[j] = x > 0.0 ? x : 0.0;
 		}
@@ -150,7 +162,7 @@ static int disordered_reflectance(const struct film_stack *stack, const double *
 			out[i] += 0.5 * (rt[0].R + rt[1].R);
 		}
 	}
-	for (int i = 0; i < count; i++)
+	for (int i = 0; i < count && samples > 0; i++)
 		out[i] /= samples;
 	film_setup_free(&setup);
 out_free_d:
@@ -161,7 +173,8 @@ out_free_d:
 static int spec_validate(const struct nacre_table_spec *spec)
 {
 	return spec->grid.count >= 1 && spec->grid.start_nm > 0.0 && spec->angle_count >= 2 &&
-	       spec->angle_count <= 1801 && spec->samples >= 1 ? 0 : -EINVAL;
+	       spec->angle_count <= 1801 && spec->samples >= 1 &&
+	       (unsigned)spec->mode <= NACRE_TABLE_INCOHERENT ? 0 : -EINVAL;
 }
 
 int nacre_tables_build(const struct nacre *n, const struct nacre_table_spec *spec,
@@ -173,6 +186,9 @@ int nacre_tables_build(const struct nacre *n, const struct nacre_table_spec *spe
 	const double n_arag = n->aragonite_index;
 	const int count = spec->grid.count;
 	int samples = n->aragonite_jitter_nm > 0.0 || n->organic_jitter_nm > 0.0 ? spec->samples : 1;
+
+	if (spec->mode == NACRE_TABLE_COHERENT)
+		samples = 1; /* the mean stack: disordered_reflectance drops σ */
 	size_t cells = (size_t)spec->angle_count * count;
 	int ret, failed = 0;
 
@@ -248,6 +264,10 @@ static void nacre_cache_key(const struct nacre *n, const struct nacre_table_spec
 	table_cache_key_add_u64(key, (uint64_t)spec->angle_count);
 	table_cache_key_add_u64(key, (uint64_t)spec->samples);
 	table_cache_key_add_u64(key, spec->seed);
+	/* the payload is unchanged: the default (partial) keeps the key, and cached files, of
+	 * version 1; the other modes extend it */
+	if (spec->mode != NACRE_TABLE_PARTIAL)
+		table_cache_key_add_u64(key, 100 + (uint64_t)spec->mode);
 }
 
 int nacre_tables_get(const struct nacre *n, const struct nacre_table_spec *spec,

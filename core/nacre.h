@@ -33,12 +33,20 @@ int nacre_stack_from_air(const struct nacre *nacre, struct film_stack *stack);
  * aragonite | (organic aragonite)^(periods−1) organic | nucleus. */
 int nacre_stack_from_inside(const struct nacre *nacre, struct film_stack *stack);
 
+/* How the layers' interference is modelled in the tables. */
+enum nacre_table_mode {
+	NACRE_TABLE_PARTIAL,    /* the nacre's disorder, `samples` realisations (default) */
+	NACRE_TABLE_COHERENT,   /* no disorder: the mean stack, one coherent evaluation */
+	NACRE_TABLE_INCOHERENT, /* intensities add (film_setup_incoherent): no interference */
+};
+
 /* How the tables are sampled. Angles run 0..90° inclusive in angle_count steps. */
 struct nacre_table_spec {
 	struct wavelength_grid grid;
 	int angle_count;
 	int samples;   /* disorder realisations averaged (partial coherence) */
 	uint64_t seed;
+	enum nacre_table_mode mode; /* default PARTIAL; samples and seed unused otherwise */
 };
 
 void nacre_table_spec_default(struct nacre_table_spec *spec);

@@ -24,6 +24,7 @@
 #include "render_geometry.h"
 #include "render_noise.h"
 #include "rng.h"
+#include "subsurface_mc.h"
 
 #define COS_LUT_N 256     /* entries uniform in cos θ on [0, 1], linear interpolation */
 #define LOBE_STEPS_PER_M 24 /* lobe table samples per narrowest width m, in tan δ */
@@ -32,6 +33,10 @@
 #define MAX_BLEMISHES 4096
 #define MAX_BLUR_LAYERS 32
 #define AA_GRID 4           /* silhouette supersampling: AA_GRID × AA_GRID rays */
+#define MC_NL 19            /* Monte Carlo blur LUT: θ_l 0..90° (5°) */
+#define MC_NV 46            /* θ_v 0..90° (2°) */
+#define MC_NP 25            /* φ 0..180° (7.5°) */
+#define MC_SUB 8            /* sub-samples per bin and axis removing the surface reflection */
 
 struct lobe_lut {
 	int count;       /* samples at s = tan δ = i / inv_step */
@@ -79,6 +84,9 @@ struct render_context {
 	float blemish_chord;              /* the chord, a little widened: the z band searched */
 	float blemish_grey;               /* blemish_albedo / π */
 	unsigned mask;
+	int hard_edge;                    /* RENDER_FLAG_HARD_EDGE */
+	float *mc_lut;                    /* [(il MC_NV + iv) MC_NP + ip]: f_sub, 1/sr, or NULL */
+	float mc_tint[3];                 /* √albedo */
 };
 
 static const char *const component_names[RENDER_COMPONENT_COUNT] = {
@@ -553,6 +561,83 @@ static void light_general(const struct render_context *ctx, const struct block *
 	}
 }
 
+/* The Monte Carlo blur of every light over the block: Σ_k E_k cos θ_l f_sub(θ_l, θ_v, φ)
+ * × light colour × tint, f_sub read trilinearly from ctx->mc_lut (prepare_mc); φ is the
+ * azimuth between v and l's mirror direction about the (bumped) normal n:
+ * cos φ = −(l·v − (n·l)(n·v)) / (sin θ_l sin θ_v). Disc lights as point lights (their size
+ * does not widen this lobe: it is far wider than a disc's spread). */
+static void mc_blur(const struct render_context *ctx, const struct block *b,
+		    const struct shade_tmp *s, float (*o)[3][BLK])
+{
+	const float *lut = ctx->mc_lut;
+	int nn = b->n, vstep = b->v_const ? 0 : 1;
+
+	for (int k = 0; k < ctx->light_count; k++) {
+		const float *pr = ctx->prgb[k];
+
+		for (int t = 0; t < nn; t++) {
+			float l[3], e = 1, v[3], nl, nv, lv, den, cphi, fl, fv, fp, f, w[2][2][2];
+			int il, iv, ip;
+
+			for (int c = 0; c < 3; c++)
+				v[c] = b->v[c][t * vstep];
+			if (ctx->light_kind[k] == RENDER_LIGHT_DISC) {
+				float d2 = 0;
+
+				for (int c = 0; c < 3; c++) {
+					l[c] = ctx->lrel[k][c] - b->pos[c][t];
+					d2 += l[c] * l[c];
+				}
+				for (int c = 0; c < 3; c++)
+					l[c] /= sqrtf(d2);
+				e = 1 / d2;
+			} else {
+				for (int c = 0; c < 3; c++)
+					l[c] = ctx->l[k][c];
+			}
+			nl = s->n[0][t] * l[0] + s->n[1][t] * l[1] + s->n[2][t] * l[2];
+			nv = s->nv[t];
+			if (!(nl > 0 && nv > 0))
+				continue;
+			nl = minf(nl, 1);
+			nv = minf(nv, 1);
+			lv = l[0] * v[0] + l[1] * v[1] + l[2] * v[2];
+			den = sqrtf(maxf((1 - nl * nl) * (1 - nv * nv), 0));
+			cphi = den > 1e-6f ? -(lv - nl * nv) / den : 1.0f;
+			cphi = minf(maxf(cphi, -1), 1);
+			fl = acosf(nl) * (float)((MC_NL - 1) / (M_PI / 2));
+			fv = acosf(nv) * (float)((MC_NV - 1) / (M_PI / 2));
+			fp = acosf(cphi) * (float)((MC_NP - 1) / M_PI);
+			il = (int)fl;
+			iv = (int)fv;
+			ip = (int)fp;
+			il = il > MC_NL - 2 ? MC_NL - 2 : il;
+			iv = iv > MC_NV - 2 ? MC_NV - 2 : iv;
+			ip = ip > MC_NP - 2 ? MC_NP - 2 : ip;
+			fl -= (float)il;
+			fv -= (float)iv;
+			fp -= (float)ip;
+			for (int a = 0; a < 2; a++)
+				for (int c = 0; c < 2; c++)
+					for (int d = 0; d < 2; d++)
+						w[a][c][d] = lut[((il + a) * MC_NV + iv + c) * MC_NP + ip + d];
+			f = 0;
+			{
+				float x00 = w[0][0][0] + fp * (w[0][0][1] - w[0][0][0]);
+				float x01 = w[0][1][0] + fp * (w[0][1][1] - w[0][1][0]);
+				float x10 = w[1][0][0] + fp * (w[1][0][1] - w[1][0][0]);
+				float x11 = w[1][1][0] + fp * (w[1][1][1] - w[1][1][0]);
+				float y0 = x00 + fv * (x01 - x00), y1 = x10 + fv * (x11 - x10);
+
+				f = y0 + fl * (y1 - y0);
+			}
+			f *= e * nl;
+			for (int c = 0; c < 3; c++)
+				o[RENDER_BLUR][c][t] += f * pr[c] * ctx->mc_tint[c];
+		}
+	}
+}
+
 /* Shade a block: o[component][channel][point], radiance of each masked component (the others
  * 0). */
 static void shade_block(const struct render_context *ctx, const struct block *b,
@@ -561,7 +646,8 @@ static void shade_block(const struct render_context *ctx, const struct block *b,
 	unsigned mask = ctx->mask;
 	struct shade_tmp s;
 	float pp[3][BLK], noise[BLK], beta[BLK], g[3][BLK];
-	int nn = b->n, grain = ctx->grain_strength > 0 || ctx->sheen > 0;
+	int nn = b->n, grain = ctx->grain_strength > 0 ||
+			       (ctx->sheen > 0 && !(ctx->scene.flags & RENDER_FLAG_MEAN_TEXTURE));
 	int need_tex = grain || ctx->blemish_count > 0;
 	int do_hl = (mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
 	int do_blur = (mask & RENDER_MASK(RENDER_BLUR)) != 0, spec = do_hl || do_blur;
@@ -643,6 +729,11 @@ static void shade_block(const struct render_context *ctx, const struct block *b,
 			s.g1v[1][t] = g1c[i][1] + f * (g1c[i + 1][1] - g1c[i][1]);
 		}
 	}
+	if (ctx->mc_lut) {
+		/* the light loops do the highlight; mc_blur the blur */
+		do_blur = 0;
+		spec = do_hl;
+	}
 	for (int k = 0; k < ctx->light_count; k++) {
 		if (b->v_const && ctx->light_kind[k] != RENDER_LIGHT_DISC) {
 			if (do_hl && do_blur)
@@ -653,6 +744,8 @@ static void shade_block(const struct render_context *ctx, const struct block *b,
 			light_general(ctx, b, &s, o, k, spec, do_hl, do_blur);
 		}
 	}
+	if (ctx->mc_lut && (mask & RENDER_MASK(RENDER_BLUR)))
+		mc_blur(ctx, b, &s, o);
 	if (mask & RENDER_MASK(RENDER_DIFFUSE))
 		for (int c = 0; c < 3; c++)
 #pragma omp simd
@@ -837,13 +930,22 @@ static int validate(const struct render_scene *s)
 		if (!finite_nonneg(s->surroundings.top_rgb[c]) ||
 		    !finite_nonneg(s->surroundings.bottom_rgb[c]))
 			return -EINVAL;
-	if (s->blur.model == RENDER_BLUR_MONTE_CARLO_TABLE)
-		return -EOPNOTSUPP;
-	if (s->blur.model != RENDER_BLUR_LAYERED || s->blur.layers < 1 ||
+	if (s->blur.model == RENDER_BLUR_MONTE_CARLO_TABLE) {
+		const struct subsurface_mc_table *mt = s->blur.mc_table;
+
+		if (!mt) /* as before the model existed: callers probe with a NULL table */
+			return -EOPNOTSUPP;
+		if (!mt->brdf || subsurface_mc_params_validate(&mt->params) ||
+		    !(M_SQRT2 * mt->params.sigma >= 0.005))
+			return -EINVAL;
+	} else if (s->blur.model != RENDER_BLUR_LAYERED || s->blur.layers < 1 ||
 	    s->blur.layers > MAX_BLUR_LAYERS || !finite_nonneg(s->blur.growth) ||
 	    !(isfinite(s->blur.decay) && s->blur.decay > 0) || !finite_nonneg(s->blur.strength))
 		return -EINVAL;
 	if (s->mask & ~RENDER_MASK_ALL)
+		return -EINVAL;
+	if (s->flags & ~(RENDER_FLAG_HARD_EDGE | RENDER_FLAG_UNTINTED_HIGHLIGHT |
+			 RENDER_FLAG_MEAN_TEXTURE))
 		return -EINVAL;
 	return 0;
 }
@@ -919,8 +1021,15 @@ static int prepare_light(struct render_context *ctx, int k, double *xyz, double 
 			ctx->body);
 
 	nacre_table_to_xyz(t, t->highlight, &cw, xyz);
-	for (int a = 0; a < n; a++)
+	for (int a = 0; a < n; a++) {
+		if (ctx->scene.flags & RENDER_FLAG_UNTINTED_HIGHLIGHT) {
+			/* the tint's luminance in the light's white: energy kept, hue dropped */
+			for (int c = 0; c < 3; c++)
+				rgb[3 * a + c] = xyz[3 * a + 1] * (white[c] > 0 ? white[c] : 0);
+			continue;
+		}
 		colour_xyz_to_srgb_linear(xyz + 3 * a, rgb + 3 * a);
+	}
 	resample_to_cos(rgb, n, 1.0, (float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3));
 	colour_weights_free(&cw);
 	return 0;
@@ -953,7 +1062,17 @@ static int prepare_lobes(struct render_context *ctx)
 {
 	const struct render_scene *s = &ctx->scene;
 	double m = s->pearl.roughness_m, w[MAX_BLUR_LAYERS], mi[MAX_BLUR_LAYERS], wsum = 0;
-	int nl = s->blur.layers, err;
+	struct render_blur blur = s->blur;
+	int nl, err;
+
+	if (blur.model == RENDER_BLUR_MONTE_CARLO_TABLE) {
+		/* unused by the pixels; a valid one-lobe table keeps the code paths uniform */
+		blur.layers = 1;
+		blur.growth = 0;
+		blur.decay = 1;
+		blur.strength = 0;
+	}
+	nl = blur.layers;
 
 	err = lobe_init(&ctx->d_hl, m, m, 1);
 	if (err)
@@ -963,9 +1082,9 @@ static int prepare_lobes(struct render_context *ctx)
 
 	/* w_i ∝ decay^i, Σ w_i = strength; m_i = m (1 + growth i) */
 	for (int i = 0; i < nl; i++) {
-		w[i] = pow(s->blur.decay, i + 1);
+		w[i] = pow(blur.decay, i + 1);
 		wsum += w[i];
-		mi[i] = m * (1 + s->blur.growth * (i + 1));
+		mi[i] = m * (1 + blur.growth * (i + 1));
 	}
 	err = lobe_init(&ctx->d_blur, mi[0], mi[nl - 1], 3);
 	if (err)
@@ -974,7 +1093,7 @@ static int prepare_lobes(struct render_context *ctx)
 		double tan_d = j / ctx->d_blur.inv_step;
 
 		for (int i = 0; i < nl; i++) {
-			double d = s->blur.strength * w[i] / wsum * beckmann_d_tan(tan_d, mi[i]);
+			double d = blur.strength * w[i] / wsum * beckmann_d_tan(tan_d, mi[i]);
 
 			for (int c = 0; c < 3; c++) /* tint_i = albedo^(i/N) */
 				ctx->d_blur.v[3 * j + c] +=
@@ -992,6 +1111,136 @@ static int prepare_lobes(struct render_context *ctx)
 	return 0;
 }
 
+int render_mc_subsurface_brdf(const struct subsurface_mc_table *t, int sub, double *out)
+{
+	const struct subsurface_mc_params *p = &t->params;
+	double m = M_SQRT2 * p->sigma, n2 = p->nacre.aragonite_index;
+	double dth = 90.0 / p->theta_out_bins * M_PI / 180, dph = M_PI / p->phi_out_bins;
+
+	if (!t->brdf || sub < 1 || !(m >= 0.005))
+		return -EINVAL;
+	for (int a = 0; a < p->theta_in_count; a++) {
+		double ti = p->theta_in_deg[a] * M_PI / 180, ci = cos(ti);
+		double l[3] = { -sin(ti), 0, ci }, g1l = render_beckmann_g1(ci, m);
+
+		for (int j = 0; j < p->theta_out_bins; j++)
+			for (int k = 0; k < p->phi_out_bins; k++) {
+				double num = 0, den = 0;
+				int cell = subsurface_mc_cell(p, a, j, k);
+
+				/* the bin's cosine-weighted mean of the single-interface BRDF
+				 * F D G1(l) / (4 cos θ_l cos θ_v) (VISIBLE facets, subsurface_mc.h) */
+				for (int u = 0; u < sub; u++)
+					for (int q = 0; q < sub; q++) {
+						double th = (j + (u + 0.5) / sub) * dth;
+						double ph = (k + (q + 0.5) / sub) * dph;
+						double v[3] = { sin(th) * cos(ph), sin(th) * sin(ph), cos(th) };
+						double h[3], hl, ch, lh, rs, rp, f, wgt = cos(th) * sin(th);
+
+						for (int c = 0; c < 3; c++)
+							h[c] = l[c] + v[c];
+						hl = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+						f = 0;
+						if (hl > 1e-12 && v[2] > 1e-9) {
+							ch = h[2] / hl;
+							lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl;
+							subsurface_mc_fresnel(1.0, n2, lh, &rs, &rp);
+							f = 0.5 * (rs + rp) * render_beckmann_d(ch, m) * g1l /
+							    (4 * ci * v[2]);
+						}
+						num += wgt * f;
+						den += wgt;
+					}
+				out[cell] = t->brdf[cell] - (den > 0 ? num / den : 0);
+				if (!(out[cell] > 0))
+					out[cell] = 0;
+			}
+	}
+	return 0;
+}
+
+/* Row a of the table at (θ_out, φ) in degrees, bilinear between bin centres (clamped). */
+static double mc_row_at(const struct subsurface_mc_params *p, const double *f, int a,
+			double th_deg, double ph_deg)
+{
+	double pj = th_deg * p->theta_out_bins / 90.0 - 0.5, pk = ph_deg * p->phi_out_bins / 180.0 - 0.5;
+	int j, k, j1, k1;
+	double fj, fk;
+
+	pj = fmin(fmax(pj, 0), p->theta_out_bins - 1);
+	pk = fmin(fmax(pk, 0), p->phi_out_bins - 1);
+	j = (int)pj;
+	k = (int)pk;
+	j1 = j + 1 < p->theta_out_bins ? j + 1 : j;
+	k1 = k + 1 < p->phi_out_bins ? k + 1 : k;
+	fj = pj - j;
+	fk = pk - k;
+	return (1 - fj) * ((1 - fk) * f[subsurface_mc_cell(p, a, j, k)] +
+			   fk * f[subsurface_mc_cell(p, a, j, k1)]) +
+	       fj * ((1 - fk) * f[subsurface_mc_cell(p, a, j1, k)] +
+		     fk * f[subsurface_mc_cell(p, a, j1, k1)]);
+}
+
+/* The Monte Carlo blur LUT over (θ_l, θ_v, φ). Between two θ_in rows the table is
+ * interpolated at the same offset from each row's mirror direction (θ_out − θ_in), so a lobe
+ * centred on the mirror stays one lobe rather than two; beyond the rows it is clamped. */
+static int prepare_mc(struct render_context *ctx)
+{
+	const struct subsurface_mc_table *t = ctx->scene.blur.mc_table;
+	const struct subsurface_mc_params *p = &t->params;
+	size_t cells = (size_t)p->theta_in_count * p->theta_out_bins * p->phi_out_bins;
+	double *f = malloc(sizeof(double) * cells);
+	int order[SUBSURFACE_MC_MAX_THETA_IN], na = p->theta_in_count, err;
+
+	ctx->mc_lut = calloc((size_t)MC_NL * MC_NV * MC_NP, sizeof(float));
+	if (!f || !ctx->mc_lut) {
+		free(f);
+		return -ENOMEM;
+	}
+	err = render_mc_subsurface_brdf(t, MC_SUB, f);
+	if (err) {
+		free(f);
+		return err;
+	}
+	/* rows by increasing θ_in */
+	for (int a = 0; a < na; a++)
+		order[a] = a;
+	for (int a = 1; a < na; a++)
+		for (int b = a; b > 0 && p->theta_in_deg[order[b]] < p->theta_in_deg[order[b - 1]]; b--) {
+			int x = order[b];
+
+			order[b] = order[b - 1];
+			order[b - 1] = x;
+		}
+	for (int il = 0; il < MC_NL; il++) {
+		double tl = 90.0 * il / (MC_NL - 1), tt = 0;
+		int a0 = 0, a1 = 0;
+
+		while (a1 < na - 1 && p->theta_in_deg[order[a1]] < tl)
+			a1++;
+		a0 = a1 > 0 && p->theta_in_deg[order[a1]] > tl ? a1 - 1 : a1;
+		if (a1 != a0)
+			tt = (tl - p->theta_in_deg[order[a0]]) /
+			     (p->theta_in_deg[order[a1]] - p->theta_in_deg[order[a0]]);
+		for (int iv = 0; iv < MC_NV; iv++) {
+			double tv = 90.0 * iv / (MC_NV - 1);
+
+			for (int ip = 0; ip < MC_NP; ip++) {
+				double ph = 180.0 * ip / (MC_NP - 1);
+				double x0 = mc_row_at(p, f, order[a0], tv - tl + p->theta_in_deg[order[a0]], ph);
+				double x1 = mc_row_at(p, f, order[a1], tv - tl + p->theta_in_deg[order[a1]], ph);
+
+				ctx->mc_lut[((size_t)il * MC_NV + iv) * MC_NP + ip] =
+					(float)((1 - tt) * x0 + tt * x1);
+			}
+		}
+	}
+	for (int c = 0; c < 3; c++)
+		ctx->mc_tint[c] = (float)sqrt(ctx->scene.pearl.body_rgb[c]);
+	free(f);
+	return 0;
+}
+
 /* Order of spot centres (x, y, z) by z. */
 static int compare_z(const void *a, const void *b)
 {
@@ -1006,7 +1255,9 @@ static void prepare_texture(struct render_context *ctx)
 	double r_mm = p->diameter_mm / 2, alpha = p->blemish_radius_mm / r_mm, chord;
 	struct rng rng;
 
-	ctx->grain_strength = (float)p->grain_strength;
+	/* the mean texture: no bump, and no noise (shade_block), so the sheen is its mean */
+	ctx->grain_strength = ctx->scene.flags & RENDER_FLAG_MEAN_TEXTURE ? 0.0f :
+			      (float)p->grain_strength;
 	ctx->grain_freq = (float)(r_mm / p->grain_size_mm);
 	ctx->sheen = (float)(p->grain_sheen / M_PI);
 	/* grain lattice from stream 2 of the seed */
@@ -1139,6 +1390,8 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 	}
 	ctx->light_count = scene->light_count;
 	ctx->blemish_count = (int)lround(scene->pearl.blemish_density_per_mm2 * M_PI * d * d);
+	if (scene->flags & RENDER_FLAG_MEAN_TEXTURE)
+		ctx->blemish_count = 0;
 	ctx->hl_tint = calloc((size_t)(scene->light_count ? scene->light_count : 1) * COS_LUT_N * 3,
 			      sizeof(float));
 	ctx->blemish = calloc((size_t)(ctx->blemish_count ? ctx->blemish_count : 1) * 3,
@@ -1160,6 +1413,12 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 	err = prepare_lobes(ctx);
 	if (err)
 		goto fail;
+	if (scene->blur.model == RENDER_BLUR_MONTE_CARLO_TABLE) {
+		err = prepare_mc(ctx);
+		if (err)
+			goto fail;
+	}
+	ctx->hard_edge = (scene->flags & RENDER_FLAG_HARD_EDGE) != 0;
 	for (int j = 0; j < COS_LUT_N; j++) {
 		/* unpolarised Fresnel reflectance air → aragonite (Macleod §2.2, film.h) */
 		double c = (double)j / (COS_LUT_N - 1);
@@ -1203,6 +1462,7 @@ void render_context_free(struct render_context *ctx)
 	free(ctx->blemish);
 	free(ctx->d_hl.v);
 	free(ctx->d_blur.v);
+	free(ctx->mc_lut);
 	free(ctx);
 }
 
@@ -1308,7 +1568,7 @@ static void row_ortho_sphere(const struct render_context *ctx, const struct fram
 {
 	float radius = ctx->radius_px, py = ctx->cy_px - (y + 0.5f), a = ctx->geom.a_mm;
 	float reach = radius + 0.5f, half, cx = ctx->cx_px;
-	int x0, x1, w = f->width;
+	int x0, x1, w = f->width, hard = ctx->hard_edge;
 
 	if (fabsf(py) >= reach) {
 		clear_span(f, y, 0, w);
@@ -1339,7 +1599,8 @@ static void row_ortho_sphere(const struct render_context *ctx, const struct fram
 			float r = sqrtf(px * px + py * py);
 			float u = px / radius, v = py / radius, rho2 = u * u + v * v;
 
-			cov[t] = minf(maxf(0.5f + (radius - r), 0), 1);
+			cov[t] = hard ? (r <= radius ? 1.0f : 0.0f) :
+				 minf(maxf(0.5f + (radius - r), 0), 1);
 			if (rho2 > 1) {
 				float sc = 1 / sqrtf(rho2);
 
@@ -1432,7 +1693,7 @@ static inline void row_generic(const struct render_context *ctx, const struct fr
 			for (int k = 0; k < 3; k++)
 				v[k] = -d[k];
 		}
-		if (b2 < lo2) {
+		if (b2 < lo2 || ctx->hard_edge) {
 			cov = have ? 1 : 0;
 		} else {
 			int n = 0, corners = 0;

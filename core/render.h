@@ -45,10 +45,11 @@ const char *render_component_name(enum render_component c);
 enum render_blur_model {
 	/* The paper's fast approximation: Beckmann lobes widening and tinting with depth. */
 	RENDER_BLUR_LAYERED,
-	/* The Monte Carlo subsurface BRDF table (issue 4). Not implemented yet: render_prepare
-	 * returns -EOPNOTSUPP for it. */
+	/* The Monte Carlo subsurface BRDF table (issue 4): render_blur.mc_table, see below. */
 	RENDER_BLUR_MONTE_CARLO_TABLE,
 };
+
+struct subsurface_mc_table;
 
 /* Layered blur: sum over i = 1..layers of w_i × tint_i × Beckmann lobe of width
  * m_i = m (1 + growth i), w_i ∝ decay^i with Σ w_i = strength, tint_i = albedo^(i/layers). */
@@ -58,6 +59,14 @@ struct render_blur {
 	double growth;   /* width growth per layer, >= 0 */
 	double decay;    /* geometric weight ratio between layers, > 0 */
 	double strength; /* Σ w_i, >= 0 */
+	/* MONTE_CARLO_TABLE: the grey BRDF table of the stack (subsurface_mc.h; it must outlive
+	 * the context; layers, growth, decay, strength are unused). The blur is
+	 *   Σ_k P_k cos θ_l f_sub(θ_l, θ_v, φ) × light colour × √albedo,
+	 * f_sub the table with the outer surface's single reflection removed (the highlight
+	 * already holds it: render_mc_subsurface_brdf), resampled in render_prepare onto a
+	 * (θ_l, θ_v, φ) grid read trilinearly, φ the azimuth of v from l's mirror direction.
+	 * The tint √albedo is the layered model's mid-depth tint, albedo^(i/N) at i/N = 1/2. */
+	const struct subsurface_mc_table *mc_table;
 };
 
 /* Pearl shapes, all star-shaped about the centre, in the pearl's own frame (z its axis):
@@ -173,7 +182,18 @@ struct render_scene {
 	struct render_surroundings surroundings;
 	struct render_blur blur;
 	unsigned mask; /* RENDER_MASK bits to compute */
+	unsigned flags; /* RENDER_FLAG_* (0 by default) */
 };
+
+/* A hard silhouette: coverage 1 where the pixel centre's ray hits the pearl, else 0 (no
+ * analytic coverage, no supersampling of the outline). */
+#define RENDER_FLAG_HARD_EDGE (1u << 0)
+/* The highlight without its interference tint: the tint's luminance Y(θ_d) times the
+ * light's white, so the highlight keeps its energy (in Y) and loses its hue. */
+#define RENDER_FLAG_UNTINTED_HIGHLIGHT (1u << 1)
+/* The texture replaced by its pixel average, for features below the pixel scale: no bump, no
+ * spots, the grain sheen at its mean (grain_sheen / 2, the noise having mean 0). */
+#define RENDER_FLAG_MEAN_TEXTURE (1u << 2)
 
 /* The paper's three appearance controls, each in [0, 1]. */
 struct render_controls {
@@ -199,7 +219,7 @@ void render_rotation_axis_angle(const double axis[3], double angle_deg, double r
 struct render_context; /* opaque: every per-render table, allocated once */
 
 /* Validate the scene and precompute the lookup tables. Returns 0, -EINVAL (a bad parameter,
- * tables missing), -EOPNOTSUPP (a blur model not implemented), -ENOMEM. */
+ * tables missing), -EOPNOTSUPP (the Monte Carlo blur without a table), -ENOMEM. */
 int render_prepare(const struct render_scene *scene, struct render_context **ctx);
 void render_context_free(struct render_context *ctx);
 
@@ -231,5 +251,12 @@ void render_shade(const struct render_context *ctx, const double point[3], const
 double render_beckmann_d(double cos_delta, double m);
 /* Smith masking for Beckmann, Walter et al. 2007 rational approximation (their eq. 27). */
 double render_beckmann_g1(double cos_theta, double m);
+
+/* The Monte Carlo table's BRDF without the outer surface's single reflection: per bin, the
+ * table minus the bin mean (cosine weighted, sub × sub samples) of the single rough interface
+ * air → aragonite as the VISIBLE-facet tracer sees it, F D G1(l) / (4 cos θ_l cos θ_v)
+ * (subsurface_mc.h), m = √2 σ, F unpolarised; clamped at 0. out has the table's cell count.
+ * Returns 0, -EINVAL (σ too small for the single reflection to be binned: √2 σ < 0.005). */
+int render_mc_subsurface_brdf(const struct subsurface_mc_table *table, int sub, double *out);
 
 #endif

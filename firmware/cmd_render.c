@@ -16,6 +16,7 @@
 #include "pearl_preset.h"
 #include "render.h"
 #include "render_controls.h"
+#include "render_quality.h"
 
 static const char render_usage[] =
 	"Usage: pearlrig render [--pearl FILE.ini | --preset NAME] [--size W[xH]]\n"
@@ -24,6 +25,7 @@ static const char render_usage[] =
 	"                       [--aragonite-nm N] [--env FILE.hdr|.pfm] [--seed N] [--exposure X]\n"
 	"                       [--out FILE.png|.jpg] [--pfm FILE.pfm] [--components DIR]\n"
 	"                       [--onto PHOTO --at X,Y --diameter PX]\n"
+	"                       [--blur layered|mc|off] [--tolerance DE [--explain]]\n"
 	"                       [--cache-dir DIR | --no-cache] [--list-presets]\n"
 	"\n"
 	"Renders a pearl as the model's component images (diffuse, interference, highlight,\n"
@@ -47,7 +49,17 @@ static const char render_usage[] =
 	"  --pfm FILE       the composite as linear float RGB (Portable FloatMap)\n"
 	"  --components DIR DIR/<name>.pfm and DIR/<name>.png for every component and composite\n"
 	"  --onto PHOTO     place the pearl into PHOTO at --at X,Y (pixels) with --diameter PX,\n"
-	"                   with a soft contact shadow; written to --out\n";
+	"                   with a soft contact shadow; written to --out\n"
+	"  --blur METHOD    the subsurface glow: layered (default: the fast approximation), mc\n"
+	"                   (the Monte Carlo BRDF table, built once and cached) or off\n"
+	"  --tolerance DE   pick the cheapest configuration (wavelengths, table angles, periods,\n"
+	"                   disorder samples, interference, blur, texture, highlight tint,\n"
+	"                   supersampling) whose error against the converged reference render of\n"
+	"                   this scene stays within DE (CIEDE2000, mean and 95th percentile over\n"
+	"                   the pearl's pixels); the reference is built once and cached.\n"
+	"                   Overrides --blur\n"
+	"  --explain        with --tolerance: print on stderr the candidates, their measured\n"
+	"                   error and cost, and what was chosen\n";
 
 #define MAX_PATH_LEN 4096
 
@@ -66,6 +78,9 @@ struct render_args {
 	double body_rgb[3];
 	int have_body, have_seed, width, height;
 	uint64_t seed;
+	enum blur_method blur;
+	double tolerance; /* 0: no search */
+	int explain;
 	const char *cache_dir;
 	char cache_buf[MAX_PATH_LEN];
 };
@@ -147,7 +162,7 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 {
 	enum { O_PEARL = 256, O_PRESET, O_SIZE, O_LIGHT, O_ILLUM, O_DEPTH, O_LUSTER, O_GRAIN,
 	       O_BODY, O_ARAG, O_SEED, O_EXPOSURE, O_OUT, O_PFM, O_COMPONENTS, O_ONTO, O_AT,
-	       O_DIAMETER, O_CACHE, O_NO_CACHE, O_LIST, O_ENV };
+	       O_DIAMETER, O_CACHE, O_NO_CACHE, O_LIST, O_ENV, O_BLUR, O_TOL, O_EXPLAIN };
 	static const struct option longopts[] = {
 		{ "pearl", required_argument, NULL, O_PEARL },
 		{ "preset", required_argument, NULL, O_PRESET },
@@ -171,6 +186,9 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 		{ "no-cache", no_argument, NULL, O_NO_CACHE },
 		{ "list-presets", no_argument, NULL, O_LIST },
 		{ "env", required_argument, NULL, O_ENV },
+		{ "blur", required_argument, NULL, O_BLUR },
+		{ "tolerance", required_argument, NULL, O_TOL },
+		{ "explain", no_argument, NULL, O_EXPLAIN },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
@@ -259,6 +277,18 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 		case O_ENV:
 			a->env_path = optarg;
 			break;
+		case O_BLUR:
+			bad = blur_method_from_name(optarg, &a->blur) != 0;
+			if (bad)
+				cli_error("render", "--blur: '%s' is not layered, mc or off", optarg);
+			break;
+		case O_TOL:
+			bad = cli_parse_double("render", "--tolerance", optarg, 0.01, 100,
+					       &a->tolerance);
+			break;
+		case O_EXPLAIN:
+			a->explain = 1;
+			break;
 		case O_CACHE:
 			a->cache_dir = optarg;
 			break;
@@ -294,6 +324,10 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 	}
 	if (!a->onto_path && (a->have_at || a->have_diameter)) {
 		cli_error("render", "--at and --diameter only go with --onto PHOTO");
+		return -EINVAL;
+	}
+	if (a->explain && !(a->tolerance > 0)) {
+		cli_error("render", "--explain goes with --tolerance DE");
 		return -EINVAL;
 	}
 	if (!a->out_path && !a->pfm_path && !a->components_dir) {
@@ -463,6 +497,36 @@ static int write_outputs(const struct render_args *a, const struct render_output
 	return PEARLRIG_EXIT_OK;
 }
 
+/* --tolerance: measure the knobs on a proxy of this scene and walk to the cheapest
+ * configuration within the tolerance, verified against the reference (render_quality.h). */
+static int choose_quality(const struct render_args *a, const struct nacre *nacre,
+			  const struct render_scene *scene, struct render_quality *q)
+{
+	struct render_quality ref;
+	struct render_quality_ladder *ld = malloc(sizeof(*ld));
+	struct render_quality_choice ch;
+	FILE *explain = a->explain ? stderr : NULL;
+	int ret;
+
+	if (!ld)
+		return -ENOMEM;
+	render_quality_reference(&ref);
+	ret = render_quality_ladder_measure(nacre, scene, &ref, a->cache_dir, explain, ld);
+	if (!ret)
+		ret = render_quality_pick(ld, a->tolerance, nacre, scene, a->cache_dir, 1, explain,
+					  &ch);
+	free(ld);
+	if (ret) {
+		cli_error("render", "--tolerance: the search failed: %s", strerror(-ret));
+		return ret;
+	}
+	*q = ch.quality;
+	fprintf(stderr, "pearlrig render: --tolerance %g: measured dE2000 mean %.3f p95 %.3f, "
+		"predicted cost %.2f s%s\n", a->tolerance, ch.measured_mean, ch.measured_p95,
+		ch.cost_s, ch.met ? "" : " (not met: the reference)");
+	return 0;
+}
+
 /* A lat-long environment: Radiance .hdr or PFM by extension. */
 static int load_environment(const char *path, struct image *env)
 {
@@ -497,10 +561,9 @@ int cmd_render(int argc, char **argv)
 	struct render_output out;
 	struct image env = { 0 };
 	struct nacre nacre;
-	struct nacre_table_spec spec;
-	struct nacre_tables tables;
-	enum nacre_tables_source source;
-	int ret, store_error, status = PEARLRIG_EXIT_INTERNAL;
+	struct render_quality q;
+	struct render_quality_setup *setup;
+	int ret, status = PEARLRIG_EXIT_INTERNAL;
 
 	ret = parse_render_args(argc, argv, &a);
 	if (ret)
@@ -527,18 +590,21 @@ int cmd_render(int argc, char **argv)
 		scene.surroundings.image = &env;
 	}
 
-	nacre_table_spec_default(&spec);
-	ret = nacre_tables_get(&nacre, &spec, a.cache_dir, &tables, &source, &store_error);
-	if (ret) {
-		cli_error("render", "cannot build the nacre tables: %s", strerror(-ret));
+	render_quality_default(&q);
+	q.blur = a.blur;
+	if (a.tolerance > 0 && choose_quality(&a, &nacre, &scene, &q)) {
 		image_free(&env);
 		return PEARLRIG_EXIT_INTERNAL;
 	}
-	if (source != NACRE_TABLES_LOADED)
-		fprintf(stderr, "pearlrig render: nacre tables %s%s%s\n",
-			source == NACRE_TABLES_BUILT ? "built" : "rebuilt (the cached file was bad)",
-			a.cache_dir ? " and cached in " : "", a.cache_dir ? a.cache_dir : "");
-	scene.pearl.tables = &tables;
+	setup = malloc(sizeof(*setup));
+	ret = setup ? render_quality_prepare(&q, &nacre, &scene, a.cache_dir, setup) : -ENOMEM;
+	if (ret) {
+		cli_error("render", "cannot build the tables: %s", strerror(-ret));
+		free(setup);
+		image_free(&env);
+		return ret == -EINVAL ? PEARLRIG_EXIT_BAD_INPUT : PEARLRIG_EXIT_INTERNAL;
+	}
+	scene = setup->scene;
 
 	ret = render_prepare(&scene, &ctx);
 	if (ret) {
@@ -550,6 +616,16 @@ int cmd_render(int argc, char **argv)
 	if (ret)
 		goto out_free_context;
 	ret = render_components(ctx, &out);
+	if (!ret && q.supersample > 1) {
+		/* the composite supersampled; the components stay at one ray per pixel */
+		struct image ss;
+
+		ret = render_quality_render(setup, &ss);
+		if (!ret) {
+			image_free(&out.composite);
+			out.composite = ss;
+		}
+	}
 	if (ret) {
 		cli_error("render", "rendering failed: %s", strerror(-ret));
 		goto out_free_output;
@@ -560,7 +636,8 @@ out_free_output:
 out_free_context:
 	render_context_free(ctx);
 out_free_tables:
-	nacre_tables_free(&tables);
+	render_quality_setup_free(setup);
+	free(setup);
 	image_free(&env);
 	return status;
 }

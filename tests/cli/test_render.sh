@@ -348,4 +348,21 @@ echo "PF garbage" > "$tmp/bad.pfm"
 expect_error 2 "$tmp/bad.pfm" "env: a corrupt PFM exits 2 naming it" \
 	render --pearl "$small" --size 64 --env "$tmp/bad.pfm" --out "$tmp/e.png"
 
+# --- blur models and the tolerance search (issue 4) ------------------------------------------
+render_ok "blur: --blur off renders" --pearl "$small" --size 48 --components "$tmp/bluroff"
+render_ok "blur: --blur mc renders (the MC table built once and cached)" --pearl "$small" \
+	--size 48 --blur mc --components "$tmp/blurmc"
+render_ok "blur: --blur layered renders" --pearl "$small" --size 48 --blur layered \
+	--components "$tmp/blurlayered"
+cmp -s "$tmp/bluroff/diffuse.pfm" "$tmp/blurmc/diffuse.pfm"
+result "blur: the blur model leaves the diffuse component alone" $?
+! cmp -s "$tmp/blurmc/blur.pfm" "$tmp/blurlayered/blur.pfm"
+result "blur: mc and layered blurs differ" $?
+expect_error 2 "--blur" "blur: an unknown --blur exits 2" \
+	render --pearl "$small" --size 48 --blur fancy --out "$tmp/b.png"
+expect_error 2 "--explain" "tolerance: --explain without --tolerance exits 2" \
+	render --pearl "$small" --size 48 --explain --out "$tmp/b.png"
+expect_error 2 "--tolerance" "tolerance: a tolerance that is not a number exits 2" \
+	render --pearl "$small" --size 48 --tolerance much --out "$tmp/b.png"
+
 finish

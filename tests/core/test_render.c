@@ -11,12 +11,14 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "blur_layered.h"
 #include "film.h"
 #include "nacre.h"
 #include "render.h"
 #include "render_controls.h"
 #include "render_geometry.h"
 #include "rng.h"
+#include "subsurface_mc.h"
 #include "test_util.h"
 
 static struct nacre_tables tables;
@@ -1079,6 +1081,161 @@ static void test_prepare_rejects_new(void **state)
 	render_context_free(ctx);
 }
 
+/* --- the Monte Carlo blur (issue 4) --- */
+
+/* A small MC table of the test nacre for the surface roughness m. */
+static void small_mc_table(double m, uint64_t samples, struct subsurface_mc_table *t)
+{
+	struct subsurface_mc_params p;
+
+	subsurface_mc_params_default(&p);
+	p.nacre = tables.nacre;
+	p.periods = 10;
+	p.sigma = m / M_SQRT2;
+	p.samples = samples;
+	assert_int_equal(subsurface_mc_build(&p, t), 0);
+}
+
+static double image_sum(const struct image *img)
+{
+	double s = 0;
+
+	for (int y = 0; y < img->height; y++)
+		for (int x = 0; x < img->width; x++)
+			s += lum(img, x, y);
+	return s;
+}
+
+static void test_mc_blur_finite_and_centred(void **state)
+{
+	(void)state;
+	struct render_controls c = { 0.5, 0.8, 0.0 };
+	struct subsurface_mc_table mc;
+	struct render_scene s;
+	struct render_output o;
+	const double lights[3][2] = { { 0, 0 }, { 60, 40 }, { 200, 75 } };
+
+	plain_scene(&s, 96, 0, 0);
+	render_controls_apply(&c, &s);
+	small_mc_table(s.pearl.roughness_m, 20000, &mc);
+	for (int i = 0; i < 3; i++) {
+		int hx = 0, hy = 0, bx = 0, by = 0;
+
+		plain_scene(&s, 96, lights[i][0], lights[i][1]);
+		render_controls_apply(&c, &s);
+		s.blur.model = RENDER_BLUR_MONTE_CARLO_TABLE;
+		s.blur.mc_table = &mc;
+		render_scene_out(&s, &o);
+		for (int y = 0; y < 96; y++)
+			for (int x = 0; x < 96; x++)
+				for (int k = 0; k < 3; k++) {
+					float v = image_at(&o.component[RENDER_BLUR], x, y)[k];
+
+					assert_true(isfinite(v) && v >= 0);
+				}
+		assert_true(image_sum(&o.component[RENDER_BLUR]) > 0);
+		if (i < 2) {
+			argmax(&o.component[RENDER_HIGHLIGHT], &hx, &hy);
+			argmax(&o.component[RENDER_BLUR], &bx, &by);
+			assert_true(hypot(bx - hx, by - hy) <= 3.0);
+		}
+		render_output_free(&o);
+	}
+	subsurface_mc_table_free(&mc);
+}
+
+/* The MC blur and the layered blur fitted to the same table (surface reflection removed)
+ * carry about the same energy into the image. */
+static void test_mc_blur_energy_matches_fitted_layered(void **state)
+{
+	(void)state;
+	struct render_controls c = { 0.5, 0.6, 0.0 };
+	struct subsurface_mc_table mc, sub;
+	struct blur_layered_params start;
+	struct blur_layered_fit_options opt;
+	struct blur_layered_fit_result r;
+	struct render_scene s;
+	struct render_output o;
+	double e_mc, e_layered;
+	size_t cells;
+
+	plain_scene(&s, 96, 30, 35);
+	render_controls_apply(&c, &s);
+	s.pearl.body_rgb[0] = s.pearl.body_rgb[1] = s.pearl.body_rgb[2] = 1.0;
+	small_mc_table(s.pearl.roughness_m, 50000, &mc);
+	cells = (size_t)mc.params.theta_in_count * mc.params.theta_out_bins *
+		mc.params.phi_out_bins;
+	sub = mc;
+	sub.brdf = malloc(sizeof(double) * cells);
+	assert_non_null(sub.brdf);
+	assert_int_equal(render_mc_subsurface_brdf(&mc, 8, sub.brdf), 0);
+	for (size_t i = 0; i < cells; i++)
+		assert_true(sub.brdf[i] >= 0 && sub.brdf[i] <= mc.brdf[i]);
+	blur_layered_from_render(&s.blur, s.pearl.roughness_m, &start);
+	blur_layered_fit_options_default(&opt);
+	opt.max_evaluations = 300;
+	assert_int_equal(blur_layered_fit(&sub, &start, &opt, &r), 0);
+
+	s.blur.model = RENDER_BLUR_MONTE_CARLO_TABLE;
+	s.blur.mc_table = &mc;
+	render_scene_out(&s, &o);
+	e_mc = image_sum(&o.component[RENDER_BLUR]);
+	render_output_free(&o);
+	s.blur.model = RENDER_BLUR_LAYERED;
+	s.blur.mc_table = NULL;
+	s.blur.growth = r.params.growth;
+	s.blur.decay = r.params.decay;
+	s.blur.strength = r.params.strength;
+	render_scene_out(&s, &o);
+	e_layered = image_sum(&o.component[RENDER_BLUR]);
+	render_output_free(&o);
+	print_message("# blur energy: mc %.4g, fitted layered %.4g (strength %.3f)\n", e_mc,
+		      e_layered, r.params.strength);
+	assert_true(e_mc > 0.75 * e_layered && e_mc < 1.33 * e_layered);
+	free(sub.brdf);
+	subsurface_mc_table_free(&mc);
+}
+
+/* The hard edge: alpha is 0 or 1; the untinted highlight is grey under a white light. */
+static void test_hard_edge_and_untinted_highlight(void **state)
+{
+	(void)state;
+	struct render_scene s;
+	struct render_output o;
+	int partial = 0;
+	double ratio[3] = { -1, -1, -1 };
+
+	plain_scene(&s, 64, 30, 30);
+	s.flags = RENDER_FLAG_HARD_EDGE | RENDER_FLAG_UNTINTED_HIGHLIGHT;
+	render_scene_out(&s, &o);
+	for (int y = 0; y < 64; y++)
+		for (int x = 0; x < 64; x++) {
+			float a = image_at(&o.composite, x, y)[3];
+			const float *h = image_at(&o.component[RENDER_HIGHLIGHT], x, y);
+
+			partial += a > 0 && a < 1;
+			/* the light's own colour everywhere: the channel ratios do not vary */
+			if (h[1] > 1e-3f)
+				for (int c = 0; c < 3; c += 2) {
+					if (ratio[c] < 0)
+						ratio[c] = h[c] / h[1];
+					assert_double_equal(h[c] / h[1], ratio[c], 1e-3 * ratio[c]);
+				}
+		}
+	assert_int_equal(partial, 0);
+	render_output_free(&o);
+	s.flags = 0;
+	render_scene_out(&s, &o);
+	for (int y = 0; y < 64; y++)
+		for (int x = 0; x < 64; x++) {
+			float a = image_at(&o.composite, x, y)[3];
+
+			partial += a > 0 && a < 1;
+		}
+	assert_true(partial > 0);
+	render_output_free(&o);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -1103,6 +1260,9 @@ int main(void)
 		cmocka_unit_test(test_environment_image),
 		cmocka_unit_test(test_prepare_rejects_new),
 		cmocka_unit_test(test_threads_same_bytes),
+		cmocka_unit_test(test_mc_blur_finite_and_centred),
+		cmocka_unit_test(test_mc_blur_energy_matches_fitted_layered),
+		cmocka_unit_test(test_hard_edge_and_untinted_highlight),
 	};
 
 	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);
