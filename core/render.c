@@ -1483,6 +1483,12 @@ int render_output_init(struct render_output *out, const struct render_scene *sce
 	return err;
 }
 
+int render_output_init_composite(struct render_output *out, const struct render_scene *scene)
+{
+	memset(out, 0, sizeof(*out));
+	return image_init(&out->composite, scene->camera.width, scene->camera.height, 4);
+}
+
 void render_output_free(struct render_output *out)
 {
 	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
@@ -1497,8 +1503,9 @@ static int image_matches(const struct image *img, int w, int h, int channels)
 
 /* The output planes of one render. */
 struct frame {
-	float *comp[RENDER_COMPONENT_COUNT];
+	float *comp[RENDER_COMPONENT_COUNT]; /* NULL: not stored */
 	float *composite;
+	unsigned summed;                     /* RENDER_MASK bits of the components computed */
 	int width;
 };
 
@@ -1531,12 +1538,13 @@ static void store_block(const struct frame *f, int y, int x0, const int *xs, int
 			continue;
 		}
 		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
-			if (!f->comp[j])
+			if (!(f->summed & RENDER_MASK(j)))
 				continue;
-			for (int c = 0; c < 3; c++) {
-				f->comp[j][3 * i + c] = o[j][c][t];
+			for (int c = 0; c < 3; c++)
 				sum[c] += o[j][c][t];
-			}
+			if (f->comp[j])
+				for (int c = 0; c < 3; c++)
+					f->comp[j][3 * i + c] = o[j][c][t];
 		}
 		if (f->composite) {
 			f->composite[4 * i] = sum[0];
@@ -1778,10 +1786,10 @@ int render_components(const struct render_context *ctx, struct render_output *ou
 {
 	int w = ctx->scene.camera.width, h = ctx->scene.camera.height;
 	void (*row)(const struct render_context *, const struct frame *, int);
-	struct frame f = { .width = w };
+	struct frame f = { .width = w, .summed = ctx->mask };
 
 	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
-		if (ctx->mask & RENDER_MASK(j)) {
+		if ((ctx->mask & RENDER_MASK(j)) && out->component[j].pixels) {
 			if (!image_matches(&out->component[j], w, h, 3))
 				return -EINVAL;
 			f.comp[j] = out->component[j].pixels;

@@ -232,10 +232,15 @@ struct render_output {
 
 /* Allocate the images the scene's mask asks for at the camera's size. Returns 0, -ENOMEM. */
 int render_output_init(struct render_output *out, const struct render_scene *scene);
+/* Allocate the composite alone: the masked components are still computed and summed into it,
+ * but not stored (a camera needs only the composite). Returns 0, -ENOMEM. */
+int render_output_init_composite(struct render_output *out, const struct render_scene *scene);
 void render_output_free(struct render_output *out);
 
-/* Render every masked component. Deterministic whatever the thread count. Returns 0, or
- * -EINVAL when out does not match the context (size, missing image). */
+/* Render every masked component. Deterministic whatever the thread count. A masked
+ * component whose image is empty is computed for the composite but not stored. Returns 0, or
+ * -EINVAL when out does not match the context (an image of the wrong size, no composite when
+ * the mask asks for it). */
 int render_components(const struct render_context *ctx, struct render_output *out);
 
 /* Shade one surface point for an arbitrary view direction, exactly as a pixel is shaded:

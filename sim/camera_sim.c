@@ -255,7 +255,7 @@ static int render_view(struct camera *cam, struct camera_sim *s, const struct si
 		return ret;
 	}
 	if (!s->out_ready) {
-		ret = render_output_init(&s->out, &scene);
+		ret = render_output_init_composite(&s->out, &scene);
 		if (ret) {
 			render_context_free(ctx);
 			goto out_nomem;
