@@ -53,10 +53,11 @@ int write_u8(const unsigned char *pixels, int w, int h, int channels, const char
 	return 0;
 }
 
-int read_image(const char *path, int want_float, float **pixels_out, int *w, int *h,
-	       int *channels, char *err, size_t err_len)
+// A decoded BGR image as malloc'd float RGB (which C can free()), scaled to [0, 1] for
+// integer samples. want_float: 1 only floating point, 0 only integer, -1 integer (8/16 bit).
+int bgr_to_float_rgb(const cv::Mat &bgr, int want_float, float **pixels_out, int *w, int *h,
+		     int *channels, char *err, size_t err_len)
 {
-	const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
 	if (bgr.empty()) {
 		set_err(err, err_len, "not an image OpenCV can decode (unknown format or "
 				      "corrupt data)");
@@ -77,68 +78,15 @@ int read_image(const char *path, int want_float, float **pixels_out, int *w, int
 		set_err(err, err_len, "unsupported sample type");
 		return -EINVAL;
 	}
-	if (want_float && bgr.depth() != CV_32F) {
+	if (want_float == 1 && bgr.depth() != CV_32F) {
 		set_err(err, err_len, "not a floating-point image (read it as 8-bit)");
 		return -EINVAL;
 	}
-	if (!want_float && bgr.depth() == CV_32F) {
+	if (want_float == 0 && bgr.depth() == CV_32F) {
 		set_err(err, err_len, "a floating-point image (read it as HDR)");
 		return -EINVAL;
 	}
-
-	cv::Mat rgb;
-	cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-	const size_t count = (size_t)rgb.rows * (size_t)rgb.cols * 3;
-	float *pixels = static_cast<float *>(std::malloc(count * sizeof(float)));
-	if (!pixels) {
-		set_err(err, err_len, "out of memory");
-		return -ENOMEM;
-	}
-	// Convert straight into the malloc'd buffer: no copy, and C can free() it.
-	cv::Mat out(rgb.rows, rgb.cols, CV_32FC3, pixels);
-
-	try {
-		rgb.convertTo(out, CV_32F, scale);
-	} catch (...) {
-		std::free(pixels);
-		throw;
-	}
-	if (out.data != reinterpret_cast<uchar *>(pixels)) { // cannot happen: sizes match
-		std::free(pixels);
-		set_err(err, err_len, "internal error: OpenCV reallocated the output");
-		return -EINVAL;
-	}
-	*pixels_out = pixels;
-	*w = rgb.cols;
-	*h = rgb.rows;
-	*channels = 3;
-	return 0;
-}
-
-int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *h,
-		 int *channels, char *err, size_t err_len)
-{
-	if (!data || !len || len > (size_t)INT_MAX) {
-		set_err(err, err_len, "no data, or more than the decoder takes");
-		return -EINVAL;
-	}
-	// imdecode only reads the buffer; the const_cast does not let it write.
-	const cv::Mat encoded(1, (int)len, CV_8U, const_cast<void *>(data));
-	const cv::Mat bgr = cv::imdecode(encoded, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
-	if (bgr.empty()) {
-		set_err(err, err_len, "not an image OpenCV can decode (unknown format or "
-				      "corrupt data)");
-		return -EINVAL;
-	}
-	double scale;
-	switch (bgr.depth()) {
-	case CV_8U:
-		scale = 1.0 / 255.0;
-		break;
-	case CV_16U:
-		scale = 1.0 / 65535.0;
-		break;
-	default:
+	if (want_float < 0 && bgr.depth() == CV_32F) {
 		set_err(err, err_len, "unsupported sample type (not 8 or 16 bits)");
 		return -EINVAL;
 	}
@@ -149,7 +97,7 @@ int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *
 		return -ENOMEM;
 	}
 	try {
-		// BGR to RGB and to float straight into the malloc'd buffer, which C can free().
+		// BGR to RGB and to float straight into the malloc'd buffer: no copy.
 		cv::Mat out(bgr.rows, bgr.cols, CV_32FC3, pixels);
 		cv::Mat rgb;
 		cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
@@ -168,6 +116,28 @@ int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *
 	*h = bgr.rows;
 	*channels = 3;
 	return 0;
+}
+
+int read_image(const char *path, int want_float, float **pixels_out, int *w, int *h,
+	       int *channels, char *err, size_t err_len)
+{
+	const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
+
+	return bgr_to_float_rgb(bgr, want_float, pixels_out, w, h, channels, err, err_len);
+}
+
+int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *h,
+		 int *channels, char *err, size_t err_len)
+{
+	if (!data || !len || len > (size_t)INT_MAX) {
+		set_err(err, err_len, "no data, or more than the decoder takes");
+		return -EINVAL;
+	}
+	// imdecode only reads the buffer; the const_cast does not let it write.
+	const cv::Mat encoded(1, (int)len, CV_8U, const_cast<void *>(data));
+	const cv::Mat bgr = cv::imdecode(encoded, cv::IMREAD_COLOR | cv::IMREAD_ANYDEPTH);
+
+	return bgr_to_float_rgb(bgr, -1, pixels_out, w, h, channels, err, err_len);
 }
 
 } // namespace
