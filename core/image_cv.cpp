@@ -140,26 +140,36 @@ int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *
 	return bgr_to_float_rgb(bgr, -1, pixels_out, w, h, channels, err, err_len);
 }
 
-} // namespace
-
-extern "C" int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels,
-				 const char *path, char *err, size_t err_len)
+// Run body, turning every exception into an error return: -ENOMEM for bad_alloc, else
+// failure (-EIO for the encoder, -EINVAL for the decoders) with a message naming the stage.
+template <typename Body>
+int without_exceptions(Body body, int failure, const char *stage, char *err, size_t err_len)
 {
 	try {
-		return write_u8(pixels, w, h, channels, path, err, err_len);
+		return body();
 	} catch (const std::bad_alloc &) {
 		set_err(err, err_len, "out of memory");
 		return -ENOMEM;
 	} catch (const cv::Exception &e) {
 		set_err(err, err_len, "OpenCV error", e.err.c_str());
-		return -EIO;
+		return failure;
 	} catch (const std::exception &e) {
 		set_err(err, err_len, "error", e.what());
-		return -EIO;
+		return failure;
 	} catch (...) {
-		set_err(err, err_len, "unknown exception in the encoder");
-		return -EIO;
+		set_err(err, err_len, stage);
+		return failure;
 	}
+}
+
+} // namespace
+
+extern "C" int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels,
+				 const char *path, char *err, size_t err_len)
+{
+	return without_exceptions(
+		[&] { return write_u8(pixels, w, h, channels, path, err, err_len); }, -EIO,
+		"unknown exception in the encoder", err, err_len);
 }
 
 extern "C" int image_cv_read(const char *path, int want_float, float **pixels_out, int *w,
@@ -167,21 +177,12 @@ extern "C" int image_cv_read(const char *path, int want_float, float **pixels_ou
 {
 	*pixels_out = nullptr;
 	*w = *h = *channels = 0;
-	try {
-		return read_image(path, want_float, pixels_out, w, h, channels, err, err_len);
-	} catch (const std::bad_alloc &) {
-		set_err(err, err_len, "out of memory");
-		return -ENOMEM;
-	} catch (const cv::Exception &e) {
-		set_err(err, err_len, "OpenCV error", e.err.c_str());
-		return -EINVAL;
-	} catch (const std::exception &e) {
-		set_err(err, err_len, "error", e.what());
-		return -EINVAL;
-	} catch (...) {
-		set_err(err, err_len, "unknown exception in the decoder");
-		return -EINVAL;
-	}
+	return without_exceptions(
+		[&] {
+			return read_image(path, want_float, pixels_out, w, h, channels, err,
+					  err_len);
+		},
+		-EINVAL, "unknown exception in the decoder", err, err_len);
 }
 
 extern "C" int image_cv_decode(const void *data, size_t len, float **pixels_out, int *w, int *h,
@@ -189,19 +190,7 @@ extern "C" int image_cv_decode(const void *data, size_t len, float **pixels_out,
 {
 	*pixels_out = nullptr;
 	*w = *h = *channels = 0;
-	try {
-		return decode_image(data, len, pixels_out, w, h, channels, err, err_len);
-	} catch (const std::bad_alloc &) {
-		set_err(err, err_len, "out of memory");
-		return -ENOMEM;
-	} catch (const cv::Exception &e) {
-		set_err(err, err_len, "OpenCV error", e.err.c_str());
-		return -EINVAL;
-	} catch (const std::exception &e) {
-		set_err(err, err_len, "error", e.what());
-		return -EINVAL;
-	} catch (...) {
-		set_err(err, err_len, "unknown exception in the decoder");
-		return -EINVAL;
-	}
+	return without_exceptions(
+		[&] { return decode_image(data, len, pixels_out, w, h, channels, err, err_len); },
+		-EINVAL, "unknown exception in the decoder", err, err_len);
 }
