@@ -158,6 +158,13 @@ static int parse_light(const char *text, struct render_args *a)
 	return 0;
 }
 
+/* One line per preset: name and description. */
+static void print_presets(const char *indent)
+{
+	for (int i = 0; pearl_preset_name(i); i++)
+		printf("%s%-18s %s\n", indent, pearl_preset_name(i), pearl_preset_description(i));
+}
+
 static int parse_render_args(int argc, char **argv, struct render_args *a)
 {
 	enum { O_PEARL = 256, O_PRESET, O_SIZE, O_LIGHT, O_ILLUM, O_DEPTH, O_LUSTER, O_GRAIN,
@@ -296,15 +303,12 @@ static int parse_render_args(int argc, char **argv, struct render_args *a)
 			a->cache_dir = NULL;
 			break;
 		case O_LIST:
-			for (int i = 0; pearl_preset_name(i); i++)
-				printf("%-18s %s\n", pearl_preset_name(i), pearl_preset_description(i));
+			print_presets("");
 			return 1;
 		case 'h':
 			fputs(render_usage, stdout);
 			printf("\nPresets:\n");
-			for (int i = 0; pearl_preset_name(i); i++)
-				printf("  %-18s %s\n", pearl_preset_name(i),
-				       pearl_preset_description(i));
+			print_presets("  ");
 			return 1;
 		default:
 			bad = 1;
