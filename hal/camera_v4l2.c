@@ -23,6 +23,14 @@
 
 /* an ioctl interrupted this many times in a row is given up on (-EINTR) */
 #define V4L2_EINTR_RETRIES 100
+/* EIO is not only a vanished device: the kernel also returns it for transient trouble (a USB
+ * transfer that failed, a lost signal; the V4L2 spec's VIDIOC_DQBUF and control ioctls), so
+ * an ioctl failing with EIO is made again, with its argument as it was, up to this many times
+ * V4L2_EIO_PAUSE_MS apart; only then is the camera taken to have vanished. (A buffer a driver
+ * keeps after a failed DQBUF comes back when the stream is restarted.) */
+#define V4L2_EIO_RETRIES 3
+#define V4L2_EIO_PAUSE_MS 2
+#define V4L2_EIO_ARG_MAX 256 /* ioctl arguments up to this size are restored for a retry */
 
 static const struct v4l2_syscalls libv4l2_syscalls = {
 	.open = v4l2_open,
@@ -55,6 +63,7 @@ struct v4l2_cam {
 	unsigned buffer_count, map_count;
 	bool streaming;
 	bool vanished;
+	int eio_tries;                   /* how often the last failed ioctl met EIO */
 };
 
 __attribute__((format(printf, 3, 4)))
@@ -69,18 +78,26 @@ static int cam_error(struct camera *cam, int ret, const char *fmt, ...)
 }
 
 /*
- * A failed device call `what` with errno `err`: a vanished camera (ENODEV, ENXIO, EIO) is
- * -ENODEV from now on, a busy one -EBUSY, anything else its own -errno.
+ * A failed device call `what` with errno `err`: a vanished camera (ENODEV, ENXIO, and EIO
+ * that outlasted its retries) is -ENODEV from now on, a busy one -EBUSY, anything else its
+ * own -errno.
  */
 static int device_error(struct camera *cam, struct v4l2_cam *p, const char *what, int err)
 {
 	switch (err) {
 	case ENODEV:
 	case ENXIO:
-	case EIO:
 		p->vanished = true;
 		return cam_error(cam, -ENODEV, "%s: camera vanished (%s: %s); is it still "
 				 "plugged in? (see dmesg)", p->device, what, strerror(err));
+	case EIO:
+		p->vanished = true;
+		if (p->eio_tries < 2)
+			return cam_error(cam, -ENODEV, "%s: camera vanished (%s: %s); is it still "
+					 "plugged in? (see dmesg)", p->device, what, strerror(err));
+		return cam_error(cam, -ENODEV, "%s: camera vanished (%s: %s, %d times in a row); "
+				 "is it still plugged in? (see dmesg)", p->device, what,
+				 strerror(err), p->eio_tries);
 	case EBUSY:
 		return cam_error(cam, -EBUSY, "%s: %s: device busy (another program is using "
 				 "%s?)", p->device, what, p->device);
@@ -89,14 +106,42 @@ static int device_error(struct camera *cam, struct v4l2_cam *p, const char *what
 	}
 }
 
-/* ioctl, retried when a signal interrupts it. Returns 0 or -errno. */
+static void pause_ms(int ms)
+{
+	struct timespec ts = { .tv_sec = ms / 1000, .tv_nsec = (long)(ms % 1000) * 1000000L };
+
+	while (nanosleep(&ts, &ts) && errno == EINTR)
+		;
+}
+
+/* ioctl, made again when a signal interrupts it and, a bounded number of times, when it
+ * fails with EIO (V4L2_EIO_RETRIES). Returns 0 or -errno; p->eio_tries counts the EIOs. */
 static int xioctl(struct v4l2_cam *p, unsigned long request, void *arg)
 {
-	for (int tries = 0; tries < V4L2_EINTR_RETRIES; tries++) {
+	const size_t size = _IOC_SIZE(request);
+	unsigned char saved[V4L2_EIO_ARG_MAX];
+	int interrupted = 0;
+
+	p->eio_tries = 0;
+	if (arg && size <= sizeof(saved))
+		memcpy(saved, arg, size);
+	while (interrupted < V4L2_EINTR_RETRIES) {
+		int err;
+
 		if (p->sys->ioctl(p->fd, request, arg) != -1)
 			return 0;
-		if (errno != EINTR)
-			return errno ? -errno : -EIO;
+		err = errno ? errno : EIO;
+		if (err == EINTR) {
+			interrupted++;
+			continue;
+		}
+		if (err != EIO)
+			return -err;
+		if (++p->eio_tries > V4L2_EIO_RETRIES)
+			return -EIO;
+		pause_ms(V4L2_EIO_PAUSE_MS);
+		if (arg && size <= sizeof(saved))
+			memcpy(arg, saved, size); /* the failed call may have written to it */
 	}
 	return -EINTR;
 }

@@ -484,6 +484,14 @@ static int fake_ioctl(int fd, unsigned long request, ...)
 		return fail(EBADF);
 	if (d->vanished)
 		return fail(ENODEV);
+	if (d->cfg.eio_count > 0 && (!d->cfg.eio_request || d->cfg.eio_request == request)) {
+		d->cfg.eio_count--;
+		d->eios++;
+		if (request == VIDIOC_DQBUF)
+			d->dqbufs++;
+		memset(arg, 0xa5, _IOC_SIZE(request)); /* what a failed call leaves is undefined */
+		return fail(EIO);
+	}
 
 	switch (request) {
 	case VIDIOC_QUERYCAP: {

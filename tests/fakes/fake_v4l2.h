@@ -44,6 +44,9 @@ struct fake_v4l2_config {
 	int poll_eintr;            /* the next N polls fail with EINTR */
 	bool busy_open, busy_s_fmt, busy_reqbufs; /* EBUSY there */
 	int vanish_after;          /* after N frames every call fails with ENODEV (0 = never) */
+	int eio_count;             /* the next N ioctls (of eio_request, 0 = any) fail with EIO,
+				    * a transient error: they do nothing else */
+	unsigned long eio_request;
 	bool fail_mmap;            /* mmap of the last buffer fails (ENOMEM) */
 	uint32_t exposure_auto_menu; /* offered V4L2_EXPOSURE_* values as bits */
 	struct fake_v4l2_control ctrl[FAKE_CTRL_COUNT];
@@ -69,6 +72,7 @@ struct fake_v4l2 {
 	size_t jpeg_len;
 	/* counters */
 	int opens, closes, mmaps, munmaps, streamons, streamoffs, dqbufs, qbufs, polls;
+	int eios;                  /* ioctls failed with EIO (eio_count) */
 	int reqbufs_count_asked;
 };
 

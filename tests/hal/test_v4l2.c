@@ -453,6 +453,78 @@ static void test_vanished_device(void **state)
 	image_free(&frame.rgb);
 }
 
+/* EIO is transient until it persists: a persistent one is a vanished camera after a bounded
+ * number of tries, fewer are retried (the argument restored) and the frame comes through. */
+static void test_eio_retried_then_vanished(void **state)
+{
+	struct camera_config cfg = config(CAMERA_FORMAT_RGB24, 32, 32);
+	struct camera_frame frame = { 0 };
+	struct camera cam;
+	int bound;
+	double t0;
+
+	(void)state;
+	/* persistent: DQBUF fails with EIO however often it is asked */
+	assert_int_equal(cam_open(&cam, &cfg), 0);
+	assert_int_equal(cam.ops->start(&cam), 0);
+	fake_v4l2.cfg.eio_request = VIDIOC_DQBUF;
+	fake_v4l2.cfg.eio_count = 1000;
+	t0 = now_ms();
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), -ENODEV);
+	assert_true(now_ms() - t0 < 500); /* bounded in time too, far below the timeout */
+	bound = fake_v4l2.eios;
+	assert_true(bound >= 2 && bound <= 10);
+	assert_int_equal(fake_v4l2.dqbufs, bound);
+	assert_non_null(strstr(cam.error, DEVICE ": camera vanished (VIDIOC_DQBUF: "
+				"Input/output error"));
+	assert_non_null(strstr(cam.error, "times in a row"));
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), -ENODEV);
+	assert_int_equal(fake_v4l2.eios, bound); /* gone: the device is not asked again */
+	close_and_check(&cam);
+
+	/* transient: one EIO fewer than the bound, then the frame */
+	fake_v4l2_install();
+	assert_int_equal(cam_open(&cam, &cfg), 0);
+	assert_int_equal(cam.ops->start(&cam), 0);
+	fake_v4l2.cfg.eio_request = VIDIOC_DQBUF;
+	fake_v4l2.cfg.eio_count = bound - 1;
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), 0);
+	assert_int_equal(fake_v4l2.eios, bound - 1);
+	assert_int_equal(frame.sequence, 0);
+	check_frame(&frame, V4L2_PIX_FMT_RGB24, 0, 1e-6);
+	assert_int_equal(fake_v4l2.queue_len, 3); /* the buffer went back */
+	/* and again on the next grab: the count is per call, not per stream */
+	fake_v4l2.cfg.eio_count = bound - 1;
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), 0);
+	assert_int_equal(frame.sequence, 1);
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), 0);
+	assert_int_equal(frame.sequence, 2);
+	close_and_check(&cam);
+
+	/* transient EIO anywhere: opening (QUERYCAP, S_FMT, ...), the controls, STREAMON */
+	fake_v4l2_install();
+	fake_v4l2.cfg.eio_request = 0;
+	fake_v4l2.cfg.eio_count = bound - 1;
+	assert_int_equal(cam_open(&cam, &cfg), 0);
+	fake_v4l2.cfg.eio_request = VIDIOC_S_CTRL;
+	fake_v4l2.cfg.eio_count = bound - 1;
+	assert_int_equal(cam.ops->set_exposure(&cam, 2000, 1), 0);
+	assert_double_equal(cam.exposure_us, 2000, 0);
+	fake_v4l2.cfg.eio_request = VIDIOC_STREAMON;
+	fake_v4l2.cfg.eio_count = bound - 1;
+	assert_int_equal(cam.ops->start(&cam), 0);
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), 0);
+	assert_int_equal(fake_v4l2.eios, 3 * (bound - 1));
+	/* a control that keeps failing is a vanished camera too */
+	fake_v4l2.cfg.eio_request = VIDIOC_S_CTRL;
+	fake_v4l2.cfg.eio_count = 1000;
+	assert_int_equal(cam.ops->set_exposure(&cam, 3000, 1), -ENODEV);
+	assert_non_null(strstr(cam.error, "camera vanished (VIDIOC_S_CTRL"));
+	assert_int_equal(cam.ops->grab(&cam, &frame, 1000), -ENODEV);
+	close_and_check(&cam);
+	image_free(&frame.rgb);
+}
+
 static void test_wrong_device(void **state)
 {
 	struct camera_config cfg = config(CAMERA_FORMAT_RGB24, 32, 32);
@@ -540,6 +612,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_poll_interrupted, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_busy, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_vanished_device, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_eio_retried_then_vanished, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_wrong_device, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_start_stop_restart, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_real_libv4l2_missing_device, setup, teardown),
