@@ -36,6 +36,7 @@ void vision_params_default(struct vision_params *params)
 	params->mm_per_px = 0;
 	params->background_level = 0.05;
 	params->min_diameter_px = 20;
+	params->polarity = VISION_BRIGHT_ON_DARK;
 }
 
 static int image_ok(const struct image *img)
@@ -49,7 +50,8 @@ static int params_ok(const struct vision_params *p)
 {
 	return p && isfinite(p->mm_per_px) && p->mm_per_px >= 0 &&
 	       isfinite(p->background_level) && p->background_level < 1 &&
-	       isfinite(p->min_diameter_px) && p->min_diameter_px >= 0;
+	       isfinite(p->min_diameter_px) && p->min_diameter_px >= 0 &&
+	       (p->polarity == VISION_BRIGHT_ON_DARK || p->polarity == VISION_DARK_ON_BRIGHT);
 }
 
 /*
@@ -122,6 +124,12 @@ static void rgb_to_lab(const double rgb[3], double lab[3])
 int vision_measure(const struct image *frame, const struct vision_params *params,
 		   struct pearl_measurement *m)
 {
+	return vision_measure_pair(frame, frame, params, m);
+}
+
+int vision_measure_pair(const struct image *frame, const struct image *colour_frame,
+			const struct vision_params *params, struct pearl_measurement *m)
+{
 	struct vision_cv_blob b;
 	double to_mm;
 	int err;
@@ -129,10 +137,14 @@ int vision_measure(const struct image *frame, const struct vision_params *params
 	if (!m)
 		return -EINVAL;
 	memset(m, 0, sizeof(*m));
-	if (!image_ok(frame) || !params_ok(params))
+	if (!image_ok(frame) || !image_ok(colour_frame) || !params_ok(params) ||
+	    colour_frame->width != frame->width || colour_frame->height != frame->height)
 		return -EINVAL;
-	err = vision_cv_measure(frame->pixels, frame->width, frame->height, frame->channels,
-				params->background_level, params->min_diameter_px, &b);
+	err = vision_cv_measure_pair(frame->pixels, frame->width, frame->height,
+				     frame->channels, colour_frame->pixels,
+				     colour_frame->channels, params->background_level,
+				     params->polarity == VISION_DARK_ON_BRIGHT,
+				     params->min_diameter_px, &b);
 	if (err)
 		return err;
 	m->pearl_count = b.blob_count;

@@ -11,7 +11,11 @@
 // pixels (25 x 25 window: right for blurred edges) and, on the edge of the half-way mask, at
 // least the brightest pixel of that mask within 2 px (right for a bright Fresnel rim). A limb
 // darker than the interior (a sphere lit only from the camera over a dark ground) still reads
-// small; calibration on a reference ball under the same light takes most of that bias out.
+// small; calibration on a reference ball under the same light takes most of that bias out,
+// but not for pearls far darker than the ball: their limb sinks into the ground. A silhouette
+// (the pearl dark against a backlight, dark_on_bright) has no such limb: it is measured on
+// 1 − luminance, where the pearl is again the bright side and the coverage, linear in the
+// luminance, is the same, and its colour is taken from a second, front-lit frame.
 // Area and centroid are the moments of S; the ellipse is cv::fitEllipse on the 0.5 iso-line of
 // S (S upsampled bilinearly to about 400 px across, at most 4x), its axes then scaled to S's area.
 #include "vision_cv.h"
@@ -40,10 +44,9 @@ cv::Mat disc_kernel(int radius)
 					 cv::Size(2 * radius + 1, 2 * radius + 1));
 }
 
-cv::Mat luminance(const float *pixels, int w, int h, int channels)
+// Luminance into lum (reused between calls: each caller keeps its own thread_local).
+void luminance(const float *pixels, int w, int h, int channels, cv::Mat &lum)
 {
-	thread_local cv::Mat lum;
-
 	lum.create(h, w, CV_32F);
 
 	for (int y = 0; y < h; y++) {
@@ -57,7 +60,6 @@ cv::Mat luminance(const float *pixels, int w, int h, int channels)
 		for (int x = 0; x < w; x++, p += channels)
 			o[x] = 0.2126f * p[0] + 0.7152f * p[1] + 0.0722f * p[2];
 	}
-	return lum;
 }
 
 cv::Mat segment(const cv::Mat &lum, double threshold)
@@ -287,10 +289,20 @@ void colour_stats(const float *pixels, int w, int channels, cv::Rect roi, const 
 	r->saturated_fraction = n_blob ? (double)n_sat / n_blob : 0;
 }
 
-int measure(const float *pixels, int w, int h, int channels, double threshold, double min_d,
+// The outline from pixels (a silhouette when dark_on_bright: measured on 1 − luminance, so
+// that the pearl is again the bright side and the soft mask's coverage, linear in the
+// luminance, is unchanged); colour, highlights and sharpness from colour_pixels.
+int measure(const float *pixels, int w, int h, int channels, const float *colour_pixels,
+	    int colour_channels, double threshold, bool dark_on_bright, double min_d,
 	    vision_cv_blob *r)
 {
-	const cv::Mat lum = luminance(pixels, w, h, channels);
+	thread_local cv::Mat lum, colour_lum;
+
+	luminance(pixels, w, h, channels, lum);
+	if (dark_on_bright) {
+		cv::subtract(cv::Scalar(1.0), lum, lum);
+		threshold = threshold > 0 ? 1 - threshold : 0;
+	}
 	const cv::Mat bin = segment(lum, threshold);
 	std::vector<std::vector<cv::Point>> contours;
 
@@ -361,9 +373,15 @@ int measure(const float *pixels, int w, int h, int channels, double threshold, d
 	r->minor = 2 * b;
 	r->orientation_rad = th;
 
-	colour_stats(pixels, w, channels, roi, blob, inner, r);
+	colour_stats(colour_pixels, w, colour_channels, roi, blob, inner, r);
 
-	cv::Laplacian(lum(roi), lap, CV_32F, 1);
+	// sharpness in the colour frame (1 − luminance has the same Laplacian variance)
+	const cv::Mat *sharp_lum = &lum;
+	if (colour_pixels != pixels) {
+		luminance(colour_pixels, w, h, colour_channels, colour_lum);
+		sharp_lum = &colour_lum;
+	}
+	cv::Laplacian((*sharp_lum)(roi), lap, CV_32F, 1);
 	cv::dilate(blob, edge, disc_kernel(1));
 	cv::Scalar mean, sd;
 	cv::meanStdDev(lap, mean, sd, edge);
@@ -378,18 +396,21 @@ bool bad_image(const float *pixels, int w, int h, int channels)
 
 } // namespace
 
-extern "C" int vision_cv_measure(const float *pixels, int width, int height, int channels,
-				 double threshold, double min_diameter_px,
-				 struct vision_cv_blob *out)
+extern "C" int vision_cv_measure_pair(const float *pixels, int width, int height, int channels,
+				      const float *colour_pixels, int colour_channels,
+				      double threshold, int dark_on_bright,
+				      double min_diameter_px, struct vision_cv_blob *out)
 {
 	if (!out)
 		return -EINVAL;
 	std::memset(out, 0, sizeof(*out));
-	if (bad_image(pixels, width, height, channels) || !std::isfinite(threshold) ||
-	    !std::isfinite(min_diameter_px))
+	if (bad_image(pixels, width, height, channels) ||
+	    bad_image(colour_pixels, width, height, colour_channels) ||
+	    !std::isfinite(threshold) || !std::isfinite(min_diameter_px))
 		return -EINVAL;
 	try {
-		return measure(pixels, width, height, channels, threshold, min_diameter_px, out);
+		return measure(pixels, width, height, channels, colour_pixels, colour_channels,
+			       threshold, dark_on_bright != 0, min_diameter_px, out);
 	} catch (const std::bad_alloc &) {
 		std::memset(out, 0, sizeof(*out));
 		return -ENOMEM;

@@ -26,11 +26,17 @@ struct vision_cv_blob {
 	double sharpness;         /* variance of the Laplacian of luminance over the blob + 1 px */
 };
 
-/* Segment (luminance > threshold, or Otsu when threshold <= 0), clean up (open 3×3,
- * close 5×5), find the blobs and measure the largest. Returns 0, -EINVAL (bad arguments),
- * -ENOMEM, -EIO (any other OpenCV failure). */
-int vision_cv_measure(const float *pixels, int width, int height, int channels,
-		      double threshold, double min_diameter_px, struct vision_cv_blob *out);
+/* Segment `pixels` (luminance > threshold, or Otsu when threshold <= 0; with dark_on_bright a
+ * silhouette: luminance < threshold, the soft coverage measured on 1 − luminance), clean up
+ * (open 3×3, close 5×5), find the blobs and measure the largest: its outline (soft mask,
+ * area, centre, ellipse, shape) from `pixels`; mean_rgb, the highlight shares and the
+ * sharpness from `colour_pixels` (colour_channels 1, 3 or 4; the same width and height: one
+ * camera pose) over that blob and its interior. Pass the same frame twice for one frame.
+ * Returns 0, -EINVAL (bad arguments), -ENOMEM, -EIO (any other OpenCV failure). */
+int vision_cv_measure_pair(const float *pixels, int width, int height, int channels,
+			   const float *colour_pixels, int colour_channels, double threshold,
+			   int dark_on_bright, double min_diameter_px,
+			   struct vision_cv_blob *out);
 
 #ifdef __cplusplus
 }

@@ -16,12 +16,14 @@ static const char calibrate_usage[] =
 	"       pearlrig calibrate --rig FILE --white\n"
 	"\n"
 	"Derives the rig's scale (mm per pixel) from a reference ball of diameter D mm on the\n"
-	"seat, imaged under the plan's first step, and with --white a flat-field correction from\n"
-	"a uniform white target filling the view (exposed automatically to half scale). Both\n"
-	"are written to the calibration file the config's [calibration] file names (the flat\n"
-	"field as a PFM beside it, or where [calibration] flat_field says); inspect, capture and\n"
-	"calibrate itself then apply them. With --white and --ball-mm the white target is taken\n"
-	"first and the ball's frame is flat-fielded before it is measured.\n"
+	"seat, imaged under the plan's measuring step ([plan] measure: the backlit silhouette\n"
+	"when the plan has one, else the first step) and measured as inspect measures pearls;\n"
+	"with --white, a flat-field correction from a uniform white target filling the view,\n"
+	"imaged under the first step (exposed automatically to half scale). Both are written\n"
+	"to the calibration file the config's [calibration] file names (the flat field as a\n"
+	"PFM beside it, or where [calibration] flat_field says); inspect, capture and calibrate\n"
+	"itself then apply them. With --white and --ball-mm the white target is taken first\n"
+	"and the ball's frame is flat-fielded before it is measured.\n"
 	"\n"
 	"With the simulated rig the reference ball is a white sim sphere of diameter D seated\n"
 	"in the world, and the white target is the empty seat's uniformly lit enclosure.\n"
@@ -43,29 +45,6 @@ static double mean_level(const struct image *img)
 	for (size_t i = 0; i < n; i++)
 		sum += img->pixels[i];
 	return n ? sum / n : 0;
-}
-
-/* A white sphere of diameter_mm on the seat of the simulated rig. */
-static int place_sim_ball(struct rig *rig, double diameter_mm, char *err, size_t err_len)
-{
-	struct sim_pearl_truth t;
-	struct render_pearl *p = &t.pearl;
-
-	sim_population_draw(sim_world_population(rig->world), 1, 0, &t);
-	p->diameter_mm = diameter_mm;
-	p->shape = RENDER_SHAPE_SPHERE;
-	p->axis_ratio = 1;
-	p->taper = 0;
-	p->relief_amplitude = 0;
-	p->blemish_density_per_mm2 = 0;
-	memset(p->position_mm, 0, sizeof(p->position_mm));
-	memset(p->orientation, 0, sizeof(p->orientation));
-	for (int i = 0; i < 3; i++) {
-		p->orientation[i][i] = 1;
-		p->body_rgb[i] = 0.9;
-	}
-	t.family = SIM_BODY_WHITE;
-	return sim_world_place(rig->world, &t, err, err_len);
 }
 
 /* Grab the white target with the plan's first pattern, exposing to about half scale. */
@@ -117,38 +96,6 @@ out_free:
 	return ret;
 }
 
-static int take_ball(struct rig *rig, double ball_mm, const struct image *flat, double *mm_per_px,
-		     bool *hw, char *err, size_t err_len)
-{
-	struct camera_frame frame = { 0 };
-	struct vision_params params;
-	int ret, attempts = 0;
-
-	if (rig->world && !strcmp(rig->cfg->feeder.driver, "sim")) {
-		ret = place_sim_ball(rig, ball_mm, err, err_len);
-		if (ret)
-			return ret;
-	}
-	ret = rig_capture(rig, &rig->cfg->steps[0], &frame, &attempts, err, err_len);
-	if (ret) {
-		*hw = ret != -EINTR;
-		goto out_free;
-	}
-	if (flat && flat->pixels)
-		vision_apply_flat_field(&frame.rgb, flat);
-	vision_params_default(&params);
-	params.background_level = station_background_level(&frame.rgb, params.background_level);
-	ret = vision_calibrate_scale(&frame.rgb, ball_mm, &params, mm_per_px);
-	if (ret == -ENOENT)
-		snprintf(err, err_len, "reference ball: not exactly one ball whole in the frame "
-			 "(is it on the seat?)");
-	else if (ret)
-		snprintf(err, err_len, "reference ball: %s", strerror(-ret));
-out_free:
-	image_free(&frame.rgb);
-	return ret;
-}
-
 /* Where the flat field goes: the config's flat_field, else beside the calibration file. */
 static void flat_path_for(const struct rig_config *cfg, char *out, size_t len)
 {
@@ -173,7 +120,7 @@ int cmd_calibrate(int argc, char **argv)
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
-	const char *rig_path = NULL;
+	const char *rig_path = NULL, *outline;
 	double ball_mm = 0, mm_per_px;
 	struct image flat = { 0 };
 	struct rig_config *cfg;
@@ -221,12 +168,13 @@ int cmd_calibrate(int argc, char **argv)
 		goto out_free;
 	}
 	if (!cfg->step_count) {
-		cli_error("calibrate", "%s: [plan] has no steps: calibrate images with the first",
-			  cfg->path);
+		cli_error("calibrate", "%s: [plan] has no steps: calibrate images with the plan's "
+			  "steps", cfg->path);
 		exit_code = PEARLRIG_EXIT_BAD_INPUT;
 		goto out_free;
 	}
 	mm_per_px = cfg->calibration_loaded || cfg->mm_per_px > 0 ? cfg->mm_per_px : 0;
+	outline = cfg->calibration_outline;
 	if (!white && cfg->flat_field_path[0])
 		snprintf(flat_path, sizeof(flat_path), "%s", cfg->flat_field_path);
 	signals_install();
@@ -259,14 +207,17 @@ int cmd_calibrate(int argc, char **argv)
 		}
 	}
 	if (ball_mm > 0) {
-		ret = take_ball(&rig, ball_mm, white ? &flat : &rig.flat_field, &mm_per_px, &hw,
-				err, sizeof(err));
+		ret = rig_calibrate_scale(&rig, ball_mm, white ? &flat : &rig.flat_field,
+					  &mm_per_px, &hw, err, sizeof(err));
 		if (ret)
 			goto out_fail;
 	}
 	rig_close(&rig);
-	ret = rig_config_write_calibration(cfg->calibration_path, mm_per_px, flat_path, err,
-					   sizeof(err));
+	/* the frame the scale comes from: now the measuring step's, else the old file's */
+	if (ball_mm > 0)
+		outline = cfg->patterns[cfg->steps[cfg->measure_step].pattern].name;
+	ret = rig_config_write_calibration_outline(cfg->calibration_path, mm_per_px, flat_path,
+						   outline, err, sizeof(err));
 	if (ret) {
 		cli_error("calibrate", "%s", err);
 		exit_code = PEARLRIG_EXIT_FAILED;

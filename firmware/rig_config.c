@@ -27,9 +27,10 @@ enum section {
 	SEC_STORAGE = 1 << 6,
 	SEC_CALIBRATION = 1 << 7,
 	SEC_STATION = 1 << 8,
+	SEC_GRADING = 1 << 9,
 };
 
-#define SEC_ALL 0x1ff
+#define SEC_ALL 0x3ff
 #define SEC_INCLUDED (SEC_PATTERN | SEC_PLAN)
 
 static const struct {
@@ -39,6 +40,7 @@ static const struct {
 	{ "lights", SEC_LIGHTS }, { "camera", SEC_CAMERA }, { "feeder", SEC_FEEDER },
 	{ "geometry", SEC_GEOMETRY }, { "plan", SEC_PLAN }, { "storage", SEC_STORAGE },
 	{ "calibration", SEC_CALIBRATION }, { "station", SEC_STATION },
+	{ "grading", SEC_GRADING },
 };
 
 enum key_kind {
@@ -59,6 +61,7 @@ enum key_kind {
 	K_STEPS,
 	K_INCLUDE,
 	K_CAL_FILE, /* [calibration] file */
+	K_MEASURE,  /* [plan] measure: a pattern name, resolved at the end */
 };
 
 struct rig_key {
@@ -81,6 +84,7 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_LIGHTS, "lines", K_LINES, NOF, 0, 0, NULL },
 	{ SEC_LIGHTS, "active_low", K_ACTIVE_LOW, NOF, 0, 0, NULL },
 	{ SEC_LIGHTS, "log", K_PATH, F(lights.log_path), 0, 0, NULL },
+	{ SEC_LIGHTS, "backlight", K_INT, F(backlight_channel), 0, HAL_MAX_CHANNELS - 1, NULL },
 	{ SEC_CAMERA, "driver", K_CHOICE, F(camera.driver), 0, 0, "v4l2|libcamera|sim" },
 	{ SEC_CAMERA, "device", K_STR, F(camera.device), 0, 0, NULL },
 	{ SEC_CAMERA, "format", K_FORMAT, NOF, 0, 0, NULL },
@@ -138,16 +142,31 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_GEOMETRY, "led_radius_mm", K_DOUBLE, NOF, 0.01, 100, NULL },
 	{ SEC_GEOMETRY, "led_power", K_DOUBLE, NOF, 0, 1e12, NULL },
 	{ SEC_GEOMETRY, "led_spectrum", K_SPECTRUM, NOF, 0, 0, NULL },
+	{ SEC_GEOMETRY, "backlight_rgb", K_VEC3, F(geometry.backlight_rgb), 0, 1e3, NULL },
 	{ SEC_PLAN, "steps", K_STEPS, NOF, 0, 0, NULL },
 	{ SEC_PLAN, "settle_ms", K_INT, F(settle_ms), 0, 60000, NULL },
 	{ SEC_PLAN, "include", K_INCLUDE, NOF, 0, 0, NULL },
+	{ SEC_PLAN, "measure", K_MEASURE, NOF, 0, 0, NULL },
 	{ SEC_STORAGE, "db", K_PATH, F(db_path), 0, 0, NULL },
 	{ SEC_STORAGE, "frames_dir", K_PATH, F(frames_dir), 0, 0, NULL },
 	{ SEC_CALIBRATION, "file", K_CAL_FILE, F(calibration_path), 0, 0, NULL },
 	{ SEC_CALIBRATION, "mm_per_px", K_DOUBLE, F(mm_per_px), 0, 1e3, NULL },
 	{ SEC_CALIBRATION, "flat_field", K_PATH, F(flat_field_path), 0, 0, NULL },
+	{ SEC_CALIBRATION, "outline", K_STR, F(calibration_outline), 0, 0, NULL },
 	{ SEC_STATION, "retries", K_INT, F(retries), 0, 100, NULL },
 	{ SEC_STATION, "grab_timeout_ms", K_INT, F(grab_timeout_ms), 1, 600000, NULL },
+	{ SEC_GRADING, "table", K_PATH, F(grading.table_path), 0, 0, NULL },
+	{ SEC_GRADING, "aragonite_nm_min", K_DOUBLE, F(grading.aragonite_nm_min), 50, 5000, NULL },
+	{ SEC_GRADING, "aragonite_nm_max", K_DOUBLE, F(grading.aragonite_nm_max), 50, 5000, NULL },
+	{ SEC_GRADING, "aragonite_nm_step", K_DOUBLE, F(grading.aragonite_nm_step), 1, 5000,
+	  NULL },
+	{ SEC_GRADING, "nacre_periods", K_INT, F(grading.nacre_periods), 1, 100000, NULL },
+	{ SEC_GRADING, "responsivity_per_us", K_DOUBLE, F(grading.responsivity_per_us), 1e-12,
+	  1e6, NULL },
+	{ SEC_GRADING, "downsample", K_INT, F(grading.downsample), 1, 16, NULL },
+	{ SEC_GRADING, "max_evaluations", K_INT, F(grading.max_evaluations), 1, 100000, NULL },
+	{ SEC_GRADING, "starts", K_INT, F(grading.starts), 1, 64, NULL },
+	{ SEC_GRADING, "residual_limit", K_DOUBLE, F(grading.residual_limit), 0.01, 1e9, NULL },
 };
 
 #define KEY_COUNT (sizeof(rig_keys) / sizeof(rig_keys[0]))
@@ -195,6 +214,8 @@ struct parse_ctx {
 	struct led_state leds[HAL_MAX_CHANNELS];
 	struct pattern_state patterns[RIG_MAX_PATTERNS];
 	char step_names[RIG_MAX_STEPS][RIG_NAME_LEN];
+	struct loc backlight_loc, measure_loc;
+	char measure_name[RIG_NAME_LEN]; /* "" = not given */
 };
 
 /* One file being read: the config, an included plan, or the calibration file. */
@@ -482,7 +503,7 @@ static void open_section(struct parse_file *pf, const char *name)
 
 	if (!sec) {
 		fail_file(pf, "unknown section [%s] (lights, camera, feeder, geometry, "
-			  "pattern NAME, plan, storage, calibration, station)", name);
+			  "pattern NAME, plan, storage, calibration, station, grading)", name);
 		return;
 	}
 	if (!(sec & pf->allowed)) {
@@ -817,6 +838,8 @@ static int apply_key(struct parse_file *pf, const struct rig_key *k, const char 
 			*(unsigned *)(void *)field = (unsigned)l;
 		if (k->section == SEC_LIGHTS && !strcmp(k->name, "channels"))
 			loc_set(&ctx->channels_loc, pf);
+		if (k->section == SEC_LIGHTS && !strcmp(k->name, "backlight"))
+			loc_set(&ctx->backlight_loc, pf);
 		return 1;
 	case K_DOUBLE:
 		if (parse_double(value, &d) || d < k->min || d > k->max)
@@ -888,6 +911,12 @@ static int apply_key(struct parse_file *pf, const struct rig_key *k, const char 
 		return 1;
 	case K_STEPS:
 		return steps_key(pf, value);
+	case K_MEASURE:
+		if (!valid_name(value))
+			return fail_file(pf, "measure = '%s' is not a pattern name", value);
+		strcpy(ctx->measure_name, value);
+		loc_set(&ctx->measure_loc, pf);
+		return 1;
 	case K_INCLUDE: {
 		char path[RIG_PATH_LEN];
 		struct loc from;
@@ -1022,19 +1051,96 @@ void rig_config_default(struct rig_config *cfg)
 	cfg->settle_ms = 2;
 	cfg->retries = 2;
 	cfg->grab_timeout_ms = 1000;
+	cfg->backlight_channel = -1;
+	cfg->measure_step = 0;
+	cfg->colour_step = 0;
+	/* [grading]: the fitter's nacre bank spans the sim population's default range with a
+	 * margin; the rest 0 = the defaults firmware/grader.c documents */
+	cfg->grading.aragonite_nm_min = 280;
+	cfg->grading.aragonite_nm_max = 440;
+	cfg->grading.aragonite_nm_step = 10;
+}
+
+bool rig_config_pattern_is_silhouette(const struct rig_config *cfg, int pattern)
+{
+	const int bl = cfg->backlight_channel;
+
+	return pattern >= 0 && pattern < cfg->pattern_count && bl >= 0 &&
+	       bl < HAL_MAX_CHANNELS && cfg->patterns[pattern].power[bl] > 0;
+}
+
+bool rig_config_pattern_is_front_lit(const struct rig_config *cfg, int pattern)
+{
+	if (pattern < 0 || pattern >= cfg->pattern_count ||
+	    rig_config_pattern_is_silhouette(cfg, pattern))
+		return false;
+	for (int c = 0; c < HAL_MAX_CHANNELS; c++)
+		if (c != cfg->backlight_channel && cfg->patterns[pattern].power[c] > 0)
+			return true;
+	return false;
+}
+
+bool rig_config_measures_silhouette(const struct rig_config *cfg)
+{
+	return cfg->measure_step >= 0 && cfg->measure_step < cfg->step_count &&
+	       rig_config_pattern_is_silhouette(cfg, cfg->steps[cfg->measure_step].pattern);
+}
+
+/* The measuring step ([plan] measure, else the first silhouette step, else the first) and
+ * the step the colour comes from (the first front-lit one for a silhouette, else the
+ * measuring step itself). */
+static int measuring_steps(struct parse_ctx *ctx)
+{
+	struct rig_config *cfg = ctx->cfg;
+	const char *name = ctx->measure_name;
+
+	cfg->measure_step = 0;
+	if (name[0]) {
+		int p = find_pattern(cfg, name), i;
+
+		for (i = 0; p >= 0 && i < cfg->step_count; i++)
+			if (cfg->steps[i].pattern == p)
+				break;
+		if (p < 0 || i == cfg->step_count)
+			return fail_at(ctx, ctx->measure_loc.text, "measure = %s: no step of the "
+				       "plan uses pattern %s (steps = ... %s:EXPOSURE_US ...)", name,
+				       name, name), -EINVAL;
+		cfg->measure_step = i;
+	} else {
+		for (int i = 0; i < cfg->step_count; i++)
+			if (rig_config_pattern_is_silhouette(cfg, cfg->steps[i].pattern)) {
+				cfg->measure_step = i;
+				break;
+			}
+	}
+	cfg->colour_step = cfg->measure_step;
+	if (!rig_config_measures_silhouette(cfg))
+		return 0;
+	for (int i = 0; i < cfg->step_count; i++)
+		if (rig_config_pattern_is_front_lit(cfg, cfg->steps[i].pattern)) {
+			cfg->colour_step = i;
+			return 0;
+		}
+	return fail_at(ctx, name[0] ? ctx->measure_loc.text : ctx->steps_loc.text, "the outline "
+		       "is measured in the silhouette step %s, but no step is front-lit (an LED "
+		       "on, the backlight off) to take the colour and highlights from",
+		       cfg->patterns[cfg->steps[cfg->measure_step].pattern].name), -EINVAL;
 }
 
 static int finish(struct parse_ctx *ctx)
 {
 	struct rig_config *cfg = ctx->cfg;
 	bool sim_optics = !strcmp(cfg->lights.driver, "sim") || !strcmp(cfg->camera.driver, "sim");
+	const int bl = cfg->backlight_channel; /* -1: none */
 	int leds = 0, channels;
 
 	for (int i = 0; i < HAL_MAX_CHANNELS; i++)
 		if (ctx->leds[i].set)
 			leds = i + 1;
-	if (!leds && (!cfg->lights.channel_count ||
-		      cfg->lights.channel_count == cfg->geometry.led_count)) {
+	/* the default ring fills channels 0..3; a backlight is then channel 4 */
+	if (!leds && (bl < 0 || bl >= cfg->geometry.led_count) &&
+	    (!cfg->lights.channel_count ||
+	     cfg->lights.channel_count - (bl >= 0) == cfg->geometry.led_count)) {
 		/* no led.N at all: the default ring (sim_geometry_default) */
 		leds = cfg->geometry.led_count;
 		for (int i = 0; i < leds; i++) {
@@ -1043,8 +1149,11 @@ static int finish(struct parse_ctx *ctx)
 				 cfg->path);
 		}
 	}
-	if (!cfg->lights.channel_count)
+	if (!cfg->lights.channel_count) {
 		cfg->lights.channel_count = leds ? leds : ctx->lines_count;
+		if (bl >= cfg->lights.channel_count)
+			cfg->lights.channel_count = bl + 1;
+	}
 	channels = cfg->lights.channel_count;
 	if (!channels)
 		return fail_at(ctx, cfg->path, "[lights] channels is not set (nor any [geometry] "
@@ -1062,6 +1171,9 @@ static int finish(struct parse_ctx *ctx)
 			       ctx->active_low_count, channels), -EINVAL;
 	for (int i = 0; i < channels; i++)
 		cfg->lights.active_low[i] = ctx->active_low[ctx->active_low_count > 1 ? i : 0];
+	if (bl >= channels)
+		return fail_at(ctx, ctx->backlight_loc.text, "backlight = %d: the light bank has "
+			       "channels 0..%d", bl, channels - 1), -EINVAL;
 
 	for (int i = 0; i < HAL_MAX_CHANNELS; i++) {
 		struct led_state *led = &ctx->leds[i];
@@ -1070,6 +1182,15 @@ static int finish(struct parse_ctx *ctx)
 		if (led->set && i >= channels)
 			return fail_at(ctx, led->loc.text, "led.%d: the light bank has channels "
 				       "0..%d", i, channels - 1), -EINVAL;
+		if (i == bl) {
+			if (led->set || led->have_radius || led->have_power || led->have_spectrum)
+				return fail_at(ctx, led->set ? led->loc.text :
+					       led->override_loc.text, "led.%d: channel %d is the "
+					       "backlight ([lights] backlight = %d), not an LED", i, i,
+					       bl), -EINVAL;
+			memset(out, 0, sizeof(*out)); /* no LED: nothing to render */
+			continue;
+		}
 		if (!led->set && (led->have_radius || led->have_power || led->have_spectrum))
 			return fail_at(ctx, led->override_loc.text, "led.%d.*: led.%d = X, Y, Z is "
 				       "not given", i, i), -EINVAL;
@@ -1082,6 +1203,8 @@ static int finish(struct parse_ctx *ctx)
 		out->spectrum = led->have_spectrum ? led->spectrum : ctx->led_spectrum;
 	}
 	cfg->geometry.led_count = channels;
+	cfg->geometry.backlight = bl >= 0;
+	cfg->geometry.backlight_channel = bl >= 0 ? bl : 0;
 
 	if (ctx->bin_lines_count && ctx->bin_lines_count != cfg->feeder.bin_count)
 		return fail_at(ctx, ctx->bin_lines_loc.text, "bin_lines names %d lines for %d bins",
@@ -1126,7 +1249,7 @@ static int finish(struct parse_ctx *ctx)
 				       "%s)", ctx->step_names[i], n ? known : "none"), -EINVAL;
 		}
 	}
-	return 0;
+	return measuring_steps(ctx);
 }
 
 int rig_config_load(const char *path, struct rig_config *cfg, char *err, size_t err_len)
@@ -1178,6 +1301,14 @@ bool rig_config_uses_sim(const struct rig_config *cfg)
 int rig_config_write_calibration(const char *path, double mm_per_px, const char *flat_field_path,
 				 char *err, size_t err_len)
 {
+	return rig_config_write_calibration_outline(path, mm_per_px, flat_field_path, NULL, err,
+						    err_len);
+}
+
+int rig_config_write_calibration_outline(const char *path, double mm_per_px,
+					 const char *flat_field_path, const char *outline,
+					 char *err, size_t err_len)
+{
 	char tmp[RIG_PATH_LEN + 16], dir[RIG_PATH_LEN];
 	const char *ff = flat_field_path;
 	size_t dlen;
@@ -1202,6 +1333,8 @@ int rig_config_write_calibration(const char *path, double mm_per_px, const char 
 		   "config's [calibration] file.\n[calibration]\nmm_per_px = %.9g\n", mm_per_px);
 	if (ff && *ff)
 		fprintf(f, "flat_field = %s\n", ff);
+	if (outline && *outline)
+		fprintf(f, "outline = %s\n", outline);
 	if (fflush(f) || fsync(fileno(f))) {
 		ret = -errno;
 		fclose(f);

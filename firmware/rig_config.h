@@ -3,7 +3,9 @@
  * the lighting patterns, the capture plan, storage and calibration.
  *
  *   [lights]      driver = gpiod|sim, chip, consumer, channels, lines = O,O,...,
- *                 active_low = 0|1 (all) or one 0/1 per channel, log = FILE (sim)
+ *                 active_low = 0|1 (all) or one 0/1 per channel, log = FILE (sim),
+ *                 backlight = C (channel C drives a backlight panel under the seat, not an
+ *                 LED: it needs no led.C; a pattern that switches it on is a silhouette)
  *   [camera]      driver = v4l2|libcamera|sim, device, format = yuyv|mjpg|grey|rgb24|
  *                 bayer-rggb8|bayer-bggr8|bayer-grbg8|bayer-gbrg8, width, height, buffers;
  *                 sim: bit_depth, read_noise_e, full_well_e, dark_current_e_per_s,
@@ -17,14 +19,30 @@
  *                 sensor_width_mm, enclosure_rgb = R,G,B; led.N = X,Y,Z (one per channel,
  *                 N from 0); led_radius_mm, led_power, led_spectrum (every LED) and
  *                 led.N.radius_mm, led.N.power, led.N.spectrum (one LED); a spectrum is
- *                 E|D65|A|LED-B3|LED-B5|narrow:PEAK_NM:FWHM_NM
+ *                 E|D65|A|LED-B3|LED-B5|narrow:PEAK_NM:FWHM_NM; backlight_rgb = R,G,B
+ *                 (the sim backlight's radiance at full drive, default 1, 1, 1)
  *   [pattern NAME] on = C,C,... (channels at full power) | power = P,P,... (one per channel)
  *   [plan]        steps = NAME:EXPOSURE_US[:GAIN], ... (in order), settle_ms,
- *                 include = FILE (patterns and a plan from another file)
+ *                 include = FILE (patterns and a plan from another file),
+ *                 measure = NAME (the step whose frame the outline — diameter, shape,
+ *                 centre — is measured in; default: the first silhouette step, else the
+ *                 first step). A silhouette step is measured dark on bright and takes the
+ *                 colour and highlights from the first front-lit step (an LED on, the
+ *                 backlight off), which the plan must then have; any other measuring step
+ *                 gives the colour too.
  *   [storage]     db = FILE, frames_dir = DIR
  *   [calibration] file = FILE (written by pearlrig calibrate: mm_per_px and flat_field),
- *                 mm_per_px, flat_field = FILE.pfm
+ *                 mm_per_px, flat_field = FILE.pfm, outline = NAME (the pattern whose frame
+ *                 the scale was measured in; the station warns when it is not the plan's
+ *                 measuring step's)
  *   [station]     retries, grab_timeout_ms
+ *   [grading]     table = FILE (the grade table; default grades.ini beside this file),
+ *                 aragonite_nm_min, aragonite_nm_max, aragonite_nm_step (the fitter's nacre
+ *                 bank; default 280, 440, 10), nacre_periods (default the [feeder]'s, else
+ *                 SIM_NACRE_PERIODS), responsivity_per_us (frame value per unit radiance per
+ *                 µs at unity gain; required for a real camera, the sim's is
+ *                 SENSOR_E_PER_RADIANCE_US / full_well_e), downsample, max_evaluations,
+ *                 starts, residual_limit (pearl_fit_options; 0 = the fitter's defaults)
  *
  * Relative paths are relative to the directory of the file they are written in. Unknown
  * sections and keys, repeated keys, values out of range are errors. */
@@ -53,6 +71,16 @@ struct rig_step {
 	double gain;         /* analogue gain, 1 = unity */
 };
 
+/* [grading] (firmware/grader.h reads it; 0 or "" = the default documented above) */
+struct rig_grading {
+	char table_path[RIG_PATH_LEN];
+	double aragonite_nm_min, aragonite_nm_max, aragonite_nm_step;
+	int nacre_periods;
+	double responsivity_per_us;
+	int downsample, max_evaluations, starts;
+	double residual_limit;
+};
+
 struct rig_config {
 	char path[RIG_PATH_LEN]; /* the file it was read from */
 	struct lights_config lights;
@@ -75,6 +103,12 @@ struct rig_config {
 	char flat_field_path[RIG_PATH_LEN]; /* "" = no flat-field correction */
 	int retries;                      /* grab retries after a timeout */
 	int grab_timeout_ms;
+	/* the backlight and the measuring steps */
+	int backlight_channel;            /* [lights] backlight; -1 = the rig has none */
+	int measure_step;                 /* index into steps: the outline's frame (0 default) */
+	int colour_step;                  /* index into steps: colour and highlights' frame */
+	char calibration_outline[RIG_NAME_LEN]; /* [calibration] outline; "" = not recorded */
+	struct rig_grading grading;       /* [grading] */
 };
 
 /* The defaults a file starts from (docs: rig_config.c). */
@@ -91,11 +125,24 @@ int rig_config_find_pattern(const struct rig_config *cfg, const char *name);
 /* Whether any of the three drivers is the simulator (then a sim_world is needed). */
 bool rig_config_uses_sim(const struct rig_config *cfg);
 
+/* Whether pattern index p switches the backlight on (a silhouette pattern). */
+bool rig_config_pattern_is_silhouette(const struct rig_config *cfg, int pattern);
+/* Whether pattern index p lights the pearl from the front: an LED on, the backlight off. */
+bool rig_config_pattern_is_front_lit(const struct rig_config *cfg, int pattern);
+/* Whether the outline is measured in a silhouette (the measuring step's pattern lights the
+ * backlight). */
+bool rig_config_measures_silhouette(const struct rig_config *cfg);
+
 /* Write the calibration file (an INI with [calibration] mm_per_px and flat_field, the flat
  * field's path written relative to the calibration file when it is in the same directory).
  * Atomic (a temporary file renamed over). Returns 0 or -errno with "file: reason" in err. */
 int rig_config_write_calibration(const char *path, double mm_per_px, const char *flat_field_path,
 				 char *err, size_t err_len);
+
+/* The same, recording outline = the pattern the scale was measured in (NULL or "": none). */
+int rig_config_write_calibration_outline(const char *path, double mm_per_px,
+					 const char *flat_field_path, const char *outline,
+					 char *err, size_t err_len);
 
 /* The name of a pixel format ("yuyv") and back (-EINVAL). */
 const char *rig_format_name(enum camera_pixel_format format);

@@ -246,6 +246,75 @@ int rig_capture(struct rig *rig, const struct rig_step *step, struct camera_fram
 	return last;
 }
 
+/* A white sphere of diameter_mm on the seat of the simulated rig. */
+static int place_sim_ball(struct rig *rig, double diameter_mm, char *err, size_t err_len)
+{
+	struct sim_pearl_truth t;
+	struct render_pearl *p = &t.pearl;
+
+	sim_population_draw(sim_world_population(rig->world), 1, 0, &t);
+	p->diameter_mm = diameter_mm;
+	p->shape = RENDER_SHAPE_SPHERE;
+	p->axis_ratio = 1;
+	p->taper = 0;
+	p->relief_amplitude = 0;
+	p->blemish_density_per_mm2 = 0;
+	memset(p->position_mm, 0, sizeof(p->position_mm));
+	memset(p->orientation, 0, sizeof(p->orientation));
+	for (int i = 0; i < 3; i++) {
+		p->orientation[i][i] = 1;
+		p->body_rgb[i] = 0.9;
+	}
+	t.family = SIM_BODY_WHITE;
+	return sim_world_place(rig->world, &t, err, err_len);
+}
+
+int rig_calibrate_scale(struct rig *rig, double ball_mm, const struct image *flat,
+			double *mm_per_px, bool *hardware, char *err, size_t err_len)
+{
+	const struct rig_config *cfg = rig->cfg;
+	struct camera_frame frame = { 0 };
+	struct vision_params params;
+	char why[512];
+	int ret, attempts = 0;
+
+	*hardware = false;
+	*mm_per_px = 0;
+	if (cfg->step_count < 1) {
+		snprintf(err, err_len, "%s: [plan] has no steps to image the ball with", cfg->path);
+		return -EINVAL;
+	}
+	if (rig->world && is_sim(cfg->feeder.driver)) {
+		ret = place_sim_ball(rig, ball_mm, err, err_len);
+		if (ret)
+			return ret;
+	}
+	ret = rig_capture(rig, &cfg->steps[cfg->measure_step], &frame, &attempts, err,
+			  err_len);
+	if (ret) {
+		*hardware = ret != -EINTR;
+		goto out_free;
+	}
+	if (flat && flat->pixels)
+		vision_apply_flat_field(&frame.rgb, flat);
+	vision_params_default(&params);
+	ret = station_outline_params(cfg, &frame.rgb, &params, why, sizeof(why));
+	if (ret) {
+		snprintf(err, err_len, "reference ball: %s", why);
+		goto out_free;
+	}
+	ret = vision_calibrate_scale(&frame.rgb, ball_mm, &params, mm_per_px);
+	if (ret == -ENOENT)
+		snprintf(err, err_len, "reference ball: not exactly one ball whole in the %s frame "
+			 "(is it on the seat?)",
+			 cfg->patterns[cfg->steps[cfg->measure_step].pattern].name);
+	else if (ret)
+		snprintf(err, err_len, "reference ball: %s", strerror(-ret));
+out_free:
+	image_free(&frame.rgb);
+	return ret;
+}
+
 int station_load_config(const char *command, const char *path, struct rig_config **out)
 {
 	struct rig_config *cfg = malloc(sizeof(*cfg));
@@ -386,18 +455,18 @@ static int save_frames(struct station *st, struct pearl_result *r, int captured)
 	return 0;
 }
 
-/* The background of a frame: the median luminance of its outermost two rows and columns
- * (the enclosure; the pearl never fills the frame). Pixels brighter than 1.5 times that (and
- * at least 0.02 above it) are pearl: a fixed level cannot serve both a long exposure,
- * where the enclosure itself reaches 0.05 of full scale, and a dark pearl. */
-double station_background_level(const struct image *img, double floor_level)
+/* The median luminance of a frame's outermost two rows and columns (the enclosure, or the
+ * backlight; the pearl never fills the frame); -1 without colour or memory. */
+static double border_median(const struct image *img)
 {
 	int w = img->width, h = img->height, n = 0;
 	double *v = malloc(sizeof(double) * (size_t)(4 * (w + h)));
-	double bg, level;
+	double bg;
 
-	if (!v || img->channels < 3)
-		goto out_default;
+	if (!v || img->channels < 3) {
+		free(v);
+		return -1;
+	}
 	for (int y = 0; y < h; y++) {
 		for (int x = 0; x < w; x++) {
 			const float *p;
@@ -412,35 +481,97 @@ double station_background_level(const struct image *img, double floor_level)
 	}
 	bg = median(v, n);
 	free(v);
+	return bg;
+}
+
+/* The background of a frame: the border's median. Pixels brighter than 1.5 times that (and
+ * at least 0.02 above it) are pearl: a fixed level cannot serve both a long exposure,
+ * where the enclosure itself reaches 0.05 of full scale, and a dark pearl. */
+double station_background_level(const struct image *img, double floor_level)
+{
+	double bg = border_median(img), level;
+
+	if (bg < 0)
+		return floor_level;
 	level = bg + (bg > 0.04 ? 0.5 * bg : 0.02);
 	return level > floor_level ? (level < 0.5 ? level : 0.5) : floor_level;
-out_default:
-	free(v);
-	return floor_level;
+}
+
+/* Behind a silhouette the border is the backlight: pixels darker than half of it are pearl
+ * (the soft mask then measures the edge against the backlight around it). */
+double station_silhouette_level(const struct image *img, double *backlight)
+{
+	double bg = border_median(img);
+
+	if (bg < 0)
+		bg = 0;
+	if (backlight)
+		*backlight = bg;
+	return 0.5 * bg;
+}
+
+int station_outline_params(const struct rig_config *cfg, const struct image *frame,
+			   struct vision_params *params, char *why, size_t why_len)
+{
+	const struct rig_step *step = &cfg->steps[cfg->measure_step];
+	double backlight;
+
+	if (!rig_config_measures_silhouette(cfg)) {
+		params->polarity = VISION_BRIGHT_ON_DARK;
+		params->background_level = station_background_level(frame,
+								    params->background_level);
+		return 0;
+	}
+	params->polarity = VISION_DARK_ON_BRIGHT;
+	params->background_level = station_silhouette_level(frame, &backlight);
+	if (backlight < STATION_BACKLIGHT_MIN) {
+		snprintf(why, why_len, "the %s frame's background is at %.3f of full scale, not "
+			 "backlit (is the backlight on channel %d working? at least %.2f is needed)",
+			 cfg->patterns[step->pattern].name, backlight, cfg->backlight_channel,
+			 STATION_BACKLIGHT_MIN);
+		return -ENOENT;
+	}
+	return 0;
+}
+
+int station_measure(const struct rig_config *cfg, const struct image *flat_field,
+		    const struct vision_params *base, struct camera_frame *frames,
+		    struct pearl_measurement *m, char *why, size_t why_len)
+{
+	const struct image *outline = &frames[cfg->measure_step].rgb;
+	const struct image *colour = &frames[cfg->colour_step].rgb;
+	struct vision_params params = *base;
+	int ret;
+
+	memset(m, 0, sizeof(*m));
+	if (flat_field && flat_field->pixels)
+		for (int i = 0; i < cfg->step_count; i++)
+			vision_apply_flat_field(&frames[i].rgb, flat_field);
+	ret = station_outline_params(cfg, outline, &params, why, why_len);
+	if (ret)
+		return ret;
+	ret = vision_measure_pair(outline, colour, &params, m);
+	if (ret) {
+		snprintf(why, why_len, "vision: %s", strerror(-ret));
+		return ret;
+	}
+	if (m->pearl_count != 1) {
+		snprintf(why, why_len, "%d pearl-sized blobs in the %s frame (want 1)",
+			 m->pearl_count, cfg->patterns[cfg->steps[cfg->measure_step].pattern].name);
+		return -ENOENT;
+	}
+	if (m->touches_edge) {
+		snprintf(why, why_len, "the pearl is cut by the frame's edge");
+		return -ENOENT;
+	}
+	return 0;
 }
 
 static void measure(struct station *st, struct pearl_result *r)
 {
-	struct vision_params params = st->vision;
-	int ret;
-
-	if (st->rig.flat_field.pixels)
-		for (int i = 0; i < st->cfg->step_count; i++)
-			vision_apply_flat_field(&st->frames[i].rgb, &st->rig.flat_field);
-	params.background_level = station_background_level(&st->frames[0].rgb,
-						   st->vision.background_level);
-	ret = vision_measure(&st->frames[0].rgb, &params, &r->m);
-	if (ret) {
+	if (station_measure(st->cfg, &st->rig.flat_field, &st->vision, st->frames, &r->m,
+			    r->reason, sizeof(r->reason))) {
 		r->row.status = STORE_UNGRADABLE;
-		snprintf(r->reason, sizeof(r->reason), "vision: %s", strerror(-ret));
-	} else if (r->m.pearl_count != 1) {
-		r->row.status = STORE_UNGRADABLE;
-		snprintf(r->reason, sizeof(r->reason), "%d pearl-sized blobs in the %s frame "
-			 "(want 1)", r->m.pearl_count,
-			 st->cfg->patterns[st->cfg->steps[0].pattern].name);
-	} else if (r->m.touches_edge) {
-		r->row.status = STORE_UNGRADABLE;
-		snprintf(r->reason, sizeof(r->reason), "the pearl is cut by the frame's edge");
 	} else {
 		struct store_pearl *p = &r->row;
 
@@ -640,6 +771,26 @@ static void progress_line(struct station *st, const struct pearl_result *r)
 	fflush(f);
 }
 
+/* Warn when the calibrated scale was measured in another frame than the outline is now (a
+ * front-lit ball reads a few per cent off a silhouette): the calibration file's outline, or
+ * for a file that does not record it, the first step's (where calibrate used to image the
+ * ball). */
+static void check_calibration_outline(const struct station *st)
+{
+	const struct rig_config *cfg = st->cfg;
+	const char *now = cfg->patterns[cfg->steps[cfg->measure_step].pattern].name;
+	const char *then = cfg->calibration_outline[0] ? cfg->calibration_outline :
+			   cfg->patterns[cfg->steps[0].pattern].name;
+
+	if (!cfg->calibration_loaded || !(cfg->mm_per_px > 0) || !strcmp(then, now))
+		return;
+	fprintf(st->opt->progress, "pearlrig inspect: warning: %s: the scale was calibrated in "
+		"the %s frame%s, but the outline is measured in the %s frame: run pearlrig "
+		"calibrate --rig %s --ball-mm D again\n", cfg->calibration_path, then,
+		cfg->calibration_outline[0] ? "" : " (the file does not say; calibrate used the "
+		"first step)", now, cfg->path);
+}
+
 static int prepare_frames_dir(struct station *st, char *err, size_t err_len)
 {
 	const char *dir = st->opt->frames_dir ? st->opt->frames_dir : st->cfg->frames_dir;
@@ -713,10 +864,14 @@ int station_run(const struct rig_config *cfg, const struct station_options *opt,
 	if (!(st->rig.mm_per_px > 0))
 		fprintf(opt->progress, "pearlrig inspect: %s: not calibrated, diameters will be 0 "
 			"(run pearlrig calibrate --rig %s --ball-mm D)\n", cfg->path, cfg->path);
-	fprintf(opt->progress, "pearlrig inspect: %s: %d x %d, %d steps, %.5f mm/px (%s)%s, "
-		"db %s\n", cfg->path, st->rig.camera.width, st->rig.camera.height, cfg->step_count,
-		st->rig.mm_per_px, st->rig.scale_source,
-		st->rig.flat_field.pixels ? ", flat field" : "", db);
+	check_calibration_outline(st);
+	fprintf(opt->progress, "pearlrig inspect: %s: %d x %d, %d steps (outline from %s%s, "
+		"colour from %s), %.5f mm/px (%s)%s, db %s\n", cfg->path, st->rig.camera.width,
+		st->rig.camera.height, cfg->step_count,
+		cfg->patterns[cfg->steps[cfg->measure_step].pattern].name,
+		rig_config_measures_silhouette(cfg) ? ", backlit" : "",
+		cfg->patterns[cfg->steps[cfg->colour_step].pattern].name, st->rig.mm_per_px,
+		st->rig.scale_source, st->rig.flat_field.pixels ? ", flat field" : "", db);
 	ret = store_begin_run(st->store, cfg->path, plan, opt->version, &st->run_id, err,
 			      sizeof(err));
 	if (ret) {

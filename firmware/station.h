@@ -15,6 +15,7 @@
 #include "image.h"
 #include "rig_config.h"
 #include "sim_world.h"
+#include "vision.h"
 
 enum rig_part { RIG_LIGHTS = 1, RIG_CAMERA = 2, RIG_FEEDER = 4, RIG_ALL = 7 };
 
@@ -84,6 +85,41 @@ int station_load_config(const char *command, const char *path, struct rig_config
 /* The level between background and pearl for vision_params: 1.5 x the median luminance of the
  * frame's border (at least 0.02 above it), never below floor_level. */
 double station_background_level(const struct image *img, double floor_level);
+
+/* A silhouette's background (the backlight) must reach this share of full scale. */
+#define STATION_BACKLIGHT_MIN 0.05
+
+/* The level between a backlit background and the pearl's silhouette: half the median
+ * luminance of the frame's border (the backlight), which *backlight gets (may be NULL);
+ * 0 for a frame with fewer than 3 channels. */
+double station_silhouette_level(const struct image *img, double *backlight);
+
+/* The vision parameters for the outline in `frame`, the frame of cfg's measuring step
+ * (cfg->measure_step), on top of what *params holds: dark on bright at
+ * station_silhouette_level when that step is a silhouette, else bright on dark at
+ * station_background_level (floor: params->background_level). Returns 0, or -ENOENT with
+ * the reason in why when a silhouette's background is darker than STATION_BACKLIGHT_MIN (the
+ * backlight is off or failed). */
+int station_outline_params(const struct rig_config *cfg, const struct image *frame,
+			   struct vision_params *params, char *why, size_t why_len);
+
+/* Measure the pearl as the station does, from frames[i] grabbed for cfg->steps[i] (every
+ * step): each frame flat-fielded in place (flat_field may be NULL or empty), the outline
+ * from the measuring step's frame (station_outline_params over *base, which holds mm_per_px
+ * and min_diameter_px), the colour, highlights and sharpness from cfg->colour_step's.
+ * Returns 0 (one whole pearl, *m filled), -ENOENT when the frames hold no single whole pearl
+ * (reason in why), or the vision error (-EINVAL, -ENOMEM, -EIO; reason in why). */
+int station_measure(const struct rig_config *cfg, const struct image *flat_field,
+		    const struct vision_params *base, struct camera_frame *frames,
+		    struct pearl_measurement *m, char *why, size_t why_len);
+
+/* Calibrate the scale on the rig: with the simulated feeder, a white sphere of ball_mm is
+ * seated first; the plan's measuring step is grabbed (a silhouette when the plan has one),
+ * flattened by flat (may be NULL or empty) and the ball measured as the station measures
+ * pearls. Returns 0 with *mm_per_px, or a negative errno with the message in err and
+ * *hardware true when the rig failed (not for -EINTR, nor when no ball was found: -ENOENT). */
+int rig_calibrate_scale(struct rig *rig, double ball_mm, const struct image *flat,
+			double *mm_per_px, bool *hardware, char *err, size_t err_len);
 
 /* The exit status for a rig_open() error. */
 int station_open_exit(int ret);

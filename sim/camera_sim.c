@@ -5,7 +5,10 @@
  *
  * Behind and around the pearl the camera sees the enclosure, and the pearl mirrors it: its
  * radiance is geometry.enclosure_rgb with every LED at full drive, scaled by the share of the
- * LEDs' irradiance at the seat that is on (so all LEDs off is dark).
+ * LEDs' irradiance at the seat that is on (so all LEDs off is dark). With a backlight
+ * (sim_world.h) its drive times backlight_rgb is added behind the pearl, which covers it by
+ * its coverage (alpha): a dark silhouette, lit by the LEDs that are on and nothing else. A
+ * frame with the backlight alone renders the pearl's coverage only (every component is 0).
  *
  * Faults, drawn per grab from (cfg->seed, grab number) so a run is reproducible:
  * fault_timeout_rate → -ETIMEDOUT after sleeping min(timeout_ms, 2) ms; fault_garbage_rate →
@@ -174,12 +177,15 @@ static int camera_sim_stop(struct camera *cam)
 	return 0;
 }
 
-/* The enclosure's share of its full-drive radiance: the on share of the seat's irradiance. */
+/* The enclosure's share of its full-drive radiance: the on share of the seat's irradiance
+ * from the LEDs (the backlight's channel is not one). */
 static double lit_share(const struct sim_geometry *g, const double *power)
 {
 	double on = 0, all = 0;
 
 	for (int c = 0; c < g->led_count; c++) {
+		if (!sim_geometry_is_led(g, c))
+			continue;
 		const double *p = g->leds[c].position_mm;
 		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
 		double e = g->leds[c].power / (d2 > 1 ? d2 : 1);
@@ -190,13 +196,15 @@ static double lit_share(const struct sim_geometry *g, const double *power)
 	return all > 0 ? on / all : 0;
 }
 
-/* Render the view into s->radiance (3 channels): the pearl over the enclosure. */
+/* Render the view into s->radiance (3 channels): the pearl over the enclosure (and the
+ * backlight, when it is on). */
 static int render_view(struct camera *cam, struct camera_sim *s, const struct sim_view *view)
 {
 	const struct sim_geometry *g = sim_world_geometry(s->world);
 	struct render_scene scene;
 	struct render_context *ctx;
 	double share = lit_share(g, view->power), bg[3];
+	double backlight = sim_geometry_backlight_drive(g, view->power);
 	float bgf[3];
 	int w = cam->width, h = cam->height, ret;
 
@@ -206,11 +214,11 @@ static int render_view(struct camera *cam, struct camera_sim *s, const struct si
 			goto out_nomem;
 	}
 	for (int c = 0; c < 3; c++) {
-		bg[c] = g->enclosure_rgb[c] * share;
-		bgf[c] = (float)bg[c];
+		bg[c] = g->enclosure_rgb[c] * share; /* what the pearl mirrors */
+		bgf[c] = (float)(bg[c] + g->backlight_rgb[c] * backlight); /* behind it */
 	}
-	if (!view->pearl_present || share <= 0) {
-		/* nothing to render: the empty seat, or every LED off (only the enclosure, which
+	if (!view->pearl_present || (share <= 0 && backlight <= 0)) {
+		/* nothing to render: the empty seat, or every light off (only the enclosure, which
 		 * is then dark, could light the pearl) */
 		size_t n = (size_t)w * h;
 
@@ -233,7 +241,7 @@ static int render_view(struct camera *cam, struct camera_sim *s, const struct si
 	for (int c = 0; c < g->led_count; c++) {
 		struct render_light *l;
 
-		if (!(view->power[c] > 0) || !(g->leds[c].power > 0))
+		if (!sim_geometry_is_led(g, c) || !(view->power[c] > 0) || !(g->leds[c].power > 0))
 			continue;
 		l = &scene.lights[scene.light_count++];
 		memset(l, 0, sizeof(*l));
@@ -246,7 +254,8 @@ static int render_view(struct camera *cam, struct camera_sim *s, const struct si
 	scene.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
 	memcpy(scene.surroundings.top_rgb, bg, sizeof(bg));
 	memcpy(scene.surroundings.bottom_rgb, bg, sizeof(bg));
-	scene.mask = RENDER_MASK_ALL;
+	/* no LED on and a dark enclosure: every component is 0, only the coverage is wanted */
+	scene.mask = scene.light_count > 0 || share > 0 ? RENDER_MASK_ALL : RENDER_MASK_COMPOSITE;
 
 	ret = render_prepare(&scene, &ctx);
 	if (ret) {

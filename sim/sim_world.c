@@ -70,8 +70,10 @@ void sim_geometry_default(struct sim_geometry *g)
 		led->power = 40.0 * 40.0 * 2; /* d² = 3200 mm²: irradiance 1 at the seat */
 		led->spectrum.kind = ILLUMINANT_D65;
 	}
-	for (int c = 0; c < 3; c++)
+	for (int c = 0; c < 3; c++) {
 		g->enclosure_rgb[c] = 0.02;
+		g->backlight_rgb[c] = 1.0;
+	}
 }
 
 void sim_population_default(struct sim_population *p)
@@ -156,7 +158,31 @@ static int geometry_check(const struct sim_geometry *g, char *err, size_t len)
 			snprintf(err, len, "enclosure_rgb must be >= 0");
 			return -EINVAL;
 		}
+	if (!g->backlight)
+		return 0;
+	if (g->backlight_channel < 0 || g->backlight_channel >= g->led_count) {
+		snprintf(err, len, "backlight channel %d is not a light channel (0..%d)",
+			 g->backlight_channel, g->led_count - 1);
+		return -EINVAL;
+	}
+	for (int c = 0; c < 3; c++)
+		if (!(g->backlight_rgb[c] >= 0) || !isfinite(g->backlight_rgb[c])) {
+			snprintf(err, len, "backlight_rgb must be finite and >= 0");
+			return -EINVAL;
+		}
 	return 0;
+}
+
+double sim_geometry_backlight_drive(const struct sim_geometry *g, const double *power)
+{
+	if (!g->backlight || g->backlight_channel < 0 || g->backlight_channel >= g->led_count)
+		return 0;
+	return power[g->backlight_channel];
+}
+
+bool sim_geometry_is_led(const struct sim_geometry *g, int c)
+{
+	return c >= 0 && c < g->led_count && !(g->backlight && c == g->backlight_channel);
 }
 
 static int population_check(const struct sim_population *p, char *err, size_t len)

@@ -29,6 +29,16 @@ struct sim_geometry {
 	int led_count;              /* = the light bank's channel count */
 	struct sim_led leds[HAL_MAX_CHANNELS];
 	double enclosure_rgb[3];    /* the enclosure's radiance seen in the mirror */
+	/* added: an optional backlight, a diffuse panel under the seat filling the camera's view
+	 * behind the pearl (a real rig: an LED panel under a diffuser on one light channel).
+	 * Light channel backlight_channel (< led_count) drives it instead of an LED (its
+	 * leds[] entry is not rendered); at drive p the camera sees p × backlight_rgb (radiance,
+	 * linear RGB, in the LEDs' units) wherever the pearl does not cover it, so the pearl is
+	 * a dark silhouette. The little light the panel throws on the pearl (through the nacre,
+	 * in its mirror) is neglected: the pearl is lit by the LEDs alone. */
+	bool backlight;             /* false: no backlight (every channel is an LED) */
+	int backlight_channel;
+	double backlight_rgb[3];    /* >= 0; sim_geometry_default: 1, 1, 1 */
 };
 
 /* The population the feeder draws from (issue 5: grades, sizes, shapes, colours, blemishes). */
@@ -93,7 +103,8 @@ void sim_table_spec(struct nacre_table_spec *spec);
 
 /* The default rig: a 25 mm lens with a 6.4 mm wide sensor 100 mm above the seat (about 25 mm
  * of field across), four 5 mm LEDs at 45° elevation 56.6 mm from the seat, one each side,
- * power such that each gives irradiance 1 at the seat, D65; a dim enclosure. */
+ * power such that each gives irradiance 1 at the seat, D65; a dim enclosure; no backlight
+ * (backlight_rgb 1, 1, 1 for when one is switched on). */
 void sim_geometry_default(struct sim_geometry *geometry);
 /* 100 pearls, seed 1, 6–10 mm, aragonite 300–420 nm in 10 nm steps, 20 % off-round,
  * blemishes up to 0.05 /mm², 0.5 mm jitter, SIM_NACRE_PERIODS. */
@@ -154,5 +165,11 @@ struct sim_view {
 	double power[HAL_MAX_CHANNELS];     /* drive of each LED channel */
 };
 void sim_world_view(struct sim_world *world, struct sim_view *view);
+
+/* added: the drive of the geometry's backlight in power[] (a channel array as in sim_view),
+ * 0 when it has none. */
+double sim_geometry_backlight_drive(const struct sim_geometry *geometry, const double *power);
+/* Whether light channel c is an LED of the geometry (in range and not the backlight). */
+bool sim_geometry_is_led(const struct sim_geometry *geometry, int c);
 
 #endif

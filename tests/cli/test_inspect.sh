@@ -9,12 +9,20 @@ repo=$(pwd)
 rig=$tmp/rig.ini
 
 # write_rig FILE [EXTRA LINES for [camera]] ...: a small, fast simulated rig (160 x 120 for
-# most checks), its lights log, db and calibration in $tmp.
+# most checks), its lights log, db and calibration in $tmp. BACKLIGHT=1: channel 4 is a
+# backlight and the plan ends with a silhouette step, the one measured.
 write_rig() {
 	_f=$1
 	shift
+	if [ -n "${BACKLIGHT:-}" ]; then
+		_ch=5 _bl="backlight = 4" _sil="[pattern silhouette]" _silon="on = 4"
+		_steps="steps = ring:6000, right:10000, silhouette:1500" _measure="measure = silhouette"
+	else
+		_ch=4 _bl="# no backlight" _sil="# no silhouette" _silon="#"
+		_steps="steps = ring:6000, right:10000" _measure="#"
+	fi
 	write_lines "$_f" \
-		"[lights]" "driver = sim" "channels = 4" "log = lights.log" \
+		"[lights]" "driver = sim" "channels = $_ch" "$_bl" "log = lights.log" \
 		"[camera]" "driver = sim" "width = ${W:-160}" "height = ${H:-120}" "seed = 3" \
 		"vignetting = 0.2" "$@" \
 		"[feeder]" "driver = sim" "count = ${COUNT:-6}" "seed = 5" \
@@ -25,7 +33,8 @@ write_rig() {
 		"led.0 = 40, 0, 40" "led.1 = 0, 40, 40" "led.2 = -40, 0, 40" "led.3 = 0, -40, 40" \
 		"[pattern ring]" "on = 0, 1, 2, 3" \
 		"[pattern right]" "on = 0" \
-		"[plan]" "steps = ring:6000, right:10000" "settle_ms = 0" \
+		"$_sil" "$_silon" \
+		"[plan]" "$_steps" "$_measure" "settle_ms = 0" \
 		"[storage]" "db = results.db" \
 		"[calibration]" "file = cal.ini" \
 		"[station]" "retries = ${RETRIES:-2}" "grab_timeout_ms = 200"
@@ -234,8 +243,8 @@ result "lights off after calibrate" $?
 pr inspect --rig "$tmp/cal-rig.ini"
 grep -q '(calibration), flat field' "$tmp/err"
 result "inspect applies the calibration (scale and flat field)" $?
-# Light, round pearls (L* >= 85: white, cream, rose) within 0.1 mm of the truth. Golden and
-# dark pearls read smaller (their limb sinks into the dark enclosure), see the report.
+# Without a backlight, light round pearls (L* >= 85: white, cream, rose) within 0.1 mm of the
+# truth; golden and dark pearls read smaller (their limb sinks into the dark enclosure).
 awk -v tol=0.1 '
 	/^\{/ {
 		d = $0; sub(/.*"diameter_mm":/, "", d); sub(/,.*/, "", d)
@@ -249,6 +258,41 @@ awk -v tol=0.1 '
 st=$?
 cat "$tmp/cmp"
 result "calibrated diameters of light round pearls are within 0.1 mm of the sim's truth" $st
+
+# With a backlight: the outline from the silhouette, every round pearl within 0.1 mm, dark and
+# golden ones too; the colour still from the front-lit ring step.
+reset_run
+BACKLIGHT=1 W=320 H=240 COUNT=24 write_rig "$tmp/bl-rig.ini"
+grep -q '^outline = ring$' "$tmp/cal.ini" && pr inspect --rig "$tmp/bl-rig.ini" --count 1 &&
+	[ "$status" -eq 0 ] && grep -q 'warning: .*cal.ini: the scale was calibrated in the ring frame, but the outline is measured in the silhouette frame' "$tmp/err"
+result "a scale calibrated front-lit is flagged when the outline is measured in a silhouette" $? \
+	"$(tr '\n' '|' < "$tmp/err")"
+reset_run
+rm -f "$tmp/cal.ini" "$tmp/cal-flat.pfm"
+pr calibrate --rig "$tmp/bl-rig.ini" --ball-mm 8 --white
+[ "$status" -eq 0 ] && grep -q '^mm_per_px = 0\.0' "$tmp/cal.ini" && lights_off_last "$tmp/lights.log"
+result "calibrate on a backlit rig (the ball's silhouette) writes mm_per_px, lights off after" $? \
+	"status $status; $(tr '\n' '|' < "$tmp/err")"
+pr inspect --rig "$tmp/bl-rig.ini"
+[ "$status" -eq 0 ] && grep -q 'outline from silhouette, backlit, colour from ring' "$tmp/err" &&
+	grep -q '^outline = silhouette$' "$tmp/cal.ini" && ! grep -q 'warning' "$tmp/err" &&
+	grep -q ' 0 0 0 0 1$' "$tmp/lights.log" && lights_off_last "$tmp/lights.log"
+result "inspect on a backlit rig measures the outline in the silhouette step" $? "status $status"
+awk -v tol=0.1 '
+	/^\{/ {
+		d = $0; sub(/.*"diameter_mm":/, "", d); sub(/,.*/, "", d)
+		t = $0; sub(/.*"truth_diameter_mm":/, "", t); sub(/,.*/, "", t)
+		l = $0; sub(/.*"lab":\[/, "", l); sub(/,.*/, "", l)
+		n++; e = d - t; if (e < 0) e = -e
+		if (l + 0 < 60) { dark++; if (e > dmax) dmax = e } else if (e > lmax) lmax = e
+		if (e > tol) { bad++; print "# diameter " d " truth " t " (L* " l ")" }
+	}
+	END { printf "# %d pearls, %d with L* < 60: max |error| %.4f mm (L* < 60), %.4f mm (others)\n",
+		n, dark, dmax, lmax
+		exit !(n == 24 && dark >= 2 && bad == 0) }' "$tmp/out" > "$tmp/cmp"
+st=$?
+cat "$tmp/cmp"
+result "backlit: calibrated diameters of every round pearl, dark ones too, within 0.1 mm of the truth" $st
 
 # --- make run ---------------------------------------------------------------------------------
 

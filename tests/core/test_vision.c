@@ -463,6 +463,186 @@ static void test_bad_arguments(void **state)
 	image_free(&img);
 }
 
+/* ---- silhouettes: dark on a backlight ---------------------------------------------------- */
+
+#define BACKLIGHT 0.7
+
+static void frame_fill(struct image *img, int channels, double level)
+{
+	assert_int_equal(image_init(img, W, H, channels), 0);
+	for (size_t i = 0; i < (size_t)W * H * channels; i++)
+		img->pixels[i] = (float)level;
+}
+
+static void add_noise(struct image *img, double amplitude, unsigned seed)
+{
+	for (size_t i = 0; i < (size_t)img->width * img->height * img->channels; i++) {
+		seed = seed * 1103515245u + 12345u;
+		img->pixels[i] += (float)(amplitude * (((seed >> 8) & 0xffff) / 65535.0 - 0.5));
+	}
+}
+
+static void silhouette_params(struct vision_params *p, double level)
+{
+	vision_params_default(p);
+	p->polarity = VISION_DARK_ON_BRIGHT;
+	p->background_level = level;
+}
+
+static void test_silhouette_disc(void **state)
+{
+	static const double black[3] = { 0.01, 0.01, 0.01 };
+	static const double d[] = { 31.0, 60.4, 97.3 };
+	struct vision_params p;
+	struct pearl_measurement m, bright;
+	struct image img;
+
+	(void)state;
+	for (size_t i = 0; i < sizeof(d) / sizeof(d[0]); i++) {
+		struct shape s = { 101.37, 77.81, d[i] / 2, d[i] / 2, 0 };
+
+		frame_fill(&img, 3, BACKLIGHT);
+		draw(&img, &s, black);
+		add_noise(&img, 0.02, 777 + (unsigned)i);
+		/* a fixed level half-way, and Otsu's */
+		for (int otsu = 0; otsu < 2; otsu++) {
+			silhouette_params(&p, otsu ? 0 : BACKLIGHT / 2);
+			assert_int_equal(vision_measure(&img, &p, &m), 0);
+			assert_int_equal(m.pearl_count, 1);
+			assert_int_equal(m.touches_edge, 0);
+			assert_double_equal(m.diameter_px, d[i], 0.2);
+			assert_double_equal(m.major_px, d[i], 0.3);
+			assert_double_equal(m.centre_px[0], 101.37, 0.2);
+			assert_double_equal(m.centre_px[1], 77.81, 0.2);
+			assert_int_equal(m.shape, SHAPE_ROUND);
+		}
+		/* the same frame read bright on dark finds the background, not the pearl */
+		vision_params_default(&p);
+		p.background_level = BACKLIGHT / 2;
+		assert_int_equal(vision_measure(&img, &p, &bright), 0);
+		assert_true(bright.pearl_count != 1 || bright.touches_edge);
+		image_free(&img);
+	}
+}
+
+static void test_silhouette_ellipse_and_two(void **state)
+{
+	static const double dark[3] = { 0.05, 0.04, 0.03 };
+	struct shape e = { 98.4, 81.3, 45.0, 32.0, 30 };
+	struct shape s1 = { 50, 80, 30, 30, 0 }, s2 = { 150, 80, 25, 25, 0 };
+	struct vision_params p;
+	struct pearl_measurement m;
+	struct image img;
+
+	(void)state;
+	silhouette_params(&p, BACKLIGHT / 2);
+	frame_fill(&img, 3, BACKLIGHT);
+	draw(&img, &e, dark);
+	assert_int_equal(vision_measure(&img, &p, &m), 0);
+	image_free(&img);
+	assert_double_equal(m.major_px, 90.0, 0.3);
+	assert_double_equal(m.minor_px, 64.0, 0.3);
+	assert_double_equal(m.orientation_deg, 30, 0.5);
+
+	frame_fill(&img, 1, BACKLIGHT);
+	draw(&img, &s1, dark);
+	draw(&img, &s2, dark);
+	assert_int_equal(vision_measure(&img, &p, &m), 0);
+	image_free(&img);
+	assert_int_equal(m.pearl_count, 2);
+	assert_double_equal(m.diameter_px, 60, 0.2);
+}
+
+/* The outline from the silhouette, the colour from the front-lit frame: a dark pearl whose
+ * limb is as dark as the enclosure measures small in its own frame, whole in the pair. */
+static void test_measure_pair(void **state)
+{
+	static const double black[3] = { 0.01, 0.01, 0.01 };
+	static const double rgb[3] = { 0.12, 0.10, 0.11 };
+	struct shape s = { 97.6, 83.2, 42.1, 42.1, 0 };
+	struct shape inner = { 97.6, 83.2, 38.5, 38.5, 0 }, spot = { 90, 75, 4, 4, 0 };
+	struct vision_params p, front;
+	struct pearl_measurement m, alone;
+	struct image sil, lit, grey_lit, small;
+	double xyz[3], white[3], lab[3], limb[3];
+
+	(void)state;
+	frame_fill(&sil, 3, BACKLIGHT);
+	draw(&sil, &s, black);
+	add_noise(&sil, 0.01, 4242);
+	/* the lit view: the body colour, a limb fading into the dark ground, a highlight */
+	frame_init(&lit, 3);
+	for (int c = 0; c < 3; c++)
+		limb[c] = BG + 0.1 * (rgb[c] - BG);
+	draw(&lit, &s, limb);
+	draw(&lit, &inner, rgb);
+	draw(&lit, &spot, (const double[3]){ 1, 1, 1 });
+
+	silhouette_params(&p, BACKLIGHT / 2);
+	assert_int_equal(vision_measure_pair(&sil, &lit, &p, &m), 0);
+	assert_int_equal(m.pearl_count, 1);
+	assert_double_equal(m.diameter_px, 84.2, 0.2);
+	assert_double_equal(m.centre_px[0], 97.6, 0.2);
+	/* the interior (4 px inside the outline: within the body disc) of the lit frame: the body
+	 * colour and the spot's share of it, nothing of the black silhouette */
+	{
+		double a_in = M_PI * (42.1 - 4) * (42.1 - 4), a_spot = M_PI * 16, mix[3];
+
+		for (int c = 0; c < 3; c++)
+			mix[c] = (rgb[c] * (a_in - a_spot) + a_spot) / a_in;
+		colour_srgb_linear_to_xyz(mix, xyz);
+		colour_d65_white_xyz(white);
+		colour_xyz_to_lab(xyz, white, lab);
+		for (int c = 0; c < 3; c++)
+			assert_double_equal(m.mean_lab[c], lab[c], 0.6);
+	}
+	/* the spot's share of the whole pearl */
+	assert_double_equal(m.highlight_fraction, 16.0 / (42.1 * 42.1), 0.004);
+	assert_true(m.sharpness > 0);
+
+	/* the lit frame alone, bright on dark, reads the dark pearl small */
+	vision_params_default(&front);
+	front.background_level = 0.05;
+	assert_int_equal(vision_measure(&lit, &front, &alone), 0);
+	assert_true(alone.diameter_px < 84.2 - 5);
+
+	/* a grey colour frame is fine; another size or a bad polarity is not */
+	frame_init(&grey_lit, 1);
+	draw(&grey_lit, &s, grey);
+	assert_int_equal(vision_measure_pair(&sil, &grey_lit, &p, &m), 0);
+	assert_double_equal(m.diameter_px, 84.2, 0.2);
+	assert_int_equal(image_init(&small, W / 2, H, 3), 0);
+	memset(small.pixels, 0, sizeof(float) * (size_t)(W / 2) * H * 3);
+	assert_int_equal(vision_measure_pair(&sil, &small, &p, &m), -EINVAL);
+	p.polarity = (enum vision_polarity)7;
+	assert_int_equal(vision_measure_pair(&sil, &lit, &p, &m), -EINVAL);
+	image_free(&sil);
+	image_free(&lit);
+	image_free(&grey_lit);
+	image_free(&small);
+}
+
+static void test_calibrate_scale_silhouette(void **state)
+{
+	static const double black[3] = { 0.0, 0.0, 0.0 };
+	struct shape s = { 97.7, 82.4, 45.0, 45.0, 0 }; /* a 9 mm ball at 0.1 mm/px */
+	struct vision_params p;
+	struct image img;
+	double mm_per_px;
+
+	(void)state;
+	frame_fill(&img, 3, BACKLIGHT);
+	draw(&img, &s, black);
+	silhouette_params(&p, BACKLIGHT / 2);
+	assert_int_equal(vision_calibrate_scale(&img, 9.0, &p, &mm_per_px), 0);
+	assert_double_equal(mm_per_px, 0.1, 0.0003);
+	/* a backlit empty seat holds no ball */
+	image_free(&img);
+	frame_fill(&img, 3, BACKLIGHT);
+	assert_int_equal(vision_calibrate_scale(&img, 9.0, &p, &mm_per_px), -ENOENT);
+	image_free(&img);
+}
+
 static void test_shape_classes(void **state)
 {
 	(void)state;
@@ -497,6 +677,10 @@ int main(void)
 		cmocka_unit_test(test_calibrate_needs_one_ball),
 		cmocka_unit_test(test_flat_field),
 		cmocka_unit_test(test_bad_arguments),
+		cmocka_unit_test(test_silhouette_disc),
+		cmocka_unit_test(test_silhouette_ellipse_and_two),
+		cmocka_unit_test(test_measure_pair),
+		cmocka_unit_test(test_calibrate_scale_silhouette),
 		cmocka_unit_test(test_shape_classes),
 	};
 

@@ -98,6 +98,110 @@ static void test_defaults(void **state)
 	assert_false(cfg.calibration_loaded);
 	assert_double_equal(cfg.mm_per_px, 0, 0);
 	assert_true(rig_config_uses_sim(&cfg));
+	/* no backlight: the outline and the colour from the first step, as always */
+	assert_int_equal(cfg.backlight_channel, -1);
+	assert_false(cfg.geometry.backlight);
+	assert_int_equal(cfg.measure_step, 0);
+	assert_int_equal(cfg.colour_step, 0);
+	assert_false(rig_config_measures_silhouette(&cfg));
+}
+
+/* The default ring and a backlight on channel 4: no led.4 needed. */
+static const char backlit[] =
+	"[lights]\n"
+	"backlight = 4\n"
+	"[geometry]\n"
+	"backlight_rgb = 0.8, 0.9, 1\n"
+	"[pattern dark]\n"
+	"[pattern side]\n"
+	"power = 1, 0, 0, 0, 0\n"
+	"[pattern sil]\n"
+	"on = 4\n"
+	"[pattern mixed]\n"
+	"on = 0, 4\n"
+	"[plan]\n"
+	"steps = dark:100, mixed:200, sil:300, side:400\n";
+
+static void test_backlight(void **state)
+{
+	char text[1024];
+
+	(void)state;
+	assert_int_equal(load(backlit), 0);
+	assert_int_equal(cfg.backlight_channel, 4);
+	assert_int_equal(cfg.lights.channel_count, 5);
+	assert_int_equal(cfg.geometry.led_count, 5);
+	assert_true(cfg.geometry.backlight);
+	assert_int_equal(cfg.geometry.backlight_channel, 4);
+	assert_double_equal(cfg.geometry.backlight_rgb[0], 0.8, 0);
+	assert_double_equal(cfg.geometry.backlight_rgb[2], 1, 0);
+	assert_double_equal(cfg.geometry.leds[4].power, 0, 0);  /* not an LED */
+	assert_true(cfg.geometry.leds[3].power > 0);
+	assert_false(rig_config_pattern_is_silhouette(&cfg, 0));
+	assert_false(rig_config_pattern_is_front_lit(&cfg, 0)); /* dark */
+	assert_true(rig_config_pattern_is_silhouette(&cfg, 2));
+	assert_true(rig_config_pattern_is_silhouette(&cfg, 3)); /* backlight and an LED */
+	assert_false(rig_config_pattern_is_front_lit(&cfg, 3));
+	assert_true(rig_config_pattern_is_front_lit(&cfg, 1));
+	assert_false(rig_config_pattern_is_silhouette(&cfg, 9));
+	/* the first silhouette step is measured, the colour from the first front-lit one */
+	assert_true(rig_config_measures_silhouette(&cfg));
+	assert_int_equal(cfg.measure_step, 1);
+	assert_int_equal(cfg.colour_step, 3);
+
+	/* measure = NAME picks the step */
+	snprintf(text, sizeof(text), "%smeasure = sil\n", backlit);
+	assert_int_equal(load(text), 0);
+	assert_int_equal(cfg.measure_step, 2);
+	assert_int_equal(cfg.colour_step, 3);
+	/* a front-lit measuring step gives the colour too */
+	snprintf(text, sizeof(text), "%smeasure = side\n", backlit);
+	assert_int_equal(load(text), 0);
+	assert_int_equal(cfg.measure_step, 3);
+	assert_int_equal(cfg.colour_step, 3);
+	assert_false(rig_config_measures_silhouette(&cfg));
+
+	/* a backlit rig without a silhouette step measures the first step, as before */
+	assert_int_equal(load("[lights]\nbacklight = 4\n[pattern a]\non = 0\n"
+			      "[plan]\nsteps = a:100\n"), 0);
+	assert_int_equal(cfg.measure_step, 0);
+	assert_false(rig_config_measures_silhouette(&cfg));
+
+	/* explicit channels and LEDs, the backlight between them */
+	assert_int_equal(load("[lights]\nchannels = 3\nbacklight = 1\n[geometry]\n"
+			      "led.0 = 1,0,1\nled.2 = -1,0,1\n[pattern s]\non = 1\n"
+			      "[pattern f]\non = 0, 2\n[plan]\nsteps = f:10, s:20\n"), 0);
+	assert_int_equal(cfg.measure_step, 1);
+	assert_int_equal(cfg.colour_step, 0);
+	assert_double_equal(cfg.geometry.leds[1].power, 0, 0);
+}
+
+static void test_backlight_errors(void **state)
+{
+	char text[1024];
+
+	(void)state;
+	expect_error_at("[lights]\nchannels = 4\nbacklight = 4\n", 3,
+			"backlight = 4: the light bank has channels 0..3");
+	expect_error_at("[lights]\nbacklight = x\n", 2, "backlight = 'x' is not an integer");
+	expect_error_at("[lights]\nchannels = 2\nbacklight = 1\n[geometry]\nled.0 = 1,2,3\n"
+			"led.1 = 1,2,3\n", 6, "led.1: channel 1 is the backlight");
+	expect_error_at("[lights]\nchannels = 2\nbacklight = 1\n[geometry]\nled.0 = 1,2,3\n"
+			"led.1.power = 5\n", 6, "channel 1 is the backlight");
+	expect_error_at("[geometry]\nbacklight_rgb = 1, -1, 1\n", 2, "backlight_rgb");
+	snprintf(text, sizeof(text), "%smeasure = nowhere\n", backlit);
+	expect_error_at(text, 14, "measure = nowhere: no step of the plan uses pattern nowhere");
+	expect_error_at("[pattern a]\non = 0\n[plan]\nmeasure = a b\n", 4,
+			"not a pattern name");
+	/* a silhouette to measure and nothing front-lit to take the colour from */
+	expect_error_at("[lights]\nbacklight = 4\n[pattern s]\non = 4\n[pattern d]\n"
+			"[plan]\nsteps = s:10, d:20\n", 7, "no step is front-lit");
+	expect_error_at("[lights]\nbacklight = 4\n[pattern s]\non = 4\n[plan]\n"
+			"steps = s:10\nmeasure = s\n", 7, "no step is front-lit");
+	/* sim lights need a position for every LED but the backlight */
+	assert_int_equal(load("[lights]\nchannels = 3\nbacklight = 2\n[geometry]\n"
+			      "led.0 = 1,2,3\n"), -EINVAL);
+	assert_non_null(strstr(err, "rig.ini: [geometry] led.1 = X, Y, Z is missing"));
 }
 
 static const char every_key[] =
@@ -405,7 +509,16 @@ static void test_calibration_file(void **state)
 		text[n] = '\0';
 		fclose(f);
 		assert_non_null(strstr(text, "flat_field = flat.pfm\n"));
+		assert_null(strstr(text, "outline"));
 	}
+	assert_string_equal(cfg.calibration_outline, "");
+	/* the frame the scale was measured in */
+	assert_int_equal(rig_config_write_calibration_outline(cal, 0.0392, NULL, "silhouette", err,
+							      sizeof(err)), 0);
+	assert_int_equal(load("[calibration]\nfile = cal.ini\n"), 0);
+	assert_double_equal(cfg.mm_per_px, 0.0392, 1e-12);
+	assert_string_equal(cfg.calibration_outline, "silhouette");
+	assert_string_equal(cfg.flat_field_path, "");
 	/* a bad calibration file names its own line */
 	write_file("cal.ini", "[calibration]\nmm_per_px = -1\n");
 	assert_int_equal(load("[calibration]\nfile = cal.ini\n"), -EINVAL);
@@ -426,10 +539,22 @@ static void test_shipped_configs(void **state)
 	(void)state;
 	assert_int_equal(rig_config_load("config/sim.ini", &cfg, err, sizeof(err)), 0);
 	assert_true(rig_config_uses_sim(&cfg));
-	assert_int_equal(cfg.lights.channel_count, 4);
+	assert_int_equal(cfg.lights.channel_count, 5);
 	assert_int_equal(cfg.camera.width, 640);
 	assert_int_equal(cfg.camera.height, 480);
-	assert_int_equal(cfg.step_count, 4);
+	/* the four front-lit patterns others rely on, then the silhouette */
+	assert_int_equal(cfg.step_count, 5);
+	{
+		static const char *const names[] = { "ring", "right", "top", "left-bottom",
+						     "silhouette" };
+
+		for (int i = 0; i < 5; i++)
+			assert_string_equal(cfg.patterns[cfg.steps[i].pattern].name, names[i]);
+	}
+	assert_int_equal(cfg.backlight_channel, 4);
+	assert_true(rig_config_measures_silhouette(&cfg));
+	assert_int_equal(cfg.measure_step, 4);
+	assert_int_equal(cfg.colour_step, 0);
 	if (rig_config_load("config/rig-example.ini", &cfg, err, sizeof(err)))
 		fail_msg("%s", err);
 	assert_string_equal(cfg.lights.driver, "gpiod");
@@ -460,6 +585,8 @@ int main(void)
 		cmocka_unit_test(test_include),
 		cmocka_unit_test(test_calibration_file),
 		cmocka_unit_test(test_missing_file),
+		cmocka_unit_test(test_backlight),
+		cmocka_unit_test(test_backlight_errors),
 		cmocka_unit_test(test_shipped_configs),
 		cmocka_unit_test(test_formats),
 	};
