@@ -3,9 +3,12 @@
  *
  *   blur:   relative L2 error of the BRDF (blur_layered_residual's projected-solid-angle
  *           measure) against a converged Monte Carlo table, against build time;
- *   render: mean and 95th-percentile ΔE2000 over the pearl's pixels against the converged
- *           reference render, against ms per 512² frame (tables prepared; their build time is
- *           a second column).
+ *   render: mean and 95th-percentile ΔE2000 over the pearl's pixels against
+ *           render_quality_reference (through core/render_quality, as the --tolerance search
+ *           measures), against ms per 512² frame, the predicted cost from cold
+ *           (render_quality_cost) and the measured one (cold table builds + one frame); the
+ *           --tolerance choices for 0.5, 1, 2 and 5 on the same scene are points of their own
+ *           (render_choice.dat), checked against the reference and the other points.
  *
  * The converged tables are cached under <out>/cache, so a rerun measures only the points.
  * Usage: chart [--out DIR] [--blur-only | --render-only] [--quick] */
@@ -154,8 +157,14 @@ static int blur_chart(const struct subsurface_mc_params *layout, const char *tag
 	p.samples = n_ref;
 	p.seed = 0x5eedull;
 	t0 = bench_now_s();
-	if (subsurface_mc_table_get(&p, cache_dir, &ref, &src, &store_err))
-		return -1;
+	{
+		int err = subsurface_mc_table_get(&p, cache_dir, &ref, &src, &store_err);
+
+		if (err) {
+			fprintf(stderr, "chart: the blur reference: %s\n", strerror(-err));
+			return -1;
+		}
+	}
 	ref_s = bench_now_s() - t0;
 	{
 		/* its own noise: the floor under which no point can be measured */
@@ -198,8 +207,13 @@ static int blur_chart(const struct subsurface_mc_params *layout, const char *tag
 		for (int r = 0; r < 3; r++) {
 			p.seed = 1 + ns + r;
 			t0 = bench_now_s();
-			if (subsurface_mc_build(&p, &t))
+			int e = subsurface_mc_build(&p, &t);
+
+			if (e) {
+				fprintf(stderr, "chart: MC %.3g paths: %s\n", (double)ns,
+					strerror(-e));
 				return -1;
+			}
 			times[r] = bench_now_s() - t0;
 			if (r == 0) {
 				err = rel_l2(&t, &ref, NULL, &own);
@@ -322,72 +336,51 @@ static int blur_charts(void)
 
 /* ---- the whole pearl ----
  *
- * Written before core/render_quality.c existed: this sets every knob of struct render_quality
- * itself through the lower-level API — nacre_table_spec (grid, angles, samples, mode),
- * nacre.periods, render_blur (layers, the MC table: 10 periods, σ = m/√2, θ_in 0..80°), the
- * mask and RENDER_FLAG_HARD_EDGE / RENDER_FLAG_UNTINTED_HIGHLIGHT; texture off zeroes grain
- * and blemishes. The reference is quality_reference below (no supersampling; its tables and
- * MC table drawn with seed 2, the points' with seed 1). Moving to render_quality_prepare /
- * _render / _error is left to do (docs/model.md, "Speed and accuracy"). */
+ * Every point is a struct render_quality set up, rendered and measured by core/render_quality
+ * (render_quality_prepare, _render, _error, _exposure) against render_quality_reference: the
+ * same converged reference, pixels, exposure and ΔE2000 statistics the --tolerance search
+ * uses, so the search's choices (render_quality_ladder_measure + render_quality_pick on this
+ * scene, run here) sit on the same axes as every other point. The tolerance bounds both the
+ * mean and the p95, so the fronts are drawn on max(mean, p95). */
 
 #define FRAMES 11
 #define SIZE 512
 
-static void quality_default(struct render_quality *q)
-{
-	memset(q, 0, sizeof(*q));
-	q->wavelength_step_nm = 5;
-	q->table_angles = 46;
-	q->periods = 1000;
-	q->disorder_samples = 32;
-	q->interference = INTERFERENCE_PARTIAL;
-	q->blur = BLUR_METHOD_LAYERED;
-	q->blur_layers = 6;
-	q->mc_samples = 100000;
-	q->antialias = 1;
-	q->texture = 1;
-	q->coherent_tint = 1;
-}
+static const double tolerances[] = { 0.5, 1, 2, 5 };
+enum { N_TOL = sizeof(tolerances) / sizeof(tolerances[0]) };
 
-static void quality_reference(struct render_quality *q)
-{
-	quality_default(q);
-	q->wavelength_step_nm = 2;
-	q->table_angles = 91;
-	q->disorder_samples = 128;
-	q->blur = BLUR_METHOD_MC;
-	q->mc_samples = 1000000;
-}
-
-struct resources {
-	struct nacre_tables tables;
-	struct subsurface_mc_table mc;
-	int have_mc;
-	double tables_s, mc_s; /* cold build times */
-};
-
-/* Cold build times of cached tables, remembered across runs in <out>/cache/build-times.txt
- * (a table loaded from the cache reports the time it took when it was built). */
-static double remembered_time(const char *key, double measured, int built)
+/* Cold build times, remembered across runs in <out>/cache/build-times.txt: a table loaded
+ * from the cache reports the time it took when it was built (the last entry for its key). */
+static int recall_time(const char *key, double *t)
 {
 	char path[600], k[256];
-	double t;
+	double v;
+	int found = 0;
 	FILE *f;
 
 	snprintf(path, sizeof(path), "%s/build-times.txt", cache_dir);
-	if (!built && (f = fopen(path, "r"))) {
-		while (fscanf(f, "%255s %lf", k, &t) == 2)
-			if (!strcmp(k, key)) {
-				fclose(f);
-				return t;
-			}
-		fclose(f);
-	}
+	if (!(f = fopen(path, "r")))
+		return 0;
+	while (fscanf(f, "%255s %lf", k, &v) == 2)
+		if (!strcmp(k, key)) {
+			*t = v;
+			found = 1;
+		}
+	fclose(f);
+	return found;
+}
+
+static double record_time(const char *key, double t)
+{
+	char path[600];
+	FILE *f;
+
+	snprintf(path, sizeof(path), "%s/build-times.txt", cache_dir);
 	if ((f = fopen(path, "a"))) {
-		fprintf(f, "%s %.6g\n", key, measured);
+		fprintf(f, "%s %.6g\n", key, t);
 		fclose(f);
 	}
-	return measured;
+	return t;
 }
 
 static void scene_base(struct render_scene *scene, struct nacre *nacre)
@@ -406,91 +399,29 @@ static void scene_base(struct render_scene *scene, struct nacre *nacre)
 	}
 }
 
-/* The scene and its tables at quality q (tables from the cache when there; seed: disorder and
- * MC seeds, so the reference draws independently of the points). */
-static int setup_at(const struct render_quality *q, uint64_t seed, struct render_scene *scene,
-		    struct resources *r)
+struct measured {
+	double ms;                     /* per frame at the supersampled size, fastest of FRAMES */
+	double tables_s, mc_s, fit_s;  /* cold builds (0 for what q does not use) */
+	double cost_s;                 /* measured: tables + MC + fit + one frame */
+	double predicted_s;            /* render_quality_cost */
+	struct render_quality_error e; /* against the reference (0 for the reference) */
+};
+
+/* The fastest of FRAMES composites (after a warm-up; the least disturbed by other jobs on
+ * the machine) at the setup's supersampled size: what render_quality_render renders before
+ * its box filter. */
+static int frame_ms(const struct render_quality_setup *s, double *ms)
 {
-	struct nacre nacre;
-	struct nacre_table_spec spec;
-	enum nacre_tables_source ns;
-	enum subsurface_mc_source ms;
-	char key[256];
-	int store_err;
-	double t0;
-
-	memset(r, 0, sizeof(*r));
-	scene_base(scene, &nacre);
-	nacre.periods = q->periods < nacre.periods ? q->periods : nacre.periods;
-	nacre_table_spec_default(&spec);
-	wavelength_grid_init(&spec.grid, 380, 780, q->wavelength_step_nm);
-	spec.angle_count = q->table_angles;
-	spec.samples = q->disorder_samples;
-	spec.seed = seed;
-	spec.mode = q->interference == INTERFERENCE_COHERENT ? NACRE_TABLE_COHERENT :
-		    q->interference == INTERFERENCE_INCOHERENT ? NACRE_TABLE_INCOHERENT :
-		    NACRE_TABLE_PARTIAL;
-	t0 = bench_now_s();
-	if (nacre_tables_get(&nacre, &spec, cache_dir, &r->tables, &ns, &store_err))
-		return -1;
-	snprintf(key, sizeof(key), "nacre-%g-%d-%d-%d-%d-%llu", q->wavelength_step_nm,
-		 q->table_angles, nacre.periods, q->disorder_samples, (int)spec.mode,
-		 (unsigned long long)seed);
-	r->tables_s = remembered_time(key, bench_now_s() - t0, ns != NACRE_TABLES_LOADED);
-	scene->pearl.tables = &r->tables;
-
-	scene->blur.mc_table = NULL;
-	scene->blur.layers = q->blur_layers;
-	if (q->blur == BLUR_METHOD_OFF)
-		scene->mask &= ~RENDER_MASK(RENDER_BLUR);
-	if (q->blur == BLUR_METHOD_MC) {
-		struct subsurface_mc_params p;
-
-		subsurface_mc_params_default(&p); /* 10 periods, θ_in 0..80°, 40 × 24 bins */
-		p.sigma = scene->pearl.roughness_m / sqrt(2);
-		p.samples = q->mc_samples;
-		p.seed = seed;
-		t0 = bench_now_s();
-		if (subsurface_mc_table_get(&p, cache_dir, &r->mc, &ms, &store_err))
-			return -1;
-		snprintf(key, sizeof(key), "mc-%llu-%llu", (unsigned long long)q->mc_samples,
-			 (unsigned long long)seed);
-		r->mc_s = remembered_time(key, bench_now_s() - t0, ms != SUBSURFACE_MC_LOADED);
-		r->have_mc = 1;
-		scene->blur.model = RENDER_BLUR_MONTE_CARLO_TABLE;
-		scene->blur.mc_table = &r->mc;
-	}
-	if (!q->texture) {
-		scene->pearl.grain_strength = 0;
-		scene->pearl.grain_sheen = 0;
-		scene->pearl.blemish_density_per_mm2 = 0;
-		scene->mask &= ~RENDER_MASK(RENDER_TEXTURE);
-	}
-	if (!q->antialias)
-		scene->flags |= RENDER_FLAG_HARD_EDGE;
-	if (!q->coherent_tint)
-		scene->flags |= RENDER_FLAG_UNTINTED_HIGHLIGHT;
-	return 0;
-}
-
-static void resources_free(struct resources *r)
-{
-	nacre_tables_free(&r->tables);
-	if (r->have_mc)
-		subsurface_mc_table_free(&r->mc);
-}
-
-/* Render; the median ms of FRAMES frames (after a warm-up); the composite over black as Lab
- * (exposure 1) into lab[SIZE²·3], the coverage into alpha. */
-static int render_at(const struct render_scene *scene, double *ms, float *lab, float *alpha)
-{
+	struct render_scene sc = s->scene;
 	struct render_context *ctx;
 	struct render_output out;
-	double t[FRAMES], white[3];
+	double t[FRAMES];
 
-	if (render_prepare(scene, &ctx))
+	sc.camera.width *= s->quality.supersample;
+	sc.camera.height *= s->quality.supersample;
+	if (render_prepare(&sc, &ctx))
 		return -1;
-	if (render_output_init(&out, scene)) {
+	if (render_output_init_composite(&out, &sc)) {
 		render_context_free(ctx);
 		return -1;
 	}
@@ -501,52 +432,118 @@ static int render_at(const struct render_scene *scene, double *ms, float *lab, f
 		render_components(ctx, &out);
 		t[f] = bench_now_s() - t0;
 	}
-	*ms = 1e3 * bench_median(t, FRAMES);
-	colour_d65_white_xyz(white);
-	for (int i = 0; i < SIZE * SIZE; i++) {
-		const float *px = out.composite.pixels + 4 * (size_t)i;
-		double rgb[3] = { px[0] * px[3], px[1] * px[3], px[2] * px[3] }, xyz[3], l[3];
-
-		colour_srgb_linear_to_xyz(rgb, xyz);
-		colour_xyz_to_lab(xyz, white, l);
-		for (int c = 0; c < 3; c++)
-			lab[3 * i + c] = (float)l[c];
-		alpha[i] = px[3];
-	}
+	bench_median(t, FRAMES); /* sorts */
+	*ms = 1e3 * t[0];
 	render_output_free(&out);
 	render_context_free(ctx);
 	return 0;
 }
 
-/* Mean and 95th percentile ΔE2000 over the pixels either image covers. */
-static void delta_e(const float *lab, const float *alpha, const float *ref_lab,
-		    const float *ref_alpha, double *mean, double *p95)
+/* Time the cold builds q needs (through render_quality's own spec and MC parameters, so the
+ * tables are exactly those render_quality_prepare then loads), time a frame, render the
+ * composite and measure it against ref (NULL: img is the reference). */
+static int measure(const struct render_quality *q, const struct nacre *nacre,
+		   const struct render_scene *scene, const struct image *ref, double exposure,
+		   struct measured *m, struct image *img)
 {
-	double *d = malloc(sizeof(double) * SIZE * SIZE), sum = 0;
-	int n = 0;
+	static struct render_quality_setup s;
+	struct nacre modelled;
+	struct nacre_table_spec spec;
+	struct nacre_tables tables;
+	enum nacre_tables_source ns;
+	char key[256];
+	int store_err;
+	double t0;
 
-	if (!d) {
-		*mean = *p95 = NAN;
-		return;
+	memset(m, 0, sizeof(*m));
+	/* each table: built here (timed), or loaded with its remembered build time, or (built by
+	 * the search, which does not time) loaded and built once more uncached to time it */
+	if (render_quality_table_spec(q, nacre, &modelled, &spec))
+		return -1;
+	snprintf(key, sizeof(key), "nacre-%g-%d-%d-%d-%d-%llu", q->wavelength_step_nm,
+		 q->table_angles, modelled.periods, q->disorder_samples, (int)spec.mode,
+		 (unsigned long long)spec.seed);
+	t0 = bench_now_s();
+	if (nacre_tables_get(&modelled, &spec, cache_dir, &tables, &ns, &store_err))
+		return -1;
+	m->tables_s = bench_now_s() - t0;
+	nacre_tables_free(&tables);
+	if (ns != NACRE_TABLES_LOADED) {
+		record_time(key, m->tables_s);
+	} else if (!recall_time(key, &m->tables_s)) {
+		t0 = bench_now_s();
+		if (nacre_tables_build(&modelled, &spec, &tables))
+			return -1;
+		m->tables_s = record_time(key, bench_now_s() - t0);
+		nacre_tables_free(&tables);
 	}
-	for (int i = 0; i < SIZE * SIZE; i++)
-		if (alpha[i] > 0 || ref_alpha[i] > 0) {
-			double a[3] = { lab[3 * i], lab[3 * i + 1], lab[3 * i + 2] };
-			double b[3] = { ref_lab[3 * i], ref_lab[3 * i + 1], ref_lab[3 * i + 2] };
+	if (render_quality_uses_mc(q)) {
+		struct subsurface_mc_params p;
+		struct subsurface_mc_table t;
+		enum subsurface_mc_source ms;
 
-			d[n] = colour_delta_e2000(a, b);
-			sum += d[n++];
+		render_quality_mc_params(q, nacre, scene, &p);
+		snprintf(key, sizeof(key), "mc-%llu-%llu", (unsigned long long)p.samples,
+			 (unsigned long long)p.seed);
+		t0 = bench_now_s();
+		if (subsurface_mc_table_get(&p, cache_dir, &t, &ms, &store_err))
+			return -1;
+		m->mc_s = bench_now_s() - t0;
+		if (ms != SUBSURFACE_MC_LOADED) {
+			record_time(key, m->mc_s);
+		} else if (!recall_time(key, &m->mc_s)) {
+			struct subsurface_mc_table u;
+
+			t0 = bench_now_s();
+			if (subsurface_mc_build(&p, &u))
+				return -1;
+			m->mc_s = record_time(key, bench_now_s() - t0);
+			subsurface_mc_table_free(&u);
 		}
-	*mean = n ? sum / n : NAN;
-	qsort(d, n, sizeof(double), bench_compare_double);
-	*p95 = n ? d[(int)ceil(0.95 * n) - 1] : NAN;
-	free(d);
+		if (q->blur == BLUR_METHOD_LAYERED && q->blur_fitted) {
+			struct render_blur b = scene->blur;
+			int built;
+
+			snprintf(key, sizeof(key), "fit-%d-%llu", q->blur_layers,
+				 (unsigned long long)q->mc_samples);
+			t0 = bench_now_s();
+			if (render_quality_fit_layered(&t, scene, q->blur_layers, cache_dir, &b,
+						       &built))
+				return -1;
+			m->fit_s = bench_now_s() - t0;
+			if (built) {
+				record_time(key, m->fit_s);
+			} else if (!recall_time(key, &m->fit_s)) {
+				t0 = bench_now_s();
+				if (render_quality_fit_layered(&t, scene, q->blur_layers, NULL, &b,
+							       &built))
+					return -1;
+				m->fit_s = record_time(key, bench_now_s() - t0);
+			}
+		}
+		subsurface_mc_table_free(&t);
+	}
+	/* everything is cached now */
+	if (render_quality_prepare(q, nacre, scene, cache_dir, &s))
+		return -1;
+	if (frame_ms(&s, &m->ms) || render_quality_render(&s, img)) {
+		render_quality_setup_free(&s);
+		return -1;
+	}
+	render_quality_setup_free(&s);
+	if (ref && render_quality_error(img, ref, exposure, &m->e))
+		return -1;
+	m->cost_s = m->tables_s + m->mc_s + m->fit_s + 1e-3 * m->ms;
+	m->predicted_s = render_quality_cost(q, nacre, scene);
+	return 0;
 }
 
 struct config {
 	const char *knob;
 	char label[48];
 	struct render_quality q;
+	double tol; /* a --tolerance choice: its tolerance; else 0 */
+	struct measured m;
 };
 
 static int add(struct config *c, int n, const char *knob, const struct render_quality *q,
@@ -554,33 +551,60 @@ static int add(struct config *c, int n, const char *knob, const struct render_qu
 {
 	c[n].knob = knob;
 	c[n].q = *q;
+	c[n].tol = 0;
 	snprintf(c[n].label, sizeof(c[n].label), fmt, v);
 	return n + 1;
 }
 
+static double worst(const struct measured *m)
+{
+	return fmax(m->e.mean, m->e.p95);
+}
+
+/* One line of the quality's knobs, for the summary and the .dat files. */
+static void describe(const struct render_quality *q, const struct nacre *nacre, char *buf,
+		     size_t len)
+{
+	char blur[40];
+
+	if (q->blur == BLUR_METHOD_OFF)
+		snprintf(blur, sizeof(blur), "no blur");
+	else if (q->blur == BLUR_METHOD_MC)
+		snprintf(blur, sizeof(blur), "MC %.3g", (double)q->mc_samples);
+	else
+		snprintf(blur, sizeof(blur), "layered %d%s", q->blur_layers,
+			 q->blur_fitted ? " fitted" : "");
+	snprintf(buf, len, "%g nm/%d ang/%d per/%d smp/%s/%s/%s%s%s/%dx%d",
+		 q->wavelength_step_nm, q->table_angles,
+		 q->periods > 0 && q->periods < nacre->periods ? q->periods : nacre->periods,
+		 q->disorder_samples, interference_mode_name(q->interference), blur,
+		 q->texture ? "tex" : "mean tex", q->coherent_tint ? "" : "/untinted",
+		 q->antialias ? "" : "/hard edge", q->supersample, q->supersample);
+}
+
 static int render_chart(void)
 {
-	static struct config cf[64];
+	static struct config cf[80];
 	static const double steps[] = { 2, 10, 20, 40 };
-	static const int angles[] = { 11, 23, 91 }, periods[] = { 50, 100, 250, 500 };
-	static const int samples[] = { 1, 4, 8, 128 }, layers[] = { 1, 2, 4, 12 };
+	static const int angles[] = { 12, 23, 91 }, periods[] = { 50, 125, 250, 500 };
+	static const int samples[] = { 1, 4, 8, 16, 64, 128 }, layers[] = { 1, 2, 4, 12 };
 	static const double mcs[] = { 1e3, 1e4, 1e5, 1e6 };
+	static struct render_quality_ladder ld;
 	struct render_quality d, q, ref_q;
+	struct render_quality_choice ch[N_TOL];
 	struct render_scene scene;
-	struct resources res;
-	float *ref_lab = malloc(sizeof(float) * 3 * SIZE * SIZE);
-	float *ref_alpha = malloc(sizeof(float) * SIZE * SIZE);
-	float *lab = malloc(sizeof(float) * 3 * SIZE * SIZE);
-	float *alpha = malloc(sizeof(float) * SIZE * SIZE);
-	struct point pts_mean[64], pts_p95[64], pts_build[64];
-	double ref_ms;
+	struct nacre nacre;
+	struct measured ref_m;
+	struct image ref = { 0 };
+	struct point pts_ms[80], pts_cost[80], pts_mean[80], pts_pred[80];
+	double exposure, t0;
+	char path[600], desc[160];
+	FILE *f, *explain;
 	int n = 0;
-	FILE *f;
 
-	if (!ref_lab || !ref_alpha || !lab || !alpha)
-		return -ENOMEM;
-	quality_default(&d);
-	quality_reference(&ref_q);
+	scene_base(&scene, &nacre);
+	render_quality_default(&d);
+	render_quality_reference(&ref_q);
 	n = add(cf, n, "default", &d, "default", 0);
 	for (size_t i = 0; i < sizeof(steps) / sizeof(*steps); i++) {
 		q = d;
@@ -612,6 +636,14 @@ static int render_chart(void)
 		q.blur_layers = layers[i];
 		n = add(cf, n, "blur", &q, "layered %g", layers[i]);
 	}
+	for (int l = 3; l <= 6; l += 3) {
+		/* as the search's ladder: fitted to an MC table of the reference's paths / 20 */
+		q = d;
+		q.blur_fitted = 1;
+		q.blur_layers = l;
+		q.mc_samples = ref_q.mc_samples / 20;
+		n = add(cf, n, "blur", &q, "layered %g fitted", l);
+	}
 	for (size_t i = 0; i < sizeof(mcs) / sizeof(*mcs); i++) {
 		q = d;
 		q.blur = BLUR_METHOD_MC;
@@ -626,10 +658,15 @@ static int render_chart(void)
 	n = add(cf, n, "antialias", &q, "no AA", 0);
 	q = d;
 	q.texture = 0;
-	n = add(cf, n, "texture", &q, "no texture", 0);
+	n = add(cf, n, "texture", &q, "mean texture", 0);
 	q = d;
 	q.coherent_tint = 0;
 	n = add(cf, n, "tint", &q, "untinted", 0);
+	for (int ss = 2; ss <= 4; ss += 2) {
+		q = d;
+		q.supersample = ss;
+		n = add(cf, n, "supersample", &q, "%gx supersampled", ss);
+	}
 	/* combined cheap settings */
 	q = d;
 	q.wavelength_step_nm = 10;
@@ -644,47 +681,121 @@ static int render_chart(void)
 	q.blur = BLUR_METHOD_OFF;
 	n = add(cf, n, "combined", &q, "20nm/23/8/250/noblur/notex", 0);
 
-	if (setup_at(&ref_q, 2, &scene, &res) || render_at(&scene, &ref_ms, ref_lab, ref_alpha))
+	/* the reference */
+	if (measure(&ref_q, &nacre, &scene, NULL, 1, &ref_m, &ref))
 		return -1;
-	printf("\nrender: akoya-rose, 4 lights, %d x %d, %d threads; reference 2 nm, 91 angles, "
-	       "1000 periods, 128 disorder samples, MC blur 1e6 paths/row: %.1f ms/frame, tables "
-	       "%.1f s + MC %.1f s\n", SIZE, SIZE, omp_get_max_threads(), ref_ms, res.tables_s,
-	       res.mc_s);
-	resources_free(&res);
-	f = open_dat("render.dat", "knob label ms_per_frame mean_dE p95_dE tables_s mc_s");
-	printf("  %-28s %10s %9s %9s %10s %8s\n", "configuration", "ms/frame", "mean dE",
-	       "p95 dE", "tables s", "MC s");
-	for (int i = 0; i < n; i++) {
-		double ms, mean, p95;
+	exposure = render_quality_exposure(&ref);
+	describe(&ref_q, &nacre, desc, sizeof(desc));
+	printf("\nrender: akoya-rose, 4 lights, %d x %d (the pearl %.0f px), %d threads; reference "
+	       "(render_quality_reference) %s: %.1f ms/frame, tables %.1f s + MC %.1f s cold, "
+	       "predicted %.1f s; errors at exposure %.3f\n", SIZE, SIZE,
+	       render_quality_pearl_px(&scene), omp_get_max_threads(), desc, ref_m.ms,
+	       ref_m.tables_s, ref_m.mc_s, ref_m.predicted_s, exposure);
+	f = open_dat("render_ref.dat", "reference: ms_per_frame tables_s mc_s cost_s predicted_s");
+	fprintf(f, "%.6g %.6g %.6g %.6g %.6g\n", ref_m.ms, ref_m.tables_s, ref_m.mc_s,
+		ref_m.cost_s, ref_m.predicted_s);
+	fclose(f);
 
-		if (setup_at(&cf[i].q, 1, &scene, &res) || render_at(&scene, &ms, lab, alpha)) {
+	/* the --tolerance search on this scene, as `pearlrig render --tolerance` runs it */
+	snprintf(path, sizeof(path), "%s/tolerance-explain.txt", out_dir);
+	explain = fopen(path, "w");
+	t0 = bench_now_s();
+	if (render_quality_ladder_measure(&nacre, &scene, &ref_q, cache_dir, explain, &ld))
+		return -1;
+	printf("  tolerance search: ladder measured in %.1f s (the --explain output is in %s)\n",
+	       bench_now_s() - t0, path);
+	for (int t = 0; t < N_TOL; t++) {
+		t0 = bench_now_s();
+		if (render_quality_pick(&ld, tolerances[t], &nacre, &scene, cache_dir, 1, explain,
+					&ch[t]))
+			return -1;
+		describe(&ch[t].quality, &nacre, desc, sizeof(desc));
+		printf("  tolerance %g: %s; verified at %dx%d: mean %.3f p95 %.3f (%d renders "
+		       "before); picked in %.1f s\n", tolerances[t], desc, ld.verify_width, ld.verify_height,
+		       ch[t].measured_mean, ch[t].measured_p95, ch[t].steps, bench_now_s() - t0);
+		n = add(cf, n, "choice", &ch[t].quality, "tol %g", tolerances[t]);
+		cf[n - 1].tol = tolerances[t];
+	}
+	if (explain)
+		fclose(explain);
+
+	f = open_dat("render.dat", "knob label ms_per_frame mean_dE p95_dE tables_s mc_s fit_s "
+		     "cost_s predicted_s tolerance");
+	printf("  %-28s %9s %8s %8s %9s %7s %6s %9s %9s\n", "configuration", "ms/frame",
+	       "mean dE", "p95 dE", "tables s", "MC s", "fit s", "cost s", "predicted");
+	for (int i = 0; i < n; i++) {
+		struct measured *m = &cf[i].m;
+		struct image img = { 0 };
+
+		if (measure(&cf[i].q, &nacre, &scene, &ref, exposure, m, &img)) {
 			fprintf(stderr, "chart: %s failed\n", cf[i].label);
 			return -1;
 		}
-		delta_e(lab, alpha, ref_lab, ref_alpha, &mean, &p95);
-		fprintf(f, "%s \"%s\" %.6g %.6g %.6g %.6g %.6g\n", cf[i].knob, cf[i].label, ms, mean,
-			p95, res.tables_s, res.mc_s);
-		printf("  %-28s %10.2f %9.3f %9.3f %10.2f %8.2f\n", cf[i].label, ms, mean, p95,
-		       res.tables_s, res.mc_s);
-		fflush(stdout);
-		pts_mean[i].t = pts_p95[i].t = ms;
-		pts_mean[i].err = mean;
-		pts_p95[i].err = p95;
+		image_free(&img);
+		fprintf(f, "%s \"%s\" %.6g %.6g %.6g %.6g %.6g %.6g %.6g %.6g %g\n", cf[i].knob,
+			cf[i].label, m->ms, m->e.mean, m->e.p95, m->tables_s, m->mc_s, m->fit_s,
+			m->cost_s, m->predicted_s, cf[i].tol);
+		printf("  %-28s %9.2f %8.3f %8.3f %9.2f %7.2f %6.2f %9.2f %9.2f\n", cf[i].label,
+		       m->ms, m->e.mean, m->e.p95, m->tables_s, m->mc_s, m->fit_s, m->cost_s,
+		       m->predicted_s);
+		pts_ms[i].t = m->ms;
+		pts_ms[i].err = worst(m);
+		pts_cost[i].t = m->cost_s;
+		pts_cost[i].err = worst(m);
+		pts_mean[i].t = m->cost_s;
+		pts_mean[i].err = m->e.mean;
+		pts_pred[i].t = m->predicted_s;
+		pts_pred[i].err = worst(m);
+		snprintf(pts_ms[i].label, sizeof(pts_ms[i].label), "%s", cf[i].label);
+		snprintf(pts_cost[i].label, sizeof(pts_cost[i].label), "%s", cf[i].label);
 		snprintf(pts_mean[i].label, sizeof(pts_mean[i].label), "%s", cf[i].label);
-		snprintf(pts_p95[i].label, sizeof(pts_p95[i].label), "%s", cf[i].label);
-		pts_build[i] = pts_mean[i];
-		pts_build[i].t = res.tables_s + res.mc_s;
-		resources_free(&res);
+		snprintf(pts_pred[i].label, sizeof(pts_pred[i].label), "%s", cf[i].label);
 	}
 	fclose(f);
-	printf("  Pareto front: %d points (mean, frame time), %d (p95, frame time), %d (mean, "
-	       "table build time)\n", write_pareto(pts_mean, n, "render_pareto_mean.dat"),
-	       write_pareto(pts_p95, n, "render_pareto_p95.dat"),
-	       write_pareto(pts_build, n, "render_pareto_build.dat"));
-	free(ref_lab);
-	free(ref_alpha);
-	free(lab);
-	free(alpha);
+
+	/* the choices against the other points: met against the reference at full size, and
+	 * the cheapest other point that also meets the tolerance, by predicted and by measured
+	 * cost */
+	f = open_dat("render_choice.dat", "tolerance ms_per_frame cost_s worst_dE mean_dE p95_dE "
+		     "met predicted_s cheapest_other_predicted_s cheapest_other_cost_s "
+		     "verified_mean verified_p95 \"knobs\"");
+	printf("  the choices at %dx%d against the reference (met: mean and p95 within the "
+	       "tolerance), and the cheapest other chart point that also meets it:\n", SIZE,
+	       SIZE);
+	for (int i = 0, t = 0; i < n; i++) {
+		const struct config *c = &cf[i], *bp = NULL, *bm = NULL;
+
+		if (c->tol <= 0)
+			continue;
+		for (int j = 0; j < n; j++) {
+			if (cf[j].tol > 0 || worst(&cf[j].m) > c->tol)
+				continue;
+			if (!bp || cf[j].m.predicted_s < bp->m.predicted_s)
+				bp = &cf[j];
+			if (!bm || cf[j].m.cost_s < bm->m.cost_s)
+				bm = &cf[j];
+		}
+		describe(&c->q, &nacre, desc, sizeof(desc));
+		fprintf(f, "%g %.6g %.6g %.6g %.6g %.6g %d %.6g %.6g %.6g %.6g %.6g \"%s\"\n",
+			c->tol, c->m.ms, c->m.cost_s, worst(&c->m), c->m.e.mean, c->m.e.p95,
+			worst(&c->m) <= c->tol, c->m.predicted_s, bp ? bp->m.predicted_s : NAN,
+			bm ? bm->m.cost_s : NAN, ch[t].measured_mean, ch[t].measured_p95, desc);
+		printf("    tol %-4g mean %.3f p95 %.3f %s; predicted %.2f s, measured %.2f s; "
+		       "cheapest other within it: %s by prediction (%.2f s), %s measured "
+		       "(%.2f s)\n", c->tol, c->m.e.mean, c->m.e.p95,
+		       worst(&c->m) <= c->tol ? "met" : "NOT MET", c->m.predicted_s, c->m.cost_s,
+		       bp ? bp->label : "none", bp ? bp->m.predicted_s : NAN,
+		       bm ? bm->label : "none", bm ? bm->m.cost_s : NAN);
+		t++;
+	}
+	fclose(f);
+	printf("  Pareto front of max(mean, p95): %d points against frame time, %d against "
+	       "predicted cost, %d against measured cost; of the mean against measured cost: %d\n",
+	       write_pareto(pts_ms, n, "render_pareto_ms.dat"),
+	       write_pareto(pts_pred, n, "render_pareto_predicted.dat"),
+	       write_pareto(pts_cost, n, "render_pareto_cost.dat"),
+	       write_pareto(pts_mean, n, "render_pareto_mean.dat"));
+	image_free(&ref);
 	return 0;
 }
 

@@ -15,10 +15,11 @@
 
 /* Cost model, measured on this 2-core machine (docs/model.md, "Measured speed"): both nacre
  * tables at 81 wavelengths × 46 angles × 32 samples × 1000 periods take 8.9 s; an MC table of
- * 9 angles × 10^6 paths at 10 periods 13.8 s; a 512² frame ≈ 17 ms per light. */
+ * 9 angles × 10^6 paths at 10 periods 13.8 s; a 512² frame ≈ 17 ms per light; the layered
+ * fit 0.20 s (3 or 6 lobes at 9 angles, measured by make chart under load). */
 #define COST_TABLE_S (8.9 / (81.0 * 46 * 32 * 1000))
 #define COST_MC_PATH_S (13.8 / 9e6 / 10)  /* per path and angle and period */
-#define COST_FIT_S 1.0
+#define COST_FIT_S 0.2
 #define COST_PIXEL_S (0.017 / 262144)      /* per pixel and light */
 
 void render_quality_default(struct render_quality *q)
@@ -104,19 +105,44 @@ static int mc_periods_of(int periods)
 	return periods < RENDER_QUALITY_MC_PERIODS ? periods : RENDER_QUALITY_MC_PERIODS;
 }
 
-static void mc_params_for(const struct render_quality *q, const struct nacre *n,
-			  const struct render_scene *scene, struct subsurface_mc_params *p)
+int render_quality_uses_mc(const struct render_quality *q)
+{
+	return q->blur == BLUR_METHOD_MC || (q->blur == BLUR_METHOD_LAYERED && q->blur_fitted);
+}
+
+void render_quality_mc_params(const struct render_quality *q, const struct nacre *nacre,
+			      const struct render_scene *scene, struct subsurface_mc_params *p)
 {
 	subsurface_mc_params_default(p);
-	p->nacre = *n;
-	p->periods = mc_periods_of(n->periods);
+	p->nacre = *nacre;
+	p->nacre.periods = periods_of(q, nacre);
+	p->periods = mc_periods_of(p->nacre.periods);
 	p->sigma = scene->pearl.roughness_m / M_SQRT2; /* Beckmann m = √2 σ */
 	p->samples = q->mc_samples;
 }
 
-/* The layered parameters fitted to the surface-free MC table, cached like the tables. */
-static int fit_layered(const struct subsurface_mc_table *mc, const struct render_scene *scene,
-		       int layers, const char *cache_dir, struct render_blur *blur)
+int render_quality_table_spec(const struct render_quality *q, const struct nacre *nacre,
+			      struct nacre *modelled, struct nacre_table_spec *spec)
+{
+	int err;
+
+	*modelled = *nacre;
+	modelled->periods = periods_of(q, nacre);
+	nacre_table_spec_default(spec);
+	err = wavelength_grid_init(&spec->grid, 380.0, 780.0, q->wavelength_step_nm);
+	if (err)
+		return err;
+	spec->angle_count = q->table_angles;
+	spec->samples = q->disorder_samples;
+	spec->mode = q->interference == INTERFERENCE_COHERENT ? NACRE_TABLE_COHERENT :
+		     q->interference == INTERFERENCE_INCOHERENT ? NACRE_TABLE_INCOHERENT :
+								  NACRE_TABLE_PARTIAL;
+	return 0;
+}
+
+int render_quality_fit_layered(const struct subsurface_mc_table *mc,
+			       const struct render_scene *scene, int layers, const char *cache_dir,
+			       struct render_blur *blur, int *built)
 {
 	const struct subsurface_mc_params *p = &mc->params;
 	size_t cells = (size_t)p->theta_in_count * p->theta_out_bins * p->phi_out_bins;
@@ -147,8 +173,10 @@ static int fit_layered(const struct subsurface_mc_table *mc, const struct render
 	table_cache_key_add_double(&key, start.growth);
 	table_cache_key_add_double(&key, start.decay);
 	table_cache_key_add_double(&key, start.strength);
+	*built = 0;
 	if (cache_dir && table_cache_load(cache_dir, "blurfit", &key, got, sizeof(got)) == 0)
 		goto out;
+	*built = 1;
 	sub.brdf = malloc(sizeof(double) * cells);
 	if (!sub.brdf)
 		return -ENOMEM;
@@ -180,7 +208,6 @@ int render_quality_prepare(const struct render_quality *q, const struct nacre *n
 			   struct render_quality_setup *s)
 {
 	struct nacre_table_spec spec;
-	enum nacre_tables_source src;
 	int err, store_error;
 
 	memset(s, 0, sizeof(*s));
@@ -191,28 +218,20 @@ int render_quality_prepare(const struct render_quality *q, const struct nacre *n
 	    (q->blur == BLUR_METHOD_LAYERED && (q->blur_layers < 1 || q->blur_layers > 32)))
 		return -EINVAL;
 	s->quality = *q;
-	s->nacre = *nacre;
-	s->nacre.periods = periods_of(q, nacre);
-	nacre_table_spec_default(&spec);
-	err = wavelength_grid_init(&spec.grid, 380.0, 780.0, q->wavelength_step_nm);
+	err = render_quality_table_spec(q, nacre, &s->nacre, &spec);
 	if (err)
 		return err;
-	spec.angle_count = q->table_angles;
-	spec.samples = q->disorder_samples;
-	spec.mode = q->interference == INTERFERENCE_COHERENT ? NACRE_TABLE_COHERENT :
-		    q->interference == INTERFERENCE_INCOHERENT ? NACRE_TABLE_INCOHERENT :
-								 NACRE_TABLE_PARTIAL;
-	err = nacre_tables_get(&s->nacre, &spec, cache_dir, &s->tables, &src, &store_error);
+	err = nacre_tables_get(&s->nacre, &spec, cache_dir, &s->tables, &s->tables_source,
+			       &store_error);
 	if (err)
 		return err;
 	s->scene = *scene;
 	s->scene.pearl.tables = &s->tables;
-	if (q->blur == BLUR_METHOD_MC || (q->blur == BLUR_METHOD_LAYERED && q->blur_fitted)) {
+	if (render_quality_uses_mc(q)) {
 		struct subsurface_mc_params mp;
-		enum subsurface_mc_source ms;
 
-		mc_params_for(q, &s->nacre, scene, &mp);
-		err = subsurface_mc_table_get(&mp, cache_dir, &s->mc, &ms, &store_error);
+		render_quality_mc_params(q, nacre, scene, &mp);
+		err = subsurface_mc_table_get(&mp, cache_dir, &s->mc, &s->mc_source, &store_error);
 		if (err)
 			goto fail;
 		s->have_mc = 1;
@@ -223,7 +242,8 @@ int render_quality_prepare(const struct render_quality *q, const struct nacre *n
 		s->scene.blur.model = RENDER_BLUR_MONTE_CARLO_TABLE;
 		s->scene.blur.mc_table = &s->mc;
 	} else if (q->blur_fitted) {
-		err = fit_layered(&s->mc, scene, q->blur_layers, cache_dir, &s->scene.blur);
+		err = render_quality_fit_layered(&s->mc, scene, q->blur_layers, cache_dir,
+						 &s->scene.blur, &s->fit_built);
 		if (err)
 			goto fail;
 	} else {
@@ -264,8 +284,8 @@ int render_quality_render(const struct render_quality_setup *s, struct image *ou
 	err = render_prepare(&sc, &ctx);
 	if (err)
 		return err;
-	/* the composite sums the component images, so they are allocated too */
-	err = render_output_init(&ro, &sc);
+	/* the composite alone: the components are summed into it, not stored */
+	err = render_output_init_composite(&ro, &sc);
 	if (err)
 		goto out_ctx;
 	err = render_components(ctx, &ro);
@@ -401,7 +421,7 @@ double render_quality_cost(const struct render_quality *q, const struct nacre *n
 	double cost, pix = COST_PIXEL_S;
 
 	cost = COST_TABLE_S * wl * q->table_angles * samples * periods;
-	if (q->blur == BLUR_METHOD_MC || (q->blur == BLUR_METHOD_LAYERED && q->blur_fitted))
+	if (render_quality_uses_mc(q))
 		cost += COST_MC_PATH_S * (double)q->mc_samples * 9 * mc_periods_of(periods);
 	if (q->blur == BLUR_METHOD_LAYERED && q->blur_fitted)
 		cost += COST_FIT_S;
@@ -536,20 +556,25 @@ void render_quality_level_name(int knob, int level, const struct render_quality 
 	}
 }
 
-/* The scene with the image scaled so the pearl spans min(its size, the proxy's) pixels. */
-static void proxy_scene(const struct render_scene *scene, struct render_scene *p)
+/* The scene with the image scaled so the pearl spans min(its size, max_px) pixels. */
+static void scaled_scene(const struct render_scene *scene, double max_px, struct render_scene *p)
 {
 	double px = render_quality_pearl_px(scene), f = 1;
 
 	*p = *scene;
-	if (px > RENDER_QUALITY_PROXY_PX)
-		f = RENDER_QUALITY_PROXY_PX / px;
+	if (px > max_px)
+		f = max_px / px;
 	p->camera.width = (int)lround(scene->camera.width * f);
 	p->camera.height = (int)lround(scene->camera.height * f);
 	if (p->camera.width < 8)
 		p->camera.width = 8;
 	if (p->camera.height < 8)
 		p->camera.height = 8;
+}
+
+static void proxy_scene(const struct render_scene *scene, struct render_scene *p)
+{
+	scaled_scene(scene, RENDER_QUALITY_PROXY_PX, p);
 }
 
 static int render_at(const struct render_quality *q, const struct nacre *nacre,
@@ -599,44 +624,54 @@ int render_quality_measure(const struct render_quality *q, const struct render_q
 	return compare_renders(q, reference, nacre, &p, cache_dir, e);
 }
 
-/* The configuration a ladder measurement starts from: the defaults, and for the footprint
- * knobs 4 × 4 supersampling. */
+/* The configuration a ladder measurement starts from: the defaults with the reference's 4 × 4
+ * supersampling, so that a knob's error is its own and not the pixel footprint's (the
+ * supersample knob carries that): at 1 × 1 the Monte Carlo blur's noise shows at twice its
+ * 4 × 4 p95 (10^4 paths, a 51 px pearl: 1.41 against 0.86), and texture and tint are what
+ * the footprint averages. */
 static void knob_base(int knob, struct render_quality *q)
 {
+	(void)knob;
 	render_quality_default(q);
-	if (knob == K_TEXTURE || knob == K_TINT)
-		q->supersample = 4;
+	q->supersample = 4;
 }
 
 int render_quality_ladder_measure(const struct nacre *nacre, const struct render_scene *scene,
 				  const struct render_quality *reference, const char *cache_dir,
 				  FILE *explain, struct render_quality_ladder *ld)
 {
-	struct render_scene proxy;
+	struct render_scene proxy, vs;
 	int err = 0;
 
 	memset(ld, 0, sizeof(*ld));
 	ld->reference = *reference;
 	proxy_scene(scene, &proxy);
+	scaled_scene(scene, RENDER_QUALITY_VERIFY_PX, &vs);
 	ld->proxy_width = proxy.camera.width;
 	ld->proxy_height = proxy.camera.height;
+	ld->verify_width = vs.camera.width;
+	ld->verify_height = vs.camera.height;
 	ld->pearl_px = render_quality_pearl_px(scene);
 	ld->proxy_pearl_px = render_quality_pearl_px(&proxy);
 	if (explain)
 		fprintf(explain, "tolerance search: the pearl spans %.0f px; knobs measured on a "
-			"%dx%d proxy (pearl %.0f px), each against its reference level with the "
-			"others at the defaults\n", ld->pearl_px, ld->proxy_width, ld->proxy_height,
-			ld->proxy_pearl_px);
+			"%dx%d proxy (pearl %.0f px), the footprint knobs (texture, tint, "
+			"supersample) at %dx%d, each against its reference level with the "
+			"others at the defaults, supersampled 4 x 4\n", ld->pearl_px, ld->proxy_width,
+			ld->proxy_height, ld->proxy_pearl_px, ld->verify_width, ld->verify_height);
 	for (int k = 0; k < RENDER_QUALITY_KNOBS && !err; k++) {
 		struct render_quality top;
 		struct image ref = { 0 };
 		double exposure;
 		int top_level = knob_levels[k] - 1;
+		/* errors that depend on the pixel footprint are measured at the real one */
+		const struct render_scene *at = k == K_TEXTURE || k == K_TINT || k == K_SS ? &vs :
+										       &proxy;
 
 		ld->levels[k] = knob_levels[k];
 		knob_base(k, &top);
 		render_quality_set_level(&top, k, top_level, reference, nacre);
-		err = render_at(&top, nacre, &proxy, cache_dir, &ref);
+		err = render_at(&top, nacre, at, cache_dir, &ref);
 		if (err)
 			break;
 		exposure = render_quality_exposure(&ref);
@@ -649,7 +684,7 @@ int render_quality_ladder_measure(const struct nacre *nacre, const struct render
 			knob_base(k, &q);
 			render_quality_set_level(&q, k, l, reference, nacre);
 			if (l < top_level) {
-				err = render_at(&q, nacre, &proxy, cache_dir, &img);
+				err = render_at(&q, nacre, at, cache_dir, &img);
 				if (!err)
 					err = render_quality_error(&img, &ref, exposure, &e);
 				image_free(&img);
@@ -669,16 +704,17 @@ int render_quality_ladder_measure(const struct nacre *nacre, const struct render
 	return err;
 }
 
-static void quality_of(const int *level, const struct render_quality_ladder *ld,
-		       const struct nacre *nacre, struct render_quality *q)
+void render_quality_of_levels(const struct render_quality_ladder *ld, const int *level,
+			      const struct nacre *nacre, struct render_quality *q)
 {
 	render_quality_default(q);
 	for (int k = 0; k < RENDER_QUALITY_KNOBS; k++)
 		render_quality_set_level(q, k, level[k], &ld->reference, nacre);
 }
 
-static void predict(const int *level, const struct render_quality_ladder *ld, double *mean,
-		    double *p95)
+/* The knobs' errors add in quadrature: √Σ_k e_k² for the mean and the p95 alike. */
+void render_quality_predict(const struct render_quality_ladder *ld, const int *level,
+			    double *mean, double *p95)
 {
 	*mean = *p95 = 0;
 	for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
@@ -689,74 +725,266 @@ static void predict(const int *level, const struct render_quality_ladder *ld, do
 	*p95 = sqrt(*p95);
 }
 
+/* The cheapest combination of levels (render_quality_cost at the scene's size) whose predicted
+ * mean and p95 are both within budget. Every one of the ∏ levels (at most 207,360)
+ * combinations is tried: the cost is a product over the table knobs (wavelengths × angles ×
+ * samples × periods), so the error budget must go wherever it buys the most, which no
+ * per-knob rule sees. Ties in cost go to the smaller predicted p95; the reference levels
+ * (error 0) always qualify. Returns the cost. */
+static double cheapest_within(const struct render_quality_ladder *ld, double budget,
+			      const struct nacre *nacre, const struct render_scene *scene,
+			      int *best)
+{
+	double sq_mean[RENDER_QUALITY_KNOBS][RENDER_QUALITY_MAX_LEVELS];
+	double sq_p95[RENDER_QUALITY_KNOBS][RENDER_QUALITY_MAX_LEVELS];
+	double b2 = budget * budget, best_cost = INFINITY, best_p95 = INFINITY;
+	int level[RENDER_QUALITY_KNOBS] = { 0 };
+
+	for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
+		best[k] = ld->levels[k] - 1;
+		for (int l = 0; l < ld->levels[k]; l++) {
+			sq_mean[k][l] = ld->level[k][l].mean * ld->level[k][l].mean;
+			sq_p95[k][l] = ld->level[k][l].p95 * ld->level[k][l].p95;
+		}
+	}
+	for (;;) {
+		double m = 0, p = 0;
+		int k;
+
+		for (k = 0; k < RENDER_QUALITY_KNOBS; k++) {
+			m += sq_mean[k][level[k]];
+			p += sq_p95[k][level[k]];
+		}
+		if (m <= b2 && p <= b2) {
+			struct render_quality q;
+			double cost;
+
+			render_quality_of_levels(ld, level, nacre, &q);
+			cost = render_quality_cost(&q, nacre, scene);
+			if (cost < best_cost || (cost == best_cost && p < best_p95)) {
+				best_cost = cost;
+				best_p95 = p;
+				memcpy(best, level, sizeof(level));
+			}
+		}
+		for (k = 0; k < RENDER_QUALITY_KNOBS && ++level[k] == ld->levels[k]; k++)
+			level[k] = 0;
+		if (k == RENDER_QUALITY_KNOBS)
+			break;
+	}
+	return best_cost;
+}
+
+/* Verification renders per pick, at most: the calibrated walk takes PICK_WALK of them, the
+ * descent the rest. The descent moves only for a saving of at least 1 − PICK_MIN_SAVING
+ * of the predicted cost: smaller differences are within the cost model's own error (the
+ * chart's measured costs scatter by more around it), not worth the error they buy. */
+#define PICK_RENDERS 16
+#define PICK_WALK 6
+#define PICK_MIN_SAVING 0.95
+
+struct pick {
+	const struct render_quality_ladder *ld;
+	double tol;
+	const struct nacre *nacre;
+	const struct render_scene *scene, *verify; /* verify: where the renders are compared */
+	const char *cache_dir;
+	FILE *explain;
+	const struct image *ref;
+	double exposure;
+	int tried[PICK_RENDERS][RENDER_QUALITY_KNOBS], n_tried;
+	double best_cost;
+	struct render_quality_choice *ch;
+};
+
+static int pick_seen(const struct pick *pk, const int *level)
+{
+	for (int i = 0; i < pk->n_tried; i++)
+		if (!memcmp(pk->tried[i], level, sizeof(pk->tried[i])))
+			return 1;
+	return 0;
+}
+
+/* Render level at the verification size against the reference; keep it when it passes and
+ * is the cheapest so far. *pass: whether mean and p95 are within the tolerance. */
+static int pick_try(struct pick *pk, const int *level, const char *why, double *mean,
+		    double *p95, struct render_quality_error *e, int *pass)
+{
+	struct render_quality q;
+	struct image img = { 0 };
+	double cost;
+	int err;
+
+	render_quality_predict(pk->ld, level, mean, p95);
+	render_quality_of_levels(pk->ld, level, pk->nacre, &q);
+	cost = render_quality_cost(&q, pk->nacre, pk->scene);
+	memcpy(pk->tried[pk->n_tried++], level, sizeof(pk->tried[0]));
+	err = render_at(&q, pk->nacre, pk->verify, pk->cache_dir, &img);
+	if (!err)
+		err = render_quality_error(&img, pk->ref, pk->exposure, e);
+	image_free(&img);
+	if (err)
+		return err;
+	*pass = e->mean <= pk->tol && e->p95 <= pk->tol;
+	if (pk->explain)
+		fprintf(pk->explain, "  %-26s predicted mean %.3f p95 %.3f, measured mean %.3f p95 "
+			"%.3f (%s), cost %.3f s\n", why, *mean, *p95, e->mean, e->p95,
+			*pass ? "within" : "over", cost);
+	if (*pass && cost < pk->best_cost) {
+		struct render_quality_choice *ch = pk->ch;
+
+		pk->best_cost = cost;
+		ch->met = 1;
+		ch->quality = q;
+		memcpy(ch->level, level, sizeof(ch->level));
+		ch->predicted_mean = *mean;
+		ch->predicted_p95 = *p95;
+		ch->measured_mean = e->mean;
+		ch->measured_p95 = e->p95;
+		ch->steps = pk->n_tried - 1;
+	}
+	return 0;
+}
+
+struct neighbour {
+	double cost;
+	int knob;
+};
+
+static int by_cost(const void *a, const void *b)
+{
+	const struct neighbour *x = a, *y = b;
+
+	if (x->cost != y->cost)
+		return (x->cost > y->cost) - (x->cost < y->cost);
+	return x->knob - y->knob;
+}
+
 int render_quality_pick(const struct render_quality_ladder *ld, double tol,
 			const struct nacre *nacre, const struct render_scene *scene,
 			const char *cache_dir, int verify, FILE *explain,
 			struct render_quality_choice *ch)
 {
-	int level[RENDER_QUALITY_KNOBS] = { 0 }, err = 0;
-	struct render_scene proxy = *scene;
+	int level[RENDER_QUALITY_KNOBS], err = 0;
+	struct render_scene vs;
 	struct image ref = { 0 };
-	double exposure = 1;
+	struct pick pk = { .ld = ld, .tol = tol, .nacre = nacre, .scene = scene, .verify = &vs,
+			   .cache_dir = cache_dir, .explain = explain, .ref = &ref, .exposure = 1,
+			   .best_cost = INFINITY, .ch = ch };
+	double budget = tol;
 
 	if (!(tol > 0))
 		return -EINVAL;
 	memset(ch, 0, sizeof(*ch));
 	ch->measured_mean = ch->measured_p95 = NAN;
 	/* antialiasing is not a knob: on */
-	proxy.camera.width = ld->proxy_width;
-	proxy.camera.height = ld->proxy_height;
-	if (verify) {
-		err = render_at(&ld->reference, nacre, &proxy, cache_dir, &ref);
-		if (err)
-			return err;
-		exposure = render_quality_exposure(&ref);
+	scaled_scene(scene, RENDER_QUALITY_VERIFY_PX, &vs);
+	if (!verify) {
+		cheapest_within(ld, tol, nacre, scene, ch->level);
+		render_quality_predict(ld, ch->level, &ch->predicted_mean, &ch->predicted_p95);
+		render_quality_of_levels(ld, ch->level, nacre, &ch->quality);
+		ch->met = 1;
+		goto out;
 	}
-	/* each knob: the cheapest level within its share of the tolerance, tol × shrink / √K;
-	 * when the verification fails, the shares shrink (the last try is the reference) */
-	for (int attempt = 0; attempt < 4; attempt++) {
-		static const double shrink[4] = { 1, 0.5, 0.25, 0 };
-		double share = tol * shrink[attempt] / sqrt(RENDER_QUALITY_KNOBS), mean, p95;
-		struct image img = { 0 };
+	err = render_at(&ld->reference, nacre, &vs, cache_dir, &ref);
+	if (err)
+		return err;
+	pk.exposure = render_quality_exposure(&ref);
+	/* 1. The calibrated walk: the cheapest combination predicted within the budget, rendered
+	 * at the scene's own size (up to RENDER_QUALITY_VERIFY_PX) against the reference. The
+	 * measured error recalibrates the prediction (taken to scale by measured/predicted, the
+	 * root sum of squares being only a model): the next budget is
+	 * 0.9 · tol · min(predicted/measured) over mean and p95 — smaller after a miss, larger
+	 * after a pass with room to spare. It stops when the next combination would cost no less
+	 * than the best that passed, or repeats itself. */
+	if (explain)
+		fprintf(explain, "tolerance %g: the cheapest combinations predicted within a "
+			"budget, verified at %dx%d against the reference:\n", tol, vs.camera.width,
+			vs.camera.height);
+	while (pk.n_tried < PICK_WALK) {
+		double cost = cheapest_within(ld, budget, nacre, scene, level), mean, p95, next;
 		struct render_quality_error e;
+		char why[40];
+		int pass;
+
+		if (pick_seen(&pk, level) || cost >= pk.best_cost)
+			break;
+		snprintf(why, sizeof(why), "budget %.3f:", budget);
+		err = pick_try(&pk, level, why, &mean, &p95, &e, &pass);
+		if (err)
+			goto out;
+		if (!(mean > 0 || p95 > 0))
+			break; /* the reference itself */
+		next = INFINITY;
+		if (e.mean > 0)
+			next = fmin(next, 0.9 * tol * mean / e.mean);
+		if (e.p95 > 0)
+			next = fmin(next, 0.9 * tol * p95 / e.p95);
+		next = fmin(next, 4 * budget);
+		if (!pass)
+			next = fmin(next, 0.8 * budget);
+		else if (next <= budget)
+			break;
+		budget = next;
+	}
+	/* 2. Greedy descent from the cheapest combination that passed: its neighbours one level
+	 * down on one knob, cheapest first, are rendered in turn; the first that passes is taken
+	 * and the descent goes on from it, until no neighbour passes or the renders run out. The
+	 * ladder measures each knob with the others at their defaults, which overstates a knob
+	 * whose error the finer levels of the others hide (Monte Carlo noise averaged out by
+	 * supersampling), so the prediction alone leaves cost on the table. Levels that on their
+	 * own are over 2 × tol are not tried, nor neighbours that save under 5 %. */
+	while (ch->met && pk.n_tried < PICK_RENDERS) {
+		struct neighbour nb[RENDER_QUALITY_KNOBS];
+		int n = 0, moved = 0;
 
 		for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
-			level[k] = ld->levels[k] - 1;
-			for (int l = 0; l < ld->levels[k] - 1; l++)
-				if (ld->level[k][l].p95 <= share && ld->level[k][l].mean <= share) {
-					level[k] = l;
-					break;
-				}
+			const struct render_quality_level *lv;
+			struct render_quality q;
+
+			if (ch->level[k] == 0)
+				continue;
+			lv = &ld->level[k][ch->level[k] - 1];
+			if (lv->mean > 2 * tol || lv->p95 > 2 * tol)
+				continue;
+			memcpy(level, ch->level, sizeof(level));
+			level[k]--;
+			if (pick_seen(&pk, level))
+				continue;
+			render_quality_of_levels(ld, level, nacre, &q);
+			nb[n].cost = render_quality_cost(&q, nacre, scene);
+			nb[n].knob = k;
+			if (nb[n].cost < PICK_MIN_SAVING * pk.best_cost)
+				n++;
 		}
-		predict(level, ld, &mean, &p95);
-		ch->predicted_mean = mean;
-		ch->predicted_p95 = p95;
-		ch->steps = attempt;
-		quality_of(level, ld, nacre, &ch->quality);
-		ch->met = 1;
-		if (!verify)
-			break;
-		if (attempt == 3) {
-			ch->measured_mean = ch->measured_p95 = 0; /* the reference itself */
-			ch->met = 0;
-			break;
+		qsort(nb, (size_t)n, sizeof(nb[0]), by_cost);
+		for (int i = 0; i < n && pk.n_tried < PICK_RENDERS && !moved; i++) {
+			struct render_quality_error e;
+			double mean, p95;
+			char why[40];
+			int pass;
+
+			memcpy(level, ch->level, sizeof(level));
+			level[nb[i].knob]--;
+			snprintf(why, sizeof(why), "descent, %s down:", knob_names[nb[i].knob]);
+			err = pick_try(&pk, level, why, &mean, &p95, &e, &pass);
+			if (err)
+				goto out;
+			moved = pass;
 		}
-		err = render_at(&ch->quality, nacre, &proxy, cache_dir, &img);
-		if (!err)
-			err = render_quality_error(&img, &ref, exposure, &e);
-		image_free(&img);
-		if (err)
-			break;
-		ch->measured_mean = e.mean;
-		ch->measured_p95 = e.p95;
-		if (explain)
-			fprintf(explain, "  shares of %.3f: predicted mean %.3f p95 %.3f, measured "
-				"mean %.3f p95 %.3f against the reference\n", share, mean, p95, e.mean,
-				e.p95);
-		if (e.p95 <= tol && e.mean <= tol)
+		if (!moved)
 			break;
 	}
-	memcpy(ch->level, level, sizeof(level));
+	if (!ch->met) {
+		/* the tolerance could not be met: the reference */
+		ch->quality = ld->reference;
+		for (int k = 0; k < RENDER_QUALITY_KNOBS; k++)
+			ch->level[k] = ld->levels[k] - 1;
+		ch->predicted_mean = ch->predicted_p95 = 0;
+		ch->measured_mean = ch->measured_p95 = 0;
+		ch->steps = pk.n_tried;
+	}
+out:
 	ch->cost_s = render_quality_cost(&ch->quality, nacre, scene);
 	if (!err && explain) {
 		fprintf(explain, "chose for dE2000 <= %g (p95 and mean over the pearl's pixels):\n",
@@ -764,14 +992,16 @@ int render_quality_pick(const struct render_quality_ladder *ld, double tol,
 		for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
 			char name[64];
 
-			render_quality_level_name(k, level[k], &ld->reference, nacre, name,
+			render_quality_level_name(k, ch->level[k], &ld->reference, nacre, name,
 						  sizeof(name));
-			fprintf(explain, "  %-16s %-18s (dE p95 %.3f)\n", knob_names[k], name,
-				ld->level[k][level[k]].p95);
+			fprintf(explain, "  %-16s %-18s (alone: dE mean %.3f p95 %.3f)\n",
+				knob_names[k], name, ld->level[k][ch->level[k]].mean,
+				ld->level[k][ch->level[k]].p95);
 		}
 		fprintf(explain, "  %-16s %-18s (not a knob: its cost is nil)\n", "antialias", "on");
-		fprintf(explain, "  predicted mean %.3f p95 %.3f; cost %.3f s (reference %.3f s)%s\n",
-			ch->predicted_mean, ch->predicted_p95, ch->cost_s,
+		fprintf(explain, "  predicted mean %.3f p95 %.3f, measured mean %.3f p95 %.3f; "
+			"cost %.3f s (reference %.3f s)%s\n", ch->predicted_mean, ch->predicted_p95,
+			ch->measured_mean, ch->measured_p95, ch->cost_s,
 			render_quality_cost(&ld->reference, nacre, scene),
 			ch->met ? "" : "; the tolerance cannot be met: the reference");
 	}

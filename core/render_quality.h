@@ -63,7 +63,29 @@ struct render_quality_setup {
 	struct subsurface_mc_table mc;
 	int have_mc;
 	struct render_scene scene;
+	/* where the work came from (the chart tells cold builds from cache loads by these) */
+	enum nacre_tables_source tables_source;
+	enum subsurface_mc_source mc_source; /* when have_mc */
+	int fit_built;                       /* the layered fit was run, not loaded */
 };
+
+/* The one definition of what q asks of the tables and of the Monte Carlo table, shared by
+ * render_quality_prepare and whoever times or caches them (bench/chart.c): the nacre as
+ * modelled (periods cut) and its table spec; returns 0 or -EINVAL. */
+int render_quality_table_spec(const struct render_quality *q, const struct nacre *nacre,
+			      struct nacre *modelled, struct nacre_table_spec *spec);
+/* Whether q needs a Monte Carlo table (the MC blur, or the layered blur fitted to one), and its
+ * parameters for this nacre (as given, uncut) and scene (the roughness). */
+int render_quality_uses_mc(const struct render_quality *q);
+void render_quality_mc_params(const struct render_quality *q, const struct nacre *nacre,
+			      const struct render_scene *scene, struct subsurface_mc_params *p);
+/* The layered blur's growth, decay and strength fitted (blur_layered_fit, 300 evaluations) to
+ * mc with the surface's single reflection removed, starting from the scene's own blur; cached
+ * in cache_dir (may be NULL). *built: 1 when fitted, 0 when loaded. Sets blur's model,
+ * layers and the fitted parameters. Returns 0 or negative errno. */
+int render_quality_fit_layered(const struct subsurface_mc_table *mc,
+			       const struct render_scene *scene, int layers, const char *cache_dir,
+			       struct render_blur *blur, int *built);
 
 /* Build or load (cache_dir, may be NULL) everything q needs for this nacre and scene, and set
  * the scene up: blur off drops the blur from the mask; texture 0 sets RENDER_FLAG_MEAN_TEXTURE
@@ -111,18 +133,29 @@ double render_quality_pearl_px(const struct render_scene *scene);
  *   silhouette always shows in a composite).
  * Every level is measured by rendering a proxy of the scene — the same scene with the image
  * scaled so the pearl spans min(its size, RENDER_QUALITY_PROXY_PX) pixels — against the same
- * proxy with that knob at its reference level and the others at their defaults (the texture,
- * tint and supersample knobs against 4 × 4 supersampling, so their errors are those of the
- * pixel footprint; above the proxy's size they are taken from it). The errors of the knobs are
- * taken to add in quadrature (mean and p95 alike: the knobs' errors fall on different pixels
- * and colour directions, so plain sums overstate them several times over), and the tolerance
- * is split equally between the K = RENDER_QUALITY_KNOBS knobs: each takes its cheapest level
- * whose mean and p95 are both within tol / √K, so the predicted root sum of squares is within
- * tol and a looser tolerance never raises a knob (nor the cost). With verify, the chosen configuration is rendered at the
- * proxy against the full reference; if its mean or p95 exceeds the tolerance the shares are
- * halved (twice), then the reference itself is chosen (met = 0). The knobs' level ladders and
- * errors are in struct render_quality_ladder (printed by --explain). */
+ * proxy with that knob at its reference level and the others at their defaults but for
+ * supersampling, which is the reference's 4 × 4 (so a knob's error is its own, not the pixel
+ * footprint's, which the supersample knob carries; the Monte Carlo blur's noise shows twice
+ * as large at 1 × 1). The footprint knobs (texture, tint, supersample), whose errors depend
+ * on the pearl's size in pixels, are measured at the scene's own size instead (scaled down
+ * only where the pearl spans more than RENDER_QUALITY_VERIFY_PX pixels): at 96 px a 410 px
+ * pearl's 1 × 1 sampling looks far worse than it is. The errors of the knobs are
+ * predicted to add in quadrature (mean and p95 alike: the knobs' errors fall on different
+ * pixels and colour directions, so plain sums overstate them several times over). The pick
+ * takes, over every combination of levels, the cheapest (render_quality_cost) whose predicted
+ * mean and p95 are within a budget, first the tolerance itself. With verify, that combination
+ * is rendered against the reference at the scene's own size (scaled down only where the pearl
+ * spans more than RENDER_QUALITY_VERIFY_PX pixels: a proxy's errors are not the scene's, and
+ * choices verified at 96 px came out 2-4 % over at 410 px), and the measurement recalibrates
+ * the prediction: the next budget is 0.9 · tol · min(predicted / measured) over mean and p95 —
+ * tighter after a miss, looser after a pass with room to spare (at most 6 renders). Then a
+ * greedy descent from the cheapest combination that passed renders its neighbours one level
+ * down on one knob that are at least 5 % cheaper, cheapest first, and moves to the first that
+ * passes, until none does (at most 16 renders in all). If nothing passes, the reference itself is chosen (met = 0). The
+ * knobs' level ladders and errors are in struct render_quality_ladder (printed by
+ * --explain). */
 #define RENDER_QUALITY_PROXY_PX 96
+#define RENDER_QUALITY_VERIFY_PX 512
 #define RENDER_QUALITY_KNOBS 9
 #define RENDER_QUALITY_MAX_LEVELS 6
 
@@ -133,7 +166,8 @@ struct render_quality_level {
 
 struct render_quality_ladder {
 	struct render_quality reference;
-	int proxy_width, proxy_height;
+	int proxy_width, proxy_height;   /* where the table and blur knobs are measured */
+	int verify_width, verify_height; /* the footprint knobs, and the verification */
 	double pearl_px, proxy_pearl_px;
 	int levels[RENDER_QUALITY_KNOBS];
 	struct render_quality_level level[RENDER_QUALITY_KNOBS][RENDER_QUALITY_MAX_LEVELS];
@@ -143,9 +177,9 @@ struct render_quality_choice {
 	struct render_quality quality;
 	int level[RENDER_QUALITY_KNOBS];
 	double predicted_mean, predicted_p95;
-	double measured_mean, measured_p95; /* NAN when not verified */
+	double measured_mean, measured_p95; /* at the verification size; NAN when not verified */
 	double cost_s;
-	int steps;     /* share halvings needed (0: the first choice passed) */
+	int steps;     /* verification renders before the chosen one (0: the first) */
 	int met;       /* 0: the tolerance could not be met; the reference is chosen */
 };
 
@@ -162,6 +196,13 @@ void render_quality_set_level(struct render_quality *q, int knob, int level,
 int render_quality_ladder_measure(const struct nacre *nacre, const struct render_scene *scene,
 				  const struct render_quality *reference, const char *cache_dir,
 				  FILE *explain, struct render_quality_ladder *ladder);
+
+/* The configuration of a combination of levels (the others from render_quality_default),
+ * and its predicted mean and p95: the root sum of squares of the levels' errors. */
+void render_quality_of_levels(const struct render_quality_ladder *ladder, const int *level,
+			      const struct nacre *nacre, struct render_quality *q);
+void render_quality_predict(const struct render_quality_ladder *ladder, const int *level,
+			    double *mean, double *p95);
 
 /* The walk for one tolerance (ΔE2000, > 0). verify: as above (renders; else the choice is
  * the prediction). Returns 0 or negative errno. */

@@ -1,8 +1,9 @@
 /* The speed–accuracy knobs and the tolerance search: the chosen configurations meet their
- * tolerance against the reference, looser tolerances never cost more, and the choice follows
- * the scene (a tiny pearl drops its texture). Small nacres (10 periods) and images keep it
- * under 30 s; the reference's tables are cached on disk across runs (CACHE_DIR), the first run
- * builds them. The reference here uses 10^5 Monte Carlo paths instead of 10^6 (its cost). */
+ * tolerance against the reference, looser tolerances never cost more, the choice follows the
+ * scene (a tiny pearl drops its texture), and each choice sits on or near the Pareto front of
+ * the candidates measured here. Small nacres (10 periods) and images keep it near 20 s; the
+ * tables are cached on disk across runs (CACHE_DIR), the first run builds them (about a
+ * minute). The reference here uses 10^5 Monte Carlo paths instead of 10^6 (its cost). */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -125,11 +126,13 @@ static void scene_of(struct render_scene *s, int size)
 	s->pearl.blemish_density_per_mm2 = 0.05;
 }
 
+#define N_TOL 4
+
 struct scene_result {
-	struct render_quality_choice choice[3];
+	struct render_quality_choice choice[N_TOL];
 };
 
-static const double tolerances[3] = { 0.5, 2, 5 };
+static const double tolerances[N_TOL] = { 0.5, 2, 3, 5 };
 
 static void search_scene(const struct render_scene *s, const struct nacre *n,
 			 struct scene_result *res)
@@ -141,7 +144,7 @@ static void search_scene(const struct render_scene *s, const struct nacre *n,
 	render_quality_reference(&ref);
 	ref.mc_samples = 100000;
 	assert_int_equal(render_quality_ladder_measure(n, s, &ref, CACHE_DIR, NULL, ld), 0);
-	for (int i = 0; i < 3; i++) {
+	for (int i = 0; i < N_TOL; i++) {
 		struct render_quality_choice *c = &res->choice[i];
 		struct render_quality_error e;
 
@@ -152,19 +155,17 @@ static void search_scene(const struct render_scene *s, const struct nacre *n,
 		assert_int_equal(render_quality_measure(&c->quality, &ref, n, s, NULL, CACHE_DIR, &e),
 				 0);
 		print_message("# %dx%d tol %g: steps %d, cost %.3f s, texture %d, blur %s, "
-			      "dE mean %.3f p95 %.3f (proxy %.3f %.3f)\n", s->camera.width,
-			      s->camera.height, tolerances[i], c->steps, c->cost_s,
+			      "dE mean %.3f p95 %.3f (the search's verification %.3f %.3f)\n",
+			      s->camera.width, s->camera.height, tolerances[i], c->steps, c->cost_s,
 			      c->quality.texture, blur_method_name(c->quality.blur), e.mean, e.p95,
 			      c->measured_mean, c->measured_p95);
 		assert_true(c->met);
 		assert_true(e.mean <= tolerances[i]);
 		assert_true(e.p95 <= tolerances[i]);
-		if (i > 0) {
-			/* looser: never costlier, no knob higher */
+		/* looser: never costlier (a knob may rise where another falls further: the
+		 * search spends the budget where it buys the most) */
+		if (i > 0)
 			assert_true(c->cost_s <= res->choice[i - 1].cost_s);
-			for (int k = 0; k < RENDER_QUALITY_KNOBS; k++)
-				assert_true(c->level[k] <= res->choice[i - 1].level[k]);
-		}
 	}
 	free(ld);
 }
@@ -190,9 +191,180 @@ static void test_tolerance_search(void **state)
 	search_scene(&tiny, &n, &r_tiny);
 	search_scene(&two, &n, &r_two);
 	/* the tiny pearl drops the texture the large one keeps at some tolerance */
-	for (int i = 0; i < 3; i++)
+	for (int i = 0; i < N_TOL; i++)
 		differs |= !r_tiny.choice[i].quality.texture && r_large.choice[i].quality.texture;
 	assert_true(differs);
+}
+
+/* The chosen configurations sit on or near the Pareto front of cost against error.
+ *
+ * For one small scene and four tolerances, a set of candidate configurations is measured at
+ * the scene's own size against the reference: every knob's ladder with the others at the
+ * defaults (the chart's points), every combination one knob below each choice (one level
+ * down, and at the bottom of its ladder), every choice of the other tolerances, and what the
+ * first search's equal split of the tolerance (each knob within tol/3 on its own) picked.
+ * Cost is render_quality_cost, the predicted cold build plus one frame: counted work
+ * (wavelengths × angles × samples × periods, Monte Carlo paths, pixels), not wall time. For
+ * each tolerance the choice must meet it, and no candidate may both meet it and cost less
+ * than the choice's cost / NEAR_FRONT_FACTOR. */
+#define NEAR_FRONT_FACTOR 1.5
+#define MAX_CANDIDATES 160
+
+struct candidate {
+	struct render_quality q;
+	double cost_s;
+	struct render_quality_error e;
+	char what[48];
+};
+
+static int same_quality(const struct render_quality *a, const struct render_quality *b)
+{
+	return a->wavelength_step_nm == b->wavelength_step_nm &&
+	       a->table_angles == b->table_angles && a->periods == b->periods &&
+	       a->disorder_samples == b->disorder_samples && a->interference == b->interference &&
+	       a->blur == b->blur && a->blur_layers == b->blur_layers &&
+	       a->mc_samples == b->mc_samples && a->antialias == b->antialias &&
+	       a->texture == b->texture && a->coherent_tint == b->coherent_tint &&
+	       a->supersample == b->supersample && a->blur_fitted == b->blur_fitted;
+}
+
+static int add_candidate(struct candidate *c, int n, const struct render_quality *q,
+			 const char *what, int arg)
+{
+	for (int i = 0; i < n; i++)
+		if (same_quality(&c[i].q, q))
+			return n;
+	assert_true(n < MAX_CANDIDATES);
+	c[n].q = *q;
+	snprintf(c[n].what, sizeof(c[n].what), "%s %d", what, arg);
+	return n + 1;
+}
+
+/* The composite at q, and its error against ref (at the scene's own size). */
+static void measure_candidate(struct candidate *c, const struct nacre *n,
+			      const struct render_scene *s, const struct image *ref,
+			      double exposure)
+{
+	struct render_quality_setup *st = malloc(sizeof(*st));
+	struct image img = { 0 };
+
+	assert_non_null(st);
+	assert_int_equal(render_quality_prepare(&c->q, n, s, CACHE_DIR, st), 0);
+	assert_int_equal(render_quality_render(st, &img), 0);
+	render_quality_setup_free(st);
+	free(st);
+	assert_int_equal(render_quality_error(&img, ref, exposure, &c->e), 0);
+	c->cost_s = render_quality_cost(&c->q, n, s);
+	image_free(&img);
+}
+
+static int meets(const struct render_quality_error *e, double tol)
+{
+	return e->mean <= tol && e->p95 <= tol;
+}
+
+static void test_choice_near_pareto(void **state)
+{
+	(void)state;
+	static const double tols[4] = { 0.5, 1, 2, 5 };
+	static struct candidate cand[MAX_CANDIDATES];
+	struct render_quality_choice ch[4];
+	struct render_quality ref_q, q;
+	struct render_quality_ladder *ld = malloc(sizeof(*ld));
+	struct render_quality_setup *st = malloc(sizeof(*st));
+	struct render_scene s;
+	struct nacre n;
+	struct image ref = { 0 };
+	double exposure;
+	int nc = 0;
+
+	assert_non_null(ld);
+	assert_non_null(st);
+	small_nacre(&n);
+	scene_of(&s, 64); /* a 51 px pearl: the proxy is the scene itself */
+	render_quality_reference(&ref_q);
+	ref_q.mc_samples = 100000;
+	assert_int_equal(render_quality_prepare(&ref_q, &n, &s, CACHE_DIR, st), 0);
+	assert_int_equal(render_quality_render(st, &ref), 0);
+	render_quality_setup_free(st);
+	free(st);
+	exposure = render_quality_exposure(&ref);
+	assert_int_equal(render_quality_ladder_measure(&n, &s, &ref_q, CACHE_DIR, NULL, ld), 0);
+	for (int t = 0; t < 4; t++)
+		assert_int_equal(render_quality_pick(ld, tols[t], &n, &s, CACHE_DIR, 1, NULL, &ch[t]),
+				 0);
+
+	/* the candidates */
+	for (int k = 0; k < RENDER_QUALITY_KNOBS; k++)
+		for (int l = 0; l < ld->levels[k]; l++) {
+			render_quality_default(&q);
+			render_quality_set_level(&q, k, l, &ref_q, &n);
+			nc = add_candidate(cand, nc, &q, "default, knob", k);
+		}
+	for (int t = 0; t < 4; t++) {
+		int level[RENDER_QUALITY_KNOBS];
+
+		nc = add_candidate(cand, nc, &ch[t].quality, "choice for tol x10",
+				   (int)(10 * tols[t]));
+		for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
+			if (ch[t].level[k] == 0)
+				continue;
+			memcpy(level, ch[t].level, sizeof(level));
+			level[k]--;
+			render_quality_of_levels(ld, level, &n, &q);
+			nc = add_candidate(cand, nc, &q, "one level below, knob", k);
+			level[k] = 0;
+			render_quality_of_levels(ld, level, &n, &q);
+			nc = add_candidate(cand, nc, &q, "bottom level, knob", k);
+		}
+		/* the first search: each knob its cheapest level within tol/3 on its own */
+		for (int k = 0; k < RENDER_QUALITY_KNOBS; k++) {
+			const double share = tols[t] / 3;
+
+			level[k] = ld->levels[k] - 1;
+			for (int l = 0; l < ld->levels[k] - 1; l++)
+				if (ld->level[k][l].mean <= share && ld->level[k][l].p95 <= share) {
+					level[k] = l;
+					break;
+				}
+		}
+		render_quality_of_levels(ld, level, &n, &q);
+		nc = add_candidate(cand, nc, &q, "equal split for tol x10", (int)(10 * tols[t]));
+	}
+	for (int i = 0; i < nc; i++)
+		measure_candidate(&cand[i], &n, &s, &ref, exposure);
+
+	for (int t = 0; t < 4; t++) {
+		struct candidate *chosen = NULL, *cheapest = NULL;
+
+		for (int i = 0; i < nc; i++) {
+			if (same_quality(&cand[i].q, &ch[t].quality))
+				chosen = &cand[i];
+			if (meets(&cand[i].e, tols[t]) &&
+			    (!cheapest || cand[i].cost_s < cheapest->cost_s))
+				cheapest = &cand[i];
+		}
+		assert_non_null(chosen);
+		print_message("# tol %g: choice cost %.3f s, dE mean %.3f p95 %.3f; cheapest "
+			      "candidate within it: %s, %.3f s (mean %.3f p95 %.3f); %d candidates\n",
+			      tols[t], chosen->cost_s, chosen->e.mean, chosen->e.p95,
+			      cheapest ? cheapest->what : "none", cheapest ? cheapest->cost_s : NAN,
+			      cheapest ? cheapest->e.mean : NAN, cheapest ? cheapest->e.p95 : NAN,
+			      nc);
+		/* (a) the choice meets its tolerance against the reference */
+		assert_true(ch[t].met);
+		assert_true(meets(&chosen->e, tols[t]));
+		/* (b) no candidate within the tolerance is cheaper by more than the factor */
+		for (int i = 0; i < nc; i++)
+			if (meets(&cand[i].e, tols[t]) &&
+			    cand[i].cost_s * NEAR_FRONT_FACTOR < chosen->cost_s)
+				fail_msg("tol %g: %s costs %.3f s against the choice's %.3f s and is "
+					 "within it (mean %.3f p95 %.3f)", tols[t], cand[i].what,
+					 cand[i].cost_s, chosen->cost_s, cand[i].e.mean,
+					 cand[i].e.p95);
+	}
+	image_free(&ref);
+	free(ld);
 }
 
 int main(void)
@@ -202,6 +374,7 @@ int main(void)
 		cmocka_unit_test(test_table_modes),
 		cmocka_unit_test(test_error_metric),
 		cmocka_unit_test(test_tolerance_search),
+		cmocka_unit_test(test_choice_near_pareto),
 	};
 
 	return cmocka_run_group_tests(tests, NULL, NULL);
