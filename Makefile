@@ -9,6 +9,16 @@
 PREFIX ?= /usr/local
 DESTDIR ?=
 
+# MPI=1 (issue 7): `pearlrig optimize` splits its population across MPI ranks (Open MPI, with
+# mpicc's flags: pkg-config ompi-c, else mpicc --showme); objects in build/mpi/. `make test`
+# builds that program too (when mpicc is installed) and tests/cli/test_optimize.sh runs it
+# under mpirun -np 2 against the one-process plan; `make test-mpi` runs that test alone.
+ifeq ($(MPI),1)
+BUILD ?= build/mpi
+MPI_CFLAGS := $(shell pkg-config --cflags ompi-c 2>/dev/null || mpicc --showme:compile)
+MPI_LIBS := $(shell pkg-config --libs ompi-c 2>/dev/null || mpicc --showme:link)
+endif
+
 ifeq ($(SAN),1)
 BUILD ?= build/san
 SANFLAGS := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
@@ -43,6 +53,10 @@ COMMON_LIBS := $(OPENCV_LIBS) $(call pkg_libs,inih,-linih) $(call pkg_libs,nlopt
 # the program links the real libgpiod; hal/sim/firmware tests link tests/fakes instead
 LDLIBS += $(GPIOD_LIBS) $(COMMON_LIBS)
 TEST_LDLIBS := $(CMOCKA_LIBS) $(COMMON_LIBS)
+ifeq ($(MPI),1)
+CPPFLAGS += -DPEARLRIG_MPI $(MPI_CFLAGS)
+LDLIBS += $(MPI_LIBS)
+endif
 
 DATA_CSV := $(sort $(wildcard data/*.csv))
 CORE_SRC := $(sort $(wildcard core/*.c))
@@ -137,6 +151,18 @@ $(BUILD)/bench/%: $(BUILD)/bench/%.o $(FIRMWARE_LIB) $(HW_LIB) $(CORE_LIB)
 
 tests: $(PEARLRIG) $(CORE_TEST_BIN) $(RIG_TEST_BIN)
 
+# The MPI build beside this one ($(BUILD)/mpi/pearlrig, its own objects, no sanitizers: Open
+# MPI's own allocations are not ours to check), for tests/cli/test_optimize.sh.
+ifneq ($(MPI),1)
+HAVE_MPICC := $(shell command -v mpicc 2>/dev/null)
+.PHONY: mpi test-mpi
+mpi:
+	@$(MAKE) --no-print-directory MPI=1 SAN= BUILD=$(BUILD)/mpi $(BUILD)/mpi/pearlrig
+tests: $(if $(HAVE_MPICC),mpi)
+test-mpi: deps $(PEARLRIG) mpi
+	PEARLRIG=$(PEARLRIG) sh tests/cli/test_optimize.sh
+endif
+
 test: deps
 	@$(MAKE) --no-print-directory test-run
 
@@ -167,7 +193,7 @@ install: $(PEARLRIG)
 	sed -e 's|@BINDIR@|$(PREFIX)/bin|g' -e 's|@PREFIX@|$(PREFIX)|g' config/pearlrig.service \
 		> $(DESTDIR)$(PREFIX)/lib/systemd/system/pearlrig.service
 	install -d $(DESTDIR)$(PREFIX)/share/pearlrig
-	install -m 0644 config/sim.ini config/rig-example.ini $(DESTDIR)$(PREFIX)/share/pearlrig/
+	install -m 0644 config/sim.ini config/rig-example.ini config/grades.ini $(DESTDIR)$(PREFIX)/share/pearlrig/
 
 clean:
 	rm -rf build

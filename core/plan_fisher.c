@@ -1,0 +1,652 @@
+/* Fisher information and Cramér–Rao bounds of capture plans (plan_fisher.h). */
+#include "plan_fisher.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define P PLAN_PARAM_COUNT
+
+static const char *const param_names[P] = {
+	[PLAN_LN_ROUGHNESS] = "ln_roughness",
+	[PLAN_BLEMISH_DENSITY] = "blemish_density_per_mm2",
+	[PLAN_ALBEDO_R] = "albedo_r",
+	[PLAN_ALBEDO_G] = "albedo_g",
+	[PLAN_ALBEDO_B] = "albedo_b",
+	[PLAN_INTERFERENCE_STRENGTH] = "interference_strength",
+	[PLAN_ARAGONITE_NM] = "aragonite_nm",
+	[PLAN_BLUR_STRENGTH] = "blur_strength",
+	[PLAN_BLUR_GROWTH] = "blur_growth",
+};
+
+double plan_hv_level(int k)
+{
+	return k <= 0 ? 0.0 : pow(10.0, -11.0 + 11.0 * (k - 1) / (PLAN_HV_COUNT - 2));
+}
+
+/* Where t falls on the grid: q(t) = q_k + (q_{k+1} − q_k) x, linear in t on [0, t_1], in
+ * log t above, constant beyond the last point (q tends to a constant as t → ∞). */
+static void hv_position(double t, int *k, double *x)
+{
+	const double t1 = 1e-11; /* plan_hv_level(1) */
+	double u;
+
+	if (!(t > 0)) {
+		*k = 0;
+		*x = 0;
+	} else if (t <= t1) {
+		*k = 0;
+		*x = t / t1;
+	} else {
+		/* log10 t = ln t / ln 10 (log is the cheaper call) */
+		u = (log(t) * (1 / M_LN10) + 11.0) * ((PLAN_HV_COUNT - 2) / 11.0) + 1;
+		if (u >= PLAN_HV_COUNT - 1) {
+			*k = PLAN_HV_COUNT - 2;
+			*x = 1;
+		} else {
+			*k = (int)u;
+			*x = u - *k;
+		}
+	}
+}
+
+const char *plan_param_name(enum plan_param p)
+{
+	return (unsigned)p < P ? param_names[p] : "unknown";
+}
+
+void plan_pearl_free(struct plan_pearl *p)
+{
+	free(p->gram);
+	free(p->beta);
+	free(p->hvar);
+	free(p->sky);
+	free(p->basis);
+	free(p->deriv);
+	free(p->exact_fisher);
+	memset(p, 0, sizeof(*p));
+}
+
+/* ---- packing ------------------------------------------------------------------------------ */
+
+#define PACK_MAGIC 0x706c616e70726c31ull /* "planprl1" */
+
+struct pack_header {
+	uint64_t magic;
+	int32_t led_count, sky_count, exact_count, has_hvar;
+	double hv_b;
+	double graded_value[PLAN_GRADED];
+};
+
+static size_t gram_len(int L)
+{
+	return (size_t)L * L * P * P;
+}
+
+static size_t beta_len(int L)
+{
+	return (size_t)L * L * P;
+}
+
+size_t plan_pearl_pack_size(const struct plan_pearl *p)
+{
+	int L = p->led_count;
+
+	return sizeof(struct pack_header) +
+	       (gram_len(L) + beta_len(L) + (size_t)L + (size_t)p->exact_count * P * P +
+		(p->hvar ? (size_t)L * PLAN_HV_COUNT * P * P : 0)) * sizeof(double) +
+	       (size_t)p->sky_count * L * sizeof(float);
+}
+
+void plan_pearl_pack(const struct plan_pearl *p, void *buf)
+{
+	struct pack_header h = { .magic = PACK_MAGIC, .led_count = p->led_count,
+				 .sky_count = p->sky_count, .exact_count = p->exact_count,
+				 .has_hvar = p->hvar != NULL, .hv_b = p->hv_b };
+	unsigned char *o = buf;
+	int L = p->led_count;
+
+	memcpy(h.graded_value, p->graded_value, sizeof(h.graded_value));
+	memcpy(o, &h, sizeof(h));
+	o += sizeof(h);
+	memcpy(o, p->gram, gram_len(L) * sizeof(double));
+	o += gram_len(L) * sizeof(double);
+	memcpy(o, p->beta, beta_len(L) * sizeof(double));
+	o += beta_len(L) * sizeof(double);
+	memcpy(o, p->peak, (size_t)L * sizeof(double));
+	o += (size_t)L * sizeof(double);
+	if (p->exact_count)
+		memcpy(o, p->exact_fisher, (size_t)p->exact_count * P * P * sizeof(double));
+	o += (size_t)p->exact_count * P * P * sizeof(double);
+	if (p->hvar) {
+		memcpy(o, p->hvar, (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
+		o += (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double);
+	}
+	if (p->sky_count)
+		memcpy(o, p->sky, (size_t)p->sky_count * L * sizeof(float));
+}
+
+int plan_pearl_unpack(const void *buf, size_t len, struct plan_pearl *p)
+{
+	const unsigned char *in = buf;
+	struct pack_header h;
+	int L;
+
+	memset(p, 0, sizeof(*p));
+	if (len < sizeof(h))
+		return -EINVAL;
+	memcpy(&h, in, sizeof(h));
+	in += sizeof(h);
+	if (h.magic != PACK_MAGIC || h.led_count < 1 || h.led_count > PLAN_MAX_LEDS ||
+	    h.sky_count < 0 || h.exact_count < 0 || h.exact_count > PLAN_MAX_PATTERNS)
+		return -EINVAL;
+	L = h.led_count;
+	p->led_count = L;
+	p->sky_count = h.sky_count;
+	p->exact_count = h.exact_count;
+	if (h.has_hvar) {
+		p->hvar = malloc((size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
+		if (!p->hvar)
+			return -ENOMEM;
+	}
+	if (plan_pearl_pack_size(p) != len) {
+		free(p->hvar);
+		memset(p, 0, sizeof(*p));
+		return -EINVAL;
+	}
+	memcpy(p->graded_value, h.graded_value, sizeof(h.graded_value));
+	p->gram = malloc(gram_len(L) * sizeof(double));
+	p->beta = malloc(beta_len(L) * sizeof(double));
+	p->sky = malloc((size_t)(h.sky_count ? h.sky_count : 1) * L * sizeof(float));
+	p->exact_fisher = malloc((size_t)(h.exact_count ? h.exact_count : 1) * P * P *
+				 sizeof(double));
+	if (!p->gram || !p->beta || !p->sky || !p->exact_fisher) {
+		plan_pearl_free(p);
+		return -ENOMEM;
+	}
+	memcpy(p->gram, in, gram_len(L) * sizeof(double));
+	in += gram_len(L) * sizeof(double);
+	memcpy(p->beta, in, beta_len(L) * sizeof(double));
+	in += beta_len(L) * sizeof(double);
+	memcpy(p->peak, in, (size_t)L * sizeof(double));
+	in += (size_t)L * sizeof(double);
+	memcpy(p->exact_fisher, in, (size_t)h.exact_count * P * P * sizeof(double));
+	in += (size_t)h.exact_count * P * P * sizeof(double);
+	p->hv_b = h.hv_b;
+	if (p->hvar) {
+		memcpy(p->hvar, in, (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
+		in += (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double);
+	}
+	if (h.sky_count)
+		memcpy(p->sky, in, (size_t)h.sky_count * L * sizeof(float));
+	return 0;
+}
+
+/* ---- the problem -------------------------------------------------------------------------- */
+
+void plan_problem_init(struct plan_problem *pb)
+{
+	memset(pb, 0, sizeof(*pb));
+	pb->rank = 0;
+	pb->rank_count = 1;
+	pb->graded_scale[0] = pb->graded_scale[1] = 1.0;
+	pb->sensor.saturation_level = 0.9;
+	pb->sensor.clip_level = 1.0;
+}
+
+void plan_problem_pick_saturation_pearls(struct plan_problem *pb)
+{
+	pb->sat_count = 0;
+	for (int l = 0; l < pb->led_count && pb->sat_count < PLAN_MAX_LEDS; l++) {
+		int best = -1;
+		bool seen = false;
+
+		for (int i = 0; i < pb->pearl_count; i++)
+			if (best < 0 || pb->pearls[i].peak[l] > pb->pearls[best].peak[l])
+				best = i;
+		if (best < 0)
+			continue;
+		for (int s = 0; s < pb->sat_count; s++)
+			seen |= pb->sat_pearls[s] == best;
+		if (!seen)
+			pb->sat_pearls[pb->sat_count++] = best;
+	}
+}
+
+/* The brightest radiance of the saturation pearls under drive d (the dominant entries). */
+static double brightest_radiance(const struct plan_problem *pb, const double *drive)
+{
+	int L = pb->led_count, on[PLAN_MAX_LEDS], n = 0;
+	double best = 0;
+
+	for (int l = 0; l < L; l++)
+		if (drive[l] > 0)
+			on[n++] = l;
+	for (int s = 0; s < pb->sat_count; s++) {
+		const struct plan_pearl *pp = &pb->pearls[pb->sat_pearls[s]];
+
+		for (int j = 0; j < pp->sky_count; j++) {
+			const float *e = pp->sky + (size_t)j * L;
+			double v = 0;
+
+			for (int t = 0; t < n; t++)
+				v += drive[on[t]] * e[on[t]];
+			if (v > best)
+				best = v;
+		}
+	}
+	return best;
+}
+
+double plan_pattern_exposure_cap_us(const struct plan_problem *pb, const double *drive)
+{
+	double r = brightest_radiance(pb, drive);
+
+	if (!(r > 0))
+		return INFINITY;
+	return pb->sensor.saturation_level / (pb->sensor.frame_per_radiance_us * r);
+}
+
+/* ---- Fisher information --------------------------------------------------------------------- */
+
+void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double *drive,
+			 double exposure_us, double *F)
+{
+	const struct plan_pearl *pp = &pb->pearls[pearl];
+	const struct plan_sensor *s = &pb->sensor;
+	int L = pb->led_count, on[PLAN_MAX_LEDS], n = 0;
+	double g = s->frame_per_radiance_us * exposure_us;
+	double b = s->read_var + s->dark_var_per_us * exposure_us;
+	double w[PLAN_MAX_LEDS][P];
+
+	for (int l = 0; l < L; l++)
+		if (drive[l] > 0)
+			on[n++] = l;
+	if (pp->hvar) {
+		/* own: each LED with itself (upper triangle); cross: Σ_t w_t[p] v_t[p][q] with
+		 * v_t = Σ_{u>t} G[t][u] ∘ w_u (the (u, t) blocks are its transpose) */
+		double own[P * P] = { 0 }, cross[P * P] = { 0 };
+
+		for (int t = 0; t < n; t++) {
+			int l = on[t], kp[P];
+			const double *bl = pp->beta + (size_t)l * L * P;
+			const double *Gll = pp->gram + ((size_t)l * L + l) * P * P;
+			const double *tab = pp->hvar + (size_t)l * PLAN_HV_COUNT * P * P;
+			double xp[P], inv[P], gd2 = g * g * drive[l] * drive[l];
+
+			/* per parameter: κ_lp = Σ_m d_m β[l][m][p] / β[l][l][p], t_lp = a g κ peak_l;
+			 * with one LED on κ = d_l for every parameter */
+			for (int p = 0; p < P; p++) {
+				double tl;
+
+				if (n == 1 && p > 0) {
+					kp[p] = kp[0];
+					xp[p] = xp[0];
+					inv[p] = inv[0];
+					continue;
+				}
+				if (n == 1) {
+					tl = s->noise_gain * g * drive[l] * pp->peak[l];
+				} else {
+					double m = 0, own_b = bl[(size_t)l * P + p];
+
+					for (int u = 0; u < n; u++)
+						m += drive[on[u]] * bl[(size_t)on[u] * P + p];
+					tl = s->noise_gain * g * (own_b > 0 ? m / own_b : drive[l]) *
+					     pp->peak[l];
+				}
+				hv_position(tl, &kp[p], &xp[p]);
+				inv[p] = 1.0 / (tl + pp->hv_b);
+			}
+			if (n == 1) {
+				/* one LED: a single t, one interpolation per entry */
+				const double *a0 = tab + (size_t)kp[0] * P * P, *a1 = a0 + P * P;
+				double c = gd2 * inv[0], x = xp[0];
+
+				for (int p = 0; p < P; p++)
+					for (int q = p; q < P; q++) {
+						int i = p * P + q;
+
+						own[i] += c * (a0[i] + (a1[i] - a0[i]) * x);
+					}
+				continue;
+			}
+			/* from its table: h_pq at t_lp and t_lq, averaged */
+			for (int p = 0; p < P; p++) {
+				const double *a0 = tab + (size_t)kp[p] * P * P, *a1 = a0 + P * P;
+				double h, G = Gll[p * P + p], half = 0.5 * gd2;
+
+				for (int q = p; q < P; q++) {
+					const double *b0 = tab + (size_t)kp[q] * P * P, *b1 = b0 + P * P;
+					int i = p * P + q;
+					double hp = inv[p] * (a0[i] + (a1[i] - a0[i]) * xp[p]);
+					double hq = inv[q] * (b0[i] + (b1[i] - b0[i]) * xp[q]);
+
+					own[i] += half * (hp + hq);
+				}
+				/* its weight in the pairs with other LEDs: g d_l √(h_pp / G_pp) */
+				h = inv[p] * (a0[p * P + p] + (a1[p * P + p] - a0[p * P + p]) * xp[p]);
+				w[t][p] = G > 0 && h > 0 ? g * drive[l] * sqrt(h / G) : 0;
+			}
+		}
+		for (int t = 0; t + 1 < n; t++) {
+			double v[P * P] = { 0 };
+
+			for (int u = t + 1; u < n; u++) {
+				const double *B = pp->gram + ((size_t)on[t] * L + on[u]) * P * P;
+				const double *wu = w[u];
+
+				for (int p = 0; p < P; p++)
+					for (int q = 0; q < P; q++)
+						v[p * P + q] += B[p * P + q] * wu[q];
+			}
+			for (int p = 0; p < P; p++)
+				for (int q = 0; q < P; q++)
+					cross[p * P + q] += w[t][p] * v[p * P + q];
+		}
+		for (int p = 0; p < P; p++)
+			for (int q = p; q < P; q++) {
+				double f = F[p * P + q] + own[p * P + q] + cross[p * P + q] +
+					   cross[q * P + p];
+
+				F[p * P + q] = F[q * P + p] = f;
+			}
+		return;
+	}
+	/* V_klp = a g Σ_m d_m β[l][m][p] + b;  w_lp = g d_l / √V_klp */
+	for (int t = 0; t < n; t++) {
+		int l = on[t];
+
+		for (int p = 0; p < P; p++) {
+			double m = 0, V;
+
+			for (int u = 0; u < n; u++)
+				m += drive[on[u]] * pp->beta[((size_t)l * L + on[u]) * P + p];
+			V = s->noise_gain * g * m + b;
+			w[t][p] = V > 0 ? g * drive[l] / sqrt(V) : 0;
+		}
+	}
+	/* F_pq += Σ_l Σ_l' w_lp w_l'q G[l][l'][p][q]; the (l', l) block is the transpose of
+	 * (l, l'), so each unordered pair is read once */
+	for (int t = 0; t < n; t++) {
+		const double *wl = w[t];
+		const double *B = pp->gram + ((size_t)on[t] * L + on[t]) * P * P;
+
+		for (int p = 0; p < P; p++)
+			for (int q = 0; q < P; q++)
+				F[p * P + q] += wl[p] * wl[q] * B[p * P + q];
+		for (int u = t + 1; u < n; u++) {
+			const double *wm = w[u];
+
+			B = pp->gram + ((size_t)on[t] * L + on[u]) * P * P;
+			for (int p = 0; p < P; p++)
+				for (int q = 0; q < P; q++)
+					F[p * P + q] += wl[p] * wm[q] * B[p * P + q] +
+							wm[p] * wl[q] * B[q * P + p];
+		}
+	}
+}
+
+void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t N, double weight,
+			      const float *basis, const float *deriv, const double *drive,
+			      double exposure_us, double *F)
+{
+	int on[PLAN_MAX_LEDS], n = 0;
+	double g = s->frame_per_radiance_us * exposure_us;
+	double b = s->read_var + s->dark_var_per_us * exposure_us;
+	double clip = s->clip_level > 0 ? s->clip_level : INFINITY;
+
+	for (int l = 0; l < L; l++)
+		if (drive[l] > 0)
+			on[n++] = l;
+	/* F += Σ_i w J_i J_iᵀ / (a v_i + b),  v_i = g Σ d_l B_li,  J_ip = g Σ d_l D_lip,
+	 * over the entries the sensor does not clip (v_i < clip) */
+	for (size_t i = 0; i < N; i++) {
+		double v = 0, J[P] = { 0 }, var;
+
+		for (int t = 0; t < n; t++) {
+			int l = on[t];
+
+			v += drive[l] * basis[(size_t)l * N + i];
+			for (int p = 0; p < P; p++)
+				J[p] += drive[l] * deriv[((size_t)l * P + p) * N + i];
+		}
+		var = s->noise_gain * g * v + b;
+		if (!(var > 0) || g * v >= clip)
+			continue;
+		for (int p = 0; p < P; p++)
+			for (int q = 0; q < P; q++)
+				F[p * P + q] += weight * g * g * J[p] * J[q] / var;
+	}
+}
+
+void plan_fisher_pattern_exact(const struct plan_problem *pb, int pearl, const double *drive,
+			       double exposure_us, double *F)
+{
+	const struct plan_pearl *pp = &pb->pearls[pearl];
+
+	if (!pp->basis || !pp->deriv)
+		return;
+	plan_fisher_exact_images(&pb->sensor, pb->led_count, (size_t)pp->entry_count, pp->weight,
+				 pp->basis, pp->deriv, drive, exposure_us, F);
+}
+
+/* ---- the bound ---------------------------------------------------------------------------- */
+
+/* In-place Cholesky of an n × n SPD matrix (lower triangle): 0 or -EDOM. */
+static int cholesky(double *A, int n)
+{
+	for (int j = 0; j < n; j++) {
+		double d = A[j * n + j];
+
+		for (int k = 0; k < j; k++)
+			d -= A[j * n + k] * A[j * n + k];
+		if (!(d > 0))
+			return -EDOM;
+		d = sqrt(d);
+		A[j * n + j] = d;
+		for (int i = j + 1; i < n; i++) {
+			double v = A[i * n + j];
+
+			for (int k = 0; k < j; k++)
+				v -= A[i * n + k] * A[j * n + k];
+			A[i * n + j] = v / d;
+		}
+	}
+	return 0;
+}
+
+/* Solve L Lᵀ x = b in place. */
+static void cholesky_solve(const double *Lm, int n, double *x)
+{
+	for (int i = 0; i < n; i++) {
+		double v = x[i];
+
+		for (int k = 0; k < i; k++)
+			v -= Lm[i * n + k] * x[k];
+		x[i] = v / Lm[i * n + i];
+	}
+	for (int i = n - 1; i >= 0; i--) {
+		double v = x[i];
+
+		for (int k = i + 1; k < n; k++)
+			v -= Lm[k * n + i] * x[k];
+		x[i] = v / Lm[i * n + i];
+	}
+}
+
+int plan_crb_general(const double *F, int n, int g, double *cov)
+{
+	double S[PLAN_PARAM_COUNT * PLAN_PARAM_COUNT], Fnn[PLAN_PARAM_COUNT * PLAN_PARAM_COUNT];
+	int m = n - g;
+
+	if (g < 1 || n > PLAN_PARAM_COUNT || m < 0)
+		return -EDOM;
+	/* Schur complement S = F_gg − F_gn F_nn⁻¹ F_ng: the information left about the graded
+	 * parameters once the nuisance ones are estimated too; CRB_gg = S⁻¹ */
+	for (int i = 0; i < g; i++)
+		for (int j = 0; j < g; j++)
+			S[i * g + j] = F[i * n + j];
+	if (m > 0) {
+		for (int i = 0; i < m; i++)
+			for (int j = 0; j < m; j++)
+				Fnn[i * m + j] = F[(g + i) * n + g + j];
+		if (cholesky(Fnn, m))
+			return -EDOM;
+		for (int j = 0; j < g; j++) {
+			double x[PLAN_PARAM_COUNT];
+
+			for (int i = 0; i < m; i++)
+				x[i] = F[(g + i) * n + j];
+			cholesky_solve(Fnn, m, x);
+			for (int i = 0; i < g; i++) {
+				double v = 0;
+
+				for (int k = 0; k < m; k++)
+					v += F[i * n + g + k] * x[k];
+				S[i * g + j] -= v;
+			}
+		}
+	}
+	if (cholesky(S, g))
+		return -EDOM;
+	for (int j = 0; j < g; j++) {
+		double x[PLAN_PARAM_COUNT] = { 0 };
+
+		x[j] = 1;
+		cholesky_solve(S, g, x);
+		for (int i = 0; i < g; i++)
+			cov[i * g + j] = x[i];
+	}
+	return 0;
+}
+
+int plan_crb(const struct plan_problem *pb, const double *F, double *cov)
+{
+	double A[P * P];
+
+	memcpy(A, F, sizeof(A));
+	for (int p = 0; p < P; p++)
+		if (pb->prior_sigma[p] > 0)
+			A[p * P + p] += 1.0 / (pb->prior_sigma[p] * pb->prior_sigma[p]);
+	return plan_crb_general(A, P, PLAN_GRADED, cov);
+}
+
+/* ---- evaluation --------------------------------------------------------------------------- */
+
+static int plan_check(const struct plan_problem *pb, const struct plan *pl)
+{
+	if (pl->pattern_count < 0 || pl->pattern_count > PLAN_MAX_PATTERNS)
+		return -EINVAL;
+	for (int k = 0; k < pl->pattern_count; k++) {
+		if (!(pl->exposure_us[k] > 0) || !isfinite(pl->exposure_us[k]))
+			return -EINVAL;
+		for (int l = 0; l < pb->led_count; l++)
+			if (!(pl->drive[k][l] >= 0 && pl->drive[k][l] <= 1))
+				return -EINVAL;
+	}
+	return 0;
+}
+
+int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int count,
+		  struct plan_eval *out, double *per_pearl_sigma)
+{
+	size_t stride = (size_t)P * P, np = (size_t)pb->pearl_count;
+	double *buf;
+
+	if (count < 0 || pb->led_count < 1 || pb->led_count > PLAN_MAX_LEDS ||
+	    pb->pearl_count < 1 || pb->rank_count < 1)
+		return -EINVAL;
+	for (int c = 0; c < count; c++)
+		if (plan_check(pb, &plans[c]))
+			return -EINVAL;
+	if (!count)
+		return 0;
+	buf = calloc((size_t)count * np * stride, sizeof(double));
+	if (!buf)
+		return -ENOMEM;
+	/* each matrix is summed whole by one thread in pattern order: the result does not depend
+	 * on the thread count, nor (with one contributor per slot in the reduce) on the ranks.
+	 * Threads only for enough work: a parallel region costs more than a few small
+	 * evaluations on a busy machine. */
+#pragma omp parallel for collapse(2) schedule(dynamic, 4) \
+	if ((long)count * pb->pearl_count >= 32)
+	for (int c = 0; c < count; c++)
+		for (int i = 0; i < pb->pearl_count; i++) {
+			double *F = buf + ((size_t)c * np + (size_t)i) * stride;
+
+			if (i % pb->rank_count != pb->rank)
+				continue;
+			for (int k = 0; k < plans[c].pattern_count; k++) {
+				if (pb->exact)
+					plan_fisher_pattern_exact(pb, i, plans[c].drive[k],
+								  plans[c].exposure_us[k], F);
+				else
+					plan_fisher_pattern(pb, i, plans[c].drive[k],
+							    plans[c].exposure_us[k], F);
+			}
+		}
+	if (pb->reduce && pb->rank_count > 1)
+		pb->reduce(buf, (size_t)count * np * stride, pb->reduce_user);
+
+	for (int c = 0; c < count; c++) {
+		struct plan_eval *e = &out[c];
+		const struct plan *pl = &plans[c];
+
+		plan_evaluate_fisher(pb, buf + (size_t)c * np * stride, e,
+				     per_pearl_sigma ? per_pearl_sigma + (size_t)c * np * PLAN_GRADED :
+						       NULL);
+		for (int k = 0; k < pl->pattern_count; k++)
+			e->capture_us += pl->exposure_us[k] + pb->settle_us;
+		if (!pl->pattern_count)
+			e->objective = INFINITY;
+	}
+	free(buf);
+	return 0;
+}
+
+double plan_peak_level(const struct plan_problem *pb, const struct plan *pl)
+{
+	double peak = 0;
+
+	for (int k = 0; k < pl->pattern_count; k++) {
+		double level = pb->sensor.frame_per_radiance_us * pl->exposure_us[k] *
+			       brightest_radiance(pb, pl->drive[k]);
+
+		if (level > peak)
+			peak = level;
+	}
+	return peak;
+}
+
+void plan_evaluate_fisher(const struct plan_problem *pb, const double *F, struct plan_eval *e,
+			  double *per_pearl_sigma)
+{
+	size_t np = (size_t)pb->pearl_count;
+
+	memset(e, 0, sizeof(*e));
+	for (size_t i = 0; i < np; i++) {
+		double cov[PLAN_GRADED * PLAN_GRADED], sig[PLAN_GRADED];
+
+		if (plan_crb(pb, F + i * P * P, cov)) {
+			for (int g = 0; g < PLAN_GRADED; g++)
+				sig[g] = INFINITY;
+		} else {
+			for (int g = 0; g < PLAN_GRADED; g++)
+				sig[g] = sqrt(cov[g * PLAN_GRADED + g]);
+		}
+		for (int g = 0; g < PLAN_GRADED; g++) {
+			e->objective += sig[g] / pb->graded_scale[g];
+			e->sigma_mean[g] += sig[g];
+			e->sigma_rms[g] += sig[g] * sig[g];
+			if (per_pearl_sigma)
+				per_pearl_sigma[i * PLAN_GRADED + g] = sig[g];
+		}
+	}
+	e->objective /= (double)np;
+	for (int g = 0; g < PLAN_GRADED; g++) {
+		e->sigma_mean[g] /= (double)np;
+		e->sigma_rms[g] = sqrt(e->sigma_rms[g] / (double)np);
+	}
+}
