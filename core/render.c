@@ -56,6 +56,7 @@ struct render_context {
 	float cam_w[3];   /* pinhole: camera position − pearl centre, world frame */
 	float cam_right[3], cam_up[3], cam_back[3]; /* pinhole basis, world frame */
 	float pitch_mm, focal_mm;
+	float pp_px[2];   /* pinhole: the principal point, pixels from the top-left corner */
 	int light_count;
 	int light_kind[RENDER_MAX_LIGHTS];
 	float l[RENDER_MAX_LIGHTS][3];    /* distant: unit direction toward the light, world */
@@ -65,6 +66,7 @@ struct render_context {
 	float power[RENDER_MAX_LIGHTS];
 	float *hl_tint;                   /* [k][COS_LUT_N][3]: highlight table under light k */
 	float body[COS_LUT_N][3];         /* interference_strength/π Σ P_k body_k(cos θ_v) */
+	float *body_light;                /* [k][COS_LUT_N][3]: light k's term of body (added) */
 	float fresnel[COS_LUT_N];         /* air → aragonite, unpolarised, at cos θ_v */
 	/* G1(c)/c interleaved: [j][0] for the surface m, [j][1] for the widest blur lobe */
 	float g1c[COS_LUT_N * 2];
@@ -896,6 +898,9 @@ static int validate(const struct render_scene *s)
 			if (!isfinite(c->position_mm[k]) || !isfinite(c->target_mm[k]) ||
 			    !isfinite(c->up[k]))
 				return -EINVAL;
+		if (!(fabs(c->principal_offset_px[0]) <= IMAGE_MAX_SIZE) ||
+		    !(fabs(c->principal_offset_px[1]) <= IMAGE_MAX_SIZE))
+			return -EINVAL;
 	} else if (s->camera.kind != RENDER_CAMERA_ORTHOGRAPHIC) {
 		return -EINVAL;
 	}
@@ -1019,6 +1024,8 @@ static int prepare_light(struct render_context *ctx, int k, double *xyz, double 
 		colour_xyz_to_srgb_linear(xyz + 3 * a, rgb + 3 * a);
 	resample_to_cos(rgb, n, body_power * ctx->scene.pearl.interference_strength / M_PI,
 			ctx->body);
+	resample_to_cos(rgb, n, body_power * ctx->scene.pearl.interference_strength / M_PI,
+			(float (*)[3])(ctx->body_light + (size_t)k * COS_LUT_N * 3));
 
 	nacre_table_to_xyz(t, t->highlight, &cw, xyz);
 	for (int a = 0; a < n; a++) {
@@ -1249,6 +1256,39 @@ static int compare_z(const void *a, const void *b)
 	return (za > zb) - (za < zb);
 }
 
+/* The next spot centre: uniform on the unit sphere, z uniform in [−1, 1], φ uniform. */
+static void blemish_next(struct rng *rng, double c[3])
+{
+	double z = 2 * rng_uniform(rng) - 1, phi = 2 * M_PI * rng_uniform(rng);
+	double rho = sqrt(fmax(0, 1 - z * z));
+
+	c[0] = rho * cos(phi);
+	c[1] = rho * sin(phi);
+	c[2] = z;
+}
+
+int render_blemish_count(const struct render_pearl *p)
+{
+	double n = p->blemish_density_per_mm2 * M_PI * p->diameter_mm * p->diameter_mm;
+
+	if (!(isfinite(n) && n >= 0 && n <= MAX_BLEMISHES))
+		return -EINVAL;
+	return (int)lround(n);
+}
+
+int render_blemish_centres(const struct render_pearl *p, int max, double (*centres)[3])
+{
+	int n = render_blemish_count(p);
+	struct rng rng;
+
+	if (n < 0 || max < 0 || (max > 0 && !centres))
+		return -EINVAL;
+	rng_stream(&rng, p->seed, 1);
+	for (int i = 0; i < n && i < max; i++)
+		blemish_next(&rng, centres[i]);
+	return n;
+}
+
 static void prepare_texture(struct render_context *ctx)
 {
 	const struct render_pearl *p = &ctx->scene.pearl;
@@ -1265,15 +1305,13 @@ static void prepare_texture(struct render_context *ctx)
 	for (int i = 0; i < 3; i++)
 		for (int j = 0; j < 3; j++)
 			ctx->rot[i][j] = (float)p->orientation[i][j];
-	/* spots uniform on the unit sphere: z uniform in [−1, 1], φ uniform */
 	rng_stream(&rng, p->seed, 1);
 	for (int i = 0; i < ctx->blemish_count; i++) {
-		double z = 2 * rng_uniform(&rng) - 1, phi = 2 * M_PI * rng_uniform(&rng);
-		double rho = sqrt(fmax(0, 1 - z * z));
+		double c[3];
 
-		ctx->blemish[3 * i] = (float)(rho * cos(phi));
-		ctx->blemish[3 * i + 1] = (float)(rho * sin(phi));
-		ctx->blemish[3 * i + 2] = (float)z;
+		blemish_next(&rng, c);
+		for (int k = 0; k < 3; k++)
+			ctx->blemish[3 * i + k] = (float)c[k];
 	}
 	qsort(ctx->blemish, (size_t)ctx->blemish_count, 3 * sizeof(float), compare_z);
 	chord = alpha >= M_PI ? 2 : 2 * sin(alpha / 2);
@@ -1349,6 +1387,8 @@ static int prepare_camera(struct render_context *ctx)
 		normalize3(right);
 		cross3(back, right, up);
 		ctx->pitch_mm = (float)(cam->sensor_width_mm / cam->width);
+		ctx->pp_px[0] = (float)(0.5 * cam->width + cam->principal_offset_px[0]);
+		ctx->pp_px[1] = (float)(0.5 * cam->height + cam->principal_offset_px[1]);
 		ctx->focal_mm = (float)cam->focal_length_mm;
 		for (int k = 0; k < 3; k++) {
 			ctx->cam_back[k] = (float)back[k];
@@ -1396,10 +1436,12 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 			      sizeof(float));
 	ctx->blemish = calloc((size_t)(ctx->blemish_count ? ctx->blemish_count : 1) * 3,
 			      sizeof(float));
+	ctx->body_light = calloc((size_t)(scene->light_count ? scene->light_count : 1) *
+				 COS_LUT_N * 3, sizeof(float));
 	xyz = malloc(sizeof(double) * 3 * n);
 	rgb = malloc(sizeof(double) * 3 * n);
 	ones = malloc(sizeof(double) * t->spec.grid.count);
-	if (!ctx->hl_tint || !ctx->blemish || !xyz || !rgb || !ones) {
+	if (!ctx->hl_tint || !ctx->blemish || !ctx->body_light || !xyz || !rgb || !ones) {
 		err = -ENOMEM;
 		goto fail;
 	}
@@ -1460,6 +1502,7 @@ void render_context_free(struct render_context *ctx)
 		return;
 	free(ctx->hl_tint);
 	free(ctx->blemish);
+	free(ctx->body_light);
 	free(ctx->d_hl.v);
 	free(ctx->d_blur.v);
 	free(ctx->mc_lut);
@@ -1645,8 +1688,8 @@ static inline int ray_ortho(const struct render_context *ctx, float fx, float fy
 static inline int ray_pinhole(const struct render_context *ctx, float fx, float fy, float q[3],
 			      float d[3])
 {
-	float xs = (fx - 0.5f * ctx->scene.camera.width) * ctx->pitch_mm;
-	float ys = (0.5f * ctx->scene.camera.height - fy) * ctx->pitch_mm, len, c[3], tc;
+	float xs = (fx - ctx->pp_px[0]) * ctx->pitch_mm;
+	float ys = (ctx->pp_px[1] - fy) * ctx->pitch_mm, len, c[3], tc;
 	const float *w = ctx->cam_w;
 
 	for (int k = 0; k < 3; k++)
@@ -1809,5 +1852,221 @@ int render_components(const struct render_context *ctx, struct render_output *ou
 #pragma omp parallel for schedule(dynamic, 4)
 	for (int y = 0; y < h; y++)
 		row(ctx, &f, y);
+	return 0;
+}
+
+/* --- surface samples (added, issue 6) --- */
+
+/* Pixel (x, y) as row_generic (pinhole) shades it: the same rays, in the same order, with the
+ * same decisions. 1 and *s when it is shaded (covered), else 0. */
+static int sample_pixel(const struct render_context *ctx, int x, int y, struct render_sample *s)
+{
+	const struct render_geometry *g = &ctx->geom;
+	float lo = g->r_min_mm - ctx->margin_mm, hi = g->r_max_mm + ctx->margin_mm;
+	float lo2 = lo > 0 ? lo * lo : -1, hi2 = hi * hi;
+	float q[3], d[3], v[3] = { 0, 0, 0 }, b2, cov = 0;
+	struct render_hit hit;
+	int have = 0, ok;
+
+	ok = ray_pinhole(ctx, x + 0.5f, y + 0.5f, q, d);
+	b2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+	if (!ok || b2 >= hi2)
+		return 0;
+	if (render_geometry_hit(g, q, d, &hit)) {
+		have = 1;
+		for (int k = 0; k < 3; k++)
+			v[k] = -d[k];
+	}
+	if (b2 < lo2 || ctx->hard_edge) {
+		cov = have ? 1 : 0;
+	} else {
+		int cnt = 0, corners = 0;
+
+		for (int c = 0; c < 4; c++) {
+			float fx = x + ((c & 1) * (AA_GRID - 1) + 0.5f) / AA_GRID;
+			float fy = y + ((c >> 1) * (AA_GRID - 1) + 0.5f) / AA_GRID, qs[3], ds[3];
+			int in = ray_pinhole(ctx, fx, fy, qs, ds);
+
+			corners += in && render_geometry_covers(g, qs, ds);
+		}
+		if (corners == 4 * have) {
+			cov = (float)have;
+		} else {
+			for (int sy = 0; sy < AA_GRID; sy++)
+				for (int sx = 0; sx < AA_GRID; sx++) {
+					float fx = x + (sx + 0.5f) / AA_GRID;
+					float fy = y + (sy + 0.5f) / AA_GRID, qs[3], ds[3];
+
+					if (!ray_pinhole(ctx, fx, fy, qs, ds))
+						continue;
+					if (!have) {
+						if (!render_geometry_hit(g, qs, ds, &hit))
+							continue;
+						have = 1;
+						for (int k = 0; k < 3; k++)
+							v[k] = -ds[k];
+					} else if (!render_geometry_covers(g, qs, ds)) {
+						continue;
+					}
+					cnt++;
+				}
+			cov = (float)cnt / (AA_GRID * AA_GRID);
+		}
+	}
+	if (!(have && cov > 0))
+		return 0;
+	s->x = x;
+	s->y = y;
+	s->coverage = cov;
+	for (int k = 0; k < 3; k++) {
+		s->pos_mm[k] = hit.pos_mm[k];
+		s->normal[k] = hit.normal[k];
+		s->tex[k] = hit.tex[k];
+		s->view[k] = v[k];
+	}
+	return 1;
+}
+
+/* The shaded pixels of row y, appended to the array (doubled as needed). */
+static int samples_row(const struct render_context *ctx, int y, struct render_sample **arr,
+		       int *n, int *cap)
+{
+	for (int x = 0; x < ctx->scene.camera.width; x++) {
+		struct render_sample s;
+
+		if (!sample_pixel(ctx, x, y, &s))
+			continue;
+		if (*n == *cap) {
+			int nc = *cap ? 2 * *cap : 1024;
+			struct render_sample *a = realloc(*arr, (size_t)nc * sizeof(**arr));
+
+			if (!a)
+				return -ENOMEM;
+			*arr = a;
+			*cap = nc;
+		}
+		(*arr)[(*n)++] = s;
+	}
+	return 0;
+}
+
+int render_samples_pixels(const struct render_context *ctx, int count, const int (*px)[2],
+			  struct render_sample *out)
+{
+	int n = 0, w = ctx->scene.camera.width, h = ctx->scene.camera.height;
+
+	if (ctx->scene.camera.kind != RENDER_CAMERA_PINHOLE)
+		return -EOPNOTSUPP;
+	if (count < 0 || (count > 0 && (!px || !out)))
+		return -EINVAL;
+	for (int i = 0; i < count; i++) {
+		memset(&out[i], 0, sizeof(out[i]));
+		out[i].x = px[i][0];
+		out[i].y = px[i][1];
+		if (px[i][0] < 0 || px[i][1] < 0 || px[i][0] >= w || px[i][1] >= h)
+			continue;
+		n += sample_pixel(ctx, px[i][0], px[i][1], &out[i]);
+	}
+	return n;
+}
+
+int render_samples(const struct render_context *ctx, struct render_sample **samples, int *count)
+{
+	struct render_sample *arr = NULL;
+	int n = 0, cap = 0;
+
+	*samples = NULL;
+	*count = 0;
+	if (ctx->scene.camera.kind != RENDER_CAMERA_PINHOLE)
+		return -EOPNOTSUPP;
+	for (int y = 0; y < ctx->scene.camera.height; y++)
+		if (samples_row(ctx, y, &arr, &n, &cap)) {
+			free(arr);
+			return -ENOMEM;
+		}
+	*samples = arr;
+	*count = n;
+	return 0;
+}
+
+int render_shade_samples(const struct render_context *ctx, const struct render_sample *samples,
+			 int count, unsigned light_mask, float (*out)[RENDER_COMPONENT_COUNT][3])
+{
+	struct render_context *sub;
+	int nl = 0;
+
+	if (count < 0 || (count > 0 && (!samples || !out)))
+		return -EINVAL;
+	sub = malloc(sizeof(*sub));
+	if (!sub)
+		return -ENOMEM;
+	/* a shallow copy holding the chosen lights alone, compacted to 0..nl−1: the same
+	 * per-light tables, so a light shades as it would in a context of its own */
+	*sub = *ctx;
+	memset(sub->body, 0, sizeof(sub->body));
+	for (int k = 0; k < ctx->light_count; k++) {
+		const float *bl = ctx->body_light + (size_t)k * COS_LUT_N * 3;
+
+		if (!(light_mask & (1u << k)))
+			continue;
+		if (nl != k) {
+			sub->light_kind[nl] = ctx->light_kind[k];
+			memcpy(sub->l[nl], ctx->l[k], sizeof(sub->l[nl]));
+			memcpy(sub->lrel[nl], ctx->lrel[k], sizeof(sub->lrel[nl]));
+			sub->disc_r2[nl] = ctx->disc_r2[k];
+			memcpy(sub->prgb[nl], ctx->prgb[k], sizeof(sub->prgb[nl]));
+			sub->power[nl] = ctx->power[k];
+		}
+		for (int j = 0; j < COS_LUT_N; j++)
+			for (int c = 0; c < 3; c++)
+				sub->body[j][c] += bl[3 * j + c];
+		nl++;
+	}
+	sub->light_count = nl;
+	if (nl < ctx->light_count) {
+		/* the highlight tints of the chosen lights, in their new order */
+		float *tint = malloc(sizeof(float) * (size_t)(nl ? nl : 1) * COS_LUT_N * 3);
+
+		if (!tint) {
+			free(sub);
+			return -ENOMEM;
+		}
+		for (int k = 0, j = 0; k < ctx->light_count; k++)
+			if (light_mask & (1u << k))
+				memcpy(tint + (size_t)j++ * COS_LUT_N * 3,
+				       ctx->hl_tint + (size_t)k * COS_LUT_N * 3,
+				       sizeof(float) * COS_LUT_N * 3);
+		sub->hl_tint = tint;
+	}
+	for (int i0 = 0; i0 < count; i0 += BLK) {
+		struct block b;
+		float o[RENDER_COMPONENT_COUNT][3][BLK];
+		int nn = count - i0 < BLK ? count - i0 : BLK;
+
+		b.n = nn;
+		b.has_tex = 1;
+		b.v_const = 0;
+		for (int t = 0; t < nn; t++) {
+			const struct render_sample *s = &samples[i0 + t];
+
+			for (int k = 0; k < 3; k++) {
+				b.pos[k][t] = s->pos_mm[k];
+				b.p0[k][t] = s->normal[k];
+				b.tex[k][t] = s->tex[k];
+				b.v[k][t] = s->view[k];
+			}
+		}
+		shade_block(sub, &b, o);
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++) {
+			if (!(sub->mask & RENDER_MASK(j)))
+				continue;
+			for (int t = 0; t < nn; t++)
+				for (int c = 0; c < 3; c++)
+					out[i0 + t][j][c] = o[j][c][t];
+		}
+	}
+	if (sub->hl_tint != ctx->hl_tint)
+		free(sub->hl_tint);
+	free(sub);
 	return 0;
 }

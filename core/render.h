@@ -129,6 +129,12 @@ struct render_camera {
 	enum render_camera_kind kind;
 	double focal_length_mm, sensor_width_mm; /* pinhole, > 0 */
 	double position_mm[3], target_mm[3], up[3]; /* pinhole pose in the rig frame */
+	/* added (issue 6): pinhole only, finite. Where the optical axis meets the image, in
+	 * pixels from the image centre (x right, y down): the principal point sits at
+	 * (width/2 + principal_offset_px[0], height/2 + principal_offset_px[1]). Default 0. A
+	 * crop window (x0, y0, w, h) of a W-pixel-wide frame with pitch p renders as a w × h
+	 * camera with sensor_width_mm = p w and offset (W/2 − x0 − w/2, H/2 − y0 − h/2). */
+	double principal_offset_px[2];
 };
 
 enum render_light_kind { RENDER_LIGHT_DISTANT, RENDER_LIGHT_DISC };
@@ -256,6 +262,47 @@ void render_shade(const struct render_context *ctx, const double point[3], const
 double render_beckmann_d(double cos_delta, double m);
 /* Smith masking for Beckmann, Walter et al. 2007 rational approximation (their eq. 27). */
 double render_beckmann_g1(double cos_theta, double m);
+
+/* added (issue 6): the blemish spots as the renderer places them (unless
+ * RENDER_FLAG_MEAN_TEXTURE): lround(density × π d²) spots of blemish_radius_mm, centred
+ * uniformly on the pearl (unit vectors in the pearl's own frame, seeded by pearl->seed).
+ * render_blemish_count returns the count or -EINVAL (a density the renderer refuses);
+ * render_blemish_centres writes the first min(count, max) centres and returns the count, or
+ * -EINVAL. */
+int render_blemish_count(const struct render_pearl *pearl);
+int render_blemish_centres(const struct render_pearl *pearl, int max, double (*centres)[3]);
+
+/* added (issue 6): the camera's pixels as surface samples, and the shading of samples, so a
+ * fit can sample the geometry once and shade it many times (and shade only some lights).
+ * A sample is a pixel render_components shades: its coverage (the composite's alpha) and the
+ * surface point it is shaded at, exactly as render_components finds them. */
+struct render_sample {
+	int x, y;          /* the pixel */
+	float coverage;    /* (0, 1] */
+	float pos_mm[3];   /* the point relative to the pearl's centre, world frame */
+	float normal[3];   /* unit outward normal, world frame (a caller may tilt it) */
+	float tex[3];      /* the pearl-frame texture point */
+	float view[3];     /* unit vector toward the camera */
+};
+
+/* Every covered pixel of the (PINHOLE) camera, row by row: *samples from malloc (free()), NULL
+ * when there are none. Returns 0, -EOPNOTSUPP (an orthographic camera), -ENOMEM. */
+int render_samples(const struct render_context *ctx, struct render_sample **samples,
+		   int *count);
+/* The pixels px[i] = (x, y) of the PINHOLE camera as render_samples gives them (coverage and
+ * the hit shaded), or coverage 0 (and the rest zero but x, y) where render_components leaves
+ * the pixel empty or it is outside the image. Returns the number covered, -EOPNOTSUPP
+ * (orthographic), -EINVAL. */
+int render_samples_pixels(const struct render_context *ctx, int count, const int (*px)[2],
+			  struct render_sample *out);
+/* Shade samples with the lights in light_mask (bit k: scene light k) as if the scene held
+ * those lights alone (the luminous body too is driven by them alone): out[i][component][c] is
+ * what render_components gives component c of sample i's pixel (the composite is their sum),
+ * bit for bit, when light_mask holds every light and the samples are render_samples'. Only
+ * the components in the scene's mask are written. The normal is used as given (texture
+ * bump, spots and sheen apply on top as in the scene). Returns 0, -EINVAL, -ENOMEM. */
+int render_shade_samples(const struct render_context *ctx, const struct render_sample *samples,
+			 int count, unsigned light_mask, float (*out)[RENDER_COMPONENT_COUNT][3]);
 
 /* The Monte Carlo table's BRDF without the outer surface's single reflection: per bin, the
  * table minus the bin mean (cosine weighted, sub × sub samples) of the single rough interface

@@ -1,0 +1,3075 @@
+/* Analysis-by-synthesis (issue 6): pearl_fit.h says what; this file says how.
+ *
+ * The model of frame p (pattern p, LEDs k at drive d_pk, frame value F_p per unit radiance)
+ * at a pixel of coverage α, per colour channel c:
+ *
+ *   y_pc = F_p α Σ_k d_pk [ a_c D_kc + s_I I_kc + s_B B_kc + s_H H_kc ] + α R_c b_pc
+ *          + (1 − α) b_pc                                                            (1)
+ *
+ * D_k: Lambert term of LED k with a white body of unit strength; I_k: the luminous body
+ * (interference) at unit strength; B_k: the layered blur at unit strength, tinted by the body;
+ * H_k: the microfacet highlight (physical: s_H = 1 unless free_highlight); R: the Fresnel
+ * mirror of a unit enclosure; b_pc the frame's background (the enclosure), measured in an
+ * annulus around the pearl. Every image is the renderer's own (render_shade_samples with
+ * RENDER_FLAG_MEAN_TEXTURE), so the model is the sim camera's rendering up to the texture.
+ * For fixed nonlinear parameters — roughness m, blur growth, the nacre table, the geometry —
+ * (1) is linear in x = (a_R, a_G, a_B, s_I, s_B[, s_H]); x is solved by non-negative weighted
+ * least squares with the noise model's weights w = 1 / (noise_gain y + noise_floor) (variable
+ * projection: Golub & Pereyra 1973), so NLopt's BOBYQA searches (ln m, growth) and the
+ * geometry (centre, diameter) only. Clipped values are censored: they are left out of the
+ * least squares and cost w (saturation − model)² where the model falls below saturation.
+ *
+ * The nacre bank is scanned entry by entry (the luminous body depends on the thickness, not on
+ * the light's direction: one interference image per LED and entry) and the thickness refined
+ * by a parabola through the three best entries' chi-square; its stderr from that parabola's
+ * curvature, σ² = 2 / (∂²χ²/∂T²). Uncertainties of the rest from the Gauss–Newton curvature
+ * JᵀWJ at the optimum (numerical Jacobian for the nonlinear parameters, the component images
+ * for the linear ones), scaled by the reduced chi-square when it exceeds 1.
+ *
+ * Frames are fitted at 1/downsample of their size: box-averaged (variance / downsample²),
+ * rendered at the reduced size with the same optics (pitch × downsample) in a crop window
+ * around the pearl (principal-point offset). A point-sampled model is not a box average
+ * where the image curves within a pixel — a highlight's tail, the luminous body's rings
+ * crowding toward the limb, the outline — so there (fine_flag) a pixel's model is the box
+ * average of its full-resolution pixels, sampled as the renderer samples them (coverage and
+ * all). Without it a lustrous pearl's roughness came out 14 % high.
+ *
+ * The steps (fit_run, fit_smooth): the outline from the frames (the station's measurement
+ * seeds it); a coarse scan of the luster range; the geometry (centre in the seat plane and
+ * diameter) on a band of pixels about the outline; the bank; BOBYQA on (ln m, ln of the
+ * blur's middle lobe width) from the scan's best basins; the geometry again; the bank; a
+ * polish with the body's brightness; then the grain (below); the curvature; the spots. While
+ * the grain is unknown the least squares are robust (Huber, k = 3): the grain's glints are
+ * outliers to a smooth highlight. The grain: per pixel, the tilt of the normal that best
+ * explains the residual through the model's response to a tilt (tilt_step, three rounds
+ * with the roughness refitted between); dropped when it does not explain 3 % of the residual.
+ * The misfit reported is plain least squares at the estimate; FIT_HIGH_RESIDUAL tests it
+ * with each value's variance raised by what a tilt error of half the grain's rms tilt would
+ * leave (chi2_texture), since the per-pixel tilt is only an estimate (measured on the sim's
+ * pearls: it misses the true tilt by about half its rms). Tilt left unexplained broadens the
+ * highlight (m² + 2σ²), so the roughness's stderr gains the bias all of the grain's rms
+ * tilt would cause: where the grain's tilt is comparable to the roughness the luster
+ * cannot be told from the grain, and the stderr says so (FIT_NOT_IDENTIFIABLE beyond
+ * identifiable_rel).
+ *
+ * Known limits (measured, see the report of issue 6): heavy grain on a lustrous pearl
+ * (tilt ≳ m) leaves a residual the tilt estimate does not remove, so such pearls come out
+ * FIT_HIGH_RESIDUAL (or with a wide roughness stderr); the outline of a dark pearl against the
+ * dark enclosure is faint, so its diameter rests on the shading; spheroids are fitted with
+ * their axis in the image plane (tilted ones, drops and baroque shapes leave a residual). */
+#include "pearl_fit.h"
+
+#include <errno.h>
+#include <math.h>
+#include <nlopt.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "render_geometry.h"
+#include "render_noise.h"
+#include "rng.h"
+
+#define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
+#define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
+#define NPAR_MAX (NLIN_MAX + NNL)
+#define LN_M_MIN (-4.0)       /* m in [0.018, 0.8] */
+#define LN_M_MAX (-0.22)
+#define GROWTH_MIN 0.0
+#define GROWTH_MAX 1.6
+#define BODY_DIFFUSE_GUESS 0.35 /* diffuse strength assumed to split albedo into body tint */
+#define REGION_MARGIN_PX 3.0  /* the fit region: the pearl's disc plus this (reduced px) */
+#define FINE_NOISE_SHARE 0.5  /* box-filter a pixel whose box correction exceeds this × σ */
+#define HUBER_K 3.0           /* robust stage: residuals beyond 3 sigma count linearly */
+#define RESIDUAL_HUBER_K 8.0  /* the residual test: beyond 8 sigma */
+
+/* ---- names and options ------------------------------------------------------------------ */
+
+static const char *const param_names[FIT_PARAM_COUNT] = {
+	"diameter_mm", "albedo_r", "albedo_g", "albedo_b", "interference_strength",
+	"aragonite_nm", "roughness_m", "blur_growth", "blur_strength", "grain_strength_rad",
+	"blemish_density_per_mm2",
+};
+
+const char *pearl_fit_param_name(enum pearl_fit_param_id id)
+{
+	return (unsigned)id < FIT_PARAM_COUNT ? param_names[id] : "?";
+}
+
+const char *pearl_fit_status_name(enum pearl_fit_status s)
+{
+	switch (s) {
+	case FIT_OK:
+		return "ok";
+	case FIT_NO_PEARL:
+		return "no-pearl";
+	case FIT_MANY_PEARLS:
+		return "many-pearls";
+	case FIT_CUT_BY_EDGE:
+		return "cut-by-edge";
+	case FIT_SATURATED:
+		return "saturated";
+	case FIT_OUT_OF_FOCUS:
+		return "out-of-focus";
+	case FIT_HIGH_RESIDUAL:
+		return "high-residual";
+	case FIT_NOT_IDENTIFIABLE:
+		return "not-identifiable";
+	case FIT_BAD_INPUT:
+		return "bad-input";
+	}
+	return "?";
+}
+
+void pearl_fit_options_default(struct pearl_fit_options *opt)
+{
+	memset(opt, 0, sizeof(*opt));
+	opt->downsample = 2;
+	opt->max_evaluations = 60;
+	opt->starts = 2;
+	opt->residual_limit = 4;
+	opt->identifiable_rel = 0.25;
+	opt->saturated_limit = 0.6;
+	opt->focus_limit = 0.7;
+	opt->free_highlight = false;
+	opt->refine_geometry = true;
+	opt->grain_normals = true;
+	opt->zone_deg = 60;
+	opt->blemish_min_area_mm2 = 10;
+}
+
+/* ---- small vector helpers --------------------------------------------------------------- */
+
+static double dot3(const double a[3], const double b[3])
+{
+	return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+static void cross3(const double a[3], const double b[3], double c[3])
+{
+	c[0] = a[1] * b[2] - a[2] * b[1];
+	c[1] = a[2] * b[0] - a[0] * b[2];
+	c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static int normalize3(double v[3])
+{
+	double n = sqrt(dot3(v, v));
+
+	if (!(n > 0))
+		return -1;
+	for (int k = 0; k < 3; k++)
+		v[k] /= n;
+	return 0;
+}
+
+static double now_s(void)
+{
+	struct timespec t;
+
+	clock_gettime(CLOCK_MONOTONIC, &t);
+	return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+/* The pinhole camera's basis, as render.c builds it: back toward the camera, right, up. */
+struct cam_basis {
+	double pos[3], back[3], right[3], up[3];
+	double focal_mm, pitch_mm; /* full-frame pitch */
+	double pp[2];              /* principal point, full-frame pixels */
+};
+
+static int cam_basis_init(const struct render_camera *c, struct cam_basis *b)
+{
+	for (int k = 0; k < 3; k++) {
+		b->pos[k] = c->position_mm[k];
+		b->back[k] = c->position_mm[k] - c->target_mm[k];
+	}
+	if (normalize3(b->back))
+		return -EINVAL;
+	cross3(c->up, b->back, b->right);
+	if (normalize3(b->right))
+		return -EINVAL;
+	cross3(b->back, b->right, b->up);
+	b->focal_mm = c->focal_length_mm;
+	b->pitch_mm = c->sensor_width_mm / c->width;
+	b->pp[0] = 0.5 * c->width + c->principal_offset_px[0];
+	b->pp[1] = 0.5 * c->height + c->principal_offset_px[1];
+	return 0;
+}
+
+/* World point → full-frame pixel coordinates (x right, y down); depth along the axis. */
+static void cam_project(const struct cam_basis *b, const double p[3], double px[2], double *depth)
+{
+	double v[3] = { p[0] - b->pos[0], p[1] - b->pos[1], p[2] - b->pos[2] };
+	double z = -dot3(v, b->back);
+
+	px[0] = b->pp[0] + b->focal_mm * dot3(v, b->right) / z / b->pitch_mm;
+	px[1] = b->pp[1] - b->focal_mm * dot3(v, b->up) / z / b->pitch_mm;
+	if (depth)
+		*depth = z;
+}
+
+/* The ray through full-frame pixel coordinates px meets the plane through the camera's target
+ * facing the camera (the seat plane) at p. */
+static void cam_unproject_seat(const struct cam_basis *b, const struct render_camera *c,
+			       const double px[2], double p[3])
+{
+	double xs = (px[0] - b->pp[0]) * b->pitch_mm, ys = (b->pp[1] - px[1]) * b->pitch_mm;
+	double d[3], t, tv[3];
+
+	for (int k = 0; k < 3; k++) {
+		d[k] = xs * b->right[k] + ys * b->up[k] - b->focal_mm * b->back[k];
+		tv[k] = c->target_mm[k] - b->pos[k];
+	}
+	t = dot3(tv, b->back) / dot3(d, b->back);
+	for (int k = 0; k < 3; k++)
+		p[k] = b->pos[k] + t * d[k];
+}
+
+/* ---- the fit's state -------------------------------------------------------------------- */
+
+/* The model's shape: a sphere, or a spheroid whose axis lies in the image plane along the
+ * outline's major (OVAL, prolate) or minor (BUTTON, oblate) axis. */
+struct geom {
+	double pos[3];          /* centre, rig frame, mm */
+	double diameter;        /* the equator's diameter, mm */
+	enum render_shape shape;
+	double axis_ratio;
+	double orient[3][3];
+};
+
+struct fit {
+	const struct pearl_fit_rig *rig;
+	const struct nacre_bank *bank;
+	const struct pearl_fit_options *opt;
+	struct render_camera camera; /* the rig's, focal length matched to the calibration */
+	struct cam_basis cam;
+	int P, pat[PEARL_FIT_MAX_PATTERNS]; /* fitted patterns (some LED on): rig indices */
+	int L, led[PEARL_FIT_MAX_LEDS];     /* LEDs a fitted pattern drives: rig indices */
+	double drive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
+	double F[PEARL_FIT_MAX_PATTERNS];
+	int ds, wr, hr;                     /* downsample, reduced frame size */
+	int x0, y0, cw, ch, npx;            /* the crop window, reduced pixels */
+	double pitch_r;                     /* reduced pitch, mm on the sensor */
+	double mm_per_px_r;                 /* reduced pixel at the seat, mm */
+	float *y;                           /* [p][npx][3] reduced frames */
+	float *w;                           /* [p][npx][3] weights; 0: clipped */
+	unsigned char *region;              /* [npx] in the fit region */
+	unsigned char *excl;                /* [npx] left out of the final chi-square (spots) */
+	double bg[PEARL_FIT_MAX_PATTERNS][3];
+	double vg, vf, sat;                 /* reduced noise model, saturation level */
+	double region_c[2], region_r;       /* region disc, crop pixel coordinates */
+	struct geom g;
+	/* samples of the current geometry */
+	struct render_sample *smp;
+	int ns;
+	int *spx;                           /* [ns] crop pixel of each sample */
+	int *pix_smp;                       /* [npx] sample of each crop pixel, or -1 */
+	float (*shade)[RENDER_COMPONENT_COUNT][3]; /* [npx] scratch */
+	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
+	float *jt2;                         /* [p][npx][3] |∂model/∂tilt|² per value (by sample) */
+	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
+	float *cd, *ci, *chl, *cb, *cm;     /* per used LED [L][npx*3]; mirror [npx*3] */
+	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
+	/* box-filtered specular: where the highlight curves within a pixel, the point-sampled
+	 * model differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f''
+	 * ≈ 13 % brighter averaged over a pixel of σ/2), so there the highlight and blur are
+	 * the mean of ds² sub-samples at the full-resolution pixel centres */
+	unsigned char *fine_px;             /* [npx] */
+	int nfine;
+	int *fine_smp;                      /* [npx] the flagged samples */
+	struct render_sample *fine_sub;     /* [nfine * ds²] */
+	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
+	double chi2_bg;                     /* region pixels with no sample: y vs background */
+	long nval_bg;
+	/* the nonlinear state */
+	double ln_m, growth, body[3], chroma[3], body_max;
+	int entry;
+	/* the linear solution */
+	int nlin;
+	double x[NLIN_MAX];
+	double chi2;
+	long nval;
+	int evals;
+	int err;                            /* a render error inside an NLopt callback */
+	int robust;                         /* Huber weights in the linear solve (solve_linear) */
+	int hold_x;                         /* solve_linear: keep x, only the chi-square */
+	float *rows;                        /* solve_linear's rows */
+	size_t rows_cap;
+};
+
+/* Free the arrays sized by the window (not smp, which sample_geometry owns). */
+static void fit_free_arrays(struct fit *f)
+{
+	free(f->y);
+	free(f->w);
+	free(f->region);
+	free(f->excl);
+	free(f->spx);
+	free(f->pix_smp);
+	free(f->shade);
+	free(f->cd);
+	free(f->ci);
+	free(f->chl);
+	free(f->cb);
+	free(f->cm);
+	free(f->pd);
+	free(f->pi);
+	free(f->phl);
+	free(f->pb);
+	free(f->fine_px);
+	free(f->fine_smp);
+	free(f->fine_sub);
+	free(f->fine_shade);
+	free(f->tilt);
+	free(f->jt2);
+	free(f->ngeo);
+	free(f->rows);
+	f->y = f->w = NULL;
+	f->region = f->excl = f->fine_px = NULL;
+	f->spx = f->pix_smp = f->fine_smp = NULL;
+	f->shade = NULL;
+	f->cd = f->ci = f->chl = f->cb = f->cm = NULL;
+	f->pd = f->pi = f->phl = f->pb = NULL;
+	f->fine_sub = NULL;
+	f->fine_shade = NULL;
+	f->tilt = f->jt2 = f->ngeo = NULL;
+	f->rows = NULL;
+	f->rows_cap = 0;
+	f->nfine = 0;
+}
+
+static void fit_free(struct fit *f)
+{
+	fit_free_arrays(f);
+	free(f->smp);
+	memset(f, 0, sizeof(*f));
+}
+
+/* An orthonormal frame whose third column is the unit vector u. */
+static void frame_from_axis(const double u[3], double r[3][3])
+{
+	double a[3] = { 1, 0, 0 }, x[3], y[3];
+
+	if (fabs(u[0]) > 0.8) {
+		a[0] = 0;
+		a[1] = 1;
+	}
+	cross3(a, u, x);
+	normalize3(x);
+	cross3(u, x, y);
+	for (int k = 0; k < 3; k++) {
+		r[k][0] = x[k];
+		r[k][1] = y[k];
+		r[k][2] = u[k];
+	}
+}
+
+/* The model pearl of the current state (tables from entry; strengths 1; no texture). */
+static void model_pearl(const struct fit *f, const struct geom *g, struct render_pearl *p)
+{
+	memset(p, 0, sizeof(*p));
+	p->diameter_mm = g->diameter;
+	p->tables = f->bank->tables[f->entry];
+	p->roughness_m = exp(f->ln_m);
+	p->highlight_strength = 1;
+	p->mirror_strength = 1;
+	p->grain_size_mm = 0.4;
+	p->blemish_radius_mm = 0.15;
+	p->blemish_albedo = 0.35;
+	p->seed = 1;
+	p->shape = g->shape;
+	p->axis_ratio = g->axis_ratio;
+	p->relief_seed = 1;
+	memcpy(p->orientation, g->orient, sizeof(p->orientation));
+	memcpy(p->position_mm, g->pos, sizeof(p->position_mm));
+}
+
+/* The scene the fit renders: the crop camera at the reduced pitch, every used LED at full
+ * drive, a unit enclosure (so the mirror component is the Fresnel reflectance R). */
+static void fit_scene(const struct fit *f, const struct geom *g, unsigned mask,
+		      struct render_scene *s)
+{
+	const struct render_camera *c = &f->camera;
+
+	render_scene_default(s);
+	model_pearl(f, g, &s->pearl);
+	s->camera = *c;
+	s->camera.kind = RENDER_CAMERA_PINHOLE;
+	s->camera.width = f->cw;
+	s->camera.height = f->ch;
+	s->camera.sensor_width_mm = f->pitch_r * f->cw;
+	/* the full frame's principal point in reduced pixels is its own /ds; in the crop: */
+	s->camera.principal_offset_px[0] = f->cam.pp[0] / f->ds - f->x0 - 0.5 * f->cw;
+	s->camera.principal_offset_px[1] = f->cam.pp[1] / f->ds - f->y0 - 0.5 * f->ch;
+	s->light_count = f->L;
+	for (int l = 0; l < f->L; l++)
+		s->lights[l] = f->rig->leds[f->led[l]];
+	s->surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
+	for (int k = 0; k < 3; k++) {
+		s->surroundings.top_rgb[k] = 1;
+		s->surroundings.bottom_rgb[k] = 1;
+	}
+	render_blur_default(&s->blur);
+	s->blur.growth = f->growth;
+	s->blur.strength = 1;
+	s->mask = mask;
+	s->flags = RENDER_FLAG_MEAN_TEXTURE;
+}
+
+/* ---- set-up: frames, window, background ------------------------------------------------- */
+
+static int alloc_arrays(struct fit *f)
+{
+	size_t n3 = (size_t)f->npx * 3;
+
+	f->y = calloc((size_t)f->P * n3, sizeof(float));
+	f->w = calloc((size_t)f->P * n3, sizeof(float));
+	f->region = calloc((size_t)f->npx, 1);
+	f->excl = calloc((size_t)f->npx, 1);
+	if (!f->excl)
+		return -ENOMEM;
+	f->spx = calloc((size_t)f->npx, sizeof(int));
+	f->pix_smp = calloc((size_t)f->npx, sizeof(int));
+	f->shade = calloc((size_t)f->npx, sizeof(*f->shade));
+	f->cd = calloc((size_t)f->L * n3, sizeof(float));
+	f->ci = calloc((size_t)f->L * n3, sizeof(float));
+	f->chl = calloc((size_t)f->L * n3, sizeof(float));
+	f->cb = calloc((size_t)f->L * n3, sizeof(float));
+	f->cm = calloc(n3, sizeof(float));
+	f->pd = calloc((size_t)f->P * n3, sizeof(float));
+	f->pi = calloc((size_t)f->P * n3, sizeof(float));
+	f->phl = calloc((size_t)f->P * n3, sizeof(float));
+	f->pb = calloc((size_t)f->P * n3, sizeof(float));
+	f->fine_px = calloc((size_t)f->npx, 1);
+	f->tilt = calloc(n3, sizeof(float));
+	f->jt2 = calloc((size_t)f->P * n3, sizeof(float));
+	f->ngeo = calloc(n3, sizeof(float));
+	if (!f->tilt || !f->jt2 || !f->ngeo)
+		return -ENOMEM;
+	f->fine_smp = calloc((size_t)f->npx, sizeof(int));
+	if (!f->fine_px || !f->fine_smp)
+		return -ENOMEM;
+	if (!f->y || !f->w || !f->region || !f->spx || !f->pix_smp || !f->shade || !f->cd ||
+	    !f->ci || !f->chl || !f->cb || !f->cm || !f->pd || !f->pi || !f->phl || !f->pb)
+		return -ENOMEM;
+	return 0;
+}
+
+/* Box-average the crop of every fitted frame; a reduced value is clipped when any of its
+ * full-resolution values is. Weights from the noise model of a mean of ds² values. */
+static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
+{
+	int ds = f->ds;
+	double inv = 1.0 / (ds * ds);
+
+	for (int p = 0; p < f->P; p++) {
+		const struct image *img = in->frames[f->pat[p]];
+		float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
+
+		for (int j = 0; j < f->ch; j++)
+			for (int i = 0; i < f->cw; i++) {
+				size_t o = ((size_t)j * f->cw + i) * 3;
+				double sum[3] = { 0, 0, 0 };
+				int clip[3] = { 0, 0, 0 };
+
+				for (int v = 0; v < ds; v++) {
+					const float *row = image_at(img, (f->x0 + i) * ds,
+								    (f->y0 + j) * ds + v);
+
+					for (int u = 0; u < ds; u++, row += img->channels)
+						for (int c = 0; c < 3; c++) {
+							float x = row[img->channels >= 3 ? c : 0];
+
+							sum[c] += x;
+							clip[c] |= !(x < f->sat);
+						}
+				}
+				for (int c = 0; c < 3; c++) {
+					double m = sum[c] * inv;
+
+					y[o + c] = (float)m;
+					w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
+						   (float)(1.0 / (f->vg * (m > 0 ? m : 0) + f->vf));
+				}
+			}
+	}
+}
+
+/* The background of each frame: the mean over the window's outer band (outside the pearl
+ * whatever its size within reason), clipped at 4 sigma of the noise to skip dust. */
+static void estimate_background(struct fit *f)
+{
+	int band = 3;
+
+	for (int p = 0; p < f->P; p++) {
+		const float *y = f->y + (size_t)p * f->npx * 3;
+
+		for (int c = 0; c < 3; c++) {
+			double mean = 0, lim = INFINITY;
+
+			for (int pass = 0; pass < 2; pass++) {
+				double s = 0;
+				long n = 0;
+
+				for (int j = 0; j < f->ch; j++)
+					for (int i = 0; i < f->cw; i++) {
+						double v;
+
+						if (i >= band && i < f->cw - band && j >= band &&
+						    j < f->ch - band)
+							continue;
+						v = y[((size_t)j * f->cw + i) * 3 + c];
+						if (fabs(v - mean) > lim)
+							continue;
+						s += v;
+						n++;
+					}
+				mean = n ? s / n : 0;
+				lim = 4 * sqrt(f->vg * fmax(mean, 0) + f->vf);
+			}
+			f->bg[p][c] = mean;
+		}
+	}
+}
+
+/* The outline's radius (crop pixels) and centre from the frames themselves: the outermost
+ * radius about the start centre where the pixels stand out of the background by 3 sigma on
+ * average over the patterns and channels, and the centroid of the pixels that stand out. The
+ * station's measurement segments one frame at a fixed level, which cuts the limb of dark or
+ * limb-darkened pearls; this only seeds the geometry fit. */
+static void outline_from_frames(const struct fit *f, double c[2], double *r)
+{
+	int nb = (int)(0.5 * (f->cw < f->ch ? f->cw : f->ch)) + 1;
+	double *sum = calloc((size_t)nb, sizeof(double)), sx = 0, sy = 0, sn = 0;
+	long *cnt = calloc((size_t)nb, sizeof(long));
+	double r_out = *r;
+
+	if (!sum || !cnt) {
+		free(sum);
+		free(cnt);
+		return;
+	}
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++) {
+			double dx = i + 0.5 - c[0], dy = j + 0.5 - c[1], s = 0;
+			int b = (int)sqrt(dx * dx + dy * dy), n = 0;
+
+			for (int p = 0; p < f->P; p++)
+				for (int k = 0; k < 3; k++) {
+					size_t o = ((size_t)p * f->npx + (size_t)j * f->cw + i) * 3 + k;
+					double sd = sqrt(f->vg * fmax(f->bg[p][k], 0) + f->vf);
+
+					s += fabs(f->y[o] - f->bg[p][k]) / sd;
+					n++;
+				}
+			s /= n;
+			if (s > 3) {
+				sx += i + 0.5;
+				sy += j + 0.5;
+				sn++;
+			}
+			if (b < nb) {
+				sum[b] += s;
+				cnt[b]++;
+			}
+		}
+	for (int b = nb - 1; b >= 0; b--)
+		if (cnt[b] && sum[b] / cnt[b] > 3) {
+			r_out = b + 0.5;
+			break;
+		}
+	if (sn > 0 && r_out > 2) {
+		c[0] = sx / sn;
+		c[1] = sy / sn;
+	}
+	*r = r_out;
+	free(sum);
+	free(cnt);
+}
+
+/* ---- rendering the model ---------------------------------------------------------------- */
+
+/* A sample's normal tilted by the grain estimate of its pixel: n + t, normalised. */
+static void apply_tilt(const struct fit *f, int px, struct render_sample *s)
+{
+	const float *t = f->tilt + (size_t)px * 3;
+	float n[3], len;
+
+	if (t[0] == 0 && t[1] == 0 && t[2] == 0)
+		return;
+	for (int k = 0; k < 3; k++)
+		n[k] = s->normal[k] + t[k];
+	len = sqrtf(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+	for (int k = 0; k < 3; k++)
+		s->normal[k] = n[k] / len;
+}
+
+/* The sub-samples of the flagged pixels: their ds² full-resolution pixels as the renderer
+ * samples them at full resolution (coverage and shading point), so that a flagged pixel's
+ * model is the box average of what the frames' pixels saw: its coverage the mean of theirs,
+ * its shading their coverage-weighted mean (shade_leds). */
+static int fine_build(struct fit *f)
+{
+	int d2 = f->ds * f->ds, n = 0, hits;
+	int (*px)[2];
+	struct render_scene s;
+	struct render_context *ctx;
+
+	f->nfine = 0;
+	if (f->ds < 2)
+		return 0;
+	for (int i = 0; i < f->ns; i++)
+		if (f->fine_px[f->spx[i]])
+			f->fine_smp[n++] = i;
+	free(f->fine_sub);
+	free(f->fine_shade);
+	f->fine_sub = malloc(sizeof(*f->fine_sub) * (size_t)(n ? n : 1) * d2);
+	f->fine_shade = malloc(sizeof(*f->fine_shade) * (size_t)(n ? n : 1) * d2);
+	px = malloc(sizeof(*px) * (size_t)(n ? n : 1) * d2);
+	if (!f->fine_sub || !f->fine_shade || !px) {
+		free(px);
+		return -ENOMEM;
+	}
+	for (int k = 0; k < n; k++) {
+		const struct render_sample *sm = &f->smp[f->fine_smp[k]];
+
+		for (int b = 0; b < f->ds; b++)
+			for (int a = 0; a < f->ds; a++) {
+				px[k * d2 + b * f->ds + a][0] = sm->x * f->ds + a;
+				px[k * d2 + b * f->ds + a][1] = sm->y * f->ds + b;
+			}
+	}
+	/* the crop at full resolution */
+	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	s.camera.width = f->cw * f->ds;
+	s.camera.height = f->ch * f->ds;
+	s.camera.sensor_width_mm = f->cam.pitch_mm * s.camera.width;
+	s.camera.principal_offset_px[0] = f->cam.pp[0] - f->x0 * f->ds - 0.5 * s.camera.width;
+	s.camera.principal_offset_px[1] = f->cam.pp[1] - f->y0 * f->ds - 0.5 * s.camera.height;
+	hits = render_prepare(&s, &ctx);
+	if (!hits) {
+		hits = render_samples_pixels(ctx, n * d2, (const int (*)[2])px, f->fine_sub);
+		render_context_free(ctx);
+	}
+	free(px);
+	if (hits < 0)
+		return hits;
+	f->nfine = n;
+	for (int k = 0; k < n; k++) {
+		double cov = 0;
+
+		for (int q = 0; q < d2; q++) {
+			cov += f->fine_sub[k * d2 + q].coverage;
+			if (f->fine_sub[k * d2 + q].coverage > 0)
+				apply_tilt(f, f->spx[f->fine_smp[k]], &f->fine_sub[k * d2 + q]);
+		}
+		f->smp[f->fine_smp[k]].coverage = (float)(cov / d2);
+	}
+	return 0;
+}
+
+/* Sample the geometry g: the covered pixels of the crop and the background-only residual of
+ * the region's other pixels. */
+static int sample_geometry(struct fit *f, const struct geom *g)
+{
+	struct render_scene s;
+	struct render_context *ctx;
+	int err;
+
+	fit_scene(f, g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	err = render_prepare(&s, &ctx);
+	if (err)
+		return err;
+	free(f->smp);
+	f->smp = NULL;
+	err = render_samples(ctx, &f->smp, &f->ns);
+	if (err) {
+		render_context_free(ctx);
+		return err;
+	}
+	for (int i = 0; i < f->npx; i++)
+		f->pix_smp[i] = -1;
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->smp[i].y * f->cw + f->smp[i].x;
+
+		f->spx[i] = px;
+		f->pix_smp[px] = i;
+		memcpy(f->ngeo + (size_t)i * 3, f->smp[i].normal, sizeof(float) * 3);
+		apply_tilt(f, px, &f->smp[i]);
+	}
+	render_context_free(ctx);
+	f->g = *g;
+	/* the outline is always box-filtered (the limb's shading and the coverage are steep) */
+	for (int i = 0; i < f->ns; i++)
+		if (f->smp[i].coverage < 1)
+			f->fine_px[f->spx[i]] = 1;
+	err = fine_build(f);
+	if (err)
+		return err;
+	f->chi2_bg = 0;
+	f->nval_bg = 0;
+	for (int px = 0; px < f->npx; px++) {
+		if (!f->region[px] || f->pix_smp[px] >= 0)
+			continue;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				double r = f->y[o] - f->bg[p][c];
+
+				if (f->w[o] > 0) {
+					f->chi2_bg += f->w[o] * r * r;
+					f->nval_bg++;
+				} else if (f->bg[p][c] < f->y[o]) {
+					/* clipped where the model has background */
+					double q = f->y[o] - f->bg[p][c];
+
+					f->chi2_bg += q * q / (f->vg * f->y[o] + f->vf);
+				}
+			}
+	}
+	f->g = *g;
+	return 0;
+}
+
+/* Shade the samples with each used LED alone; copy the asked components per LED. */
+static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
+		      float *hl, float *bl, float *mirror)
+{
+	struct render_context *ctx;
+	size_t n3 = (size_t)f->npx * 3;
+	int err = render_prepare(s, &ctx);
+
+	if (err)
+		return err;
+	for (int l = 0; l < f->L && !err; l++) {
+		err = render_shade_samples(ctx, f->smp, f->ns, 1u << l, f->shade);
+		if (!err && f->nfine > 0) {
+			/* the flagged pixels: the mean over their sub-samples */
+			int d2 = f->ds * f->ds;
+
+			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, 1u << l,
+						   f->fine_shade);
+			for (int k = 0; k < f->nfine && !err; k++) {
+				float *dst = f->shade[f->fine_smp[k]][0];
+				double cov = 0;
+
+				/* the coverage-weighted mean (fine_build) */
+				for (int q = 0; q < d2; q++)
+					cov += f->fine_sub[k * d2 + q].coverage;
+				if (!(cov > 0))
+					continue;
+				for (int j = 0; j < RENDER_TEXTURE; j++)
+					for (int c = 0; c < 3 && (s->mask & RENDER_MASK(j)); c++) {
+						double sum = 0;
+
+						for (int q = 0; q < d2; q++)
+							sum += f->fine_sub[k * d2 + q].coverage *
+							       f->fine_shade[k * d2 + q][j][c];
+						dst[j * 3 + c] = (float)(sum / cov);
+					}
+			}
+		}
+		if (err)
+			break;
+		for (int i = 0; i < f->ns; i++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = (size_t)l * n3 + (size_t)i * 3 + c;
+
+				if (d)
+					d[o] = f->shade[i][RENDER_DIFFUSE][c];
+				if (it)
+					it[o] = f->shade[i][RENDER_INTERFERENCE][c];
+				if (hl)
+					hl[o] = f->shade[i][RENDER_HIGHLIGHT][c];
+				if (bl)
+					bl[o] = f->shade[i][RENDER_BLUR][c];
+				if (mirror && l == 0)
+					mirror[(size_t)i * 3 + c] = f->shade[i][RENDER_MIRROR][c];
+			}
+	}
+	render_context_free(ctx);
+	return err;
+}
+
+/* The pattern sums of one component: out[p] = Σ_l d_pl comp[l]. */
+static void combine(const struct fit *f, const float *comp, float *out)
+{
+	size_t n3 = (size_t)f->npx * 3, m = (size_t)f->ns * 3;
+
+	for (int p = 0; p < f->P; p++) {
+		float *o = out + (size_t)p * n3;
+
+		memset(o, 0, sizeof(float) * m);
+		for (int l = 0; l < f->L; l++) {
+			const float *a = comp + (size_t)l * n3;
+			float dr = (float)f->drive[p][l];
+
+			if (dr == 0)
+				continue;
+			for (size_t i = 0; i < m; i++)
+				o[i] += dr * a[i];
+		}
+	}
+}
+
+/* Flag the pixels whose box filter matters: where the model of some frame curves enough
+ * within a pixel that its box average differs from its centre by FINE_NOISE_SHARE of the
+ * noise —
+ * f + h²/24 ∇²f for a box of side h, ∇²f by the 5-point Laplacian (h = 1 reduced pixel):
+ * highlights, and the luminous body's rings where they crowd toward the limb — and their
+ * neighbours. Then their sub-samples, and the components that do not depend on the
+ * roughness anew (the caller renders the specular ones). */
+static int render_static(struct fit *f);
+static double model_value(const struct fit *f, int p, int px, int c, double *cols_out);
+
+static int fine_flag(struct fit *f)
+{
+	unsigned char *flag;
+	int err;
+
+	if (f->ds < 2)
+		return 0;
+	flag = calloc((size_t)f->npx, 1);
+	if (!flag)
+		return -ENOMEM;
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], x = f->smp[i].x, y = f->smp[i].y, ok = 1;
+		const int nb[4] = { px - 1, px + 1, px - f->cw, px + f->cw };
+
+		if (!f->region[px])
+			continue;
+		if (f->smp[i].coverage < 1) {
+			/* the outline: always (the limb's shading is steep) */
+			flag[px] = 1;
+			continue;
+		}
+		if (x < 1 || y < 1 || x >= f->cw - 1 || y >= f->ch - 1)
+			continue;
+		for (int k = 0; k < 4; k++)
+			ok &= f->pix_smp[nb[k]] >= 0;
+		if (!ok)
+			continue;
+		for (int p = 0; p < f->P && !flag[px]; p++)
+			for (int c = 0; c < 3 && !flag[px]; c++) {
+				double y0 = f->y[((size_t)p * f->npx + px) * 3 + c], sd, lap;
+
+				lap = -4 * model_value(f, p, px, c, NULL);
+				for (int k = 0; k < 4; k++)
+					lap += model_value(f, p, nb[k], c, NULL);
+				sd = sqrt(f->vg * fmax(y0, 0) + f->vf);
+				if (fabs(lap / 24) > FINE_NOISE_SHARE * sd)
+					flag[px] = 1;
+			}
+	}
+	memset(f->fine_px, 0, (size_t)f->npx);
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++)
+			if (flag[j * f->cw + i])
+				for (int b = j - 1; b <= j + 1; b++)
+					for (int a = i - 1; a <= i + 1; a++)
+						if (a >= 0 && b >= 0 && a < f->cw && b < f->ch)
+							f->fine_px[b * f->cw + a] = 1;
+	free(flag);
+	err = fine_build(f);
+	return err ? err : render_static(f);
+}
+
+/* The components that do not depend on the roughness or blur: diffuse, mirror, interference
+ * (white body, unit strengths). */
+static int render_static(struct fit *f)
+{
+	struct render_scene s;
+	int err;
+
+	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_INTERFERENCE) |
+			    RENDER_MASK(RENDER_MIRROR), &s);
+	for (int c = 0; c < 3; c++)
+		s.pearl.body_rgb[c] = 1;
+	s.pearl.diffuse_strength = 1;
+	s.pearl.interference_strength = 1;
+	err = shade_leds(f, &s, f->cd, f->ci, NULL, NULL, f->cm);
+	if (err)
+		return err;
+	combine(f, f->cd, f->pd);
+	combine(f, f->ci, f->pi);
+	return 0;
+}
+
+/* The interference alone (a new bank entry). */
+static int render_interference(struct fit *f)
+{
+	struct render_scene s;
+	int err;
+
+	fit_scene(f, &f->g, RENDER_MASK(RENDER_INTERFERENCE), &s);
+	s.pearl.interference_strength = 1;
+	err = shade_leds(f, &s, NULL, f->ci, NULL, NULL, NULL);
+	if (!err)
+		combine(f, f->ci, f->pi);
+	return err;
+}
+
+/* The highlight alone (its tint is the nacre's; the blur does not depend on the nacre). */
+static int render_highlight(struct fit *f)
+{
+	struct render_scene s;
+	int err;
+
+	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT), &s);
+	err = shade_leds(f, &s, NULL, NULL, f->chl, NULL, NULL);
+	if (!err)
+		combine(f, f->chl, f->phl);
+	return err;
+}
+
+/* Highlight and blur at the current roughness, growth and body tint (unit blur strength). */
+static int render_specular(struct fit *f)
+{
+	struct render_scene s;
+	int err;
+
+	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR), &s);
+	for (int c = 0; c < 3; c++)
+		s.pearl.body_rgb[c] = f->body[c];
+	err = shade_leds(f, &s, NULL, NULL, f->chl, f->cb, NULL);
+	if (err)
+		return err;
+	combine(f, f->chl, f->phl);
+	combine(f, f->cb, f->pb);
+	return 0;
+}
+
+/* ---- the linear least squares ----------------------------------------------------------- */
+
+/* Solve A x = b (n × n symmetric positive definite, row-major) by Cholesky on the index set
+ * `free_` (others 0). Returns 0 or -1 (not positive definite). */
+static int chol_solve_subset(const double *A, const double *b, int n, const int *free_,
+			     double *x)
+{
+	double L[NPAR_MAX * NPAR_MAX], y[NPAR_MAX];
+	int idx[NPAR_MAX], m = 0;
+
+	for (int j = 0; j < n; j++) {
+		x[j] = 0;
+		if (free_[j])
+			idx[m++] = j;
+	}
+	for (int i = 0; i < m; i++)
+		for (int j = 0; j <= i; j++) {
+			double s = A[idx[i] * n + idx[j]];
+
+			for (int k = 0; k < j; k++)
+				s -= L[i * NPAR_MAX + k] * L[j * NPAR_MAX + k];
+			if (i == j) {
+				if (!(s > 0))
+					return -1;
+				L[i * NPAR_MAX + i] = sqrt(s);
+			} else {
+				L[i * NPAR_MAX + j] = s / L[j * NPAR_MAX + j];
+			}
+		}
+	for (int i = 0; i < m; i++) {
+		double s = b[idx[i]];
+
+		for (int k = 0; k < i; k++)
+			s -= L[i * NPAR_MAX + k] * y[k];
+		y[i] = s / L[i * NPAR_MAX + i];
+	}
+	for (int i = m - 1; i >= 0; i--) {
+		double s = y[i];
+
+		for (int k = i + 1; k < m; k++)
+			s -= L[k * NPAR_MAX + i] * y[k];
+		y[i] = s / L[i * NPAR_MAX + i];
+	}
+	for (int i = 0; i < m; i++)
+		x[idx[i]] = y[i];
+	return 0;
+}
+
+/* min ½ xᵀAx − bᵀx subject to x >= 0 (Lawson & Hanson's active set on the normal equations).
+ * A column with no information (zero diagonal) stays at 0. */
+static void nnls_normal(const double *A, const double *b, int n, double *x)
+{
+	int free_[NPAR_MAX];
+	double xs[NPAR_MAX];
+
+	for (int j = 0; j < n; j++) {
+		free_[j] = A[j * n + j] > 0;
+		x[j] = 0;
+	}
+	for (int iter = 0; iter < 4 * n + 4; iter++) {
+		int worst = -1, add = -1;
+		double gmax = 0;
+
+		if (chol_solve_subset(A, b, n, free_, xs)) {
+			/* degenerate: drop the free column with the smallest diagonal */
+			int k = -1;
+
+			for (int j = 0; j < n; j++)
+				if (free_[j] && (k < 0 || A[j * n + j] < A[k * n + k]))
+					k = j;
+			if (k < 0)
+				return;
+			free_[k] = 0;
+			continue;
+		}
+		for (int j = 0; j < n; j++)
+			if (free_[j] && xs[j] < 0 && (worst < 0 || xs[j] < xs[worst]))
+				worst = j;
+		if (worst >= 0) {
+			free_[worst] = 0;
+			continue;
+		}
+		memcpy(x, xs, sizeof(double) * n);
+		/* a fixed variable whose gradient wants it positive is freed */
+		for (int j = 0; j < n; j++) {
+			double g = b[j];
+
+			if (free_[j] || !(A[j * n + j] > 0))
+				continue;
+			for (int k = 0; k < n; k++)
+				g -= A[j * n + k] * x[k];
+			if (g > gmax * (1 + 1e-12) && g > 1e-12 * fabs(b[j]) + 1e-300) {
+				gmax = g;
+				add = j;
+			}
+		}
+		if (add < 0)
+			return;
+		free_[add] = 1;
+	}
+}
+
+/* The columns of value (pattern p, sample i, channel c) for the linear parameters, and the
+ * known part of (1): the mirror, the background, the highlight when it is not fitted. */
+static inline void value_row(const struct fit *f, int p, int i, int c, double *cols,
+			     double *offset)
+{
+	size_t o = ((size_t)p * f->npx + i) * 3 + c, oi = (size_t)i * 3 + c;
+	double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
+
+	cols[0] = cols[1] = cols[2] = 0;
+	cols[c] = fa * f->pd[o]; /* component arrays: [pattern][sample][channel] */
+	cols[3] = fa * f->pi[o];
+	cols[4] = fa * f->pb[o];
+	*offset = a * f->cm[oi] * bg + (1 - a) * bg;
+	if (f->nlin > 5)
+		cols[5] = fa * f->phl[o];
+	else
+		*offset += fa * f->phl[o];
+}
+
+/* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
+ * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
+ * of the model below saturation (censored data). */
+static void solve_linear(struct fit *f)
+{
+	int n = f->nlin;
+	size_t need = (size_t)f->P * f->ns * 3, nv = 0;
+	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
+	float *rw;
+
+	if (need > f->rows_cap) {
+		free(f->rows);
+		f->rows = malloc(sizeof(float) * (NLIN_MAX + 2) * (need ? need : 1));
+		f->rows_cap = f->rows ? need : 0;
+		if (!f->rows) {
+			f->err = -ENOMEM;
+			f->chi2 = HUGE_VAL;
+			return;
+		}
+	}
+	/* the rows: the columns, the target (frame less the known part), the weight */
+	for (int p = 0; p < f->P; p++) {
+		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
+
+		for (int i = 0; i < f->ns; i++) {
+			int px = f->spx[i];
+
+			if (!f->region[px] || f->excl[px])
+				continue;
+			for (int c = 0; c < 3; c++) {
+				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
+
+				if (!(wt > 0))
+					continue;
+				value_row(f, p, i, c, cols, &off);
+				rw = f->rows + nv * (NLIN_MAX + 2);
+				for (int j = 0; j < n; j++)
+					rw[j] = (float)cols[j];
+				rw[NLIN_MAX] = (float)(y[(size_t)px * 3 + c] - off);
+				rw[NLIN_MAX + 1] = (float)wt;
+				nv++;
+			}
+		}
+	}
+	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
+	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
+	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
+		memset(A, 0, sizeof(A));
+		memset(b, 0, sizeof(b));
+		for (size_t v = 0; v < nv; v++) {
+			const float *r = f->rows + v * (NLIN_MAX + 2);
+			double wt = r[NLIN_MAX + 1], t = r[NLIN_MAX];
+
+			if (iter > 0) {
+				double e = t, z;
+
+				for (int j = 0; j < n; j++)
+					e -= r[j] * f->x[j];
+				z = fabs(e) * sqrt(wt);
+				if (z > HUBER_K)
+					wt *= HUBER_K / z;
+			}
+			for (int j = 0; j < n; j++) {
+				double wc = wt * r[j];
+
+				if (wc == 0)
+					continue;
+				b[j] += wc * t;
+				for (int k = 0; k <= j; k++)
+					A[j * n + k] += wc * r[k];
+			}
+		}
+		for (int j = 0; j < n; j++)
+			for (int k = 0; k < j; k++)
+				A[k * n + j] = A[j * n + k];
+		nnls_normal(A, b, n, f->x);
+		if (f->nlin == 5)
+			f->x[5] = 1;
+	}
+	/* chi² (robust: Huber's ρ, z² within k and 2k|z| − k² beyond) */
+	for (size_t v = 0; v < nv; v++) {
+		const float *r = f->rows + v * (NLIN_MAX + 2);
+		double e = r[NLIN_MAX], z2;
+
+		for (int j = 0; j < n; j++)
+			e -= r[j] * f->x[j];
+		z2 = e * e * r[NLIN_MAX + 1];
+		if (f->robust && z2 > HUBER_K * HUBER_K)
+			chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
+		else
+			chi2 += z2;
+	}
+	/* clipped values: the model must reach their lower bound */
+	for (int p = 0; p < f->P; p++) {
+		const float *w = f->w + (size_t)p * f->npx * 3, *y = f->y + (size_t)p * f->npx * 3;
+
+		for (int i = 0; i < f->ns; i++) {
+			int px = f->spx[i];
+
+			if (!f->region[px] || f->excl[px])
+				continue;
+			for (int c = 0; c < 3; c++) {
+				double cols[NLIN_MAX], off, m, lb = y[(size_t)px * 3 + c];
+
+				if (w[(size_t)px * 3 + c] > 0)
+					continue;
+				value_row(f, p, i, c, cols, &off);
+				m = off;
+				for (int j = 0; j < n; j++)
+					m += cols[j] * f->x[j];
+				/* the mean of the readings, clipped ones at their clip, is a lower
+				 * bound of the true value */
+				if (m < lb)
+					chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
+			}
+		}
+	}
+	f->chi2 = chi2 + f->chi2_bg;
+	f->nval = (long)nv + f->nval_bg;
+	f->evals++;
+}
+
+/* ---- the nonlinear search --------------------------------------------------------------- */
+
+/* The body tint the blur is rendered with (its colour deepens with depth, albedo^(i/N)):
+ * the body is the diffuse albedo over the diffuse strength, which the images see only through
+ * that tint, so it is parametrised as body = b × chroma, chroma the albedo's colour
+ * (albedo / its largest channel, from the last solve) and b the body's brightness, searched
+ * in the final polish; until then b = the largest albedo over BODY_DIFFUSE_GUESS. */
+static void set_body(struct fit *f)
+{
+	for (int c = 0; c < 3; c++) {
+		double b = f->body_max * f->chroma[c];
+
+		f->body[c] = b < 0.02 ? 0.02 : b > 1 ? 1 : b;
+	}
+}
+
+static void body_from_albedo(struct fit *f, int guess_brightness)
+{
+	double mx = fmax(f->x[0], fmax(f->x[1], f->x[2]));
+
+	if (!(mx > 0))
+		return;
+	for (int c = 0; c < 3; c++)
+		f->chroma[c] = f->x[c] / mx;
+	if (guess_brightness)
+		f->body_max = fmin(1, fmax(0.02, mx / BODY_DIFFUSE_GUESS));
+	set_body(f);
+}
+
+/* chi² at (ln m, growth), geometry and entry as they are. */
+static double eval_specular(struct fit *f, double ln_m, double growth)
+{
+	int err;
+
+	f->ln_m = ln_m;
+	f->growth = growth;
+	err = render_specular(f);
+	if (err) {
+		f->err = err;
+		return HUGE_VAL;
+	}
+	solve_linear(f);
+	return isfinite(f->chi2) ? f->chi2 : HUGE_VAL;
+}
+
+/* The search runs on u = ln m and v = ln(m (1 + BLUR_MID growth)), the log width of the blur's
+ * middle lobe: the highlight and the blur trade width against each other, so that (ln m,
+ * growth) lie along a curved valley while (u, v) are nearly independent. */
+#define BLUR_MID 2.5
+
+static double growth_of_uv(double u, double v)
+{
+	double g = (exp(v - u) - 1) / BLUR_MID;
+
+	return g < GROWTH_MIN ? GROWTH_MIN : g > GROWTH_MAX ? GROWTH_MAX : g;
+}
+
+static double nlopt_specular(unsigned n, const double *x, double *grad, void *data)
+{
+	struct fit *f = data;
+
+	(void)grad;
+	if (n > 2) {
+		f->body_max = exp(x[2]);
+		set_body(f);
+	}
+	return eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+}
+
+/* BOBYQA on (u, v) from (ln m0, growth0); leaves the state at the best point. */
+static int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
+			   int with_body, double *best)
+{
+	double lb[3] = { LN_M_MIN, LN_M_MIN, log(0.02) };
+	double ub[3] = { LN_M_MAX, LN_M_MAX + log(1 + BLUR_MID * GROWTH_MAX), 0 };
+	double x[3] = { ln_m0, ln_m0 + log(1 + BLUR_MID * growth0), log(f->body_max) };
+	double step[3] = { 0.2, 0.2, 0.4 }, minf = HUGE_VAL;
+	int n = with_body ? 3 : 2, ret;
+	nlopt_opt o = nlopt_create(NLOPT_LN_BOBYQA, (unsigned)n);
+
+	if (!o)
+		return -ENOMEM;
+	x[2] = fmin(fmax(x[2], lb[2]), ub[2]);
+	/* the box-filtered pixels of the start point, kept through the search */
+	eval_specular(f, ln_m0, growth0);
+	if (!f->err)
+		f->err = fine_flag(f);
+	if (f->err) {
+		nlopt_destroy(o);
+		return f->err;
+	}
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, step);
+	nlopt_set_min_objective(o, nlopt_specular, f);
+	nlopt_set_xtol_abs1(o, 4e-3);
+	nlopt_set_ftol_abs(o, 0.5);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, &minf);
+	nlopt_destroy(o);
+	if (f->err)
+		return f->err;
+	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED)
+		return -EIO;
+	/* leave the images at the optimum */
+	if (with_body) {
+		f->body_max = exp(x[2]);
+		set_body(f);
+	}
+	*best = eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	return f->err;
+}
+
+/* chi² of every bank entry at the current roughness and geometry; picks the best entry and
+ * returns the parabola's vertex and curvature through it and its neighbours. */
+static int scan_bank(struct fit *f, double *t_nm, double *t_stderr)
+{
+	const struct nacre_bank *bk = f->bank;
+	double chi[PEARL_FIT_MAX_BANK];
+	int best = 0, err;
+
+	for (int e = 0; e < bk->count; e++) {
+		f->entry = e;
+		err = render_interference(f);
+		if (!err)
+			err = render_highlight(f);
+		if (err)
+			return err;
+		solve_linear(f);
+		chi[e] = f->chi2;
+		if (chi[e] < chi[best])
+			best = e;
+	}
+	*t_nm = bk->aragonite_nm[best];
+	*t_stderr = INFINITY;
+	if (bk->count >= 3) {
+		int e = best < 1 ? 1 : best > bk->count - 2 ? bk->count - 2 : best;
+		double x0 = bk->aragonite_nm[e - 1], x1 = bk->aragonite_nm[e],
+		       x2 = bk->aragonite_nm[e + 1], y0 = chi[e - 1], y1 = chi[e], y2 = chi[e + 1];
+		/* the parabola through three points (Lagrange); curvature = 2 × its x² term */
+		double d01 = (y1 - y0) / (x1 - x0), d12 = (y2 - y1) / (x2 - x1);
+		double a = (d12 - d01) / (x2 - x0), bq = d01 - a * (x0 + x1);
+
+		if (a > 0) {
+			double v = -bq / (2 * a);
+
+			if (e == best)
+				*t_nm = fmin(fmax(v, x0), x2);
+			*t_stderr = sqrt(2 / (2 * a));
+		}
+	} else if (bk->count == 2) {
+		double dchi = fabs(chi[1] - chi[0]), dx = bk->aragonite_nm[1] - bk->aragonite_nm[0];
+
+		/* the best entry is the other's distance away at Δχ² = dchi: σ ≈ dx / √dchi */
+		*t_stderr = dchi > 0 ? dx / sqrt(dchi) : INFINITY;
+	}
+	f->entry = best;
+	err = render_interference(f);
+	if (!err)
+		err = render_highlight(f);
+	if (!err)
+		solve_linear(f);
+	return err;
+}
+
+/* The geometry at offset (u, v) mm along the camera's right and up from base, diameter d. */
+static void geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
+		    struct geom *g)
+{
+	*g = *base;
+	for (int k = 0; k < 3; k++)
+		g->pos[k] = base->pos[k] + u * f->cam.right[k] + v * f->cam.up[k];
+	g->diameter = d;
+}
+
+/* chi² with every image rendered anew for geometry g (the linear parameters solved). */
+static double eval_geometry(struct fit *f, const struct geom *g)
+{
+	int err = sample_geometry(f, g);
+
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (err) {
+		f->err = err;
+		return HUGE_VAL;
+	}
+	solve_linear(f);
+	return f->chi2;
+}
+
+/* The outline is fitted on a band of pixels about it with the linear parameters held: the
+ * edge carries the geometry, the interior the shading, so the roughness and the size cannot
+ * trade. */
+struct geom_search {
+	struct fit *f;
+	struct geom base;
+	unsigned char *band;        /* [npx] */
+};
+
+/* Mark the region's pixels within `reach` (Chebyshev) of the outline of the current samples. */
+static void band_mark(const struct fit *f, int reach, unsigned char *band)
+{
+	memset(band, 0, (size_t)f->npx);
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++) {
+			int px = j * f->cw + i, s = f->pix_smp[px], edge;
+
+			edge = s >= 0 && f->smp[s].coverage < 1;
+			if (!edge && i > 0 && i < f->cw - 1 && j > 0 && j < f->ch - 1) {
+				const int nb[4] = { px - 1, px + 1, px - f->cw, px + f->cw };
+
+				for (int k = 0; k < 4; k++)
+					edge |= (f->pix_smp[nb[k]] >= 0) != (s >= 0);
+			}
+			if (!edge)
+				continue;
+			for (int b = j - reach; b <= j + reach; b++)
+				for (int a = i - reach; a <= i + reach; a++)
+					if (a >= 0 && a < f->cw && b >= 0 && b < f->ch &&
+					    f->region[b * f->cw + a])
+						band[b * f->cw + a] = 1;
+		}
+}
+
+/* chi² over the band for geometry g, the linear parameters and (ln m, growth) as they are. */
+static double band_chi2(struct geom_search *gs, const struct geom *g)
+{
+	struct fit *f = gs->f;
+	int err = sample_geometry(f, g);
+	double chi2 = 0;
+
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (err) {
+		f->err = err;
+		return HUGE_VAL;
+	}
+	for (int px = 0; px < f->npx; px++) {
+		if (!gs->band[px])
+			continue;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				double m = model_value(f, p, px, c, NULL), r = f->y[o] - m;
+
+				if (f->w[o] > 0)
+					chi2 += f->w[o] * r * r;
+				else if (m < f->y[o])
+					chi2 += r * r / (f->vg * f->y[o] + f->vf);
+			}
+	}
+	f->evals++;
+	return chi2;
+}
+
+static double nlopt_geometry(unsigned n, const double *x, double *grad, void *data)
+{
+	struct geom_search *gs = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	geom_at(gs->f, &gs->base, x[0], x[1], x[2], &g);
+	return band_chi2(gs, &g);
+}
+
+/* BOBYQA on the centre (in the seat plane) and the diameter over the outline's band; then
+ * every image is rendered at the result and the linear parameters solved again. */
+static int search_geometry(struct fit *f, int budget, double *best)
+{
+	struct geom_search gs = { .f = f, .base = f->g };
+	double d0 = f->g.diameter, mpp = f->mm_per_px_r;
+	double lb[3] = { -3 * mpp, -3 * mpp, d0 - 6 * mpp };
+	double ub[3] = { 3 * mpp, 3 * mpp, d0 + 6 * mpp };
+	double x[3] = { 0, 0, d0 }, step[3] = { 0.5 * mpp, 0.5 * mpp, mpp }, minf = HUGE_VAL;
+	nlopt_opt o;
+	struct geom g;
+	int ret;
+
+	gs.band = malloc((size_t)f->npx);
+	o = nlopt_create(NLOPT_LN_BOBYQA, 3);
+	if (!gs.band || !o) {
+		ret = -ENOMEM;
+		goto out;
+	}
+	if (f->nlin == 5)
+		f->x[5] = 1;
+	band_mark(f, 3, gs.band);
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, step);
+	nlopt_set_min_objective(o, nlopt_geometry, &gs);
+	nlopt_set_xtol_abs1(o, 0.01 * mpp);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, &minf);
+	if (f->err) {
+		ret = f->err;
+		goto out;
+	}
+	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED) {
+		ret = -EIO;
+		goto out;
+	}
+	geom_at(f, &gs.base, x[0], x[1], x[2], &g);
+	*best = eval_geometry(f, &g);
+	ret = f->err;
+out:
+	if (o)
+		nlopt_destroy(o);
+	free(gs.band);
+	return ret;
+}
+
+/* ---- the grain: the normal's tilt per pixel --------------------------------------------- */
+
+
+/* The model of every sample's values, [p][ns][3], with the current images and x. */
+static void model_samples(const struct fit *f, float *m)
+{
+	for (int p = 0; p < f->P; p++)
+		for (int i = 0; i < f->ns; i++)
+			for (int c = 0; c < 3; c++)
+				m[((size_t)p * f->ns + i) * 3 + c] =
+					(float)model_value(f, p, f->spx[i], c, NULL);
+}
+
+/* The tangent basis at normal n: e1 along the camera's right, e2 = n × e1. */
+static void tangent_basis(const struct fit *f, const float n[3], double e1[3], double e2[3])
+{
+	double nd[3] = { n[0], n[1], n[2] }, r = dot3(f->cam.right, nd);
+
+	for (int k = 0; k < 3; k++)
+		e1[k] = f->cam.right[k] - r * nd[k];
+	if (normalize3(e1)) {
+		for (int k = 0; k < 3; k++)
+			e1[k] = f->cam.up[k] - dot3(f->cam.up, nd) * nd[k];
+		normalize3(e1);
+	}
+	cross3(nd, e1, e2);
+}
+
+/* Tilt every sample's normal (and its sub-samples') by eps along its basis vector a. */
+static void tilt_samples(struct fit *f, int a, double eps)
+{
+	int d2 = f->ds * f->ds;
+
+	for (int i = 0; i < f->ns; i++) {
+		double e[2][3];
+		struct render_sample *sm = &f->smp[i];
+
+		tangent_basis(f, sm->normal, e[0], e[1]);
+		for (int k = 0; k < 3; k++)
+			sm->normal[k] += (float)(eps * e[a][k]);
+		{
+			float len = sqrtf(sm->normal[0] * sm->normal[0] + sm->normal[1] * sm->normal[1] +
+					  sm->normal[2] * sm->normal[2]);
+
+			for (int k = 0; k < 3; k++)
+				sm->normal[k] /= len;
+		}
+	}
+	for (int q = 0; q < f->nfine * d2; q++) {
+		struct render_sample *sm = &f->fine_sub[q];
+		double e[2][3];
+		float len;
+
+		if (!(sm->coverage > 0))
+			continue;
+		tangent_basis(f, sm->normal, e[0], e[1]);
+		for (int k = 0; k < 3; k++)
+			sm->normal[k] += (float)(eps * e[a][k]);
+		len = sqrtf(sm->normal[0] * sm->normal[0] + sm->normal[1] * sm->normal[1] +
+			    sm->normal[2] * sm->normal[2]);
+		for (int k = 0; k < 3; k++)
+			sm->normal[k] /= len;
+	}
+}
+
+/* One Gauss–Newton step of the tilt field: per pixel, the tilt (two tangent components) that
+ * best explains the residual of the frames through the model's response to a tilt of the
+ * normal, J = ∂model/∂t by a forward difference of eps — linearised photometric stereo about
+ * the fitted pearl, every light and component included — with a Gaussian prior of
+ * TILT_PRIOR_RAD per axis. Values the highlight or blur dominate (more than half the model)
+ * are left out: a tilt of the lobe's width is far from linear there, and the other frames'
+ * diffuse and interference pin the pixel down. The tilt goes into f->tilt; *var_mean is the
+ * mean over the pixels of the step's variance per axis (the noise in the estimate). */
+#define TILT_PRIOR_RAD 0.15
+#define TILT_EPS_RAD 0.01
+#define TILT_MAX_RAD 0.35
+#define TILT_SPEC_SHARE 0.15  /* values whose highlight and blur exceed this share: left out */
+
+static int tilt_step(struct fit *f, double *var_mean, long *npix)
+{
+	size_t nv = (size_t)f->P * f->ns * 3;
+	float *m0 = malloc(sizeof(float) * nv), *m1 = malloc(sizeof(float) * nv);
+	float *m2 = malloc(sizeof(float) * nv), *step;
+	double vsum = 0;
+	long n = 0;
+	int err = 0;
+
+	step = calloc((size_t)f->npx * 4, sizeof(float));
+	if (!m0 || !m1 || !m2 || !step) {
+		err = -ENOMEM;
+		goto out;
+	}
+	model_samples(f, m0);
+	for (int a = 0; a < 2 && !err; a++) {
+		tilt_samples(f, a, TILT_EPS_RAD);
+		err = render_static(f);
+		if (!err)
+			err = render_specular(f);
+		if (!err)
+			model_samples(f, a ? m2 : m1);
+		tilt_samples(f, a, -TILT_EPS_RAD);
+	}
+	if (err)
+		goto out;
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], used = 0;
+		double A[4], b[2] = { 0, 0 }, t[2], e[2][3], det;
+
+		if (!f->region[px] || f->smp[i].coverage < 1)
+			continue;
+		A[0] = A[3] = 1 / (TILT_PRIOR_RAD * TILT_PRIOR_RAD);
+		A[1] = A[2] = 0;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c; /* frames: by pixel */
+				size_t v = ((size_t)p * f->ns + i) * 3 + c;   /* m0..m2 */
+				size_t q = ((size_t)p * f->npx + i) * 3 + c;  /* images: by sample */
+				double w = f->w[o], r, j[2], spec;
+
+				j[0] = (m1[v] - m0[v]) / TILT_EPS_RAD;
+				j[1] = (m2[v] - m0[v]) / TILT_EPS_RAD;
+				f->jt2[q] = (float)(j[0] * j[0] + j[1] * j[1]);
+				if (!(w > 0))
+					continue;
+				spec = f->F[p] * f->smp[i].coverage *
+				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
+				if (spec > TILT_SPEC_SHARE * m0[v])
+					continue;
+				r = f->y[o] - m0[v];
+				for (int a = 0; a < 2; a++) {
+					b[a] += w * j[a] * r;
+					for (int k = 0; k < 2; k++)
+						A[2 * a + k] += w * j[a] * j[k];
+				}
+				used++;
+			}
+		det = A[0] * A[3] - A[1] * A[2];
+		if (used < 3 || !(det > 0))
+			continue;
+		t[0] = (A[3] * b[0] - A[1] * b[1]) / det;
+		t[1] = (A[0] * b[1] - A[2] * b[0]) / det;
+		if (!isfinite(t[0]) || !isfinite(t[1]))
+			continue;
+		vsum += 0.5 * (A[0] + A[3]) / det; /* half the trace of the inverse */
+		n++;
+		tangent_basis(f, f->smp[i].normal, e[0], e[1]);
+		for (int k = 0; k < 3; k++)
+			step[(size_t)px * 3 + k] = (float)(t[0] * e[0][k] + t[1] * e[1][k]);
+		step[(size_t)f->npx * 3 + px] = 1;
+	}
+	/* the step smoothed by the binomial [1 2 1]² over the pixels that have one: the
+	 * grain's features span several pixels (0.4 mm), the estimate's noise one; the
+	 * smoothing divides the noise's variance by 4.2 per pixel */
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++) {
+			int px = j * f->cw + i;
+			double acc[3] = { 0, 0, 0 }, wsum = 0;
+
+			if (!step[(size_t)f->npx * 3 + px])
+				continue;
+			for (int b = -1; b <= 1; b++)
+				for (int a = -1; a <= 1; a++) {
+					int x = i + a, y = j + b, q;
+					double wk = (2 - abs(a)) * (2 - abs(b));
+
+					if (x < 0 || y < 0 || x >= f->cw || y >= f->ch)
+						continue;
+					q = y * f->cw + x;
+					if (!step[(size_t)f->npx * 3 + q])
+						continue;
+					for (int k = 0; k < 3; k++)
+						acc[k] += wk * step[(size_t)q * 3 + k];
+					wsum += wk;
+				}
+			for (int k = 0; k < 3; k++)
+				f->tilt[(size_t)px * 3 + k] += (float)(acc[k] / wsum);
+			/* no tilt beyond TILT_MAX_RAD: the grain's bump is gentle, and a larger
+			 * step is the linearisation failing */
+			{
+				float *t = f->tilt + (size_t)px * 3;
+				double len = sqrt((double)t[0] * t[0] + (double)t[1] * t[1] +
+						  (double)t[2] * t[2]);
+
+				if (!(len <= TILT_MAX_RAD))
+					for (int k = 0; k < 3; k++)
+						t[k] = isfinite(len) ? (float)(t[k] * TILT_MAX_RAD / len) : 0;
+			}
+		}
+	*var_mean = n ? vsum / n / 4.2 : 0;
+	*npix = n;
+	/* the images with the new tilt */
+	err = sample_geometry(f, &f->g);
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (!err)
+		solve_linear(f);
+out:
+	free(m0);
+	free(m1);
+	free(m2);
+	free(step);
+	return err;
+}
+
+/* The rms tilt per axis over the pixels the estimate covers, less its noise. */
+static double tilt_rms(const struct fit *f, double var_noise)
+{
+	double s = 0;
+	long n = 0;
+
+	for (int i = 0; i < f->ns; i++) {
+		const float *t = f->tilt + (size_t)f->spx[i] * 3;
+
+		if (t[0] == 0 && t[1] == 0 && t[2] == 0)
+			continue;
+		s += t[0] * t[0] + t[1] * t[1] + t[2] * t[2];
+		n++;
+	}
+	if (!n)
+		return 0;
+	s = s / (2.0 * n) - var_noise;
+	return s > 0 ? sqrt(s) : 0;
+}
+
+/* ---- set-up from the input -------------------------------------------------------------- */
+
+/* The start geometry from the station's measurement: the centre's ray met with the seat
+ * plane, the diameter, and for an elongated or flattened outline a spheroid in the image
+ * plane. */
+static void geom_from_measurement(const struct fit *f, const struct pearl_measurement *m,
+				  double mm_per_px, struct geom *g)
+{
+	double phi = m->orientation_deg * M_PI / 180, major[3], minor[3];
+
+	memset(g, 0, sizeof(*g));
+	cam_unproject_seat(&f->cam, &f->camera, m->centre_px, g->pos);
+	g->shape = RENDER_SHAPE_SPHERE;
+	g->axis_ratio = 1;
+	g->diameter = m->diameter_mm > 0 ? m->diameter_mm : m->diameter_px * mm_per_px;
+	for (int k = 0; k < 3; k++) {
+		/* image directions (x right, y down) in the rig frame */
+		major[k] = cos(phi) * f->cam.right[k] - sin(phi) * f->cam.up[k];
+		minor[k] = -sin(phi) * f->cam.right[k] - cos(phi) * f->cam.up[k];
+	}
+	if (m->minor_px > 0 && m->major_px > m->minor_px &&
+	    (m->shape == SHAPE_OVAL || m->shape == SHAPE_DROP || m->shape == SHAPE_BUTTON)) {
+		double ratio = m->major_px / m->minor_px;
+
+		if (m->shape == SHAPE_BUTTON) {
+			/* oblate: the axis along the outline's minor axis, the equator its major */
+			g->shape = RENDER_SHAPE_BUTTON;
+			g->axis_ratio = 1 / ratio;
+			g->diameter = m->major_px * mm_per_px;
+			frame_from_axis(minor, g->orient);
+		} else {
+			g->shape = RENDER_SHAPE_OVAL;
+			g->axis_ratio = ratio;
+			g->diameter = m->minor_px * mm_per_px;
+			frame_from_axis(major, g->orient);
+		}
+	} else {
+		for (int k = 0; k < 3; k++)
+			g->orient[k][k] = 1;
+	}
+}
+
+/* The largest radius of the model's outline over its equator's radius. */
+static double outline_reach(const struct geom *g)
+{
+	return g->shape == RENDER_SHAPE_OVAL ? g->axis_ratio : 1;
+}
+
+static int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
+{
+	const struct pearl_fit_rig *rig = f->rig;
+	double dist, mm_per_px, cpx[2], depth, r_r, half, c[2], r_out, reach;
+	int err;
+
+	f->camera = rig->camera;
+	f->camera.kind = RENDER_CAMERA_PINHOLE;
+	err = cam_basis_init(&f->camera, &f->cam);
+	if (err)
+		return err;
+	dist = 0;
+	for (int k = 0; k < 3; k++)
+		dist += (rig->camera.position_mm[k] - rig->camera.target_mm[k]) * f->cam.back[k];
+	mm_per_px = f->cam.pitch_mm * dist / f->cam.focal_mm;
+	if (in->mm_per_px > 0) {
+		/* the calibration wins: the focal length that gives its scale at the seat */
+		f->camera.focal_length_mm = f->cam.pitch_mm * dist / in->mm_per_px;
+		f->cam.focal_mm = f->camera.focal_length_mm;
+		mm_per_px = in->mm_per_px;
+	}
+	for (int p = 0; p < rig->pattern_count; p++) {
+		int on = 0;
+
+		for (int k = 0; k < rig->led_count; k++)
+			on |= rig->drive[p][k] > 0;
+		if (on)
+			f->pat[f->P++] = p;
+	}
+	for (int k = 0; k < rig->led_count; k++) {
+		int on = 0;
+
+		for (int q = 0; q < f->P; q++)
+			on |= rig->drive[f->pat[q]][k] > 0;
+		if (on)
+			f->led[f->L++] = k;
+	}
+	for (int q = 0; q < f->P; q++) {
+		f->F[q] = rig->frame_per_radiance[f->pat[q]];
+		for (int l = 0; l < f->L; l++)
+			f->drive[q][l] = rig->drive[f->pat[q]][f->led[l]];
+	}
+	f->ds = f->opt->downsample;
+	f->wr = rig->camera.width / f->ds;
+	f->hr = rig->camera.height / f->ds;
+	f->pitch_r = f->cam.pitch_mm * f->ds;
+	f->mm_per_px_r = mm_per_px * f->ds;
+	f->vg = rig->noise_gain / (f->ds * f->ds);
+	f->vf = rig->noise_floor / (f->ds * f->ds);
+	f->sat = rig->saturation_level;
+
+	geom_from_measurement(f, &in->measurement, mm_per_px, g0);
+	cam_project(&f->cam, g0->pos, cpx, &depth);
+	reach = outline_reach(g0);
+	r_r = 0.5 * g0->diameter * reach / f->mm_per_px_r;
+	half = 2.4 * r_r + 12; /* room for the outline of a pearl the measurement cut short */
+	f->cw = (int)ceil(2 * half);
+	f->ch = f->cw;
+	if (f->cw > f->wr)
+		f->cw = f->wr;
+	if (f->ch > f->hr)
+		f->ch = f->hr;
+	f->x0 = (int)floor(cpx[0] / f->ds - 0.5 * f->cw);
+	f->y0 = (int)floor(cpx[1] / f->ds - 0.5 * f->ch);
+	f->x0 = f->x0 < 0 ? 0 : f->x0 > f->wr - f->cw ? f->wr - f->cw : f->x0;
+	f->y0 = f->y0 < 0 ? 0 : f->y0 > f->hr - f->ch ? f->hr - f->ch : f->y0;
+	f->npx = f->cw * f->ch;
+	err = alloc_arrays(f);
+	if (err)
+		return err;
+	reduce_frames(f, in);
+	estimate_background(f);
+
+	/* the outline's own estimate seeds the centre and the size */
+	c[0] = cpx[0] / f->ds - f->x0;
+	c[1] = cpx[1] / f->ds - f->y0;
+	r_out = r_r;
+	outline_from_frames(f, c, &r_out);
+	/* taken when it lies within the window with room for the background band */
+	if (r_out > 0.5 * r_r && r_out < 0.5 * (f->cw < f->ch ? f->cw : f->ch) - 4) {
+		double full[2] = { (c[0] + f->x0) * f->ds, (c[1] + f->y0) * f->ds };
+
+		cam_unproject_seat(&f->cam, &f->camera, full, g0->pos);
+		if (r_out > r_r) {
+			g0->diameter *= r_out / r_r;
+			r_r = r_out;
+		}
+	} else {
+		c[0] = cpx[0] / f->ds - f->x0;
+		c[1] = cpx[1] / f->ds - f->y0;
+	}
+	f->region_r = 1.04 * r_r + REGION_MARGIN_PX;
+	/* the window shrinks to the region's box: every later pass is over it */
+	{
+		int bx0 = (int)floor(c[0] - f->region_r - 1), bx1 = (int)ceil(c[0] + f->region_r + 1);
+		int by0 = (int)floor(c[1] - f->region_r - 1), by1 = (int)ceil(c[1] + f->region_r + 1);
+		int ow = f->cw, old_ch = f->ch, nw, nh;
+		float *oy = f->y, *ow_ = f->w;
+
+		bx0 = bx0 < 0 ? 0 : bx0;
+		by0 = by0 < 0 ? 0 : by0;
+		bx1 = bx1 > f->cw ? f->cw : bx1;
+		by1 = by1 > f->ch ? f->ch : by1;
+		nw = bx1 - bx0;
+		nh = by1 - by0;
+		f->y = NULL;
+		f->w = NULL;
+		fit_free_arrays(f);
+		f->x0 += bx0;
+		f->y0 += by0;
+		f->cw = nw;
+		f->ch = nh;
+		f->npx = nw * nh;
+		c[0] -= bx0;
+		c[1] -= by0;
+		err = alloc_arrays(f);
+		if (!err)
+			for (int p = 0; p < f->P; p++)
+				for (int j = 0; j < nh; j++)
+					for (int i = 0; i < nw; i++)
+						for (int k = 0; k < 3; k++) {
+							size_t o = (((size_t)p * nh + j) * nw + i) * 3 + k;
+							size_t q = (((size_t)p * old_ch + (j + by0)) * ow +
+								    (i + bx0)) * 3 + k;
+
+							f->y[o] = oy[q];
+							f->w[o] = ow_[q];
+						}
+		free(oy);
+		free(ow_);
+		if (err)
+			return err;
+	}
+	f->region_c[0] = c[0];
+	f->region_c[1] = c[1];
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++) {
+			double dx = i + 0.5 - c[0], dy = j + 0.5 - c[1];
+
+			f->region[j * f->cw + i] = dx * dx + dy * dy <= f->region_r * f->region_r;
+		}
+	return 0;
+}
+
+/* ---- uncertainties ---------------------------------------------------------------------- */
+
+/* The model at every region value (index list vi: p, px, c packed), with the current images
+ * and linear parameters. */
+struct value_index {
+	int n;
+	int *p, *px, *c;
+};
+
+static int value_index_build(const struct fit *f, struct value_index *vi)
+{
+	int n = 0;
+
+	for (int p = 0; p < f->P; p++)
+		for (int px = 0; px < f->npx; px++)
+			if (f->region[px])
+				for (int c = 0; c < 3; c++)
+					n += f->w[((size_t)p * f->npx + px) * 3 + c] > 0;
+	vi->p = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	vi->px = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	vi->c = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	if (!vi->p || !vi->px || !vi->c)
+		return -ENOMEM;
+	vi->n = 0;
+	for (int p = 0; p < f->P; p++)
+		for (int px = 0; px < f->npx; px++)
+			if (f->region[px])
+				for (int c = 0; c < 3; c++)
+					if (f->w[((size_t)p * f->npx + px) * 3 + c] > 0) {
+						vi->p[vi->n] = p;
+						vi->px[vi->n] = px;
+						vi->c[vi->n] = c;
+						vi->n++;
+					}
+	return 0;
+}
+
+static void value_index_free(struct value_index *vi)
+{
+	free(vi->p);
+	free(vi->px);
+	free(vi->c);
+}
+
+static double model_value(const struct fit *f, int p, int px, int c, double *cols_out)
+{
+	int i = f->pix_smp[px];
+	double off, m, local[NLIN_MAX], *cols = cols_out ? cols_out : local;
+
+	if (i < 0) {
+		memset(cols, 0, sizeof(double) * NLIN_MAX);
+		return f->bg[p][c];
+	}
+	value_row(f, p, i, c, cols, &off);
+	m = off;
+	for (int j = 0; j < f->nlin; j++)
+		m += cols[j] * f->x[j];
+	return m;
+}
+
+/* Render the state (ln m, growth, geometry g) without solving the linear parameters. */
+static int render_state(struct fit *f, const struct geom *g, int geometry_changed)
+{
+	int err = 0;
+
+	if (geometry_changed) {
+		err = sample_geometry(f, g);
+		if (!err)
+			err = render_static(f);
+	}
+	if (!err)
+		err = render_specular(f);
+	return err;
+}
+
+/* Invert a symmetric positive definite n × n matrix in place (Cholesky). 0 or -1. */
+static int spd_invert(double *a, int n)
+{
+	double L[NPAR_MAX * NPAR_MAX], inv[NPAR_MAX * NPAR_MAX];
+
+	memset(L, 0, sizeof(L));
+	for (int i = 0; i < n; i++)
+		for (int j = 0; j <= i; j++) {
+			double s = a[i * n + j];
+
+			for (int k = 0; k < j; k++)
+				s -= L[i * n + k] * L[j * n + k];
+			if (i == j) {
+				if (!(s > 0))
+					return -1;
+				L[i * n + i] = sqrt(s);
+			} else {
+				L[i * n + j] = s / L[j * n + j];
+			}
+		}
+	/* columns of L⁻¹, then inv = L⁻ᵀ L⁻¹ */
+	for (int col = 0; col < n; col++) {
+		double y[NPAR_MAX];
+
+		for (int i = 0; i < n; i++) {
+			double s = i == col;
+
+			for (int k = 0; k < i; k++)
+				s -= L[i * n + k] * y[k];
+			y[i] = s / L[i * n + i];
+		}
+		for (int i = n - 1; i >= 0; i--) {
+			double s = y[i];
+
+			for (int k = i + 1; k < n; k++)
+				s -= L[k * n + i] * y[k];
+			y[i] = s / L[i * n + i];
+		}
+		for (int i = 0; i < n; i++)
+			inv[i * n + col] = y[i];
+	}
+	memcpy(a, inv, sizeof(double) * n * n);
+	return 0;
+}
+
+/* The covariance of (x_0..x_{nlin−1}, ln m, growth, u, v, D) from JᵀWJ at the optimum; the
+ * nonlinear columns by central differences with the linear parameters held. A column with
+ * no information gets an infinite variance. */
+static int curvature(struct fit *f, double *cov, int *npar)
+{
+	const double h[NNL] = { 0.03, 0.08, 0.15 * f->mm_per_px_r, 0.15 * f->mm_per_px_r,
+				0.3 * f->mm_per_px_r };
+	struct value_index vi = { 0 };
+	struct geom g0 = f->g;
+	double ln_m0 = f->ln_m, gr0 = f->growth, A[NPAR_MAX * NPAR_MAX];
+	int n = f->nlin + NNL, err, keep[NPAR_MAX], nk = 0;
+	float *d = NULL;
+
+	err = value_index_build(f, &vi);
+	if (!err) {
+		d = malloc(sizeof(float) * (size_t)(vi.n ? vi.n : 1) * NNL);
+		if (!d)
+			err = -ENOMEM;
+	}
+	for (int q = 0; q < NNL && !err; q++)
+		for (int sgn = -1; sgn <= 1 && !err; sgn += 2) {
+			struct geom g = g0;
+			/* a one-sided difference where the step would leave the bounds (growth
+			 * at 0, ln m at its ends): the lower point is then the optimum itself */
+			double lo = q == 0 ? ln_m0 - h[0] < LN_M_MIN : q == 1 ? gr0 - h[1] < GROWTH_MIN : 0;
+			double hi = q == 0 ? ln_m0 + h[0] > LN_M_MAX : q == 1 ? gr0 + h[1] > GROWTH_MAX : 0;
+			double step = sgn < 0 ? (lo ? 0 : -h[q]) : (hi ? 0 : h[q]);
+			double span = (lo ? 0 : h[q]) + (hi ? 0 : h[q]);
+
+			f->ln_m = ln_m0 + (q == 0 ? step : 0);
+			f->growth = gr0 + (q == 1 ? step : 0);
+			if (q >= 2)
+				geom_at(f, &g0, q == 2 ? step : 0, q == 3 ? step : 0,
+					g0.diameter + (q == 4 ? step : 0), &g);
+			err = render_state(f, &g, q >= 2);
+			for (int v = 0; v < vi.n && !err; v++) {
+				double m = model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
+				float *dv = &d[(size_t)v * NNL + q];
+
+				*dv = sgn < 0 ? (float)m : (float)((m - *dv) / span);
+			}
+		}
+	f->ln_m = ln_m0;
+	f->growth = gr0;
+	if (!err)
+		err = render_state(f, &g0, 1);
+	if (err) {
+		value_index_free(&vi);
+		free(d);
+		return err;
+	}
+	memset(A, 0, sizeof(A));
+	for (int v = 0; v < vi.n; v++) {
+		double row[NPAR_MAX], wt = f->w[((size_t)vi.p[v] * f->npx + vi.px[v]) * 3 + vi.c[v]];
+
+		model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
+		for (int q = 0; q < NNL; q++)
+			row[f->nlin + q] = d[(size_t)v * NNL + q];
+		for (int j = 0; j < n; j++)
+			for (int k = 0; k <= j; k++)
+				A[j * n + k] += wt * row[j] * row[k];
+	}
+	value_index_free(&vi);
+	free(d);
+	for (int j = 0; j < n; j++)
+		for (int k = 0; k < j; k++)
+			A[k * n + j] = A[j * n + k];
+	/* invert over the columns that carry information */
+	for (int j = 0; j < n; j++)
+		if (A[j * n + j] > 0)
+			keep[nk++] = j;
+	{
+		double S[NPAR_MAX * NPAR_MAX];
+
+		for (int a = 0; a < nk; a++)
+			for (int b = 0; b < nk; b++)
+				S[a * nk + b] = A[keep[a] * n + keep[b]];
+		for (int j = 0; j < n * n; j++)
+			cov[j] = 0;
+		for (int j = 0; j < n; j++)
+			cov[j * n + j] = INFINITY;
+		if (nk > 0 && !spd_invert(S, nk))
+			for (int a = 0; a < nk; a++)
+				for (int b = 0; b < nk; b++)
+					cov[keep[a] * n + keep[b]] = S[a * nk + b];
+	}
+	*npar = n;
+	return 0;
+}
+
+/* ---- checks on the frames --------------------------------------------------------------- */
+
+/* The rms of frame − model over the fitted values (frame units, at the fit's resolution) and
+ * the number of (frame, pixel) pairs with a fitted value. */
+static void residual_rms(const struct fit *f, double *rms, int *pixels)
+{
+	double s = 0;
+	long n = 0, px_n = 0;
+
+	for (int p = 0; p < f->P; p++)
+		for (int px = 0; px < f->npx; px++) {
+			int used = 0;
+
+			if (!f->region[px] || f->excl[px])
+				continue;
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				double r;
+
+				if (!(f->w[o] > 0))
+					continue;
+				r = f->y[o] - model_value(f, p, px, c, NULL);
+				s += r * r;
+				n++;
+				used = 1;
+			}
+			px_n += used;
+		}
+	*rms = n ? sqrt(s / n) : NAN;
+	*pixels = (int)px_n;
+}
+
+/* The largest share, over the fitted frames, of the pearl's pixels (coverage > 1/2) with a
+ * clipped channel. */
+static double saturated_share(const struct fit *f)
+{
+	double worst = 0;
+
+	for (int p = 0; p < f->P; p++) {
+		long n = 0, clipped = 0;
+
+		for (int i = 0; i < f->ns; i++) {
+			const float *w = f->w + ((size_t)p * f->npx + f->spx[i]) * 3;
+
+			if (f->smp[i].coverage < 0.5f)
+				continue;
+			n++;
+			clipped += !(w[0] > 0) || !(w[1] > 0) || !(w[2] > 0);
+		}
+		if (n && (double)clipped / n > worst)
+			worst = (double)clipped / n;
+	}
+	return worst;
+}
+
+/* Edge sharpness: the squared gradient (central differences) of the frames across the
+ * outline — the pixels the silhouette crosses and their neighbours — less what the noise
+ * adds (the variance of a central difference is the sum of its two values' variances), over
+ * the same of the fitted model. 1 when the frames are as sharp as the model; defocus spreads
+ * the edge and lowers it (a step spread over s pixels keeps its total rise and so loses
+ * squared gradient as 1/s). */
+static double sharpness_ratio(const struct fit *f)
+{
+	double data = 0, model = 0, noise = 0;
+
+	for (int j = 1; j < f->ch - 1; j++)
+		for (int i = 1; i < f->cw - 1; i++) {
+			int px = j * f->cw + i, s = f->pix_smp[px], edge = 0;
+			const int nb[4] = { px - 1, px + 1, px - f->cw, px + f->cw };
+
+			if (!f->region[px])
+				continue;
+			if (s >= 0 && f->smp[s].coverage < 1)
+				edge = 1;
+			for (int k = 0; k < 4 && !edge; k++) {
+				int t = f->pix_smp[nb[k]];
+
+				edge = (t >= 0) != (s >= 0) || (t >= 0 && f->smp[t].coverage < 1);
+			}
+			if (!edge)
+				continue;
+			for (int p = 0; p < f->P; p++)
+				for (int c = 0; c < 3; c++) {
+					double dy[2], dm[2], var = 0;
+					int ok = 1;
+
+					for (int a = 0; a < 2 && ok; a++) {
+						int lo = nb[2 * a], hi = nb[2 * a + 1];
+						size_t ol = ((size_t)p * f->npx + lo) * 3 + c;
+						size_t oh = ((size_t)p * f->npx + hi) * 3 + c;
+
+						ok = f->w[ol] > 0 && f->w[oh] > 0 && f->region[lo] &&
+						     f->region[hi];
+						if (!ok)
+							break;
+						dy[a] = 0.5 * (f->y[oh] - f->y[ol]);
+						dm[a] = 0.5 * (model_value(f, p, hi, c, NULL) -
+							       model_value(f, p, lo, c, NULL));
+						var += 0.25 * (1 / f->w[ol] + 1 / f->w[oh]);
+					}
+					if (!ok)
+						continue;
+					data += dy[0] * dy[0] + dy[1] * dy[1];
+					model += dm[0] * dm[0] + dm[1] * dm[1];
+					noise += var;
+				}
+		}
+	return model > 0 ? (data - noise) / model : 1;
+}
+
+/* ---- blemishes -------------------------------------------------------------------------- */
+
+/* The blemish zone (the part of the surface the estimator searches and the truth is counted
+ * on): surface points whose outward normal is within zone_deg of the direction to the camera.
+ * A spot is counted where its centre lies. The estimator sees a spot as a residual of the
+ * renderer's shape: a spot of coverage β dims every surface component by (1 − β) and adds
+ * β × grey albedo × irradiance/π (render.h), so with the model m of a value and D its white
+ * Lambert term the residual is β t, t = BLEMISH_GREY F α D − (pearl part of m). Per pixel
+ * β̂ = Σ w t r / Σ w t² (its variance 1 / Σ w t²) over every frame and channel; spots are the
+ * local maxima of the inverse-variance-weighted 3 × 3 mean of β̂ (the spot spans about
+ * 2 × 2 reduced pixels of 0.08 mm) less that of the ring around it out to 5 × 5 (the grain's
+ * sheen dims broader patches than a spot), that exceed BLEMISH_BETA and 5 standard errors,
+ * at least BLEMISH_SEP pixels apart, where the spot's shape β̂ t explains at least
+ * BLEMISH_EXPLAINED of the residual's squares over the 3 × 3 (a spot dims every frame alike;
+ * the grain's and a glint's residuals do not look like that). Dark spots on a light pearl and light spots on a dark
+ * one alike. Usable pixels: in the zone, fully covered, at least half their values
+ * unclipped and σ(β̂) below 0.2; the zone's usable area is Σ pixel footprint / (n·v). */
+#define BLEMISH_GREY 0.35    /* render_scene_default's blemish_albedo, the sim's */
+#define BLEMISH_BETA 0.35
+#define BLEMISH_SEP 3
+#define BLEMISH_EXPLAINED 0.5 /* share of the 3 × 3 residual the spot's shape must explain */
+
+static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double *area_mm2)
+{
+	float *beta = calloc((size_t)f->npx, sizeof(float)), *bw = calloc((size_t)f->npx, sizeof(float));
+	float *ee = calloc((size_t)f->npx * 2, sizeof(float));
+	unsigned char *usable = calloc((size_t)f->npx, 1);
+	double area = 0;
+	int n = 0;
+
+	if (!beta || !bw || !usable || !ee) {
+		free(beta);
+		free(bw);
+		free(ee);
+		free(usable);
+		return -ENOMEM;
+	}
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], good = 0;
+		double stt = 0, str = 0, srr = 0, nv, d2 = 0, v[3];
+		const float *ng = f->ngeo + (size_t)i * 3;
+
+		if (!f->region[px] || f->smp[i].coverage < 1)
+			continue;
+		for (int k = 0; k < 3; k++) {
+			v[k] = f->cam.pos[k] - (f->g.pos[k] + f->smp[i].pos_mm[k]);
+			d2 += v[k] * v[k];
+		}
+		nv = (ng[0] * v[0] + ng[1] * v[1] + ng[2] * v[2]) / sqrt(d2);
+		if (nv < zone_cos)
+			continue;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				size_t q = ((size_t)p * f->npx + i) * 3 + c;
+				double m, t, bgpart = (1 - f->smp[i].coverage) * f->bg[p][c];
+
+				if (!(f->w[o] > 0))
+					continue;
+				m = model_value(f, p, px, c, NULL);
+				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
+				stt += f->w[o] * t * t;
+				str += f->w[o] * t * (f->y[o] - m);
+				srr += f->w[o] * (f->y[o] - m) * (f->y[o] - m);
+				good++;
+			}
+		if (2 * good < 3 * f->P || !(stt > 0) || 1 / sqrt(stt) > 0.2)
+			continue;
+		beta[px] = (float)(str / stt);
+		bw[px] = (float)stt;
+		ee[2 * px] = (float)(str * str / stt); /* what β̂ t explains of the residual */
+		ee[2 * px + 1] = (float)srr;
+		usable[px] = 1;
+		/* the pixel's footprint on the surface: (pitch × depth / focal)² / (n·v) */
+		{
+			double depth = sqrt(d2), side = f->pitch_r * depth / f->cam.focal_mm;
+
+			area += side * side / nv;
+		}
+	}
+	/* the weighted 3 × 3 mean, its standard error, and the local maxima */
+	{
+		float *sm = calloc((size_t)f->npx, sizeof(float)), *se = calloc((size_t)f->npx, sizeof(float));
+
+		if (!sm || !se) {
+			free(sm);
+			free(se);
+			free(beta);
+			free(bw);
+			free(ee);
+			free(usable);
+			return -ENOMEM;
+		}
+		for (int y = 0; y < f->ch; y++)
+			for (int x = 0; x < f->cw; x++) {
+				double s = 0, w = 0, ex = 0, er = 0, so = 0, wo = 0;
+
+				if (!usable[y * f->cw + x])
+					continue;
+				for (int b = -2; b <= 2; b++)
+					for (int a = -2; a <= 2; a++) {
+						int xx = x + a, yy = y + b, q = yy * f->cw + xx;
+
+						if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch ||
+						    !usable[q])
+							continue;
+						if (abs(a) == 2 || abs(b) == 2) {
+							so += bw[q] * beta[q];
+							wo += bw[q];
+							continue;
+						}
+						s += bw[q] * beta[q];
+						w += bw[q];
+						ex += ee[2 * q];
+						er += ee[2 * q + 1];
+					}
+				/* centre less surround: the spot against the grain's sheen, whose
+				 * features are broader than a spot */
+				sm[y * f->cw + x] = (float)(s / w - (wo > 0 ? so / wo : 0));
+				se[y * f->cw + x] = (float)sqrt(1 / w + (wo > 0 ? 1 / wo : 0));
+				/* a spot dims every frame alike: most of the residual must be its
+				 * shape (a glint or grain residual is not) */
+				if (!(ex > BLEMISH_EXPLAINED * er))
+					se[y * f->cw + x] = INFINITY;
+			}
+		for (int y = 0; y < f->ch; y++)
+			for (int x = 0; x < f->cw; x++) {
+				int px = y * f->cw + x, peak = 1;
+
+				if (!usable[px] || sm[px] < BLEMISH_BETA || sm[px] < 5 * se[px])
+					continue;
+				for (int b = -BLEMISH_SEP; b <= BLEMISH_SEP && peak; b++)
+					for (int a = -BLEMISH_SEP; a <= BLEMISH_SEP && peak; a++) {
+						int xx = x + a, yy = y + b, q;
+
+						if ((!a && !b) || xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch)
+							continue;
+						q = yy * f->cw + xx;
+						/* ties go to the first in raster order */
+						if (usable[q] && (sm[q] > sm[px] || (sm[q] == sm[px] && q < px)))
+							peak = 0;
+					}
+				n += peak;
+				/* the spot's pixels leave the final chi-square: the smooth model has
+				 * no spots */
+				for (int b = -2; b <= 2 && peak; b++)
+					for (int a = -2; a <= 2; a++) {
+						int xx = x + a, yy = y + b;
+
+						if (xx >= 0 && yy >= 0 && xx < f->cw && yy < f->ch &&
+						    a * a + b * b <= 5)
+							f->excl[yy * f->cw + xx] = 1;
+					}
+			}
+		free(sm);
+		free(se);
+	}
+	free(beta);
+	free(bw);
+	free(ee);
+	free(usable);
+	*count = n;
+	*area_mm2 = area;
+	return 0;
+}
+
+/* The grain strength (render.h's grain_strength, the bump's tilt scale) from the rms tilt per
+ * axis: the renderer tilts the normal by grain_strength × the tangential gradient of its
+ * value noise (∂n/∂q, q the noise coordinate), whose rms per axis c is a property of the
+ * noise alone: √(E|∇n|² / 3), sampled here at 4096 points of a fixed lattice. The per-pixel
+ * estimate at 1/downsample resolution averages the tilt over a pixel (and is smoothed over
+ * 3 × 3): measured on the sim's pearls it recovers the true rms tilt to about 10 % (see
+ * tests/core/test_pearl_fit.c), so grain_strength = σ_t / c. */
+static double noise_gradient_rms(void)
+{
+	struct render_noise nz;
+	struct rng r;
+	double s = 0;
+
+	render_noise_init(&nz, 12345, 2);
+	rng_stream(&r, 54321, 0);
+	for (int i = 0; i < 4096; i++) {
+		float q[3], g[3];
+
+		for (int k = 0; k < 3; k++)
+			q[k] = (float)(256 * rng_uniform(&r));
+		render_noise_eval(&nz, q, g);
+		s += (double)g[0] * g[0] + (double)g[1] * g[1] + (double)g[2] * g[2];
+	}
+	return sqrt(s / 4096 / 3);
+}
+
+/* chi² with the tilt estimate's own error allowed for: each value's variance gains
+ * (k σ_t)² |∂model/∂t|², the model's error from a tilt error of k σ_t (TILT_ERROR_SHARE of
+ * the grain's rms tilt, measured: the per-pixel estimate misses the true tilt by about half
+ * its rms); values of pixels without the tilt's response (edges) as they are; and robust
+ * (Huber, k = RESIDUAL_HUBER_K). */
+#define TILT_ERROR_SHARE 0.5
+
+static double chi2_texture(const struct fit *f, double sigma_t)
+{
+	double s2 = (TILT_ERROR_SHARE * sigma_t) * (TILT_ERROR_SHARE * sigma_t), chi2 = f->chi2_bg;
+
+	for (int p = 0; p < f->P; p++)
+		for (int i = 0; i < f->ns; i++) {
+			int px = f->spx[i];
+
+			if (!f->region[px] || f->excl[px])
+				continue;
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				size_t q = ((size_t)p * f->npx + i) * 3 + c;
+				double r, z2;
+
+				if (!(f->w[o] > 0))
+					continue;
+				r = f->y[o] - model_value(f, p, px, c, NULL);
+				z2 = r * r / (1 / f->w[o] + s2 * f->jt2[q]);
+				/* Huber's ρ with a wide k: a few values no smooth model has (a spot
+				 * the blemish search missed, a glint: tens of σ) count linearly; a
+				 * misfit of the whole pearl (colour, focus: a few σ everywhere) is
+				 * counted in full */
+				chi2 += z2 <= RESIDUAL_HUBER_K * RESIDUAL_HUBER_K ?
+						z2 :
+						2 * RESIDUAL_HUBER_K * sqrt(z2) -
+							RESIDUAL_HUBER_K * RESIDUAL_HUBER_K;
+			}
+		}
+	return chi2;
+}
+
+/* ---- the fit ---------------------------------------------------------------------------- */
+
+static void set_status(struct pearl_fit_result *r, enum pearl_fit_status s, const char *fmt,
+		       ...) __attribute__((format(printf, 3, 4)));
+
+static void set_status(struct pearl_fit_result *r, enum pearl_fit_status s, const char *fmt,
+		       ...)
+{
+	va_list ap;
+
+	r->status = s;
+	va_start(ap, fmt);
+	vsnprintf(r->reason, sizeof(r->reason), fmt, ap);
+	va_end(ap);
+}
+
+static int rig_ok(const struct pearl_fit_rig *rig)
+{
+	const struct render_camera *c = &rig->camera;
+
+	if (c->kind != RENDER_CAMERA_PINHOLE || c->width < 1 || c->height < 1 ||
+	    c->width > IMAGE_MAX_SIZE || c->height > IMAGE_MAX_SIZE ||
+	    !(c->focal_length_mm > 0) || !(c->sensor_width_mm > 0))
+		return 0;
+	if (rig->led_count < 1 || rig->led_count > PEARL_FIT_MAX_LEDS || rig->pattern_count < 1 ||
+	    rig->pattern_count > PEARL_FIT_MAX_PATTERNS)
+		return 0;
+	for (int k = 0; k < rig->led_count; k++)
+		if (rig->leds[k].kind != RENDER_LIGHT_DISC || !(rig->leds[k].power >= 0))
+			return 0;
+	for (int p = 0; p < rig->pattern_count; p++) {
+		if (!(rig->frame_per_radiance[p] > 0) || !isfinite(rig->frame_per_radiance[p]))
+			return 0;
+		for (int k = 0; k < rig->led_count; k++)
+			if (!(rig->drive[p][k] >= 0 && rig->drive[p][k] <= 1))
+				return 0;
+	}
+	return rig->noise_gain >= 0 && rig->noise_floor > 0 && isfinite(rig->noise_gain) &&
+	       isfinite(rig->noise_floor) && rig->saturation_level > 0 &&
+	       isfinite(rig->saturation_level);
+}
+
+static int options_ok(const struct pearl_fit_options *o)
+{
+	return o->downsample >= 1 && o->downsample <= 8 && o->max_evaluations >= 4 &&
+	       o->starts >= 1 && o->starts <= 8 && o->residual_limit > 0 &&
+	       o->identifiable_rel > 0 && o->saturated_limit > 0 && o->focus_limit >= 0 &&
+	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
+}
+
+/* Check what can be checked before fitting; 1 when the fit can go on. */
+static int input_usable(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
+			const struct pearl_fit_input *in, struct pearl_fit_result *r)
+{
+	const struct pearl_measurement *m = &in->measurement;
+	int lit = 0;
+
+	if (bank->count < 1) {
+		set_status(r, FIT_BAD_INPUT, "the nacre bank is empty");
+		return 0;
+	}
+	for (int e = 0; e < bank->count; e++)
+		if (!bank->tables[e] || !bank->tables[e]->body || !bank->tables[e]->highlight ||
+		    (e > 0 && !(bank->aragonite_nm[e] > bank->aragonite_nm[e - 1]))) {
+			set_status(r, FIT_BAD_INPUT,
+				   "nacre bank entry %d: no tables or thickness not ascending", e);
+			return 0;
+		}
+	if (in->frame_count != rig->pattern_count || in->measure_frame < 0 ||
+	    in->measure_frame >= in->frame_count) {
+		set_status(r, FIT_BAD_INPUT, "%d frames for %d patterns (measured: frame %d)",
+			   in->frame_count, rig->pattern_count, in->measure_frame);
+		return 0;
+	}
+	for (int p = 0; p < in->frame_count; p++) {
+		const struct image *img = in->frames[p];
+
+		if (!img || !img->pixels || img->width != rig->camera.width ||
+		    img->height != rig->camera.height ||
+		    (img->channels != 3 && img->channels != 4 && img->channels != 1)) {
+			set_status(r, FIT_BAD_INPUT,
+				   "frame %d (%s): missing or not %d x %d", p, rig->pattern_name[p],
+				   rig->camera.width, rig->camera.height);
+			return 0;
+		}
+		for (int k = 0; k < rig->led_count; k++)
+			lit |= rig->drive[p][k] > 0;
+	}
+	if (!lit) {
+		set_status(r, FIT_BAD_INPUT, "no pattern switches an LED on");
+		return 0;
+	}
+	if (m->pearl_count < 1) {
+		set_status(r, FIT_NO_PEARL, "no pearl found in frame %d", in->measure_frame);
+		return 0;
+	}
+	if (m->pearl_count > 1) {
+		set_status(r, FIT_MANY_PEARLS, "%d pearls in frame %d", m->pearl_count,
+			   in->measure_frame);
+		return 0;
+	}
+	if (m->touches_edge) {
+		set_status(r, FIT_CUT_BY_EDGE, "the pearl at (%.0f, %.0f) px is cut by the frame edge",
+			   m->centre_px[0], m->centre_px[1]);
+		return 0;
+	}
+	if (!(m->diameter_px > 0) || !isfinite(m->centre_px[0]) || !isfinite(m->centre_px[1])) {
+		set_status(r, FIT_BAD_INPUT, "the measurement has no diameter or centre");
+		return 0;
+	}
+	return 1;
+}
+
+static void result_init(struct pearl_fit_result *r)
+{
+	memset(r, 0, sizeof(*r));
+	for (int j = 0; j < FIT_PARAM_COUNT; j++) {
+		r->param[j].value = NAN;
+		r->param[j].stderr_ = INFINITY;
+		r->param[j].identifiable = false;
+	}
+	r->reduced_chi2 = NAN;
+	r->rms_residual = NAN;
+	r->ln_roughness_stderr = INFINITY;
+	r->sharpness_ratio = NAN;
+	r->reduced_chi2_texture = NAN;
+	r->grain_tilt_rad = NAN;
+	r->highlight_scale = 1;
+}
+
+/* The luster index l = ln(m / 0.35) / ln(1/7) (render_controls.h) and back. */
+static double ln_m_of_luster(double l)
+{
+	return log(0.35) + l * log(1.0 / 7);
+}
+
+/* The smooth fit: roughness starts, bank scan, roughness search, geometry, and again. */
+static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double *t_sd)
+{
+	const struct pearl_fit_options *o = f->opt;
+	int nscan = 3 * o->starts + 1, order[25], err;
+	double lscan[25], cscan[25], res_ln_m, res_growth, res_chi = HUGE_VAL, chi;
+
+	f->nlin = o->free_highlight ? 6 : 5;
+	f->entry = f->bank->count / 2;
+	f->ln_m = ln_m_of_luster(0.5);
+	f->growth = 0.75;
+	for (int c = 0; c < 3; c++)
+		f->chroma[c] = 1;
+	f->body_max = 0.9;
+	set_body(f);
+	err = sample_geometry(f, g0);
+	if (!err)
+		err = render_static(f);
+	if (err)
+		return err;
+	/* a coarse scan over the luster range [0, 1], the growth from the luster control */
+	for (int s = 0; s < nscan; s++) {
+		lscan[s] = (double)s / (nscan - 1);
+		cscan[s] = eval_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s]);
+		if (f->err)
+			return f->err;
+		order[s] = s;
+	}
+	for (int a = 1; a < nscan; a++)
+		for (int b = a; b > 0 && cscan[order[b]] < cscan[order[b - 1]]; b--) {
+			int t = order[b];
+
+			order[b] = order[b - 1];
+			order[b - 1] = t;
+		}
+	res_ln_m = ln_m_of_luster(lscan[order[0]]);
+	res_growth = 1.2 - 0.9 * lscan[order[0]];
+	eval_specular(f, res_ln_m, res_growth);
+	body_from_albedo(f, 1);
+	/* the outline before the roughness: the edge residual of a misplaced outline is what a
+	 * wide blur would bend to cover */
+	if (o->refine_geometry) {
+		err = search_geometry(f, 12, &chi);
+		if (err)
+			return err;
+	}
+	err = scan_bank(f, t_nm, t_sd);
+	if (err)
+		return err;
+	/* a search from the scan's best point, and from the best point of each other part of the
+	 * range (starts parts) whose scan came within 50 % of it: a narrow highlight over a wide
+	 * blur can mimic a broad highlight where the core is clipped, and the residual has a
+	 * basin for each */
+	for (int b = 0; b < o->starts; b++) {
+		int s = -1;
+
+		for (int k = 0; k < nscan && s < 0; k++)
+			if (order[k] * o->starts / nscan == b)
+				s = order[k];
+		if (s != order[0] && !(cscan[s] < 1.5 * cscan[order[0]]))
+			continue;
+		err = search_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s],
+				      o->max_evaluations / 2, 0, &chi);
+		if (err)
+			return err;
+		if (chi < res_chi) {
+			res_chi = chi;
+			res_ln_m = f->ln_m;
+			res_growth = f->growth;
+		}
+	}
+	eval_specular(f, res_ln_m, res_growth);
+	body_from_albedo(f, 0);
+	/* the outline again with this shading, the nacre again at this roughness, then the
+	 * body's brightness with the rest */
+	if (o->refine_geometry) {
+		err = search_geometry(f, 12, &chi);
+		if (err)
+			return err;
+	}
+	err = scan_bank(f, t_nm, t_sd);
+	if (!err)
+		err = search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
+	if (!err)
+		body_from_albedo(f, 0);
+	return err;
+}
+
+/* The fit (pearl_fit.h): set-up, the smooth fit (robust while the grain is unknown), the
+ * grain's tilt and the roughness with it, the curvature, the spots, and the verdict. */
+static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pearl_fit_result *r)
+{
+	const struct pearl_fit_options *opt = f->opt;
+	struct geom g0;
+	double t_nm = NAN, t_sd = INFINITY, cov[NPAR_MAX * NPAR_MAX], dof, tilt_var = 0, sigma_t = 0;
+	double m, scale, zone_area = 0, chi2_tex, ln_m_sd;
+	int err, npar, spots = 0;
+
+	err = fit_setup(f, input, &g0);
+	if (!err)
+		err = sample_geometry(f, &g0);
+	if (err)
+		return err;
+	r->saturated_share = saturated_share(f);
+	if (r->saturated_share > opt->saturated_limit) {
+		set_status(r, FIT_SATURATED, "%.0f %% of the pearl is clipped in a frame (limit %.0f %%)",
+			   100 * r->saturated_share, 100 * opt->saturated_limit);
+		return 0;
+	}
+	/* the smooth fit is robust (Huber) while the grain is unknown: its glints are outliers
+	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it */
+	f->robust = opt->grain_normals;
+	err = fit_smooth(f, &g0, &t_nm, &t_sd);
+	for (int it = 0; !err && opt->grain_normals && it < 3; it++) {
+		double chi0 = f->chi2, chi;
+		long npx = 0;
+
+		err = tilt_step(f, &tilt_var, &npx);
+		if (err)
+			break;
+		if (it == 0 && !(f->chi2 < 0.97 * chi0) &&
+		    !(tilt_rms(f, tilt_var) > 2 * sqrt(tilt_var))) {
+			/* the tilt explains nothing and is no more than its noise: a smooth
+			 * pearl, and the tilt only noise */
+			memset(f->tilt, 0, sizeof(float) * 3 * (size_t)f->npx);
+			memset(f->jt2, 0, sizeof(float) * 3 * (size_t)f->P * f->npx);
+			err = sample_geometry(f, &f->g);
+			if (!err)
+				err = render_static(f);
+			if (!err)
+				err = render_specular(f);
+			if (!err)
+				solve_linear(f);
+			tilt_var = 0;
+			break;
+		}
+		/* the roughness with this tilt (a better highlight gives a better tilt next) */
+		err = search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
+	}
+	if (err)
+		return err;
+	sigma_t = tilt_rms(f, tilt_var);
+	/* the misfit reported: plain least squares at the (robust) estimate */
+	f->robust = 0;
+	f->hold_x = 1;
+	solve_linear(f);
+	err = curvature(f, cov, &npar);
+	if (!err)
+		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), &spots, &zone_area);
+	if (err)
+		return err;
+	if (spots > 0)
+		solve_linear(f); /* the chi-square without the spots' pixels (x held) */
+
+	dof = (double)(f->nval - npar - 1);
+	r->reduced_chi2 = dof > 0 ? f->chi2 / dof : NAN;
+	chi2_tex = chi2_texture(f, sigma_t);
+	r->reduced_chi2_texture = dof > 0 ? chi2_tex / dof : NAN;
+	residual_rms(f, &r->rms_residual, &r->pixels);
+	scale = sqrt(fmax(1, r->reduced_chi2_texture));
+	m = exp(f->ln_m);
+	{
+		int nl = f->nlin;
+		/* the grain's part: a tilt left unexplained broadens the highlight as
+		 * m_fit² = m² + 2 σ², so between none and all of the rms tilt σ_t left
+		 * (m_fit² − 2 σ_t², floored at (m_fit / 4)²) ln m may be biased by up to
+		 * Δ = ½ ln(m_fit² / that), which counts as a standard error (the estimate's
+		 * misses on the sim's grainy pearls reach it) */
+		double m2 = m * m, low = fmax(m2 - 2 * sigma_t * sigma_t, m2 / 16);
+		double sys = 0.5 * log(m2 / low);
+
+		r->param[FIT_DIAMETER_MM].value = f->g.diameter;
+		r->param[FIT_DIAMETER_MM].stderr_ = scale * sqrt(cov[(nl + 4) * npar + nl + 4]);
+		for (int c = 0; c < 3; c++) {
+			r->param[FIT_ALBEDO_R + c].value = f->x[c];
+			r->param[FIT_ALBEDO_R + c].stderr_ = scale * sqrt(cov[c * npar + c]);
+		}
+		r->param[FIT_INTERFERENCE_STRENGTH].value = f->x[3];
+		r->param[FIT_INTERFERENCE_STRENGTH].stderr_ = scale * sqrt(cov[3 * npar + 3]);
+		r->param[FIT_BLUR_STRENGTH].value = f->x[4];
+		r->param[FIT_BLUR_STRENGTH].stderr_ = scale * sqrt(cov[4 * npar + 4]);
+		r->param[FIT_ARAGONITE_NM].value = t_nm;
+		r->param[FIT_ARAGONITE_NM].stderr_ = scale * t_sd;
+		ln_m_sd = scale * sqrt(cov[nl * npar + nl]);
+		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys);
+		r->param[FIT_ROUGHNESS_M].value = m;
+		r->param[FIT_ROUGHNESS_M].stderr_ = m * r->ln_roughness_stderr;
+		r->param[FIT_BLUR_GROWTH].value = f->growth;
+		r->param[FIT_BLUR_GROWTH].stderr_ = scale * sqrt(cov[(nl + 1) * npar + nl + 1]);
+		r->highlight_scale = f->x[5];
+	}
+	{
+		double c = noise_gradient_rms();
+
+		r->grain_tilt_rad = sigma_t;
+		r->param[FIT_GRAIN_STRENGTH_RAD].value = sigma_t / c;
+		/* the tilt's noise, and the resolution's 10 % */
+		r->param[FIT_GRAIN_STRENGTH_RAD].stderr_ =
+			sqrt(tilt_var + 0.01 * sigma_t * sigma_t) / c;
+	}
+	r->blemish_count = spots;
+	r->blemish_zone_mm2 = zone_area;
+	r->param[FIT_BLEMISH_DENSITY_PER_MM2].value = zone_area > 0 ? spots / zone_area : NAN;
+	/* Poisson, with one spot's worth when none is seen */
+	r->param[FIT_BLEMISH_DENSITY_PER_MM2].stderr_ =
+		zone_area > 0 ? sqrt(spots > 1 ? spots : 1) / zone_area : INFINITY;
+	for (int j = 0; j < FIT_PARAM_COUNT; j++) {
+		struct pearl_fit_param *q = &r->param[j];
+
+		q->identifiable = isfinite(q->value) && isfinite(q->stderr_) &&
+				  q->stderr_ <= opt->identifiable_rel * fabs(q->value);
+	}
+	/* a count's relative error is Poisson's whatever the plan: the density is identifiable
+	 * when the plan shows enough of the surface to count on */
+	r->param[FIT_BLEMISH_DENSITY_PER_MM2].identifiable = zone_area >= opt->blemish_min_area_mm2;
+
+	memcpy(r->centre_mm, f->g.pos, sizeof(r->centre_mm));
+	for (int p = 0; p < f->P; p++)
+		memcpy(r->background[f->pat[p]], f->bg[p], sizeof(f->bg[p]));
+	r->sharpness_ratio = sharpness_ratio(f);
+
+	/* the fitted pearl */
+	model_pearl(f, &f->g, &r->pearl);
+	r->pearl.tables = NULL;
+	{
+		double amax = fmax(f->x[0], fmax(f->x[1], f->x[2]));
+		double bmax = fmax(f->body[0], fmax(f->body[1], f->body[2]));
+
+		for (int c = 0; c < 3; c++)
+			r->pearl.body_rgb[c] = f->body[c];
+		r->pearl.diffuse_strength = bmax > 0 ? amax / bmax : 0;
+	}
+	r->pearl.interference_strength = f->x[3];
+	r->pearl.highlight_strength = f->x[5];
+	r->pearl.grain_strength = fmin(1, r->param[FIT_GRAIN_STRENGTH_RAD].value);
+	r->pearl.blemish_density_per_mm2 = fmax(0, r->param[FIT_BLEMISH_DENSITY_PER_MM2].value);
+	render_blur_default(&r->blur);
+	r->blur.growth = f->growth;
+	r->blur.strength = f->x[4];
+
+	/* the verdict */
+	if (r->sharpness_ratio < opt->focus_limit) {
+		set_status(r, FIT_OUT_OF_FOCUS,
+			   "the outline is %.0f %% as sharp as the model's (limit %.0f %%)",
+			   100 * r->sharpness_ratio, 100 * opt->focus_limit);
+	} else if (!(r->reduced_chi2_texture <= opt->residual_limit)) {
+		set_status(r, FIT_HIGH_RESIDUAL,
+			   "reduced chi-square %.2f (%.2f with the grain's allowance) above %.2f",
+			   r->reduced_chi2, r->reduced_chi2_texture, opt->residual_limit);
+	} else if (!r->param[FIT_ROUGHNESS_M].identifiable) {
+		set_status(r, FIT_NOT_IDENTIFIABLE,
+			   "roughness m = %.3f ± %.3f: relative error above %.2f (grain tilt %.3f rad)",
+			   m, r->param[FIT_ROUGHNESS_M].stderr_, opt->identifiable_rel, sigma_t);
+	} else if (!r->param[FIT_BLEMISH_DENSITY_PER_MM2].identifiable) {
+		set_status(r, FIT_NOT_IDENTIFIABLE,
+			   "blemishes: only %.1f mm² of usable surface in view (need %.1f)", zone_area,
+			   opt->blemish_min_area_mm2);
+	} else {
+		r->status = FIT_OK;
+		r->reason[0] = '\0';
+	}
+	return 0;
+}
+
+int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
+	      const struct pearl_fit_input *input, const struct pearl_fit_options *opt_in,
+	      struct pearl_fit_result *r)
+{
+	struct pearl_fit_options opt;
+	struct fit f;
+	double t0 = now_s();
+	int err;
+
+	if (!rig || !bank || !input || !r)
+		return -EINVAL;
+	result_init(r);
+	if (opt_in)
+		opt = *opt_in;
+	else
+		pearl_fit_options_default(&opt);
+	if (!options_ok(&opt) || !rig_ok(rig) || bank->count < 0 ||
+	    bank->count > PEARL_FIT_MAX_BANK || input->frame_count < 0 ||
+	    input->frame_count > PEARL_FIT_MAX_PATTERNS)
+		return -EINVAL;
+	if (input_usable(rig, bank, input, r)) {
+		memset(&f, 0, sizeof(f));
+		f.rig = rig;
+		f.bank = bank;
+		f.opt = &opt;
+		err = fit_run(&f, input, r);
+		r->evaluations = f.evals;
+		fit_free(&f);
+		if (err == -ENOMEM) {
+			result_init(r);
+			return err;
+		}
+		if (err) {
+			/* the renderer refused the model (a geometry or table it cannot take) */
+			result_init(r);
+			set_status(r, FIT_BAD_INPUT, "the model cannot be rendered: %s",
+				   strerror(err < 0 ? -err : EIO));
+		}
+	}
+	r->seconds = now_s() - t0;
+	return 0;
+}
+
+/* ---- the model's frame and the blemish truth -------------------------------------------- */
+
+int pearl_fit_render_frame(const struct pearl_fit_rig *rig, const struct render_pearl *pearl,
+			   const struct render_blur *blur, int pattern,
+			   const double background_rgb[3], struct image *frame)
+{
+	struct render_scene s;
+	struct render_context *ctx;
+	struct render_output out;
+	double F, bg[3];
+	int w, h, err;
+
+	if (!rig || !pearl || !blur || !background_rgb || !frame || !rig_ok(rig) || pattern < 0 ||
+	    pattern >= rig->pattern_count || !pearl->tables)
+		return -EINVAL;
+	w = rig->camera.width;
+	h = rig->camera.height;
+	F = rig->frame_per_radiance[pattern];
+	for (int c = 0; c < 3; c++) {
+		if (!(background_rgb[c] >= 0) || !isfinite(background_rgb[c]))
+			return -EINVAL;
+		bg[c] = background_rgb[c] / F; /* the enclosure's radiance, which the pearl mirrors */
+	}
+	if (!frame->pixels || frame->width != w || frame->height != h || frame->channels != 3) {
+		image_free(frame);
+		err = image_init(frame, w, h, 3);
+		if (err)
+			return err;
+	}
+	render_scene_default(&s);
+	s.pearl = *pearl;
+	s.camera = rig->camera;
+	s.blur = *blur;
+	s.light_count = 0;
+	for (int k = 0; k < rig->led_count; k++)
+		if (rig->drive[pattern][k] > 0 && rig->leds[k].power > 0) {
+			s.lights[s.light_count] = rig->leds[k];
+			s.lights[s.light_count].power *= rig->drive[pattern][k];
+			s.light_count++;
+		}
+	s.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
+	memcpy(s.surroundings.top_rgb, bg, sizeof(bg));
+	memcpy(s.surroundings.bottom_rgb, bg, sizeof(bg));
+	s.mask = RENDER_MASK_ALL;
+	err = render_prepare(&s, &ctx);
+	if (err)
+		return err;
+	err = render_output_init_composite(&out, &s);
+	if (!err) {
+		err = render_components(ctx, &out);
+		if (!err)
+			for (size_t i = 0; i < (size_t)w * h; i++) {
+				const float *in = out.composite.pixels + 4 * i;
+
+				/* the pearl over the enclosure, in frame units */
+				for (int c = 0; c < 3; c++)
+					frame->pixels[3 * i + c] =
+						(float)(F * (in[c] * in[3] + bg[c] * (1 - in[3])));
+			}
+		render_output_free(&out);
+	}
+	render_context_free(ctx);
+	return err;
+}
+
+/* The outward unit normal (world) of the pearl's surface in its own direction u, from the
+ * radial function: the surface is x = r(u) u, F(x) = |x| − r(x/|x|), ∇F = u − (∇r)_t / r
+ * with (∇r)_t the part of ∂r/∂u across u. Also the point (world, from the centre) and the
+ * area element dA / dΩ = r² / (n·u). */
+static double surface_at(const struct render_geometry *g, const double rot[3][3],
+			 const double u[3], double p[3], double n[3])
+{
+	float uf[3] = { (float)u[0], (float)u[1], (float)u[2] }, gr[3];
+	double r = render_geometry_radius(g, uf, gr), gu = 0, nl[3], nu;
+
+	for (int k = 0; k < 3; k++)
+		gu += gr[k] * u[k];
+	for (int k = 0; k < 3; k++)
+		nl[k] = u[k] - (gr[k] - gu * u[k]) / r;
+	normalize3(nl);
+	nu = dot3(nl, u);
+	for (int k = 0; k < 3; k++) {
+		p[k] = 0;
+		n[k] = 0;
+		for (int j = 0; j < 3; j++) {
+			p[k] += rot[k][j] * r * u[j];
+			n[k] += rot[k][j] * nl[j];
+		}
+	}
+	return r * r / nu;
+}
+
+static int in_zone(const struct pearl_fit_rig *rig, const struct render_pearl *pearl,
+		   const double p[3], const double n[3], double zone_cos)
+{
+	double v[3];
+
+	for (int k = 0; k < 3; k++)
+		v[k] = rig->camera.position_mm[k] - (pearl->position_mm[k] + p[k]);
+	return normalize3(v) == 0 && dot3(n, v) >= zone_cos;
+}
+
+int pearl_fit_visible_blemish_density_zone(const struct pearl_fit_rig *rig,
+					   const struct render_pearl *pearl, double zone_deg,
+					   double *density_per_mm2)
+{
+	struct render_geometry g;
+	double zc = cos(zone_deg * M_PI / 180), area = 0, chord, (*c)[3];
+	int n, seen = 0, nq = 16384;
+
+	if (!rig || !pearl || !density_per_mm2 || !(zone_deg > 0 && zone_deg <= 90) ||
+	    render_geometry_check(pearl) || !(pearl->diameter_mm > 0) ||
+	    !(pearl->blemish_radius_mm > 0))
+		return -EINVAL;
+	n = render_blemish_count(pearl);
+	if (n < 0)
+		return n;
+	c = malloc(sizeof(*c) * (size_t)(n ? n : 1));
+	if (!c)
+		return -ENOMEM;
+	render_blemish_centres(pearl, n, c);
+	render_geometry_init(&g, pearl);
+	/* the zone's area: Fibonacci directions over the pearl's own sphere (Swinbank & Purser
+	 * 2006), dA = r² / (n·u) dΩ */
+	for (int i = 0; i < nq; i++) {
+		double z = 1 - (2.0 * i + 1) / nq, rho = sqrt(1 - z * z), phi = i * M_PI * (3 - sqrt(5.0));
+		double u[3] = { rho * cos(phi), rho * sin(phi), z }, p[3], nn[3];
+		double da = surface_at(&g, pearl->orientation, u, p, nn);
+
+		if (in_zone(rig, pearl, p, nn, zc))
+			area += da * 4 * M_PI / nq;
+	}
+	/* the spots the renderer draws (a spot lies on the surface where the pearl-frame point
+	 * r(u) u / a comes within the spot's chord of its unit centre) with centres in the zone */
+	chord = 2 * sin(pearl->blemish_radius_mm / (pearl->diameter_mm / 2) / 2);
+	for (int i = 0; i < n; i++) {
+		double p[3], nn[3], r;
+		float uf[3] = { (float)c[i][0], (float)c[i][1], (float)c[i][2] }, gr[3];
+
+		r = render_geometry_radius(&g, uf, gr);
+		if (!(fabs(r / g.a_mm - 1) < chord))
+			continue;
+		surface_at(&g, pearl->orientation, c[i], p, nn);
+		seen += in_zone(rig, pearl, p, nn, zc);
+	}
+	free(c);
+	*density_per_mm2 = area > 0 ? seen / area : 0;
+	return 0;
+}
+
+int pearl_fit_visible_blemish_density(const struct pearl_fit_rig *rig,
+				      const struct render_pearl *pearl, double *density_per_mm2)
+{
+	struct pearl_fit_options o;
+
+	pearl_fit_options_default(&o);
+	return pearl_fit_visible_blemish_density_zone(rig, pearl, o.zone_deg, density_per_mm2);
+}

@@ -1,0 +1,204 @@
+/* Analysis-by-synthesis (issue 6): the physical pearl that, rendered under the same lights and
+ * camera, reproduces the frames captured of one pearl under a plan's patterns.
+ *
+ * The image model is linear in the lights (a pattern is a weighted sum of one render per LED)
+ * and, for fixed geometry, roughness, blur spread and nacre, linear in the component strengths
+ * (diffuse albedo per channel, interference, blur): those are solved in closed form by
+ * weighted least squares inside every evaluation (variable projection), so the optimiser
+ * (NLopt) only searches the few nonlinear parameters. The aragonite thickness is searched over
+ * a bank of precomputed nacre tables and refined between its entries.
+ *
+ * Grain and blemishes are random textures whose seed no fit can know. The grain's bump is
+ * estimated as a tilt of the normal per pixel (linearised photometric stereo about the smooth
+ * model, from the frames' diffuse and luminous body) and the roughness fitted again with it;
+ * its rms gives the grain strength. Blemishes are found in the residual as spots of the
+ * renderer's shape. Pure computation: no file I/O. pearl_fit.c documents every step. */
+#ifndef PEARLRIG_PEARL_FIT_H
+#define PEARLRIG_PEARL_FIT_H
+
+#include <stdbool.h>
+#include <stddef.h>
+
+#include "image.h"
+#include "nacre.h"
+#include "render.h"
+#include "vision.h"
+
+#define PEARL_FIT_MAX_PATTERNS 16
+#define PEARL_FIT_MAX_LEDS RENDER_MAX_LIGHTS
+#define PEARL_FIT_MAX_BANK 64
+
+/* What a frame of this rig is: the camera, every LED at full drive, and per pattern which
+ * LEDs are on and how frame values relate to radiance. */
+struct pearl_fit_rig {
+	struct render_camera camera; /* PINHOLE at the frames' full size (e.g. 640 x 480) */
+	int led_count;
+	struct render_light leds[PEARL_FIT_MAX_LEDS]; /* DISC lights, power at full drive */
+	int pattern_count;
+	char pattern_name[PEARL_FIT_MAX_PATTERNS][64];
+	double drive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS]; /* [0, 1] per LED */
+	/* frame value (full scale 1) per unit radiance in this pattern's frame: exposure x gain
+	 * x the sensor's responsivity (sim: exposure_us x gain x SENSOR_E_PER_RADIANCE_US /
+	 * full_well_e) */
+	double frame_per_radiance[PEARL_FIT_MAX_PATTERNS];
+	/* per-pixel noise variance of a frame value v: noise_gain x v + noise_floor */
+	double noise_gain, noise_floor;
+	double saturation_level; /* frame values at or above this are clipped (e.g. 0.999) */
+};
+
+/* Nacre tables over a grid of aragonite thickness, every other nacre field equal. The tables
+ * belong to the caller and must outlive the fit. */
+struct nacre_bank {
+	int count; /* 1..PEARL_FIT_MAX_BANK, ascending aragonite_nm */
+	double aragonite_nm[PEARL_FIT_MAX_BANK];
+	const struct nacre_tables *tables[PEARL_FIT_MAX_BANK];
+};
+
+struct pearl_fit_input {
+	int frame_count; /* = rig pattern_count */
+	/* linear RGB (3 or 4 channels, alpha ignored), full scale 1, flat-field corrected; one per
+	 * pattern in the rig's order, each the camera's size */
+	const struct image *frames[PEARL_FIT_MAX_PATTERNS];
+	/* the station's measurement of frames[measure_frame]: centre, diameter, shape, orientation */
+	struct pearl_measurement measurement;
+	int measure_frame;
+	double mm_per_px; /* calibrated scale at the seat; 0 = take the camera geometry's */
+};
+
+struct pearl_fit_options {
+	int downsample;            /* fit at 1/downsample of the frame size; default 2 */
+	int max_evaluations;       /* NLopt budget of the roughness search: half per start, a
+				    * third per grain step, half for the polish; default 60 */
+	int starts;                /* parts of the roughness range a search may start in (one
+				    * from the best of a coarse scan, another from each part whose
+				    * scan comes within 50 %); default 2 */
+	double residual_limit;     /* reduced chi-square above this: not explained; default 4 */
+	double identifiable_rel;   /* a parameter whose relative stderr exceeds this is not
+				    * identifiable from this plan; default 0.25 (a luster class
+				    * every 0.25 in l spans 0.49 in ln m) */
+	/* added */
+	double saturated_limit;    /* share of the pearl's pixels clipped in one frame above
+				    * which it is FIT_SATURATED; default 0.6 (highlights clip in
+				    * most frames of a lustrous pearl: the fit uses what is left) */
+	double focus_limit;        /* measured / model edge sharpness below this: out of focus;
+				    * default 0.7 */
+	bool free_highlight;       /* fit a highlight scale too (default false: the highlight is
+				    * physical, strength 1) */
+	bool refine_geometry;      /* refine centre and diameter from the images; default true */
+	bool grain_normals;        /* estimate the grain's normal tilt per pixel from the
+				    * frames (photometric stereo about the smooth model) and refit
+				    * the roughness with it; default true */
+	double zone_deg;           /* the blemish zone: surface whose normal is within this angle
+				    * of the view direction; default 60 */
+	double blemish_min_area_mm2; /* less usable zone than this: the blemish density is not
+				      * identifiable; default 10 */
+};
+
+void pearl_fit_options_default(struct pearl_fit_options *opt);
+
+enum pearl_fit_param_id {
+	FIT_DIAMETER_MM,
+	FIT_ALBEDO_R,              /* diffuse albedo (body_rgb x diffuse_strength), linear RGB */
+	FIT_ALBEDO_G,
+	FIT_ALBEDO_B,
+	FIT_INTERFERENCE_STRENGTH,
+	FIT_ARAGONITE_NM,
+	FIT_ROUGHNESS_M,           /* Beckmann m of the outer surface */
+	FIT_BLUR_GROWTH,
+	FIT_BLUR_STRENGTH,
+	FIT_GRAIN_STRENGTH_RAD,
+	FIT_BLEMISH_DENSITY_PER_MM2, /* spots seen per mm² of the surface facing the camera */
+	FIT_PARAM_COUNT
+};
+
+const char *pearl_fit_param_name(enum pearl_fit_param_id id); /* "diameter_mm", ... */
+
+struct pearl_fit_param {
+	double value;
+	/* from the curvature of the residual at the optimum, (JᵀWJ)⁻¹, scaled by the square
+	 * root of reduced_chi2_texture when it exceeds 1; the roughness's adds the grain's bias
+	 * (pearl_fit.c), the aragonite's is the bank parabola's, the blemish density's Poisson
+	 * (√count over the usable zone, one spot's worth when none is seen), the grain
+	 * strength's the tilt estimate's noise and 10 % */
+	double stderr_;
+	/* false: the plan cannot pin it down — stderr above identifiable_rel × |value|; the
+	 * blemish density: less usable zone than blemish_min_area_mm2 */
+	bool identifiable;
+};
+
+enum pearl_fit_status {
+	FIT_OK,
+	FIT_NO_PEARL,        /* the measurement found no pearl */
+	FIT_MANY_PEARLS,     /* more than one */
+	FIT_CUT_BY_EDGE,
+	FIT_SATURATED,       /* too much of the pearl clipped in some frame */
+	FIT_OUT_OF_FOCUS,    /* the outline is too soft for the model's sharp silhouette */
+	FIT_HIGH_RESIDUAL,   /* the best fit does not explain the images */
+	FIT_NOT_IDENTIFIABLE, /* a parameter the grade needs (roughness, blemish density) is not
+			       * pinned down */
+	FIT_BAD_INPUT,       /* frames missing or of the wrong size, bank empty, no pattern
+			      * lights an LED, or a model the renderer cannot take */
+};
+
+const char *pearl_fit_status_name(enum pearl_fit_status s); /* "ok", "no-pearl", ... */
+
+struct pearl_fit_result {
+	enum pearl_fit_status status;
+	char reason[256];                 /* for any status but OK: what and where */
+	struct pearl_fit_param param[FIT_PARAM_COUNT];
+	double reduced_chi2;              /* residual / (pixels - parameters), noise-weighted */
+	double rms_residual;              /* in frame units over the pearl's pixels (at the fit's
+					   * resolution: box means of downsample² pixels) */
+	int pixels;                       /* pixels in the fit, summed over the frames */
+	int evaluations;                  /* model evaluations made */
+	double seconds;                   /* wall time */
+	/* added */
+	double ln_roughness_stderr;       /* stderr of ln m (what grade_confidence takes) */
+	double centre_mm[3];              /* the fitted centre, rig frame */
+	double background[PEARL_FIT_MAX_PATTERNS][3]; /* each frame's background, frame units */
+	double saturated_share;           /* the largest share of the pearl clipped in a frame */
+	double sharpness_ratio;           /* edge sharpness, frames / fitted model (1 in focus) */
+	int blemish_count;                /* spots found in the usable part of the zone */
+	double blemish_zone_mm2;          /* the usable zone's area on the surface */
+	double grain_tilt_rad;            /* rms tilt of the normal per axis the grain causes */
+	double highlight_scale;           /* 1 unless free_highlight */
+	/* the reduced chi-square with the variance of each value raised by what the grain's
+	 * per-pixel tilt estimate leaves unexplained, counted robustly (Huber: values beyond 8σ
+	 * count linearly; pearl_fit.c): what FIT_HIGH_RESIDUAL compares with residual_limit */
+	double reduced_chi2_texture;
+	/* the fitted pearl as the renderer takes it (sphere or spheroid after the measured
+	 * shape; tables NULL; grain/blemishes from the estimates) */
+	struct render_pearl pearl;
+	struct render_blur blur;          /* layered, with the fitted growth and strength */
+};
+
+/* Fit. Returns 0 with result->status saying whether the pearl was fitted (FIT_OK) or why not
+ * (result->reason: what and where; the parameters are filled whenever the fit ran, for
+ * diagnosis); -EINVAL for bad arguments (NULL, options out of range, a rig that is not a
+ * pinhole camera with disc LEDs); -ENOMEM. Single-threaded (callers run pearls in parallel);
+ * deterministic; thread-safe. */
+int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
+	      const struct pearl_fit_input *input, const struct pearl_fit_options *opt,
+	      struct pearl_fit_result *result);
+
+/* The rig's frame of a pearl as the fit models it, for pattern p: the render of every LED
+ * weighted by the pattern's drive, times frame_per_radiance, over a background of
+ * background_rgb (frame units). frame is (re)allocated (3 channels, camera size). For tests,
+ * references and the lighting optimiser. Returns 0, -EINVAL, -ENOMEM. */
+int pearl_fit_render_frame(const struct pearl_fit_rig *rig, const struct render_pearl *pearl,
+			   const struct render_blur *blur, int pattern,
+			   const double background_rgb[3], struct image *frame);
+
+/* The truth the blemish estimate is scored against: the density of a pearl's spots (as the
+ * renderer places them) whose centres lie on the part of the surface the fit can see (the
+ * same zone the estimator searches, documented in pearl_fit.c), per mm² of that zone.
+ * Returns 0, -EINVAL, -ENOMEM. */
+int pearl_fit_visible_blemish_density(const struct pearl_fit_rig *rig,
+				      const struct render_pearl *pearl, double *density_per_mm2);
+/* The same for a zone of another angle (pearl_fit_options.zone_deg; the function above takes
+ * the default). Returns 0, -EINVAL, -ENOMEM. */
+int pearl_fit_visible_blemish_density_zone(const struct pearl_fit_rig *rig,
+					   const struct render_pearl *pearl, double zone_deg,
+					   double *density_per_mm2);
+
+#endif

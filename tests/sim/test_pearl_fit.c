@@ -1,0 +1,911 @@
+/* The analysis-by-synthesis fitter (core/pearl_fit.h) on simulated pearls: frames rendered as
+ * the sim camera renders them (sim/camera_sim.c: a pinhole at the rig geometry, disc LEDs,
+ * the enclosure behind and in the mirror) and exposed by its sensor model (sim/sensor_model.c,
+ * config/sim.ini's settings, flat-fielded by the exact vignette as the grading glue does), the
+ * station's measurement (core/vision), and the plan of config/sim.ini. Truths come from
+ * sim_population_draw; tolerances are the larger of 4 reported standard errors and an
+ * absolute bound from issue 6's targets. Also the renderer's additions the fitter stands on
+ * (principal-point offset, surface samples, blemish centres), against render_components. */
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <setjmp.h>
+#include <cmocka.h>
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "pearl_fit.h"
+#include "render.h"
+#include "render_controls.h"
+#include "sensor_model.h"
+#include "sim_world.h"
+#include "vision.h"
+#include "../core/test_util.h"
+
+#define W 640
+#define H 480
+#define NPAT 4
+#define BANK 3
+
+/* config/sim.ini's plan */
+static const char *const pat_name[NPAT] = { "ring", "right", "top", "left-bottom" };
+static const double pat_drive[NPAT][4] = { { 1, 1, 1, 1 }, { 1, 0, 0, 0 }, { 0, 1, 0, 0 },
+					   { 0, 0, 1, 1 } };
+static const double pat_exposure_us[NPAT] = { 3000, 10000, 10000, 6000 };
+
+static struct sim_geometry geom;
+static struct sim_population pop;
+static struct sensor_model sensor;
+static struct pearl_fit_rig rig;
+static struct nacre_tables bank_tables[BANK];
+static struct nacre_bank bank;
+static char cache_dir[1024];
+static double vision_level = 0.05; /* vision_params_default's */
+
+/* A cheap population: 50 nacre periods, three tablet thicknesses (the bank's). */
+static void setup_population(void)
+{
+	sim_population_default(&pop);
+	pop.nacre_periods = 50;
+	pop.aragonite_nm_min = 340;
+	pop.aragonite_nm_max = 380;
+	pop.aragonite_nm_step = 20;
+}
+
+static void setup_rig(double exposure_factor)
+{
+	double max_dn = sensor_model_max_dn(&sensor) - sensor.black_level_dn;
+
+	memset(&rig, 0, sizeof(rig));
+	rig.camera.width = W;
+	rig.camera.height = H;
+	rig.camera.fill = 0.8;
+	rig.camera.kind = RENDER_CAMERA_PINHOLE;
+	rig.camera.focal_length_mm = geom.focal_length_mm;
+	rig.camera.sensor_width_mm = geom.sensor_width_mm;
+	memcpy(rig.camera.position_mm, geom.camera_position_mm, sizeof(double) * 3);
+	memcpy(rig.camera.target_mm, geom.camera_target_mm, sizeof(double) * 3);
+	memcpy(rig.camera.up, geom.camera_up, sizeof(double) * 3);
+	rig.led_count = geom.led_count;
+	for (int k = 0; k < geom.led_count; k++) {
+		struct render_light *l = &rig.leds[k];
+
+		l->kind = RENDER_LIGHT_DISC;
+		memcpy(l->position_mm, geom.leds[k].position_mm, sizeof(double) * 3);
+		l->radius_mm = geom.leds[k].radius_mm;
+		l->power = geom.leds[k].power;
+		l->spectrum = geom.leds[k].spectrum;
+	}
+	rig.pattern_count = NPAT;
+	for (int p = 0; p < NPAT; p++) {
+		snprintf(rig.pattern_name[p], sizeof(rig.pattern_name[p]), "%s", pat_name[p]);
+		memcpy(rig.drive[p], pat_drive[p], sizeof(pat_drive[p]));
+		rig.frame_per_radiance[p] = exposure_factor * pat_exposure_us[p] *
+					    sensor.e_per_radiance_us / sensor.full_well_e;
+	}
+	/* the sensor's noise in frame units (sensor_model.h): shot noise at unity gain, read
+	 * noise, quantisation */
+	rig.noise_gain = 1.0 / sensor.full_well_e;
+	rig.noise_floor = pow(sensor.read_noise_e / sensor.full_well_e, 2) +
+			  1.0 / 12 / (max_dn * max_dn);
+	rig.saturation_level = 0.999;
+}
+
+static void setup_bank(void)
+{
+	struct nacre_table_spec spec;
+
+	sim_table_spec(&spec);
+	bank.count = BANK;
+	for (int e = 0; e < BANK; e++) {
+		struct nacre n;
+		enum nacre_tables_source src;
+		int store_err;
+
+		nacre_default(&n);
+		n.periods = pop.nacre_periods;
+		n.aragonite_nm = pop.aragonite_nm_min + e * pop.aragonite_nm_step;
+		assert_int_equal(nacre_tables_get(&n, &spec, cache_dir, &bank_tables[e], &src,
+						  &store_err), 0);
+		bank.aragonite_nm[e] = n.aragonite_nm;
+		bank.tables[e] = &bank_tables[e];
+	}
+}
+
+static int group_setup(void **state)
+{
+	const char *env = getenv("PEARLRIG_CACHE_DIR");
+
+	(void)state;
+	snprintf(cache_dir, sizeof(cache_dir), "%s",
+		 env && env[0] ? env : "/tmp/pearlrig-test-fit-cache");
+	sim_geometry_default(&geom);
+	sensor_model_default(&sensor);
+	sensor.vignetting = 0.1; /* config/sim.ini */
+	setup_population();
+	setup_rig(1);
+	setup_bank();
+	return 0;
+}
+
+static int group_teardown(void **state)
+{
+	(void)state;
+	for (int e = 0; e < BANK; e++)
+		nacre_tables_free(&bank_tables[e]);
+	return 0;
+}
+
+/* ---- frames as the sim camera makes them ------------------------------------------------ */
+
+/* sim/camera_sim.c: the enclosure's share of its full-drive radiance. */
+static double lit_share(const double *drive)
+{
+	double on = 0, all = 0;
+
+	for (int c = 0; c < geom.led_count; c++) {
+		const double *p = geom.leds[c].position_mm;
+		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
+		double e = geom.leds[c].power / (d2 > 1 ? d2 : 1);
+
+		all += e;
+		on += e * drive[c];
+	}
+	return all > 0 ? on / all : 0;
+}
+
+/* The radiance of up to two pearls (the second may be NULL) under pattern p, added over
+ * the enclosure as the sim camera composites one. */
+static void radiance(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+		     const struct sim_pearl_truth *t2, const struct nacre_tables *tab2, int p,
+		     struct image *rad)
+{
+	double share = lit_share(pat_drive[p]), bg[3];
+
+	assert_int_equal(image_init(rad, W, H, 3), 0);
+	for (int c = 0; c < 3; c++)
+		bg[c] = geom.enclosure_rgb[c] * share;
+	for (size_t i = 0; i < (size_t)W * H; i++)
+		for (int c = 0; c < 3; c++)
+			rad->pixels[3 * i + c] = (float)bg[c];
+	for (int k = 0; k < 2; k++) {
+		const struct sim_pearl_truth *tk = k ? t2 : t;
+		struct render_scene s;
+		struct render_context *ctx;
+		struct render_output out;
+
+		if (!tk)
+			continue;
+		sim_pearl_scene(tk, &s);
+		s.pearl.tables = k ? tab2 : tab;
+		s.camera = rig.camera;
+		s.light_count = 0;
+		for (int c = 0; c < geom.led_count; c++) {
+			if (!(pat_drive[p][c] > 0))
+				continue;
+			s.lights[s.light_count] = rig.leds[c];
+			s.lights[s.light_count].power *= pat_drive[p][c];
+			s.light_count++;
+		}
+		s.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
+		memcpy(s.surroundings.top_rgb, bg, sizeof(bg));
+		memcpy(s.surroundings.bottom_rgb, bg, sizeof(bg));
+		s.mask = RENDER_MASK_ALL;
+		assert_int_equal(render_prepare(&s, &ctx), 0);
+		assert_int_equal(render_output_init_composite(&out, &s), 0);
+		assert_int_equal(render_components(ctx, &out), 0);
+		for (size_t i = 0; i < (size_t)W * H; i++) {
+			const float *in = out.composite.pixels + 4 * i;
+
+			for (int c = 0; c < 3; c++)
+				rad->pixels[3 * i + c] =
+					in[c] * in[3] + rad->pixels[3 * i + c] * (1 - in[3]);
+		}
+		render_output_free(&out);
+		render_context_free(ctx);
+	}
+}
+
+enum perturb { NONE = 0, NOISELESS = 1, BLUR = 2, CAST = 4, JPEG_LIKE = 8 };
+
+/* A Gaussian blur of the radiance (defocus), σ in pixels, separable, edges clamped. */
+static void blur_image(struct image *img, double sigma)
+{
+	int r = (int)ceil(3 * sigma), n = 2 * r + 1;
+	double *k = malloc(sizeof(double) * n), ks = 0;
+	struct image tmp;
+
+	assert_non_null(k);
+	for (int i = 0; i < n; i++)
+		ks += k[i] = exp(-0.5 * (i - r) * (i - r) / (sigma * sigma));
+	assert_int_equal(image_init(&tmp, img->width, img->height, 3), 0);
+	for (int pass = 0; pass < 2; pass++) {
+		const struct image *src = pass ? &tmp : img;
+		struct image *dst = pass ? img : &tmp;
+
+		for (int y = 0; y < img->height; y++)
+			for (int x = 0; x < img->width; x++)
+				for (int c = 0; c < 3; c++) {
+					double s = 0;
+
+					for (int i = 0; i < n; i++) {
+						int xx = pass ? x : x + i - r, yy = pass ? y + i - r : y;
+
+						xx = xx < 0 ? 0 : xx >= img->width ? img->width - 1 : xx;
+						yy = yy < 0 ? 0 : yy >= img->height ? img->height - 1 : yy;
+						s += k[i] * image_at(src, xx, yy)[c];
+					}
+					image_at(dst, x, y)[c] = (float)(s / ks);
+				}
+	}
+	image_free(&tmp);
+	free(k);
+}
+
+/* 8-bit sRGB code values and back: the quantisation of a JPEG/PNG pipeline. */
+static float srgb8(float v)
+{
+	double x = v < 0 ? 0 : v > 1 ? 1 : v, e, q;
+
+	e = x <= 0.0031308 ? 12.92 * x : 1.055 * pow(x, 1 / 2.4) - 0.055;
+	q = floor(e * 255 + 0.5) / 255;
+	return (float)(q <= 0.04045 ? q / 12.92 : pow((q + 0.055) / 1.055, 2.4));
+}
+
+/* The four frames of pearl t (and optionally a second pearl), exposed, flat-fielded. */
+static void make_frames(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+			const struct sim_pearl_truth *t2, const struct nacre_tables *tab2,
+			unsigned perturb, uint64_t seq, struct image frames[NPAT])
+{
+	for (int p = 0; p < NPAT; p++) {
+		struct image rad = { 0 }, raw = { 0 };
+
+		radiance(t, tab, t2, tab2, p, &rad);
+		if (perturb & BLUR)
+			blur_image(&rad, 3.0);
+		memset(&frames[p], 0, sizeof(frames[p]));
+		if (perturb & NOISELESS) {
+			double vmax = 1;
+
+			assert_int_equal(image_init(&frames[p], W, H, 3), 0);
+			for (size_t i = 0; i < (size_t)W * H * 3; i++) {
+				double v = rad.pixels[i] * rig.frame_per_radiance[p];
+
+				frames[p].pixels[i] = (float)(v > vmax ? vmax : v);
+			}
+		} else {
+			struct sensor_model sm = sensor;
+
+			/* the sensor model's exposure: frame_per_radiance × full well / e per µs */
+			assert_int_equal(sensor_model_apply(&sm, &rad,
+							    rig.frame_per_radiance[p] * sm.full_well_e /
+								    sm.e_per_radiance_us,
+							    1, 7, seq * NPAT + p, &frames[p], &raw),
+					 0);
+			/* the flat field: the exact vignette, divided out */
+			for (int y = 0; y < H; y++)
+				for (int x = 0; x < W; x++) {
+					double v = sensor_model_vignette(&sm, W, H, x + 0.5, y + 0.5);
+					float *px = image_at(&frames[p], x, y);
+
+					for (int c = 0; c < 3; c++)
+						if (px[c] < 1)
+							px[c] = (float)fmin(px[c] / v, 1);
+				}
+		}
+		if (perturb & CAST)
+			for (size_t i = 0; i < (size_t)W * H; i++) {
+				frames[p].pixels[3 * i] = fminf(1, frames[p].pixels[3 * i] * 1.08f);
+				frames[p].pixels[3 * i + 2] *= 0.92f;
+			}
+		if (perturb & JPEG_LIKE)
+			for (size_t i = 0; i < (size_t)W * H * 3; i++)
+				frames[p].pixels[i] = srgb8(frames[p].pixels[i]);
+		image_free(&rad);
+		image_free(&raw);
+	}
+}
+
+static void free_frames(struct image frames[NPAT])
+{
+	for (int p = 0; p < NPAT; p++)
+		image_free(&frames[p]);
+}
+
+static void make_input(struct image frames[NPAT], struct pearl_fit_input *in)
+{
+	struct vision_params vp;
+
+	memset(in, 0, sizeof(*in));
+	in->frame_count = NPAT;
+	for (int p = 0; p < NPAT; p++)
+		in->frames[p] = &frames[p];
+	vision_params_default(&vp);
+	vp.background_level = vision_level;
+	vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] / geom.focal_length_mm;
+	assert_int_equal(vision_measure(&frames[0], &vp, &in->measurement), 0);
+	in->measure_frame = 0;
+}
+
+/* Pearl `index` of the population as a sphere with the given luster and grain (the other
+ * draws kept), and its tables. A dark body is skipped for the next index: the station's
+ * outline of a dark pearl on the dark enclosure (vision.c's fixed level) misses its limb,
+ * which the rig's backlit silhouette is for; bench/bench_grade.c reports dark pearls. */
+static void pearl_truth(uint64_t index, double luster, double grain, double blemish_density,
+			struct sim_pearl_truth *t, struct nacre_tables *tab)
+{
+	struct render_scene s;
+	struct render_controls c;
+	struct nacre_table_spec spec;
+	enum nacre_tables_source src;
+	int store_err;
+
+	do
+		sim_population_draw(&pop, 11, index++, t);
+	while (t->family == SIM_BODY_DARK);
+	t->pearl.shape = RENDER_SHAPE_SPHERE;
+	t->pearl.axis_ratio = 1;
+	t->pearl.taper = 0;
+	t->pearl.relief_amplitude = 0;
+	t->luster = luster;
+	t->grain = grain;
+	render_scene_default(&s);
+	c.depth = t->depth;
+	c.luster = luster;
+	c.grain = grain;
+	render_controls_apply(&c, &s);
+	t->pearl.roughness_m = s.pearl.roughness_m;
+	t->pearl.grain_strength = s.pearl.grain_strength;
+	t->pearl.grain_sheen = s.pearl.grain_sheen;
+	t->pearl.blemish_density_per_mm2 = blemish_density;
+	sim_table_spec(&spec);
+	assert_int_equal(nacre_tables_get(&t->nacre, &spec, cache_dir, tab, &src, &store_err), 0);
+}
+
+static double luster_of(double m)
+{
+	return log(m / 0.35) / log(1.0 / 7);
+}
+
+/* The fit agrees with the truth within max(4 stderr, the absolute bound); the albedo within
+ * albedo_rel of the truth. */
+static void check_fit_tol(const struct sim_pearl_truth *t, const struct pearl_fit_result *r,
+			  double albedo_rel)
+{
+	const struct pearl_fit_param *q = r->param;
+	double l_err = luster_of(q[FIT_ROUGHNESS_M].value) - t->luster;
+	double l_sd = r->ln_roughness_stderr / log(7.0);
+	double d_err = q[FIT_DIAMETER_MM].value - t->pearl.diameter_mm;
+	double a_err = q[FIT_ARAGONITE_NM].value - t->nacre.aragonite_nm;
+
+	if (getenv("FIT_DEBUG"))
+		fprintf(stderr, "fit: %s chi2 %.2f l %.3f/%.3f D %.3f/%.3f ar %.1f/%.0f gs %.3f/%.3f sat %.2f sharp %.2f %.0f ms\n",
+			pearl_fit_status_name(r->status), r->reduced_chi2, luster_of(q[FIT_ROUGHNESS_M].value),
+			t->luster, q[FIT_DIAMETER_MM].value, t->pearl.diameter_mm, q[FIT_ARAGONITE_NM].value,
+			t->nacre.aragonite_nm, q[FIT_GRAIN_STRENGTH_RAD].value, t->pearl.grain_strength,
+			r->saturated_share, r->sharpness_ratio, 1e3 * r->seconds);
+	if (r->status != FIT_OK)
+		fail_msg("status %s: %s", pearl_fit_status_name(r->status), r->reason);
+	if (!(fabs(l_err) <= fmax(4 * l_sd, 0.04)))
+		fail_msg("luster %.3f, truth %.3f (stderr %.3f)", t->luster + l_err, t->luster, l_sd);
+	if (!(fabs(d_err) <= fmax(4 * q[FIT_DIAMETER_MM].stderr_, 0.1)))
+		fail_msg("diameter off by %.3f mm (stderr %.3f)", d_err, q[FIT_DIAMETER_MM].stderr_);
+	if (!(fabs(a_err) <= 10))
+		fail_msg("aragonite %.1f nm, truth %.0f", q[FIT_ARAGONITE_NM].value,
+			 t->nacre.aragonite_nm);
+	for (int c = 0; c < 3; c++) {
+		/* the diffuse albedo absorbs the mean sheen (MEAN_TEXTURE) */
+		double truth = t->pearl.body_rgb[c] * t->pearl.diffuse_strength +
+			       t->pearl.grain_sheen / 2;
+		double e = q[FIT_ALBEDO_R + c].value - truth;
+
+		if (!(fabs(e) <= fmax(4 * q[FIT_ALBEDO_R + c].stderr_, albedo_rel * truth + 0.005)))
+			fail_msg("albedo %d: %.4f, truth %.4f", c, q[FIT_ALBEDO_R + c].value, truth);
+	}
+	assert_true(r->reduced_chi2 > 0);
+	assert_true(r->seconds > 0);
+}
+
+static void check_fit(const struct sim_pearl_truth *t, const struct pearl_fit_result *r)
+{
+	check_fit_tol(t, r, 0.1);
+}
+
+/* ---- the renderer's additions ----------------------------------------------------------- */
+
+static void small_scene(struct render_scene *s, const struct nacre_tables *tab)
+{
+	render_scene_default(s);
+	s->pearl.tables = tab;
+	s->pearl.grain_strength = 0.05;
+	s->pearl.blemish_density_per_mm2 = 0.05;
+	s->camera = rig.camera;
+	s->camera.width = 160;
+	s->camera.height = 120;
+	s->camera.sensor_width_mm = geom.sensor_width_mm / W * 160 * 2; /* 2 × the pitch */
+	s->light_count = 2;
+	s->lights[0] = rig.leds[0];
+	s->lights[1] = rig.leds[1];
+	s->lights[1].power *= 0.5;
+}
+
+/* Samples shaded by render_shade_samples are what render_components gives, bit for bit, and a
+ * light mask shades as a scene of that light alone. */
+static void test_samples_match_components(void **state)
+{
+	struct render_scene s, s1;
+	struct render_context *ctx, *c1;
+	struct render_output out, o1;
+	struct render_sample *smp;
+	int n, covered = 0;
+	float (*sh)[RENDER_COMPONENT_COUNT][3];
+
+	(void)state;
+	small_scene(&s, &bank_tables[1]);
+	s.mask = RENDER_MASK_ALL;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_output_init(&out, &s), 0);
+	assert_int_equal(render_components(ctx, &out), 0);
+	assert_int_equal(render_samples(ctx, &smp, &n), 0);
+	for (int i = 0; i < s.camera.width * s.camera.height; i++)
+		covered += out.composite.pixels[4 * i + 3] > 0;
+	assert_int_equal(n, covered);
+	sh = malloc(sizeof(*sh) * (size_t)n);
+	assert_non_null(sh);
+	assert_int_equal(render_shade_samples(ctx, smp, n, 3u, sh), 0);
+	for (int i = 0; i < n; i++) {
+		size_t px = (size_t)smp[i].y * s.camera.width + smp[i].x;
+
+		assert_true(out.composite.pixels[4 * px + 3] == smp[i].coverage);
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+			for (int c = 0; c < 3; c++)
+				assert_true(sh[i][j][c] == out.component[j].pixels[3 * px + c]);
+	}
+	/* light 1 alone */
+	s1 = s;
+	s1.light_count = 1;
+	s1.lights[0] = s.lights[1];
+	assert_int_equal(render_prepare(&s1, &c1), 0);
+	assert_int_equal(render_output_init(&o1, &s1), 0);
+	assert_int_equal(render_components(c1, &o1), 0);
+	assert_int_equal(render_shade_samples(ctx, smp, n, 2u, sh), 0);
+	for (int i = 0; i < n; i++) {
+		size_t px = (size_t)smp[i].y * s.camera.width + smp[i].x;
+
+		for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+			for (int c = 0; c < 3; c++)
+				assert_true(sh[i][j][c] == o1.component[j].pixels[3 * px + c]);
+	}
+	/* the per-pixel API agrees with the scan */
+	{
+		int px[3][2] = { { smp[0].x, smp[0].y }, { smp[n / 2].x, smp[n / 2].y }, { 0, 0 } };
+		struct render_sample one[3];
+
+		assert_int_equal(render_samples_pixels(ctx, 3, (const int (*)[2])px, one), 2);
+		assert_memory_equal(&one[0], &smp[0], sizeof(one[0]));
+		assert_memory_equal(&one[1], &smp[n / 2], sizeof(one[1]));
+		assert_true(one[2].coverage == 0);
+	}
+	free(sh);
+	free(smp);
+	render_output_free(&o1);
+	render_output_free(&out);
+	render_context_free(c1);
+	render_context_free(ctx);
+}
+
+/* A crop rendered with the principal point offset is the full frame's window. */
+static void test_principal_offset_crop(void **state)
+{
+	struct render_scene full, crop;
+	struct render_context *cf, *cc;
+	struct render_output of, oc;
+	int x0 = 50, y0 = 35, cw = 48, ch = 40;
+	double worst = 0;
+
+	(void)state;
+	small_scene(&full, &bank_tables[1]);
+	full.mask = RENDER_MASK_COMPOSITE | RENDER_MASK(RENDER_DIFFUSE);
+	crop = full;
+	crop.camera.width = cw;
+	crop.camera.height = ch;
+	crop.camera.sensor_width_mm = full.camera.sensor_width_mm / full.camera.width * cw;
+	crop.camera.principal_offset_px[0] = 0.5 * full.camera.width - x0 - 0.5 * cw;
+	crop.camera.principal_offset_px[1] = 0.5 * full.camera.height - y0 - 0.5 * ch;
+	assert_int_equal(render_prepare(&full, &cf), 0);
+	assert_int_equal(render_prepare(&crop, &cc), 0);
+	assert_int_equal(render_output_init(&of, &full), 0);
+	assert_int_equal(render_output_init(&oc, &crop), 0);
+	assert_int_equal(render_components(cf, &of), 0);
+	assert_int_equal(render_components(cc, &oc), 0);
+	for (int y = 0; y < ch; y++)
+		for (int x = 0; x < cw; x++)
+			for (int c = 0; c < 4; c++) {
+				double a = image_at(&of.composite, x0 + x, y0 + y)[c];
+				double b = image_at(&oc.composite, x, y)[c];
+
+				worst = fmax(worst, fabs(a - b) / fmax(1e-3, fabs(a)));
+			}
+	/* the same rays up to float rounding of the pixel coordinate */
+	assert_true(worst < 1e-3);
+	/* a non-finite offset is refused */
+	crop.camera.principal_offset_px[0] = NAN;
+	render_context_free(cc);
+	assert_int_equal(render_prepare(&crop, &cc), -EINVAL);
+	render_output_free(&of);
+	render_output_free(&oc);
+	render_context_free(cf);
+}
+
+/* The blemish centres are the renderer's: the spot nearest the camera darkens its pixel. */
+static void test_blemish_centres(void **state)
+{
+	struct render_scene s;
+	struct render_context *ctx;
+	struct render_output with, without;
+	double (*c)[3];
+	int n, best = 0;
+
+	(void)state;
+	render_scene_default(&s);
+	s.pearl.tables = &bank_tables[1];
+	s.pearl.grain_strength = 0;
+	s.pearl.grain_sheen = 0;
+	s.pearl.blemish_density_per_mm2 = 0.04;
+	s.pearl.blemish_radius_mm = 0.3;
+	s.light_count = 1;
+	s.lights[0].el_deg = 0; /* from the camera: the spot's side is lit */
+	n = render_blemish_count(&s.pearl);
+	assert_int_equal(n, (int)lround(0.04 * M_PI * 8 * 8));
+	c = malloc(sizeof(*c) * (size_t)n);
+	assert_non_null(c);
+	assert_int_equal(render_blemish_centres(&s.pearl, n, c), n);
+	for (int i = 0; i < n; i++) {
+		assert_double_equal(c[i][0] * c[i][0] + c[i][1] * c[i][1] + c[i][2] * c[i][2], 1, 1e-12);
+		if (c[i][2] > c[best][2])
+			best = i;
+	}
+	s.mask = RENDER_MASK_ALL;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_output_init(&with, &s), 0);
+	assert_int_equal(render_components(ctx, &with), 0);
+	render_context_free(ctx);
+	s.pearl.blemish_density_per_mm2 = 0;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_output_init(&without, &s), 0);
+	assert_int_equal(render_components(ctx, &without), 0);
+	render_context_free(ctx);
+	{
+		/* the orthographic camera: 8 mm over 0.8 × 256 px, identity orientation */
+		double mm_per_px = 8.0 / (0.8 * 256);
+		int x = (int)(128 + 4 * c[best][0] / mm_per_px), y = (int)(128 - 4 * c[best][1] / mm_per_px);
+		double a = image_at(&with.composite, x, y)[1], b = image_at(&without.composite, x, y)[1];
+
+		assert_true(c[best][2] > 0.5);
+		assert_true(a < 0.9 * b);
+	}
+	free(c);
+	render_output_free(&with);
+	render_output_free(&without);
+}
+
+/* ---- the fit ---------------------------------------------------------------------------- */
+
+/* Noiseless frames of a lustrous and a matte pearl without grain: the model is exact up to
+ * the box filter of the downsampling. */
+static void test_fit_noiseless(void **state)
+{
+	const double lusters[2] = { 0.8, 0.3 };
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+
+		pearl_truth(3 + k, lusters[k], 0.0, 0, &t, &tab);
+		make_frames(&t, &tab, NULL, NULL, NOISELESS, 0, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		check_fit(&t, &r);
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+}
+
+/* The sim camera's noise, a grainier pearl, blemishes; and determinism. */
+static void test_fit_noisy_and_deterministic(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r, r2;
+
+	(void)state;
+	pearl_truth(5, 0.6, 0.35, 0.02, &t, &tab);
+	make_frames(&t, &tab, NULL, NULL, NONE, 1, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	check_fit(&t, &r);
+	/* the grain's tilt is seen and mapped to a grain strength near the truth */
+	assert_true(fabs(r.param[FIT_GRAIN_STRENGTH_RAD].value - t.pearl.grain_strength) <
+		    fmax(4 * r.param[FIT_GRAIN_STRENGTH_RAD].stderr_, 0.3 * t.pearl.grain_strength));
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r2), 0);
+	r2.seconds = r.seconds;
+	assert_memory_equal(&r, &r2, sizeof(r));
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
+/* Stderr falls as 1/√exposure when the shot noise falls: 4× the exposure halves it (a matte
+ * pearl at exposures low enough that nothing clips). */
+static void test_stderr_scaling(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	double sd[2][3];
+
+	(void)state;
+	pearl_truth(6, 0.0, 0.0, 0, &t, &tab);
+	t.pearl.body_rgb[0] = 0.90;
+	t.pearl.body_rgb[1] = 0.89;
+	t.pearl.body_rgb[2] = 0.87;
+	vision_level = 0.01; /* the dim frames' pearl against the enclosure */
+	for (int k = 0; k < 2; k++) {
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+
+		setup_rig(k ? 0.25 : 1.0 / 16);
+		/* the plan's frames at 1/16 and 1/4 of their exposures */
+		make_frames(&t, &tab, NULL, NULL, NONE, 2 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		assert_true(r.saturated_share == 0);
+		sd[k][0] = r.ln_roughness_stderr;
+		sd[k][1] = r.param[FIT_DIAMETER_MM].stderr_;
+		sd[k][2] = r.param[FIT_ALBEDO_G].stderr_;
+		free_frames(fr);
+	}
+	setup_rig(1);
+	vision_level = 0.05;
+	for (int j = 0; j < 3; j++) {
+		double ratio = sd[0][j] / sd[1][j];
+
+		if (!(ratio > 1.6 && ratio < 2.5))
+			fail_msg("stderr %d: ratio %.3f for 4x the exposure (expect 2)", j, ratio);
+	}
+	nacre_tables_free(&tab);
+}
+
+/* No pearl, two pearls, a pearl cut by the edge: the measurement's verdicts. */
+static void test_status_from_the_frames(void **state)
+{
+	struct sim_pearl_truth t, t2;
+	struct nacre_tables tab, tab2;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+
+	(void)state;
+	pearl_truth(7, 0.5, 0.2, 0, &t, &tab);
+	/* the empty seat: the second pearl slot carries nothing, the first is pushed away */
+	t2 = t;
+	t2.pearl.position_mm[0] = 60; /* far outside the field of view */
+	make_frames(&t2, &tab, NULL, NULL, NONE, 4, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_NO_PEARL);
+	assert_true(r.reason[0]);
+	free_frames(fr);
+	/* two pearls side by side */
+	pearl_truth(8, 0.5, 0.2, 0, &t2, &tab2);
+	t.pearl.position_mm[0] = -6;
+	t2.pearl.position_mm[0] = 6;
+	t2.pearl.position_mm[1] = 0;
+	make_frames(&t, &tab, &t2, &tab2, NONE, 5, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_MANY_PEARLS);
+	free_frames(fr);
+	/* at the frame's right edge */
+	t.pearl.position_mm[0] = 12.5;
+	make_frames(&t, &tab, NULL, NULL, NONE, 6, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_CUT_BY_EDGE);
+	free_frames(fr);
+	nacre_tables_free(&tab);
+	nacre_tables_free(&tab2);
+}
+
+/* Overexposed frames say saturated; defocused ones are not passed as a sharp pearl. */
+static void test_status_saturated_and_blur(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+
+	(void)state;
+	pearl_truth(9, 0.5, 0.2, 0, &t, &tab);
+	t.pearl.body_rgb[0] = 0.90; /* a white pearl, eight times overexposed */
+	t.pearl.body_rgb[1] = 0.89;
+	t.pearl.body_rgb[2] = 0.87;
+	setup_rig(8);
+	vision_level = 0.4; /* the enclosure is brighter too */
+	make_frames(&t, &tab, NULL, NULL, NONE, 7, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	setup_rig(1);
+	vision_level = 0.05;
+	assert_int_equal(r.status, FIT_SATURATED);
+	assert_true(r.saturated_share > 0.6);
+	free_frames(fr);
+	make_frames(&t, &tab, NULL, NULL, BLUR, 8, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	if (r.status != FIT_OUT_OF_FOCUS && r.status != FIT_HIGH_RESIDUAL)
+		fail_msg("a 3 px defocus fitted as %s (sharpness %.2f, chi2 %.2f)",
+			 pearl_fit_status_name(r.status), r.sharpness_ratio, r.reduced_chi2);
+	assert_true(r.sharpness_ratio < 0.7);
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
+/* Known spots: the count in the zone the renderer's spots fall in. */
+static void test_blemish_count(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+	double truth;
+	int n_true;
+
+	(void)state;
+	pearl_truth(10, 0.4, 0.0, 0.12, &t, &tab);
+	assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
+	make_frames(&t, &tab, NULL, NULL, NONE, 9, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_true(r.blemish_zone_mm2 > 10);
+	n_true = (int)lround(truth * r.blemish_zone_mm2);
+	assert_true(n_true >= 3);
+	/* the zone's usable part is most of it: the same spots, up to those in clipped parts */
+	if (abs(r.blemish_count - n_true) > (int)fmax(1, 0.3 * n_true))
+		fail_msg("%d spots found, about %d in the zone (density %.4f vs %.4f)",
+			 r.blemish_count, n_true, r.param[FIT_BLEMISH_DENSITY_PER_MM2].value, truth);
+	assert_true(r.param[FIT_BLEMISH_DENSITY_PER_MM2].identifiable);
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
+/* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
+ * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
+ * nacre. */
+static void test_perturbed_frames(void **state)
+{
+	const unsigned kinds[2] = { CAST, JPEG_LIKE };
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+
+		pearl_truth(12 + k, 0.7, 0.2, 0, &t, &tab);
+		make_frames(&t, &tab, NULL, NULL, kinds[k], 10 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		/* a cast is a redder pearl to any fit (the albedo takes the red the cast added to
+		 * every component, so more than the cast's 8 %: the white calibration is what
+		 * catches it); the luster, the size and the nacre must hold */
+		if (r.status == FIT_OK)
+			check_fit_tol(&t, &r, kinds[k] == CAST ? INFINITY : 0.1);
+		else
+			assert_true(r.reason[0]);
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+}
+
+static void test_bad_input(void **state)
+{
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+	struct nacre_bank empty = { 0 };
+	struct image fr[NPAT];
+	struct pearl_fit_options o;
+
+	(void)state;
+	memset(&in, 0, sizeof(in));
+	assert_int_equal(pearl_fit(NULL, &bank, &in, NULL, &r), -EINVAL);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, NULL), -EINVAL);
+	pearl_fit_options_default(&o);
+	o.downsample = 0;
+	assert_int_equal(pearl_fit(&rig, &bank, &in, &o, &r), -EINVAL);
+	/* frames missing */
+	in.frame_count = NPAT;
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_BAD_INPUT);
+	/* an empty bank */
+	for (int p = 0; p < NPAT; p++) {
+		assert_int_equal(image_init(&fr[p], W, H, 3), 0);
+		in.frames[p] = &fr[p];
+	}
+	assert_int_equal(pearl_fit(&rig, &empty, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_BAD_INPUT);
+	/* a frame of the wrong size */
+	image_free(&fr[1]);
+	assert_int_equal(image_init(&fr[1], W / 2, H, 3), 0);
+	in.measurement.pearl_count = 1;
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_BAD_INPUT);
+	assert_string_equal(pearl_fit_status_name(FIT_CUT_BY_EDGE), "cut-by-edge");
+	assert_string_equal(pearl_fit_param_name(FIT_BLEMISH_DENSITY_PER_MM2),
+			    "blemish_density_per_mm2");
+	free_frames(fr);
+}
+
+/* The model's own frame: the fitted parameters rendered back explain the frames. */
+static void test_render_frame(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT], model = { 0 };
+	struct render_scene s;
+	double bg[3], diff = 0, ref = 0;
+
+	(void)state;
+	pearl_truth(14, 0.5, 0.0, 0, &t, &tab);
+	make_frames(&t, &tab, NULL, NULL, NOISELESS, 12, fr);
+	sim_pearl_scene(&t, &s);
+	s.pearl.tables = &tab;
+	for (int c = 0; c < 3; c++)
+		bg[c] = geom.enclosure_rgb[c] * lit_share(pat_drive[1]) * rig.frame_per_radiance[1];
+	assert_int_equal(pearl_fit_render_frame(&rig, &s.pearl, &s.blur, 1, bg, &model), 0);
+	for (size_t i = 0; i < (size_t)W * H * 3; i++) {
+		double a = fr[1].pixels[i], b = fmin(1, model.pixels[i]);
+
+		diff += fabs(a - b);
+		ref += a;
+	}
+	/* the sim camera's frame, noiseless, is the fit's model of it */
+	assert_true(diff < 1e-5 * ref);
+	assert_int_equal(pearl_fit_render_frame(&rig, &s.pearl, &s.blur, NPAT, bg, &model), -EINVAL);
+	image_free(&model);
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_samples_match_components),
+		cmocka_unit_test(test_principal_offset_crop),
+		cmocka_unit_test(test_blemish_centres),
+		cmocka_unit_test(test_bad_input),
+		cmocka_unit_test(test_render_frame),
+		cmocka_unit_test(test_status_from_the_frames),
+		cmocka_unit_test(test_status_saturated_and_blur),
+		cmocka_unit_test(test_fit_noiseless),
+		cmocka_unit_test(test_fit_noisy_and_deterministic),
+		cmocka_unit_test(test_stderr_scaling),
+		cmocka_unit_test(test_blemish_count),
+		cmocka_unit_test(test_perturbed_frames),
+	};
+
+	return cmocka_run_group_tests(tests, group_setup, group_teardown);
+}
