@@ -11,6 +11,10 @@ int cmd_inspect(int argc, char **argv);
 int cmd_lights(int argc, char **argv);
 int cmd_capture(int argc, char **argv);
 int cmd_calibrate(int argc, char **argv);
+int cmd_optimize(int argc, char **argv);
+int cmd_grade(int argc, char **argv);
+int cmd_references(int argc, char **argv);
+int cmd_evaluate(int argc, char **argv);
 int cmd_db_check(int argc, char **argv); /* hidden: for the whole-rig tests */
 
 #endif

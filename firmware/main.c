@@ -12,6 +12,12 @@ static const struct pearlrig_command commands[] = {
 	{ "capture", "grab one frame under one lighting pattern", cmd_capture },
 	{ "calibrate", "mm per pixel from a reference ball, a flat field from a white target",
 	  cmd_calibrate },
+	{ "grade", "grade one pearl from a folder of its frames (analysis-by-synthesis)",
+	  cmd_grade },
+	{ "references", "render and grade reference pearls at the grade table's bounds",
+	  cmd_references },
+	{ "evaluate", "grade a fresh simulated population and score it against the truth",
+	  cmd_evaluate },
 	{ "db-check", NULL, cmd_db_check }, /* hidden: integrity of a results database */
 	{ "brdf", "the subsurface blur's BRDF: Monte Carlo or the layered approximation",
 	  cmd_brdf },
@@ -19,6 +25,8 @@ static const struct pearlrig_command commands[] = {
 	{ "nacre", "the default nacre's spectrum, colour and tables", cmd_nacre },
 	{ "render", "render a synthetic pearl, its components, or a pearl onto a photo",
 	  cmd_render },
+	{ "optimize", "choose the lighting by simulation: a plan with the smallest grading bound",
+	  cmd_optimize },
 };
 
 static void usage(FILE *out)

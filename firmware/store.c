@@ -52,6 +52,26 @@ static const char schema_sql[] =
 	" UNIQUE (run_id, seq));"
 	"CREATE INDEX IF NOT EXISTS pearls_by_status ON pearls(status);";
 
+/* Schema 1 -> 2: the grade (issue 6). ADD COLUMN keeps every row (NULL in the new columns). */
+static const char migrate_2_sql[] =
+	"ALTER TABLE pearls ADD COLUMN grade_status TEXT"
+	" CHECK (grade_status IN ('graded', 'ungradable'));"
+	"ALTER TABLE pearls ADD COLUMN grade TEXT;"
+	"ALTER TABLE pearls ADD COLUMN grade_reason TEXT;"
+	"ALTER TABLE pearls ADD COLUMN size_mm REAL;"
+	"ALTER TABLE pearls ADD COLUMN luster TEXT;"
+	"ALTER TABLE pearls ADD COLUMN surface TEXT;"
+	"ALTER TABLE pearls ADD COLUMN body_colour TEXT;"
+	"ALTER TABLE pearls ADD COLUMN overtone TEXT;"
+	"ALTER TABLE pearls ADD COLUMN grade_confidence REAL;"
+	"ALTER TABLE pearls ADD COLUMN fit_diameter_mm REAL;"
+	"ALTER TABLE pearls ADD COLUMN fit_aragonite_nm REAL;"
+	"ALTER TABLE pearls ADD COLUMN fit_roughness_m REAL;"
+	"ALTER TABLE pearls ADD COLUMN fit_blemish_density_per_mm2 REAL;"
+	"ALTER TABLE pearls ADD COLUMN fit_reduced_chi2 REAL;"
+	"ALTER TABLE pearls ADD COLUMN grading TEXT;"
+	"CREATE INDEX IF NOT EXISTS pearls_by_grade ON pearls(grade);";
+
 static int db_fail(struct store *s, int rc, const char *what, char *err, size_t err_len)
 {
 	snprintf(err, err_len, "%s: %s: %s", s->path, what,
@@ -91,6 +111,47 @@ static int prepare(struct store *s, const char *sql, sqlite3_stmt **st, char *er
 	int rc = sqlite3_prepare_v3(s->db, sql, -1, SQLITE_PREPARE_PERSISTENT, st, NULL);
 
 	return rc == SQLITE_OK ? 0 : db_fail(s, rc, "prepare", err, len);
+}
+
+/* Bring the schema from its version to STORE_SCHEMA_VERSION in one transaction; the version
+ * is read again inside it, so two processes opening an old database at once migrate it
+ * once. A new database gets schema 1 and then every migration, the path an old one takes. */
+static int migrate(struct store *s, char *err, size_t err_len)
+{
+	char *msg = NULL;
+	int version = 0, rc;
+
+	rc = sqlite3_exec(s->db, "BEGIN IMMEDIATE", NULL, NULL, &msg);
+	if (rc != SQLITE_OK)
+		goto out_fail;
+	rc = pragma_int(s->db, "PRAGMA user_version", &version);
+	if (rc != SQLITE_OK)
+		goto out_rollback;
+	if (version < 1) {
+		rc = sqlite3_exec(s->db, schema_sql, NULL, NULL, &msg);
+		if (rc != SQLITE_OK)
+			goto out_rollback;
+		version = 1;
+	}
+	if (version < 2) {
+		rc = sqlite3_exec(s->db, migrate_2_sql, NULL, NULL, &msg);
+		if (rc != SQLITE_OK)
+			goto out_rollback;
+		version = 2;
+	}
+	rc = sqlite3_exec(s->db, "PRAGMA user_version = " STORE_SCHEMA_VERSION_TEXT "; COMMIT",
+			  NULL, NULL, &msg);
+	if (rc != SQLITE_OK)
+		goto out_rollback;
+	return 0;
+out_rollback:
+	sqlite3_exec(s->db, "ROLLBACK", NULL, NULL, NULL);
+out_fail:
+	snprintf(err, err_len, "%s: cannot %s the schema (version %d to %d): %s", s->path,
+		 version ? "migrate" : "create", version, STORE_SCHEMA_VERSION,
+		 msg ? msg : sqlite3_errmsg(s->db));
+	sqlite3_free(msg);
+	return -EIO;
 }
 
 int store_open(struct store **out, const char *path, char *err, size_t err_len)
@@ -140,15 +201,9 @@ int store_open(struct store **out, const char *path, char *err, size_t err_len)
 	if (ret)
 		goto out_close;
 	if (version < STORE_SCHEMA_VERSION) {
-		char sql[sizeof(schema_sql) + 128];
-
-		snprintf(sql, sizeof(sql), "BEGIN IMMEDIATE; %s PRAGMA user_version = %d; COMMIT;",
-			 schema_sql, STORE_SCHEMA_VERSION);
-		ret = exec(s, sql, "cannot create the schema", err, err_len);
-		if (ret) {
-			sqlite3_exec(s->db, "ROLLBACK", NULL, NULL, NULL);
+		ret = migrate(s, err, err_len);
+		if (ret)
 			goto out_close;
-		}
 	}
 	if ((ret = prepare(s, "BEGIN IMMEDIATE", &s->begin, err, err_len)) ||
 	    (ret = prepare(s, "COMMIT", &s->commit, err, err_len)) ||
@@ -159,8 +214,13 @@ int store_open(struct store **out, const char *path, char *err, size_t err_len)
 			   " summary = ? WHERE id = ?", &s->end_run, err, err_len)) ||
 	    (ret = prepare(s, "INSERT INTO pearls (run_id, seq, status, reason, pearl_id, bin,"
 			   " diameter_mm, major_mm, minor_mm, roundness, shape, L, a, b,"
-			   " highlight_fraction, sharpness, truth_diameter_mm, frames)"
-			   " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+			   " highlight_fraction, sharpness, truth_diameter_mm, frames,"
+			   " grade_status, grade, grade_reason, size_mm, luster, surface,"
+			   " body_colour, overtone, grade_confidence, fit_diameter_mm,"
+			   " fit_aragonite_nm, fit_roughness_m, fit_blemish_density_per_mm2,"
+			   " fit_reduced_chi2, grading)"
+			   " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,"
+			   " ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
 			   &s->insert_pearl, err, err_len)))
 		goto out_close;
 	*out = s;
@@ -217,6 +277,14 @@ static void bind_real(sqlite3_stmt *st, int i, bool valid, double v)
 		sqlite3_bind_null(st, i);
 }
 
+static void bind_text(sqlite3_stmt *st, int i, const char *text)
+{
+	if (text)
+		sqlite3_bind_text(st, i, text, -1, SQLITE_TRANSIENT);
+	else
+		sqlite3_bind_null(st, i);
+}
+
 int store_add_pearl(struct store *s, int64_t run_id, const struct store_pearl *p,
 		    int64_t *row_id, char *err, size_t err_len)
 {
@@ -249,6 +317,23 @@ int store_add_pearl(struct store *s, int64_t run_id, const struct store_pearl *p
 	bind_real(st, 16, m, p->sharpness);
 	bind_real(st, 17, true, p->truth_diameter_mm);
 	sqlite3_bind_text(st, 18, p->frames_json ? p->frames_json : "[]", -1, SQLITE_TRANSIENT);
+	if (p->graded) {
+		sqlite3_bind_text(st, 19, p->grade_ok ? "graded" : "ungradable", -1, SQLITE_STATIC);
+		bind_text(st, 20, p->grade_ok ? p->grade : NULL);
+		bind_text(st, 21, p->grade_ok ? NULL : p->grade_reason);
+		bind_real(st, 22, p->grade_ok, p->size_mm);
+		bind_text(st, 23, p->grade_ok ? p->luster : NULL);
+		bind_text(st, 24, p->grade_ok ? p->surface : NULL);
+		bind_text(st, 25, p->grade_ok ? p->body_colour : NULL);
+		bind_text(st, 26, p->grade_ok ? p->overtone : NULL);
+		bind_real(st, 27, p->grade_ok, p->grade_confidence);
+		bind_real(st, 28, true, p->fit_diameter_mm);
+		bind_real(st, 29, true, p->fit_aragonite_nm);
+		bind_real(st, 30, true, p->fit_roughness_m);
+		bind_real(st, 31, true, p->fit_blemish_density_per_mm2);
+		bind_real(st, 32, true, p->fit_reduced_chi2);
+		bind_text(st, 33, p->grading_json);
+	}
 	rc = step_done(st);
 	if (rc != SQLITE_OK)
 		goto out_rollback;

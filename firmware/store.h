@@ -3,10 +3,15 @@
  *   runs   (id, started, rig_config, plan, software_version, finished, summary)
  *   pearls (id, run_id, seq, status in done|failed|ungradable|abandoned, reason, pearl_id,
  *           bin, diameter_mm, major_mm, minor_mm, roundness, shape, L, a, b,
- *           highlight_fraction, sharpness, truth_diameter_mm, frames (JSON array), created)
+ *           highlight_fraction, sharpness, truth_diameter_mm, frames (JSON array), created,
+ *           and since schema 2 the grade (issue 6): grade_status in graded|ungradable,
+ *           grade, grade_reason, size_mm, luster, surface, body_colour, overtone,
+ *           grade_confidence, fit_diameter_mm, fit_aragonite_nm, fit_roughness_m,
+ *           fit_blemish_density_per_mm2, fit_reduced_chi2, grading (the grader's JSON))
  *
  * The schema version is PRAGMA user_version; a database written by a newer Pearlrig is
- * refused. synchronous=FULL: a pearl's COMMIT has reached the disk (WAL fsynced) before it is
+ * refused, an older one is migrated in place when opened (one transaction: version 1 gains
+ * the grade columns, NULL in its rows; every row is kept). synchronous=FULL: a pearl's COMMIT has reached the disk (WAL fsynced) before it is
  * reported, so a reported pearl survives a power cut, not only kill -9 (NORMAL would lose
  * the last commits on power loss; one fsync per pearl costs well under the cycle time). */
 #ifndef PEARLRIG_STORE_H
@@ -16,7 +21,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define STORE_SCHEMA_VERSION 1
+#define STORE_SCHEMA_VERSION 2
+#define STORE_SCHEMA_VERSION_TEXT "2" /* the same, for SQL text */
 #define STORE_BUSY_TIMEOUT_MS 5000
 
 enum store_status {
@@ -41,6 +47,17 @@ struct store_pearl {
 	double highlight_fraction, sharpness;
 	double truth_diameter_mm; /* NAN when the feeder is not simulated */
 	const char *frames_json; /* NULL = "[]" */
+	/* the grade (schema 2): every field below is stored only when graded is true */
+	bool graded;             /* the grader ran: a grade or an ungradable verdict */
+	bool grade_ok;           /* grade_status "graded" (else "ungradable") */
+	const char *grade;       /* the overall grade's name (NULL when ungradable) */
+	const char *grade_reason; /* why ungradable (NULL when graded) */
+	double size_mm;
+	const char *luster, *surface, *body_colour, *overtone;
+	double grade_confidence; /* [0, 1] */
+	double fit_diameter_mm, fit_aragonite_nm, fit_roughness_m, fit_blemish_density_per_mm2;
+	double fit_reduced_chi2; /* NAN when the fit did not run */
+	const char *grading_json; /* the grader's whole result as one JSON object (NULL: none) */
 };
 
 struct store;
