@@ -11,25 +11,29 @@
 #include "station.h"
 #include "store.h"
 
-#define PEARLRIG_SOFTWARE_VERSION "pearlrig 0.5 (schema 1)"
+#define PEARLRIG_SOFTWARE_VERSION "pearlrig 0.6 (schema 2)"
 
 static const char inspect_usage[] =
 	"Usage: pearlrig inspect --rig FILE [--count N] [--db FILE] [--save-frames DIR]\n"
+	"                        [--no-grade]\n"
 	"\n"
 	"Inspects pearls: for each pearl the feeder brings, every step of the rig's plan (set the\n"
 	"lights to the pattern, settle, expose, grab), then the pearl is measured: its outline\n"
 	"(diameter, shape) in the measuring step's frame — the backlit silhouette, dark on\n"
 	"bright, when the plan has one ([plan] measure), else the first step — and its colour\n"
 	"and highlights in the first front-lit step's (the measuring step's without a\n"
-	"silhouette). It is stored in the database (one transaction per pearl) and only then\n"
-	"reported on stdout as one JSON line; it is ejected to bin 0 (done) or bin 1 (failed,\n"
-	"ungradable, abandoned).\n"
+	"silhouette). It is then graded as `pearlrig grade` grades (analysis-by-synthesis against\n"
+	"the grade table, [grading] in the rig config); an ungradable pearl is stored as such,\n"
+	"with the reason. It is stored in the database (one transaction per pearl) and only then\n"
+	"reported on stdout as one JSON line (with the grading); it is ejected to bin 0 (done)\n"
+	"or bin 1 (failed, ungradable, abandoned).\n"
 	"\n"
 	"  --rig FILE         the rig configuration (config/sim.ini: the simulated rig)\n"
 	"  --count N          inspect N pearls (default: until the feeder is empty)\n"
 	"  --db FILE          the results database (default: the config's [storage] db, else\n"
 	"                     pearlrig.db in the working directory)\n"
 	"  --save-frames DIR  save every frame as PNG in DIR (paths in the JSON and database)\n"
+	"  --no-grade         measure and store only (no fit, no grade)\n"
 	"\n"
 	"Progress and a summary (pearls done/failed, time, pearls/s, stage latencies) go to\n"
 	"stderr. SIGINT/SIGTERM finish or abandon the pearl in the rig, switch the lights off and\n"
@@ -39,17 +43,18 @@ static const char inspect_usage[] =
 
 int cmd_inspect(int argc, char **argv)
 {
-	enum { O_RIG = 256, O_COUNT, O_DB, O_FRAMES };
+	enum { O_RIG = 256, O_COUNT, O_DB, O_FRAMES, O_NO_GRADE };
 	static const struct option longopts[] = {
 		{ "rig", required_argument, NULL, O_RIG },
 		{ "count", required_argument, NULL, O_COUNT },
 		{ "db", required_argument, NULL, O_DB },
 		{ "save-frames", required_argument, NULL, O_FRAMES },
+		{ "no-grade", no_argument, NULL, O_NO_GRADE },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
 	struct station_options opt = { .out = stdout, .progress = stderr,
-				       .version = PEARLRIG_SOFTWARE_VERSION };
+				       .version = PEARLRIG_SOFTWARE_VERSION, .grade = true };
 	struct station_summary sum;
 	struct rig_config *cfg;
 	const char *rig_path = NULL;
@@ -78,6 +83,9 @@ int cmd_inspect(int argc, char **argv)
 				return PEARLRIG_EXIT_BAD_INPUT;
 			}
 			opt.frames_dir = optarg;
+			break;
+		case O_NO_GRADE:
+			opt.grade = false;
 			break;
 		default:
 			return PEARLRIG_EXIT_BAD_INPUT;

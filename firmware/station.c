@@ -12,6 +12,7 @@
 #include <time.h>
 
 #include "cli.h"
+#include "grader.h"
 #include "signals.h"
 #include "store.h"
 #include "vision.h"
@@ -410,12 +411,15 @@ struct pearl_result {
 	double truth_diameter_mm;
 	double stage_ms[STATION_STAGES];
 	int attempts;
+	struct grader_result grade;
+	char grade_json[GRADER_JSON_MAX];
 };
 
 struct station {
 	const struct rig_config *cfg;
 	const struct station_options *opt;
 	struct rig rig;
+	struct grader *grader;            /* NULL when grading is off */
 	struct store *store;
 	int64_t run_id;
 	char frames_dir[RIG_PATH_LEN];
@@ -623,6 +627,8 @@ static void report(struct station *st, const struct pearl_result *r)
 		fputs(",\"truth_diameter_mm\":", f);
 		json_number(f, r->truth_diameter_mm);
 	}
+	if (p->grading_json)
+		fprintf(f, ",\"grading\":%s", p->grading_json);
 	fprintf(f, ",\"frames\":%s}\n", r->frames_json);
 	fflush(f);
 }
@@ -712,6 +718,13 @@ static enum pearl_outcome inspect_one(struct station *st, int seq, uint64_t pear
 			r->truth_diameter_mm = truth.pearl.diameter_mm;
 	}
 	r->row.truth_diameter_mm = r->truth_diameter_mm;
+	/* grade (analysis-by-synthesis, firmware/grader.h): an ungradable verdict makes the row
+	 * ungradable with the grader's reason, so it goes to the reject bin */
+	if (st->grader && r->row.measured &&
+	    grader_station_grade(st->grader, st->frames, cfg->step_count, &r->m, &r->grade, &r->row,
+				 r->grade_json, sizeof(r->grade_json)))
+		fprintf(st->opt->progress, "pearlrig inspect: pearl %d: grading failed: %s\n", seq,
+			r->grade.reason);
 	bins = rig->feeder.bin_count > 0 ? rig->feeder.bin_count : 2;
 	r->row.bin = r->row.status == STORE_DONE ? 0 : (bins > 1 ? 1 : 0);
 	r->stage_ms[STAGE_MEASURE] = now_ms() - t;
@@ -865,6 +878,14 @@ int station_run(const struct rig_config *cfg, const struct station_options *opt,
 		fprintf(opt->progress, "pearlrig inspect: %s: not calibrated, diameters will be 0 "
 			"(run pearlrig calibrate --rig %s --ball-mm D)\n", cfg->path, cfg->path);
 	check_calibration_outline(st);
+	if (opt->grade) {
+		ret = grader_open(&st->grader, cfg, opt->cache_dir, err, sizeof(err));
+		if (ret) {
+			fprintf(opt->progress, "pearlrig inspect: grading: %s\n", err);
+			exit_code = ret == -EINVAL ? PEARLRIG_EXIT_BAD_INPUT : PEARLRIG_EXIT_INTERNAL;
+			goto out_close_rig;
+		}
+	}
 	fprintf(opt->progress, "pearlrig inspect: %s: %d x %d, %d steps (outline from %s%s, "
 		"colour from %s), %.5f mm/px (%s)%s, db %s\n", cfg->path, st->rig.camera.width,
 		st->rig.camera.height, cfg->step_count,
@@ -935,6 +956,7 @@ int station_run(const struct rig_config *cfg, const struct station_options *opt,
 	}
 out_close_rig:
 	rig_close(&st->rig); /* lights off, camera stopped, on every path */
+	grader_close(st->grader);
 	if (st->run_id) {
 		char text[1024];
 

@@ -59,6 +59,7 @@ struct station_options {
 	const char *frames_dir;   /* NULL: the config's frames_dir, "" = none */
 	const char *cache_dir;
 	const char *version;      /* software version recorded with the run */
+	bool grade;               /* grade each pearl (firmware/grader.h) and store the grade */
 	FILE *out;                /* one JSON line per committed pearl */
 	FILE *progress;           /* one line per pearl and the summary */
 };

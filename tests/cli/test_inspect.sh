@@ -75,8 +75,8 @@ result "pearlrig --help lists the rig commands (db-check stays hidden)" $?
 
 write_rig "$rig"
 expect_error 2 "--rig FILE is required" "inspect without --rig exits 2" inspect
-expect_error 2 "--count" "inspect --count 0 exits 2 naming the option" inspect --rig "$rig" --count 0
-expect_error 2 "$tmp/nowhere.ini: " "a missing config exits 2 naming it" inspect --rig "$tmp/nowhere.ini"
+expect_error 2 "--count" "inspect --count 0 exits 2 naming the option" inspect --no-grade --rig "$rig" --count 0
+expect_error 2 "$tmp/nowhere.ini: " "a missing config exits 2 naming it" inspect --no-grade --rig "$tmp/nowhere.ini"
 write_lines "$tmp/bad1.ini" "[camera]" "width = 160" "colour = red"
 expect_error 2 "$tmp/bad1.ini:3: unknown key 'colour' in [camera]" \
 	"an unknown key exits 2 with file:line" inspect --rig "$tmp/bad1.ini"
@@ -105,7 +105,7 @@ result "lights --set ring switches all four on, then off at exit" $? \
 # --- a normal run -------------------------------------------------------------------------
 
 reset_run
-pr inspect --rig "$rig" --count 4
+pr inspect --no-grade --rig "$rig" --count 4
 [ "$status" -eq 0 ] && [ "$(json_lines "$tmp/out")" -eq 4 ]
 result "inspect --count 4 exits 0 with 4 JSON lines" $? "status $status"
 cp "$tmp/out" "$tmp/normal.json"
@@ -122,7 +122,7 @@ pr db-check "$tmp/results.db" --list
 	grep -q '^pearls 4$' "$tmp/out" && [ "$(grep -c ' done$' "$tmp/out")" -eq 4 ]
 result "the database passes integrity_check, is WAL, one row per pearl" $? "$(tr '\n' '|' < "$tmp/out")"
 
-pr inspect --rig "$rig" --count 2 --save-frames "$tmp/frames"
+pr inspect --no-grade --rig "$rig" --count 2 --save-frames "$tmp/frames"
 n=$(ls "$tmp/frames" 2> /dev/null | grep -c '\.png$')
 [ "$status" -eq 0 ] && [ "$n" -eq 4 ] && [ "$(png_size "$(ls -d "$tmp"/frames/*.png | head -n 1)")" = "160 120" ] &&
 	grep -q '"frames":\["' "$tmp/out"
@@ -149,7 +149,7 @@ wait_lines() {
 
 reset_run
 COUNT=1000 write_rig "$tmp/long.ini"
-start_run term inspect --rig "$tmp/long.ini"
+start_run term inspect --no-grade --rig "$tmp/long.ini"
 wait_lines "$tmp/term.out" 2
 kill -TERM $pid
 wait $pid
@@ -166,7 +166,7 @@ result "after SIGTERM the database holds exactly the $reported reported pearls" 
 # --- kill -9 mid-run ------------------------------------------------------------------------
 
 reset_run
-start_run kill inspect --rig "$tmp/long.ini"
+start_run kill inspect --no-grade --rig "$tmp/long.ini"
 wait_lines "$tmp/kill.out" 3
 kill -9 $pid
 wait $pid 2> /dev/null
@@ -193,7 +193,7 @@ result "after kill -9 every pearl reported on stdout is in the database" $?
 
 reset_run
 write_rig "$tmp/vanish.ini" "fault_vanish_after = 5"
-pr inspect --rig "$tmp/vanish.ini" --count 6
+pr inspect --no-grade --rig "$tmp/vanish.ini" --count 6
 [ "$status" -eq 3 ] && grep -q 'camera vanished' "$tmp/err"
 result "a vanished camera ends the run with exit 3 and says so" $? "status $status"
 lights_off_last "$tmp/lights.log"
@@ -204,7 +204,7 @@ result "the pearl in the rig when the camera vanished is stored and reported as 
 
 reset_run
 RETRIES=0 write_rig "$tmp/timeout.ini" "fault_timeout_rate = 0.3"
-pr inspect --rig "$tmp/timeout.ini" --count 6
+pr inspect --no-grade --rig "$tmp/timeout.ini" --count 6
 nfail=$(grep -c '"status":"failed","reason":"pattern [a-z]*: grab timed out after 1 attempts' "$tmp/out")
 [ "$status" -eq 0 ] && [ "$nfail" -ge 1 ] && [ "$(json_lines "$tmp/out")" -eq 6 ]
 result "with no retries, timed-out grabs store the pearl failed and the run goes on" $? \
@@ -214,7 +214,7 @@ pr db-check "$tmp/results.db" --list
 result "the failed pearls are in the database as failed" $?
 reset_run
 RETRIES=6 write_rig "$tmp/retry.ini" "fault_timeout_rate = 0.3"
-pr inspect --rig "$tmp/retry.ini" --count 6
+pr inspect --no-grade --rig "$tmp/retry.ini" --count 6
 [ "$status" -eq 0 ] && [ "$(grep -c '"status":"done"' "$tmp/out")" -eq 6 ]
 result "with retries, the same timeouts are retried and every pearl is done" $? "status $status"
 
@@ -240,7 +240,7 @@ result "calibrate writes mm_per_px and a flat field to the config's calibration 
 	"status $status; $(tr '\n' '|' < "$tmp/err")"
 lights_off_last "$tmp/lights.log"
 result "lights off after calibrate" $?
-pr inspect --rig "$tmp/cal-rig.ini"
+pr inspect --no-grade --rig "$tmp/cal-rig.ini"
 grep -q '(calibration), flat field' "$tmp/err"
 result "inspect applies the calibration (scale and flat field)" $?
 # Without a backlight, light round pearls (L* >= 85: white, cream, rose) within 0.1 mm of the
@@ -263,7 +263,7 @@ result "calibrated diameters of light round pearls are within 0.1 mm of the sim'
 # golden ones too; the colour still from the front-lit ring step.
 reset_run
 BACKLIGHT=1 W=320 H=240 COUNT=24 write_rig "$tmp/bl-rig.ini"
-grep -q '^outline = ring$' "$tmp/cal.ini" && pr inspect --rig "$tmp/bl-rig.ini" --count 1 &&
+grep -q '^outline = ring$' "$tmp/cal.ini" && pr inspect --no-grade --rig "$tmp/bl-rig.ini" --count 1 &&
 	[ "$status" -eq 0 ] && grep -q 'warning: .*cal.ini: the scale was calibrated in the ring frame, but the outline is measured in the silhouette frame' "$tmp/err"
 result "a scale calibrated front-lit is flagged when the outline is measured in a silhouette" $? \
 	"$(tr '\n' '|' < "$tmp/err")"
@@ -273,7 +273,7 @@ pr calibrate --rig "$tmp/bl-rig.ini" --ball-mm 8 --white
 [ "$status" -eq 0 ] && grep -q '^mm_per_px = 0\.0' "$tmp/cal.ini" && lights_off_last "$tmp/lights.log"
 result "calibrate on a backlit rig (the ball's silhouette) writes mm_per_px, lights off after" $? \
 	"status $status; $(tr '\n' '|' < "$tmp/err")"
-pr inspect --rig "$tmp/bl-rig.ini"
+pr inspect --no-grade --rig "$tmp/bl-rig.ini"
 [ "$status" -eq 0 ] && grep -q 'outline from silhouette, backlit, colour from ring' "$tmp/err" &&
 	grep -q '^outline = silhouette$' "$tmp/cal.ini" && ! grep -q 'warning' "$tmp/err" &&
 	grep -q ' 0 0 0 0 1$' "$tmp/lights.log" && lights_off_last "$tmp/lights.log"
@@ -299,11 +299,16 @@ result "backlit: calibrated diameters of every round pearl, dark ones too, withi
 grep -q '^	$(PEARLRIG) inspect --rig config/sim.ini --count 20$' "$repo/Makefile"
 result "make run is pearlrig inspect --rig config/sim.ini --count 20" $?
 mkdir -p "$tmp/makerun"
-(cd "$tmp/makerun" && "$PEARLRIG" inspect --rig "$repo/config/sim.ini" --count 20 > out 2> err)
+# make run's command, graded, on fewer pearls (grading costs seconds a pearl)
+(cd "$tmp/makerun" && "$PEARLRIG" inspect --rig "$repo/config/sim.ini" --count 3 > out 2> err)
 st=$?
-[ "$st" -eq 0 ] && [ "$(json_lines "$tmp/makerun/out")" -eq 20 ] &&
-	grep -q '20 pearls in' "$tmp/makerun/err"
-result "make run's inspection of 20 simulated pearls works" $? "status $st; $(tail -n 3 "$tmp/makerun/err" | tr '\n' '|')"
+[ "$st" -eq 0 ] && [ "$(json_lines "$tmp/makerun/out")" -eq 3 ] &&
+	grep -q '3 pearls in' "$tmp/makerun/err"
+result "make run's graded inspection of simulated pearls works" $? "status $st; $(tail -n 3 "$tmp/makerun/err" | tr '\n' '|')"
 grep 'pearls/s' "$tmp/makerun/err" | sed 's/^/# /'
+[ "$(grep -c '"grading":{' "$tmp/makerun/out")" -eq 3 ] &&
+	! grep -q '"status":"done"[^}]*"grading":{"status":"ungradable"' "$tmp/makerun/out"
+result "every inspected pearl carries its grading, and no ungradable one is stored as done" $? \
+	"$(head -c 600 "$tmp/makerun/out")"
 
 finish
