@@ -1,6 +1,7 @@
 /* Blur BRDF benchmarks: Monte Carlo paths per second (20 periods, both cores), time to a table
- * with <= 2 % relative RMS standard error in the bins carrying 99 % of the reflected energy,
- * and the layered fit's time and residuals. Prints only. */
+ * with <= 2 % relative RMS standard error in the bins carrying 99 % of the reflected energy —
+ * for the default estimator (K facets at the surface) and the plain one-facet walk — and the
+ * layered fit's time and residuals. Prints only. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -108,52 +109,75 @@ static int time_to_2pc(struct subsurface_mc_params *p, uint64_t n0, const char *
 	return 0;
 }
 
+/* Paths per second of one estimator on 1 thread, then every thread (median of 3 builds of
+ * 4 x 10^5 paths), and per CPU second (what a thread does when the machine is shared). */
+static int paths_per_second(struct subsurface_mc_params *p, const char *what, int threads,
+			    int aim)
+{
+	double rate[3], cpu_rate[3];
+
+	for (int nt = 1; nt <= threads; nt = nt < threads ? threads : nt + 1) {
+		omp_set_num_threads(nt);
+		p->samples = 400000;
+		for (int r = 0; r < 3; r++) {
+			struct subsurface_mc_table t;
+			clock_t c0 = clock();
+			double t0 = bench_now_s();
+
+			p->seed = 1 + r;
+			if (subsurface_mc_build(p, &t))
+				return -1;
+			rate[r] = p->samples / (bench_now_s() - t0);
+			cpu_rate[r] = p->samples / ((double)(clock() - c0) / CLOCKS_PER_SEC);
+			if (r == 0 && nt == 1)
+				printf("brdf mc %s: 20 periods, sigma %.2f, theta_in 30: %.1f events/path, "
+				       "reflected %.4f, into nucleus %.4f, capped %.2g\n", what,
+				       p->sigma, t.energy[0].mean_events, t.energy[0].reflected,
+				       t.energy[0].nucleus, t.energy[0].capped);
+			subsurface_mc_table_free(&t);
+		}
+		printf("brdf mc %s: %.2f M paths/s on %d thread%s%s; %.2f M paths per CPU second\n",
+		       what, bench_median(rate, 3) / 1e6, nt, nt > 1 ? "s" : "",
+		       nt == threads && aim ? " (aim >= 2)" : "", bench_median(cpu_rate, 3) / 1e6);
+	}
+	omp_set_num_threads(threads);
+	p->seed = 1;
+	return 0;
+}
+
 int main(void)
 {
-	struct subsurface_mc_params p;
+	struct subsurface_mc_params p, plain;
 	struct subsurface_mc_table t;
-	double t0, dt, rate[3], cpu_rate[3];
+	double t0, dt;
 	const int threads = omp_get_max_threads();
 
 	subsurface_mc_params_default(&p);
 	p.periods = 20;
 	p.theta_in_count = 1;
 	p.theta_in_deg[0] = 30;
-	/* paths per second: 1 thread, then every thread (median of 3 builds, 4 x 10^5 paths) */
-	for (int nt = 1; nt <= threads; nt = nt < threads ? threads : nt + 1) {
-		omp_set_num_threads(nt);
-		p.samples = 400000;
-		for (int r = 0; r < 3; r++) {
-			clock_t c0 = clock();
+	plain = p;
+	plain.entry_facets = plain.exit_facets = 1;
+	{
+		char what[64];
 
-			p.seed = 1 + r;
-			t0 = bench_now_s();
-			if (subsurface_mc_build(&p, &t))
-				return 1;
-			rate[r] = p.samples / (bench_now_s() - t0);
-			cpu_rate[r] = p.samples / ((double)(clock() - c0) / CLOCKS_PER_SEC);
-			if (r == 0 && nt == 1)
-				printf("brdf mc: 20 periods, sigma %.2f, theta_in 30: %.1f events/path, "
-				       "reflected %.4f, into nucleus %.4f, capped %.2g\n", p.sigma,
-				       t.energy[0].mean_events, t.energy[0].reflected,
-				       t.energy[0].nucleus, t.energy[0].capped);
-			subsurface_mc_table_free(&t);
-		}
-		/* the CPU-time rate shows what a thread does when the machine is shared */
-		printf("brdf mc: %.2f M paths/s on %d thread%s%s; %.2f M paths per CPU second\n",
-		       bench_median(rate, 3) / 1e6, nt, nt > 1 ? "s" : "",
-		       nt == threads ? " (aim >= 2)" : "", bench_median(cpu_rate, 3) / 1e6);
+		snprintf(what, sizeof(what), "(default, %d/%d facets)", p.entry_facets,
+			 p.exit_facets);
+		if (paths_per_second(&p, what, threads, 1) ||
+		    paths_per_second(&plain, "(plain walk, 1 facet)", threads, 0))
+			return 1;
 	}
-	omp_set_num_threads(threads);
-	p.seed = 1;
 
 	/* time to a table whose bins carrying 99 % of the energy have <= 2 % relative RMS
-	 * stderr: on the default 40 x 24 layout and a coarser 20 x 12 one (both reported) */
-	if (time_to_2pc(&p, 2000000, "40x24"))
+	 * stderr: on the default 40 x 24 layout and a coarser 20 x 12 one, and for the plain walk
+	 * on 40 x 24 (what the surface facets save) */
+	if (time_to_2pc(&p, 500000, "40x24"))
+		return 1;
+	if (time_to_2pc(&plain, 2000000, "plain 40x24"))
 		return 1;
 	p.theta_out_bins = 20;
 	p.phi_out_bins = 12;
-	if (time_to_2pc(&p, 1000000, "20x12"))
+	if (time_to_2pc(&p, 250000, "20x12"))
 		return 1;
 
 	/* fit the layered model to a 20-period table over θ_in = 0..80° */

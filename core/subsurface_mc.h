@@ -23,9 +23,26 @@
  * conserves energy, but its BRDF carries cos θ_m / |d·m| in place of 1 / cos θ_l and is not
  * reciprocal (off by ≈ cos θ_in / cos θ_out).
  * (How they are drawn, same distributions: the slope normals come from an exact ziggurat in
- * place of Box–Muller; for c = σ tan θ_d < 1/8 the visible slope is drawn without rejection, a
- * normal's magnitude with a sign chosen with probability (1 ± c|u|)/2, whose missing mass is
- * below 10^−17; steeper rays keep the rejection sampler. See subsurface_mc.c.)
+ * place of Box–Muller, in single precision; for c = σ tan θ_d < 1/8 the visible slope is drawn
+ * without rejection, a normal's magnitude with a sign chosen with probability (1 ± c|u|)/2,
+ * whose missing mass is below 10^−17; steeper rays keep the rejection sampler. See
+ * subsurface_mc.c.)
+ *
+ * The outer surface (entry_facets, exit_facets = K): where a path meets the air interface — on
+ * entry, and each time it comes back up to it from below — K facets are drawn (independent, of
+ * the same distribution) in place of one. The path's fate is decided once with their mean
+ * Fresnel factor: it reflects with probability Σ R_k / K (and goes on along the mirror
+ * direction of facet k, drawn in proportion to R_k), else it refracts (on entry it goes on along
+ * the refraction of facet k, drawn in proportion to T_k = 1 − R_k). The energy that leaves into the air — on entry the surface
+ * reflection, on exit the refraction out — is not sent along one direction but spread over the
+ * K directions in proportion to their factors (w R_k / Σ R, w T_k / Σ T) and binned there. This
+ * is unbiased (every bin's expected tally is the one-facet walk's), keeps each path's balance
+ * exact (what it deposits plus what it carries on is its weight), and removes most of the
+ * binning noise: the last refraction's spread is what scatters light over the broad part of
+ * the BRDF. A direction among the K that refracts (or reflects) but heads back into the surface
+ * carries its share on as the path (one of them, drawn by share). K = 1 is the plain one-facet
+ * walk; a steep ray (c >= 1/8, trapped past the critical angle at σ = 0.1) exits with one facet,
+ * a choice made from the ray alone, so it costs no bias. Defaults: 4 on entry, 32 on exit.
  *
  * Polarisation (enum subsurface_mc_pol): SPLIT (default) gives even-numbered paths the s and
  * odd-numbered paths the p Fresnel reflectance at every event (unpolarised light as the mean of
@@ -39,9 +56,21 @@
  * binned weight / (N · ∫_bin cos θ dω) (the projected solid angle of both mirror halves), the
  * cosine-weighted mean of the BRDF over the bin.
  *
- * Determinism: paths run in chunks of SUBSURFACE_MC_CHUNK, chunk c of θ_in row a drawing from
- * rng_stream(seed, a << 32 | c); every path's contributions are rounded to 2^−32 fixed point and
- * summed as integers, so the table is bit-identical whatever the thread count. */
+ * Standard errors come from each path's own total per bin (its K shares summed first), so they
+ * stay the spread of independent per-path values.
+ *
+ * Arithmetic: a planar stack makes the walk one in depth, of the direction (|cos θ|, sin θ) in
+ * the ray's own frame, the azimuth carried only as the unit horizontal direction that binning
+ * needs; single precision (energies and tallies double). Four paths run the common event (an
+ * interface below the surface) side by side in vector registers (GCC vector extensions: SSE,
+ * NEON, or plain C), the surface's events run for their path alone; all draw from four
+ * xoshiro128** generators run side by side, seeded per chunk. (Absorption, PAPER facets or equal
+ * aragonite and organic indices run every event alone.)
+ *
+ * Determinism: paths run in chunks of SUBSURFACE_MC_CHUNK, chunk c of θ_in row a seeding its
+ * generators from rng_stream(seed, a << 32 | c), its paths taken in order by the four lanes, so
+ * the order of all draws is fixed by the chunk; every path's contributions are rounded to 2^−32
+ * fixed point and summed as integers, so the table is bit-identical whatever the thread count. */
 #ifndef PEARLRIG_SUBSURFACE_MC_H
 #define PEARLRIG_SUBSURFACE_MC_H
 
@@ -54,6 +83,9 @@
 #define SUBSURFACE_MC_MAX_BINS 1024   /* per angle */
 #define SUBSURFACE_MC_MAX_SAMPLES 1000000000ull
 #define SUBSURFACE_MC_CHUNK 1024
+#define SUBSURFACE_MC_MAX_FACETS 256 /* entry_facets, exit_facets */
+#define SUBSURFACE_MC_ENTRY_FACETS 4 /* the defaults */
+#define SUBSURFACE_MC_EXIT_FACETS 32
 
 enum subsurface_mc_facet { SUBSURFACE_MC_FACET_VISIBLE, SUBSURFACE_MC_FACET_PAPER };
 enum subsurface_mc_pol {
@@ -73,6 +105,8 @@ struct subsurface_mc_params {
 	int max_events;                 /* interface hits per path before it counts as lost */
 	enum subsurface_mc_facet facet;
 	enum subsurface_mc_pol pol;
+	int entry_facets;    /* facets drawn for the outer surface on entry, 1 .. MAX_FACETS */
+	int exit_facets;     /* ... and for each exit through it; 1 and 1: the plain walk */
 	int theta_in_count;
 	double theta_in_deg[SUBSURFACE_MC_MAX_THETA_IN]; /* each in [0, 90) */
 	int theta_out_bins;  /* uniform in angle over [0, 90°] */
@@ -105,7 +139,8 @@ struct subsurface_mc_table {
 enum subsurface_mc_source { SUBSURFACE_MC_BUILT, SUBSURFACE_MC_LOADED, SUBSURFACE_MC_REBUILT };
 
 /* nacre_default with 10 periods, σ = 0.1, no absorption, threshold 0.01, cap 10000 events,
- * VISIBLE facets, SPLIT polarisation, θ_in = 0, 10, .., 80°, 40 × 24 bins, 10^5 paths, seed 1. */
+ * VISIBLE facets, SPLIT polarisation, ENTRY_FACETS / EXIT_FACETS facets at the surface,
+ * θ_in = 0, 10, .., 80°, 40 × 24 bins, 10^5 paths, seed 1. */
 void subsurface_mc_params_default(struct subsurface_mc_params *p);
 
 /* Returns 0 or -EINVAL. */
@@ -135,9 +170,16 @@ int subsurface_mc_theta_bin(const struct subsurface_mc_params *p, double theta_d
 int subsurface_mc_phi_bin(const struct subsurface_mc_params *p, double phi_deg);
 
 /* One facet normal m (unit, facing the incoming ray: m·d < 0) for a ray of unit direction d
- * meeting an interface whose layer normal is ±z, with slope deviation sigma. Exposed for tests. */
+ * meeting an interface whose layer normal is ±z, with slope deviation sigma, by the build's
+ * sampler (its generators seeded from eight draws of *rng). Exposed for tests. */
 void subsurface_mc_sample_facet(struct rng *rng, double sigma, enum subsurface_mc_facet facet,
 				const double d[3], double m[3]);
+
+/* The cells (j * phi_out_bins + k) into which the build's table lookup (no acos / atan2) bins
+ * n unit directions d leaving into the air (d_z > 0). Exposed for tests. Returns 0, -EINVAL
+ * (bad params or a d_z <= 0), -ENOMEM. */
+int subsurface_mc_out_cells(const struct subsurface_mc_params *p, int n, const double (*d)[3],
+			    int *cell);
 
 /* Fresnel power reflectances for s and p at one interface, from index n1 into n2 at local
  * incidence cosine cos_i (Born & Wolf §1.5.2); both 1 under total internal reflection. */

@@ -1,5 +1,7 @@
 /* Monte Carlo subsurface BRDF: facet sampler densities, N^-1/2 error, limits against closed
- * forms, energy balance, reciprocity, determinism across thread counts, cache, hard cases. */
+ * forms, energy balance, reciprocity, determinism across thread counts, cache, hard cases; the
+ * K-facet surface estimator against the plain walk, the vector lanes against the scalar walk,
+ * the binning lookup against acos / atan2. */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -479,29 +481,288 @@ static void test_default_table_is_finite_and_nonnegative(void **state)
 	subsurface_mc_table_free(&t);
 }
 
+/* Σ_b (x_b − y_b)² / (se_x² + se_y²) over the bins both tables estimate well (both values > 0,
+ * relative stderr < 0.3: an empty or nearly empty bin's stderr is not yet an estimate), its
+ * count in *n, and the row quantities' largest |z| in *zmax. */
+static double table_chi2(const struct subsurface_mc_table *x, const struct subsurface_mc_table *y,
+			 int *n, double *zmax)
+{
+	const struct subsurface_mc_params *p = &x->params;
+	const struct subsurface_mc_energy *ex = &x->energy[0], *ey = &y->energy[0];
+	double c2 = 0, z[2];
+
+	*n = 0;
+	for (int c = 0; c < p->theta_out_bins * p->phi_out_bins; c++) {
+		double a = x->brdf[c], b = y->brdf[c], sa = x->brdf_stderr[c], sb = y->brdf_stderr[c];
+
+		if (!(a > 0 && b > 0 && sa < 0.3 * a && sb < 0.3 * b))
+			continue;
+		c2 += (a - b) * (a - b) / (sa * sa + sb * sb);
+		(*n)++;
+	}
+	z[0] = (ex->reflected - ey->reflected) / hypot(ex->reflected_stderr, ey->reflected_stderr);
+	z[1] = (ex->nucleus - ey->nucleus) / hypot(ex->nucleus_stderr, ey->nucleus_stderr);
+	*zmax = fmax(fabs(z[0]), fabs(z[1]));
+	return c2;
+}
+
+/* RMS relative stderr over the bins carrying 99 % of the reflected energy. */
+static double rms_rel_99(const struct subsurface_mc_table *t)
+{
+	const struct subsurface_mc_params *p = &t->params;
+	const int n = p->theta_out_bins * p->phi_out_bins;
+	double *e = malloc(sizeof(double) * n), *r = malloc(sizeof(double) * n), tot = 0, acc = 0;
+	double s2 = 0;
+	int used = 0;
+
+	assert_non_null(e);
+	assert_non_null(r);
+	for (int j = 0; j < p->theta_out_bins; j++) {
+		double lo = j * M_PI / 2 / p->theta_out_bins, hi = (j + 1) * M_PI / 2 / p->theta_out_bins;
+		double proj = M_PI / p->phi_out_bins * (sin(hi) * sin(hi) - sin(lo) * sin(lo));
+
+		for (int k = 0; k < p->phi_out_bins; k++) {
+			int c = subsurface_mc_cell(p, 0, j, k);
+
+			e[c] = t->brdf[c] * proj;
+			r[c] = t->brdf[c] > 0 ? t->brdf_stderr[c] / t->brdf[c] : INFINITY;
+			tot += e[c];
+		}
+	}
+	while (acc < 0.99 * tot) {
+		int best = 0;
+
+		for (int c = 1; c < n; c++)
+			if (e[c] > e[best])
+				best = c;
+		acc += e[best];
+		s2 += r[best] * r[best];
+		e[best] = -1;
+		used++;
+	}
+	free(e);
+	free(r);
+	return sqrt(s2 / used);
+}
+
+/* The K-facet surface estimator is the plain one-facet walk's expectation: the same tables
+ * within their standard errors (χ² over the well-estimated bins below its 0.001 point, the row
+ * fractions within 4 stderr), for several roughnesses, angles, K (also K not a multiple of the
+ * four lanes), polarisation modes and both facet models; and it has the smaller errors. */
+static void test_surface_facets_agree_with_plain_walk(void **state)
+{
+	(void)state;
+	const struct {
+		double sigma, theta;
+		int ke, kx;
+		enum subsurface_mc_pol pol;
+		enum subsurface_mc_facet facet;
+	} cases[] = {
+		{ 0.1, 30, SUBSURFACE_MC_ENTRY_FACETS, SUBSURFACE_MC_EXIT_FACETS,
+		  SUBSURFACE_MC_POL_SPLIT, SUBSURFACE_MC_FACET_VISIBLE },
+		{ 0.3, 60, 7, 13, SUBSURFACE_MC_POL_SPLIT, SUBSURFACE_MC_FACET_VISIBLE },
+		{ 0.2, 10, 64, 128, SUBSURFACE_MC_POL_MEAN, SUBSURFACE_MC_FACET_VISIBLE },
+		{ 0.6, 70, 3, 5, SUBSURFACE_MC_POL_P, SUBSURFACE_MC_FACET_VISIBLE },
+		{ 0.3, 45, 6, 16, SUBSURFACE_MC_POL_S, SUBSURFACE_MC_FACET_PAPER },
+	};
+
+	for (size_t i = 0; i < sizeof(cases) / sizeof(cases[0]); i++) {
+		struct subsurface_mc_params p;
+		struct subsurface_mc_table plain, split;
+		double c2, zmax, rp, rs;
+		int n;
+
+		small_params(&p);
+		p.periods = 5;
+		p.theta_out_bins = 18;
+		p.phi_out_bins = 8;
+		p.samples = 200000;
+		p.sigma = cases[i].sigma;
+		p.theta_in_deg[0] = cases[i].theta;
+		p.pol = cases[i].pol;
+		p.facet = cases[i].facet;
+		p.entry_facets = p.exit_facets = 1;
+		p.seed = 31 + i;
+		assert_int_equal(subsurface_mc_build(&p, &plain), 0);
+		p.entry_facets = cases[i].ke;
+		p.exit_facets = cases[i].kx;
+		p.seed = 71 + i;
+		assert_int_equal(subsurface_mc_build(&p, &split), 0);
+		c2 = table_chi2(&plain, &split, &n, &zmax);
+		rp = rms_rel_99(&plain);
+		rs = rms_rel_99(&split);
+		print_message("# sigma %.1f theta %.0f K %d/%d: chi2 %.1f over %d bins (crit %.1f), "
+			      "max |z| %.2f; rel RMS stderr plain %.4f, K facets %.4f\n",
+			      cases[i].sigma, cases[i].theta, cases[i].ke, cases[i].kx, c2, n,
+			      chi2_crit_001(n), zmax, rp, rs);
+		assert_true(n > 30);
+		assert_true(c2 < chi2_crit_001(n));
+		assert_true(zmax < 4);
+		assert_double_equal(split.energy[0].total, 1, 1e-6); /* every path's balance */
+		assert_true(rs < rp);
+		subsurface_mc_table_free(&plain);
+		subsurface_mc_table_free(&split);
+	}
+}
+
+/* What the K facets buy at the bench's stack (20 periods, σ 0.1, 30°): at equal paths the
+ * relative stderr over the bins with 99 % of the energy falls by more than 2.5× (variance
+ * more than 6×) against the plain walk. */
+static void test_surface_facets_reduce_the_error(void **state)
+{
+	(void)state;
+	struct subsurface_mc_params p;
+	struct subsurface_mc_table plain, split;
+	double rp, rs;
+
+	subsurface_mc_params_default(&p);
+	p.periods = 20;
+	p.theta_in_count = 1;
+	p.theta_in_deg[0] = 30;
+	p.samples = 100000;
+	assert_int_equal(subsurface_mc_build(&p, &split), 0);
+	p.entry_facets = p.exit_facets = 1;
+	assert_int_equal(subsurface_mc_build(&p, &plain), 0);
+	rp = rms_rel_99(&plain);
+	rs = rms_rel_99(&split);
+	print_message("# rel RMS stderr (99 %% energy), 10^5 paths: plain %.4f, K facets %.4f "
+		      "(%.1fx)\n", rp, rs, rp / rs);
+	assert_true(rp > 2.5 * rs);
+	subsurface_mc_table_free(&plain);
+	subsurface_mc_table_free(&split);
+}
+
+/* The vector lanes (inner interfaces four paths at a time) and the scalar walk are the same
+ * physics: a vanishing absorption (1e-12 per nm, a change of 10^-8 in the energy) sends every
+ * event through the scalar walk; the tables agree within their errors. */
+static void test_vector_lanes_agree_with_scalar_walk(void **state)
+{
+	(void)state;
+	struct subsurface_mc_params p;
+	struct subsurface_mc_table vec, sca;
+	double c2, zmax;
+	int n;
+
+	small_params(&p);
+	p.periods = 10;
+	p.sigma = 0.2;
+	p.theta_in_deg[0] = 40;
+	p.theta_out_bins = 18;
+	p.phi_out_bins = 8;
+	p.samples = 200000;
+	assert_int_equal(subsurface_mc_build(&p, &vec), 0);
+	p.absorb_aragonite_per_nm = 1e-12;
+	p.seed = 5;
+	assert_int_equal(subsurface_mc_build(&p, &sca), 0);
+	c2 = table_chi2(&vec, &sca, &n, &zmax);
+	print_message("# vector vs scalar: chi2 %.1f over %d bins (crit %.1f), max |z| %.2f, "
+		      "events %.2f vs %.2f\n", c2, n, chi2_crit_001(n), zmax, vec.energy[0].mean_events,
+		      sca.energy[0].mean_events);
+	assert_true(n > 30);
+	assert_true(c2 < chi2_crit_001(n));
+	assert_true(zmax < 4);
+	assert_double_equal(vec.energy[0].mean_events, sca.energy[0].mean_events, 0.2);
+	subsurface_mc_table_free(&vec);
+	subsurface_mc_table_free(&sca);
+}
+
+/* The binning lookup (cosine and pseudo-angle tables, no acos / atan2) gives every direction
+ * the bin of its angles, on the default layout and on coarse, odd and the finest ones; only
+ * directions within 10^-5 rad of an edge may go either way. */
+static void test_bin_lookup_matches_angles(void **state)
+{
+	(void)state;
+	enum { N = 20000 };
+	const int layouts[4][2] = { { 40, 24 }, { 1, 1 }, { 7, 5 }, { 1024, 1024 } };
+	static double d[N][3], th[N];
+	static int cell[N], near[N];
+	struct rng rng;
+
+	rng_seed(&rng, 17);
+	for (int L = 0; L < 4; L++) {
+		struct subsurface_mc_params p;
+		const double dth = M_PI / 2 / layouts[L][0], dph = M_PI / layouts[L][1];
+		int checked = 0;
+
+		subsurface_mc_params_default(&p);
+		p.theta_out_bins = layouts[L][0];
+		p.phi_out_bins = layouts[L][1];
+		for (int i = 0; i < N; i++) {
+			/* uniform over the hemisphere, and every fourth one on a bin edge ± 2e-5 */
+			double t = acos(rng_uniform(&rng)), ph = (2 * rng_uniform(&rng) - 1) * M_PI;
+			double fth, fph;
+
+			if (i % 4 == 0) {
+				t = fmin(fmax(round(t / dth) * dth + (rng_uniform(&rng) - 0.5) * 4e-5,
+					      1e-7), M_PI / 2 - 1e-7);
+				ph = round(ph / dph) * dph + (rng_uniform(&rng) - 0.5) * 4e-5;
+			}
+			d[i][0] = sin(t) * cos(ph);
+			d[i][1] = sin(t) * sin(ph);
+			d[i][2] = cos(t);
+			th[i] = t;
+			fth = t / dth;
+			fph = fabs(atan2(d[i][1], d[i][0])) / dph;
+			near[i] = fabs(fth - round(fth)) * dth < 1e-5 || fabs(fph - round(fph)) * dph < 1e-5;
+		}
+		assert_int_equal(subsurface_mc_out_cells(&p, N, d, cell), 0);
+		for (int i = 0; i < N; i++) {
+			if (near[i])
+				continue;
+			assert_int_equal(cell[i], subsurface_mc_theta_bin(&p, th[i] * 180 / M_PI) *
+							  p.phi_out_bins +
+						  subsurface_mc_phi_bin(&p, atan2(d[i][1], d[i][0]) *
+									     180 / M_PI));
+			checked++;
+		}
+		assert_true(checked > N / 2);
+	}
+	{
+		/* straight up, φ = 180° exactly, and a direction into the surface refused */
+		struct subsurface_mc_params p;
+		const double dd[3][3] = { { 0, 0, 1 }, { -0.5, 0, 0.86602540378443865 },
+					  { 0, 0, -1 } };
+		int c[2];
+
+		subsurface_mc_params_default(&p);
+		assert_int_equal(subsurface_mc_out_cells(&p, 2, dd, c), 0);
+		assert_int_equal(c[0], 0);
+		assert_int_equal(c[1], subsurface_mc_theta_bin(&p, 30) * p.phi_out_bins +
+					       p.phi_out_bins - 1);
+		assert_int_equal(subsurface_mc_out_cells(&p, 3, dd, c), -EINVAL);
+	}
+}
+
+/* Bit-identical tables on 1, 2 and 3 threads: with absorption and roulette (the scalar walk)
+ * and without (the vector lanes), with a last chunk shorter than the others. */
 static void test_same_table_for_any_thread_count(void **state)
 {
 	(void)state;
 	struct subsurface_mc_params p;
-	struct subsurface_mc_table t1, t2;
 	size_t cells;
 	int saved = omp_get_max_threads();
 
 	small_params(&p);
 	p.samples = 30000;
-	p.absorb_organic_per_nm = 1e-3;
-	p.roulette_threshold = 0.3;
 	cells = (size_t)p.theta_out_bins * p.phi_out_bins;
-	omp_set_num_threads(1);
-	assert_int_equal(subsurface_mc_build(&p, &t1), 0);
-	omp_set_num_threads(2);
-	assert_int_equal(subsurface_mc_build(&p, &t2), 0);
-	omp_set_num_threads(saved);
-	assert_memory_equal(t1.brdf, t2.brdf, cells * sizeof(double));
-	assert_memory_equal(t1.brdf_stderr, t2.brdf_stderr, cells * sizeof(double));
-	assert_memory_equal(t1.energy, t2.energy, sizeof(*t1.energy));
-	subsurface_mc_table_free(&t1);
-	subsurface_mc_table_free(&t2);
+	for (int mode = 0; mode < 2; mode++) {
+		struct subsurface_mc_table t[3];
+
+		p.absorb_organic_per_nm = mode ? 0 : 1e-3;
+		p.roulette_threshold = mode ? 0.01 : 0.3;
+		for (int n = 0; n < 3; n++) {
+			omp_set_num_threads(n + 1);
+			assert_int_equal(subsurface_mc_build(&p, &t[n]), 0);
+		}
+		omp_set_num_threads(saved);
+		for (int n = 1; n < 3; n++) {
+			assert_memory_equal(t[0].brdf, t[n].brdf, cells * sizeof(double));
+			assert_memory_equal(t[0].brdf_stderr, t[n].brdf_stderr, cells * sizeof(double));
+			assert_memory_equal(t[0].energy, t[n].energy, sizeof(*t[0].energy));
+		}
+		for (int n = 0; n < 3; n++)
+			subsurface_mc_table_free(&t[n]);
+	}
 }
 
 static void remove_dir(const char *dir)
@@ -553,9 +814,13 @@ static void test_cache_round_trip_and_corrupt_file(void **state)
 	assert_int_equal(src, SUBSURFACE_MC_REBUILT);
 	assert_memory_equal(t0.brdf, t2.brdf, cells * sizeof(double));
 
-	/* another seed is another key: a miss, not a stale hit */
+	/* another seed, or another estimator (K facets), is another key: a miss, not a stale hit */
 	subsurface_mc_table_free(&t2);
 	p.seed = 2;
+	assert_int_equal(subsurface_mc_table_get(&p, dir, &t2, &src, &store_error), 0);
+	assert_int_equal(src, SUBSURFACE_MC_BUILT);
+	subsurface_mc_table_free(&t2);
+	p.exit_facets = 1;
 	assert_int_equal(subsurface_mc_table_get(&p, dir, &t2, &src, &store_error), 0);
 	assert_int_equal(src, SUBSURFACE_MC_BUILT);
 	subsurface_mc_table_free(&t0);
@@ -593,6 +858,14 @@ static void test_hard_cases_stay_finite(void **state)
 	}
 	p.samples = 0;
 	assert_int_equal(subsurface_mc_build(&p, &t), -EINVAL);
+	p.samples = 10;
+	p.exit_facets = 0;
+	assert_int_equal(subsurface_mc_params_validate(&p), -EINVAL);
+	p.exit_facets = SUBSURFACE_MC_MAX_FACETS + 1;
+	assert_int_equal(subsurface_mc_params_validate(&p), -EINVAL);
+	p.exit_facets = SUBSURFACE_MC_MAX_FACETS;
+	p.entry_facets = 0;
+	assert_int_equal(subsurface_mc_params_validate(&p), -EINVAL);
 }
 
 /* Steep facets send rays past the aragonite → organic critical angle (58°): TIR, all finite. */
@@ -628,6 +901,10 @@ int main(void)
 		cmocka_unit_test(test_capped_energy_is_tiny),
 		cmocka_unit_test(test_reciprocity),
 		cmocka_unit_test(test_default_table_is_finite_and_nonnegative),
+		cmocka_unit_test(test_surface_facets_agree_with_plain_walk),
+		cmocka_unit_test(test_surface_facets_reduce_the_error),
+		cmocka_unit_test(test_vector_lanes_agree_with_scalar_walk),
+		cmocka_unit_test(test_bin_lookup_matches_angles),
 		cmocka_unit_test(test_same_table_for_any_thread_count),
 		cmocka_unit_test(test_cache_round_trip_and_corrupt_file),
 		cmocka_unit_test(test_hard_cases_stay_finite),
