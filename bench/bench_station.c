@@ -43,8 +43,8 @@ int main(void)
 		free(cfg);
 		return 1;
 	}
-	printf("station: config/sim.ini (640 x 480, 4 patterns), %d simulated pearls, warm tables\n",
-	       PEARLS);
+	printf("station: config/sim.ini (640 x 480, %d plan steps, measure only: no grading), "
+	       "%d simulated pearls, warm tables\n", cfg->step_count, PEARLS);
 	printf("  whole cycle                            %8.2f pearls/s  (%d done, %d failed)\n",
 	       (sum.done + sum.failed) / sum.seconds, sum.done, sum.failed);
 	for (int s = 0; s < STATION_STAGES; s++)
