@@ -6,6 +6,7 @@
 #include <getopt.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <stdio.h>
 
 enum pearlrig_exit {
 	PEARLRIG_EXIT_OK = 0,
@@ -53,5 +54,10 @@ const char *cli_cache_dir(char *buf, size_t len);
 
 /* Print values as a JSON array, "%.15g" each. */
 void cli_print_json_array(const double *values, int count);
+
+/* A JSON string (escaping quote, backslash and control characters; NULL prints null), and a
+ * JSON number ("%.6g"; a non-finite value prints null). */
+void cli_json_string(FILE *f, const char *s);
+void cli_json_number(FILE *f, double v);
 
 #endif

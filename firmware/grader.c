@@ -11,6 +11,7 @@
 #include <strings.h>
 #include <time.h>
 
+#include "cli.h"
 #include "colour.h"
 #include "illuminant.h"
 #include "rng.h"
@@ -951,41 +952,13 @@ int grader_references_load(const struct grader *g, const char *dir,
 
 /* ---- JSON ---------------------------------------------------------------------------------- */
 
-static void json_string(FILE *f, const char *s)
-{
-	if (!s) {
-		fputs("null", f);
-		return;
-	}
-	fputc('"', f);
-	for (; *s; s++) {
-		unsigned char c = (unsigned char)*s;
-
-		if (c == '"' || c == '\\')
-			fprintf(f, "\\%c", c);
-		else if (c < 0x20)
-			fprintf(f, "\\u%04x", c);
-		else
-			fputc(c, f);
-	}
-	fputc('"', f);
-}
-
-static void json_number(FILE *f, double v)
-{
-	if (isfinite(v))
-		fprintf(f, "%.6g", v);
-	else
-		fputs("null", f);
-}
-
 static void json_vec3(FILE *f, const double v[3])
 {
 	fputc('[', f);
 	for (int c = 0; c < 3; c++) {
 		if (c)
 			fputc(',', f);
-		json_number(f, v[c]);
+		cli_json_number(f, v[c]);
 	}
 	fputc(']', f);
 }
@@ -994,13 +967,13 @@ static void json_vec3(FILE *f, const double v[3])
 static void json_colour(FILE *f, const char *name, const double lch[3], const double rgb[3])
 {
 	fputs("{\"class\":", f);
-	json_string(f, name);
+	cli_json_string(f, name);
 	fputs(",\"score\":{\"lightness\":", f);
-	json_number(f, lch[0]);
+	cli_json_number(f, lch[0]);
 	fputs(",\"chroma\":", f);
-	json_number(f, lch[1]);
+	cli_json_number(f, lch[1]);
 	fputs(",\"hue_deg\":", f);
-	json_number(f, lch[2]);
+	cli_json_number(f, lch[2]);
 	fputs("},\"rgb_linear\":", f);
 	json_vec3(f, rgb);
 	fputc('}', f);
@@ -1013,47 +986,47 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 	const struct pearl_measurement *m = &r->measurement;
 
 	fprintf(f, "{\"status\":\"%s\",\"reason\":", r->graded ? "graded" : "ungradable");
-	json_string(f, r->graded ? NULL : r->reason);
+	cli_json_string(f, r->graded ? NULL : r->reason);
 	fputs(",\"fit_status\":", f);
-	json_string(f, r->status_name[0] ? r->status_name : NULL);
+	cli_json_string(f, r->status_name[0] ? r->status_name : NULL);
 	fputs(",\"grade\":", f);
-	json_string(f, r->graded ? t->grade[r->grade.grade].name : NULL);
+	cli_json_string(f, r->graded ? t->grade[r->grade.grade].name : NULL);
 	fputs(",\"confidence\":", f);
 	if (r->graded)
-		json_number(f, r->confidence);
+		cli_json_number(f, r->confidence);
 	else
 		fputs("null", f);
 	fputs(",\"factors\":", f);
 	if (r->graded) {
 		fputs("{\"size\":{\"class_mm\":", f);
-		json_number(f, r->grade.size_mm);
+		cli_json_number(f, r->grade.size_mm);
 		fputs(",\"score\":", f);
-		json_number(f, r->inputs.diameter_mm);
+		cli_json_number(f, r->inputs.diameter_mm);
 		fputs(",\"step_mm\":", f);
-		json_number(f, t->size_step_mm);
+		cli_json_number(f, t->size_step_mm);
 		fputs("},\"shape\":{\"class\":", f);
-		json_string(f, vision_shape_name(r->grade.shape));
+		cli_json_string(f, vision_shape_name(r->grade.shape));
 		fputs(",\"score\":", f);
-		json_number(f, m->roundness);
+		cli_json_number(f, m->roundness);
 		fputs("},\"body_colour\":", f);
 		json_colour(f, r->grade.body_colour, r->grade.body_lch, r->inputs.albedo_rgb);
 		fputs(",\"overtone\":", f);
 		json_colour(f, r->grade.overtone, r->grade.overtone_lch,
 			    r->inputs.interference_rgb);
 		fputs(",\"luster\":{\"class\":", f);
-		json_string(f, t->luster[r->grade.luster].name);
+		cli_json_string(f, t->luster[r->grade.luster].name);
 		fputs(",\"score\":", f);
-		json_number(f, r->grade.luster_margin);
+		cli_json_number(f, r->grade.luster_margin);
 		fputs(",\"roughness_m\":", f);
-		json_number(f, r->inputs.roughness_m);
+		cli_json_number(f, r->inputs.roughness_m);
 		fputs(",\"ln_roughness_stderr\":", f);
-		json_number(f, r->ln_m_stderr);
+		cli_json_number(f, r->ln_m_stderr);
 		fputs("},\"surface\":{\"class\":", f);
-		json_string(f, t->surface[r->grade.surface].name);
+		cli_json_string(f, t->surface[r->grade.surface].name);
 		fputs(",\"score\":", f);
-		json_number(f, r->grade.surface_margin);
+		cli_json_number(f, r->grade.surface_margin);
 		fputs(",\"blemish_density_per_mm2\":", f);
-		json_number(f, r->inputs.blemish_density_per_mm2);
+		cli_json_number(f, r->inputs.blemish_density_per_mm2);
 		fputs("}}", f);
 	} else {
 		fputs("null", f);
@@ -1066,15 +1039,15 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 
 			fprintf(f, "%s\"%s\":{\"value\":", i ? "," : "",
 				pearl_fit_param_name((enum pearl_fit_param_id)i));
-			json_number(f, p->value);
+			cli_json_number(f, p->value);
 			fputs(",\"stderr\":", f);
-			json_number(f, p->stderr_);
+			cli_json_number(f, p->stderr_);
 			fprintf(f, ",\"identifiable\":%s}", p->identifiable ? "true" : "false");
 		}
 		fputs("},\"residual\":{\"reduced_chi2\":", f);
-		json_number(f, r->fit.reduced_chi2);
+		cli_json_number(f, r->fit.reduced_chi2);
 		fputs(",\"rms\":", f);
-		json_number(f, r->fit.rms_residual);
+		cli_json_number(f, r->fit.rms_residual);
 		fprintf(f, ",\"pixels\":%d,\"evaluations\":%d}", r->fit.pixels, r->fit.evaluations);
 	} else {
 		fputs("null,\"residual\":null", f);
@@ -1083,19 +1056,19 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 	if (r->measured) {
 		fprintf(f, "{\"pearl_count\":%d,\"touches_edge\":%s,\"centre_px\":[", m->pearl_count,
 			m->touches_edge ? "true" : "false");
-		json_number(f, m->centre_px[0]);
+		cli_json_number(f, m->centre_px[0]);
 		fputc(',', f);
-		json_number(f, m->centre_px[1]);
+		cli_json_number(f, m->centre_px[1]);
 		fputs("],\"diameter_mm\":", f);
-		json_number(f, m->diameter_mm);
+		cli_json_number(f, m->diameter_mm);
 		fputs(",\"roundness\":", f);
-		json_number(f, m->roundness);
+		cli_json_number(f, m->roundness);
 		fputs(",\"shape\":", f);
-		json_string(f, vision_shape_name(m->shape));
+		cli_json_string(f, vision_shape_name(m->shape));
 		fputs(",\"saturated_fraction\":", f);
-		json_number(f, m->saturated_fraction);
+		cli_json_number(f, m->saturated_fraction);
 		fputs(",\"sharpness\":", f);
-		json_number(f, m->sharpness);
+		cli_json_number(f, m->sharpness);
 		fputc('}', f);
 	} else {
 		fputs("null", f);
@@ -1103,7 +1076,7 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 	fputs(",\"references\":", f);
 	if (refs && r->refs.done) {
 		fputs("{\"file\":", f);
-		json_string(f, refs->path);
+		cli_json_string(f, refs->path);
 		fputs(",\"grades\":[", f);
 		for (int k = 0, n = 0; k < t->grade_count; k++) {
 			int i = r->refs.nearest[k];
@@ -1111,22 +1084,22 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 			if (i < 0)
 				continue;
 			fprintf(f, "%s{\"grade\":", n++ ? "," : "");
-			json_string(f, t->grade[k].name);
+			cli_json_string(f, t->grade[k].name);
 			fputs(",\"nearest\":", f);
-			json_string(f, refs->ref[i].name);
+			cli_json_string(f, refs->ref[i].name);
 			fputs(",\"distance\":", f);
-			json_number(f, r->refs.distance[k]);
+			cli_json_number(f, r->refs.distance[k]);
 			fputc('}', f);
 		}
 		fputs("],\"nearest\":", f);
 		if (r->refs.nearest_any >= 0) {
 			const struct grader_reference *ref = &refs->ref[r->refs.nearest_any];
 
-			json_string(f, ref->name);
+			cli_json_string(f, ref->name);
 			fputs(",\"nearest_grade\":", f);
-			json_string(f, t->grade[ref->grade].name);
+			cli_json_string(f, t->grade[ref->grade].name);
 			fputs(",\"distance\":", f);
-			json_number(f, r->refs.distance[ref->grade]);
+			cli_json_number(f, r->refs.distance[ref->grade]);
 		} else {
 			fputs("null,\"nearest_grade\":null,\"distance\":null", f);
 		}
@@ -1135,7 +1108,7 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 		fputs("null", f);
 	}
 	fputs(",\"seconds\":", f);
-	json_number(f, r->seconds);
+	cli_json_number(f, r->seconds);
 	fputc('}', f);
 }
 

@@ -345,34 +345,6 @@ int station_open_exit(int ret)
 
 /* ---- output helpers ------------------------------------------------------------------------ */
 
-static void json_string(FILE *f, const char *s)
-{
-	if (!s) {
-		fputs("null", f);
-		return;
-	}
-	fputc('"', f);
-	for (; *s; s++) {
-		unsigned char c = (unsigned char)*s;
-
-		if (c == '"' || c == '\\')
-			fprintf(f, "\\%c", c);
-		else if (c < 0x20)
-			fprintf(f, "\\u%04x", c);
-		else
-			fputc(c, f);
-	}
-	fputc('"', f);
-}
-
-static void json_number(FILE *f, double v)
-{
-	if (isfinite(v))
-		fprintf(f, "%.6g", v);
-	else
-		fputs("null", f);
-}
-
 /* Append a JSON string to buf (frame paths). */
 static void json_append(char *buf, size_t len, const char *s)
 {
@@ -599,33 +571,33 @@ static void report(struct station *st, const struct pearl_result *r)
 	fprintf(f, "{\"run\":%lld,\"seq\":%d,\"pearl_id\":%llu,\"status\":\"%s\",\"reason\":",
 		(long long)st->run_id, p->seq, (unsigned long long)p->pearl_id,
 		store_status_name(p->status));
-	json_string(f, p->reason);
+	cli_json_string(f, p->reason);
 	fprintf(f, ",\"bin\":%d", p->bin);
 	if (p->measured) {
 		fputs(",\"diameter_mm\":", f);
-		json_number(f, p->diameter_mm);
+		cli_json_number(f, p->diameter_mm);
 		fputs(",\"major_mm\":", f);
-		json_number(f, p->major_mm);
+		cli_json_number(f, p->major_mm);
 		fputs(",\"minor_mm\":", f);
-		json_number(f, p->minor_mm);
+		cli_json_number(f, p->minor_mm);
 		fputs(",\"roundness\":", f);
-		json_number(f, p->roundness);
+		cli_json_number(f, p->roundness);
 		fputs(",\"shape\":", f);
-		json_string(f, p->shape);
+		cli_json_string(f, p->shape);
 		fputs(",\"lab\":[", f);
 		for (int c = 0; c < 3; c++) {
 			if (c)
 				fputc(',', f);
-			json_number(f, p->lab[c]);
+			cli_json_number(f, p->lab[c]);
 		}
 		fputs("],\"highlight_fraction\":", f);
-		json_number(f, p->highlight_fraction);
+		cli_json_number(f, p->highlight_fraction);
 		fputs(",\"sharpness\":", f);
-		json_number(f, p->sharpness);
+		cli_json_number(f, p->sharpness);
 	}
 	if (isfinite(r->truth_diameter_mm)) {
 		fputs(",\"truth_diameter_mm\":", f);
-		json_number(f, r->truth_diameter_mm);
+		cli_json_number(f, r->truth_diameter_mm);
 	}
 	if (p->grading_json)
 		fprintf(f, ",\"grading\":%s", p->grading_json);
