@@ -43,14 +43,22 @@
  * outliers to a smooth highlight. The grain: per pixel, the tilt of the normal that best
  * explains the residual through the model's response to a tilt (tilt_step, three rounds
  * with the roughness refitted between); dropped when it does not explain 3 % of the residual.
+ * The tilt field is split by scale (tilt_split): its part smooth over the whole pearl (a
+ * quadratic in the image) is a shape the model lacks — an off-round pearl fitted as a sphere
+ * needs 0.03-0.16 rad of it, a sphere with grain below 0.01 plus 0.15 of the grain's rms — and
+ * beyond shape_tilt_limit_rad the pearl is FIT_HIGH_RESIDUAL; the rest is the grain.
  * The misfit reported is plain least squares at the estimate; FIT_HIGH_RESIDUAL tests it
- * with each value's variance raised by what a tilt error of half the grain's rms tilt would
- * leave (chi2_texture), since the per-pixel tilt is only an estimate (measured on the sim's
- * pearls: it misses the true tilt by about half its rms). Tilt left unexplained broadens the
- * highlight (m² + 2σ²), so the roughness's stderr gains the bias all of the grain's rms
- * tilt would cause: where the grain's tilt is comparable to the roughness the luster
- * cannot be told from the grain, and the stderr says so (FIT_NOT_IDENTIFIABLE beyond
- * identifiable_rel).
+ * with each pixel's residuals weighed against the noise, a model error floor of
+ * model_error_rel of each value, and the covariance of what the grain's tilt still unknown
+ * would do to that pixel (texture_directions: sigma points at ± the grain's rms; half of it
+ * where the pixel has a tilt estimate, all where it has none) — a Mahalanobis distance, so
+ * that what a tilt can do (move a glint, wobble a ring) is forgiven and what it cannot (a
+ * colour the highlight does not have: a cast) is not (chi2_texture). Tilt left unexplained
+ * broadens the highlight, m_fit² = m² + 2 (κσ_t)², κ = 0.9 ± 0.3 measured on the sim's
+ * spheres; the roughness reported has it taken out and its stderr gains the spread of κ:
+ * where the grain's tilt is comparable to the roughness the luster cannot be told from the
+ * grain, and the stderr says so (FIT_NOT_IDENTIFIABLE beyond identifiable_rel). Readings
+ * within 3σ of the clip level are censored like clipped ones (their noise is cut off above).
  *
  * Known limits (measured, see the report of issue 6): heavy grain on a lustrous pearl
  * (tilt ≳ m) leaves a residual the tilt estimate does not remove, so such pearls come out
@@ -76,6 +84,7 @@
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)
+#define TEX_DIRS 4            /* the grain's response per value: 2 axes, linear and quadratic */
 #define LN_M_MIN (-4.0)       /* m in [0.018, 0.8] */
 #define LN_M_MAX (-0.22)
 #define GROWTH_MIN 0.0
@@ -85,6 +94,10 @@
 #define FINE_NOISE_SHARE 0.5  /* box-filter a pixel whose box correction exceeds this × σ */
 #define HUBER_K 3.0           /* robust stage: residuals beyond 3 sigma count linearly */
 #define RESIDUAL_HUBER_K 8.0  /* the residual test: beyond 8 sigma */
+/* BOBYQA's budget per outline search (centre x, y and diameter): the partly covered pixels
+ * of the outline are the frames' steepest values, a 0.005 mm error in the diameter leaves
+ * them 3σ off, and 12 evaluations (BOBYQA's start-up and little more) left such errors */
+#define GEOMETRY_EVALUATIONS 48
 
 /* ---- names and options ------------------------------------------------------------------ */
 
@@ -134,6 +147,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->identifiable_rel = 0.25;
 	opt->saturated_limit = 0.6;
 	opt->focus_limit = 0.7;
+	opt->shape_tilt_limit_rad = 0.02;
+	opt->model_error_rel = 0.02;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
 	opt->grain_normals = true;
@@ -270,7 +285,8 @@ struct fit {
 	int *pix_smp;                       /* [npx] sample of each crop pixel, or -1 */
 	float (*shade)[RENDER_COMPONENT_COUNT][3]; /* [npx] scratch */
 	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
-	float *jt2;                         /* [p][npx][3] |∂model/∂tilt|² per value (by sample) */
+	float *tex_dir;                     /* [p][npx][3][4] the model's response to the grain's
+					     * tilt still unknown (texture_directions; by sample) */
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
 	float *cd, *ci, *chl, *cb, *cm;     /* per used LED [L][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
@@ -325,7 +341,7 @@ static void fit_free_arrays(struct fit *f)
 	free(f->fine_sub);
 	free(f->fine_shade);
 	free(f->tilt);
-	free(f->jt2);
+	free(f->tex_dir);
 	free(f->ngeo);
 	free(f->rows);
 	f->y = f->w = NULL;
@@ -336,7 +352,7 @@ static void fit_free_arrays(struct fit *f)
 	f->pd = f->pi = f->phl = f->pb = NULL;
 	f->fine_sub = NULL;
 	f->fine_shade = NULL;
-	f->tilt = f->jt2 = f->ngeo = NULL;
+	f->tilt = f->tex_dir = f->ngeo = NULL;
 	f->rows = NULL;
 	f->rows_cap = 0;
 	f->nfine = 0;
@@ -446,9 +462,9 @@ static int alloc_arrays(struct fit *f)
 	f->pb = calloc((size_t)f->P * n3, sizeof(float));
 	f->fine_px = calloc((size_t)f->npx, 1);
 	f->tilt = calloc(n3, sizeof(float));
-	f->jt2 = calloc((size_t)f->P * n3, sizeof(float));
+	f->tex_dir = calloc((size_t)f->P * n3 * TEX_DIRS, sizeof(float));
 	f->ngeo = calloc(n3, sizeof(float));
-	if (!f->tilt || !f->jt2 || !f->ngeo)
+	if (!f->tilt || !f->tex_dir || !f->ngeo)
 		return -ENOMEM;
 	f->fine_smp = calloc((size_t)f->npx, sizeof(int));
 	if (!f->fine_px || !f->fine_smp)
@@ -460,11 +476,17 @@ static int alloc_arrays(struct fit *f)
 }
 
 /* Box-average the crop of every fitted frame; a reduced value is clipped when any of its
- * full-resolution values is. Weights from the noise model of a mean of ds² values. */
+ * full-resolution values is (or comes within 3σ of the clip). Weights from the noise model
+ * of a mean of ds² values. */
 static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 {
 	int ds = f->ds;
 	double inv = 1.0 / (ds * ds);
+	/* a reading within 3σ of the clip level is censored too: its noise is cut off above,
+	 * so near the clip a reading is biased low (measured: the boundary of every clipped
+	 * highlight was a ring of values 2-8σ below the model). σ at full resolution, at the
+	 * clip level, from the reduced noise model (vg, vf are per ds² readings) */
+	double clip_at = f->sat - 3 * sqrt(ds * ds * (f->vg * f->sat + f->vf));
 
 	for (int p = 0; p < f->P; p++) {
 		const struct image *img = in->frames[f->pat[p]];
@@ -485,7 +507,7 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 							float x = row[img->channels >= 3 ? c : 0];
 
 							sum[c] += x;
-							clip[c] |= !(x < f->sat);
+							clip[c] |= !(x < clip_at);
 						}
 				}
 				for (int c = 0; c < 3; c++) {
@@ -1624,7 +1646,6 @@ static int tilt_step(struct fit *f, double *var_mean, long *npix)
 
 				j[0] = (m1[v] - m0[v]) / TILT_EPS_RAD;
 				j[1] = (m2[v] - m0[v]) / TILT_EPS_RAD;
-				f->jt2[q] = (float)(j[0] * j[0] + j[1] * j[1]);
 				if (!(w > 0))
 					continue;
 				spec = f->F[p] * f->smp[i].coverage *
@@ -1727,6 +1748,71 @@ static double tilt_rms(const struct fit *f, double var_noise)
 		return 0;
 	s = s / (2.0 * n) - var_noise;
 	return s > 0 ? sqrt(s) : 0;
+}
+
+/* The tilt field split by scale: its part a quadratic in the image coordinates explains (per
+ * component of the tilt, over the pixels with an estimate) — the signature of a shape the
+ * model does not have, smooth over the whole pearl — and the rest, the grain's, whose
+ * features (render.h grain_size_mm, 0.4 mm by default) are a few pixels across. Both as rms
+ * per axis; the fine part less the estimate's noise var_noise. */
+static void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad)
+{
+	double A[36] = { 0 }, b[3][6] = { { 0 } }, coef[3][6], sxx = 0, sbb = 0, cx = 0, cy = 0;
+	double cs = 0, rad;
+	const int all[6] = { 0, 1, 2, 3, 4, 5 };
+	long n = 0;
+
+	*fine_rad = *broad_rad = 0;
+	for (int i = 0; i < f->ns; i++) {
+		double a = f->smp[i].coverage;
+
+		cx += a * (f->spx[i] % f->cw);
+		cy += a * (f->spx[i] / f->cw);
+		cs += a;
+	}
+	if (!(cs > 0))
+		return;
+	cx /= cs;
+	cy /= cs;
+	rad = sqrt(cs / M_PI);
+	for (int pass = 0; pass < 2; pass++) {
+		for (int i = 0; i < f->ns; i++) {
+			const float *t = f->tilt + (size_t)f->spx[i] * 3;
+			double u = (f->spx[i] % f->cw - cx) / rad, v = (f->spx[i] / f->cw - cy) / rad;
+			double phi[6] = { 1, u, v, u * u, u * v, v * v };
+
+			if (t[0] == 0 && t[1] == 0 && t[2] == 0)
+				continue;
+			for (int k = 0; k < 3; k++) {
+				if (pass == 0) {
+					for (int a = 0; a < 6; a++)
+						b[k][a] += phi[a] * t[k];
+				} else {
+					double lo = 0;
+
+					for (int a = 0; a < 6; a++)
+						lo += coef[k][a] * phi[a];
+					sbb += lo * lo;
+					sxx += (t[k] - lo) * (t[k] - lo);
+				}
+			}
+			if (pass == 0) {
+				for (int a = 0; a < 6; a++)
+					for (int c = 0; c < 6; c++)
+						A[a * 6 + c] += phi[a] * phi[c];
+				n++;
+			}
+		}
+		if (pass == 0) {
+			if (n < 12)
+				return;
+			for (int k = 0; k < 3; k++)
+				if (chol_solve_subset(A, b[k], 6, all, coef[k]))
+					return;
+		}
+	}
+	*broad_rad = sqrt(sbb / (2.0 * n));
+	*fine_rad = sqrt(fmax(0, sxx / (2.0 * n) - var_noise));
 }
 
 /* ---- set-up from the input -------------------------------------------------------------- */
@@ -2433,42 +2519,140 @@ static double noise_gradient_rms(void)
 	return sqrt(s / 4096 / 3);
 }
 
-/* chi² with the tilt estimate's own error allowed for: each value's variance gains
- * (k σ_t)² |∂model/∂t|², the model's error from a tilt error of k σ_t (TILT_ERROR_SHARE of
- * the grain's rms tilt, measured: the per-pixel estimate misses the true tilt by about half
- * its rms); values of pixels without the tilt's response (edges) as they are; and robust
- * (Huber, k = RESIDUAL_HUBER_K). */
+/* The model's response to the grain's tilt the estimate leaves unknown: of rms k σ_t per
+ * axis, k = TILT_ERROR_SHARE where the pixel has a tilt estimate (measured: the per-pixel
+ * estimate misses the true tilt by about half its rms) and 1 where it has none (the
+ * outline's partly covered pixels, pixels with too few diffuse values). Taken by sigma
+ * points at ±σ_t along both tangent axes (the unscented transform): for a model
+ * f(t) ≈ f₀ + g t + ½ h t² and t ~ N(0, (kσ_t)²) per axis, a pixel's values vary along
+ *
+ *   l_a = k (f₊ − f₋) / 2   and   q_a = k² (f₊ + f₋ − 2 f₀) / √2       (a = 1, 2)
+ *
+ * with unit variance each (Var f = Σ_a l_a² + q_a²): the texture's covariance over the
+ * pixel's frames and channels is Σ_a l_a l_aᵀ + q_a q_aᵀ, of rank 4. Unlike the linearised
+ * |∂f/∂t|² this holds across a highlight narrower than the tilt. Four renders; the images
+ * and normals are as they were on return. */
 #define TILT_ERROR_SHARE 0.5
 
-static double chi2_texture(const struct fit *f, double sigma_t)
+static int texture_directions(struct fit *f, double sigma_t)
 {
-	double s2 = (TILT_ERROR_SHARE * sigma_t) * (TILT_ERROR_SHARE * sigma_t), chi2 = f->chi2_bg;
+	size_t nv = (size_t)f->P * f->ns * 3, nsub = (size_t)f->nfine * f->ds * f->ds;
+	float *m0 = NULL, *mp = NULL, *mm = NULL, (*keep)[3] = NULL;
+	int err = 0;
 
-	for (int p = 0; p < f->P; p++)
+	memset(f->tex_dir, 0, sizeof(float) * (size_t)f->P * f->npx * 3 * TEX_DIRS);
+	if (!(sigma_t > 0))
+		return 0;
+	m0 = malloc(sizeof(float) * nv);
+	mp = malloc(sizeof(float) * nv);
+	mm = malloc(sizeof(float) * nv);
+	keep = malloc(sizeof(*keep) * ((size_t)f->ns + nsub));
+	if (!m0 || !mp || !mm || !keep) {
+		err = -ENOMEM;
+		goto out;
+	}
+	for (int i = 0; i < f->ns; i++)
+		memcpy(keep[i], f->smp[i].normal, sizeof(keep[i]));
+	for (size_t q = 0; q < nsub; q++)
+		memcpy(keep[f->ns + q], f->fine_sub[q].normal, sizeof(keep[0]));
+	model_samples(f, m0);
+	for (int a = 0; a < 2 && !err; a++) {
+		for (int sgn = 0; sgn < 2 && !err; sgn++) {
+			tilt_samples(f, a, sgn ? -sigma_t : sigma_t);
+			err = render_static(f);
+			if (!err)
+				err = render_specular(f);
+			if (!err)
+				model_samples(f, sgn ? mm : mp);
+			for (int i = 0; i < f->ns; i++)
+				memcpy(f->smp[i].normal, keep[i], sizeof(keep[i]));
+			for (size_t q = 0; q < nsub; q++)
+				memcpy(f->fine_sub[q].normal, keep[f->ns + q], sizeof(keep[0]));
+		}
+		if (err)
+			break;
 		for (int i = 0; i < f->ns; i++) {
-			int px = f->spx[i];
+			const float *t = f->tilt + (size_t)f->spx[i] * 3;
+			double k = t[0] != 0 || t[1] != 0 || t[2] != 0 ? TILT_ERROR_SHARE : 1;
 
-			if (!f->region[px] || f->excl[px])
-				continue;
+			for (int p = 0; p < f->P; p++)
+				for (int c = 0; c < 3; c++) {
+					size_t v = ((size_t)p * f->ns + i) * 3 + c;
+					float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
+
+					d[a] = (float)(k * 0.5 * (mp[v] - mm[v]));
+					d[2 + a] = (float)(k * k * (mp[v] + mm[v] - 2 * m0[v]) / M_SQRT2);
+				}
+		}
+	}
+	/* the images at the estimate again */
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+out:
+	free(m0);
+	free(mp);
+	free(mm);
+	free(keep);
+	return err;
+}
+
+/* chi² with the grain's unknown tilt allowed for: per pixel, the Mahalanobis distance of its
+ * residuals r (every frame and channel not clipped) under the noise N plus the texture's
+ * covariance D Dᵀ (texture_directions), by Woodbury
+ *
+ *   d² = rᵀ N⁻¹ r − bᵀ (I + Dᵀ N⁻¹ D)⁻¹ b,   b = Dᵀ N⁻¹ r
+ *
+ * so a residual the grain's tilt could make (a glint's shift, a ring's wobble) is forgiven
+ * and one it could not (a colour the highlight does not have) is not. Robust: with n values
+ * in the pixel, Huber's ρ (k = RESIDUAL_HUBER_K) of d²/n counts n times — a few pixels no
+ * smooth model has (a spot the blemish search missed: tens of σ) count linearly, a misfit of
+ * the whole pearl (colour, focus: a few σ everywhere) in full. */
+static double chi2_texture(const struct fit *f)
+{
+	const int all[TEX_DIRS] = { 0, 1, 2, 3 };
+	double floor2 = f->opt->model_error_rel * f->opt->model_error_rel;
+	double chi2 = f->chi2_bg;
+
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], n = 0;
+		double rr = 0, b[TEX_DIRS] = { 0 }, M[TEX_DIRS * TEX_DIRS] = { 0 }, u[TEX_DIRS], d2, z2;
+
+		if (!f->region[px] || f->excl[px])
+			continue;
+		for (int j = 0; j < TEX_DIRS; j++)
+			M[j * TEX_DIRS + j] = 1;
+		for (int p = 0; p < f->P; p++)
 			for (int c = 0; c < 3; c++) {
 				size_t o = ((size_t)p * f->npx + px) * 3 + c;
-				size_t q = ((size_t)p * f->npx + i) * 3 + c;
-				double r, z2;
+				const float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
+				double w = f->w[o], r, m;
 
-				if (!(f->w[o] > 0))
+				if (!(w > 0))
 					continue;
-				r = f->y[o] - model_value(f, p, px, c, NULL);
-				z2 = r * r / (1 / f->w[o] + s2 * f->jt2[q]);
-				/* Huber's ρ with a wide k: a few values no smooth model has (a spot
-				 * the blemish search missed, a glint: tens of σ) count linearly; a
-				 * misfit of the whole pearl (colour, focus: a few σ everywhere) is
-				 * counted in full */
-				chi2 += z2 <= RESIDUAL_HUBER_K * RESIDUAL_HUBER_K ?
-						z2 :
-						2 * RESIDUAL_HUBER_K * sqrt(z2) -
-							RESIDUAL_HUBER_K * RESIDUAL_HUBER_K;
+				m = model_value(f, p, px, c, NULL);
+				r = f->y[o] - m;
+				w = 1 / (1 / w + floor2 * m * m);
+				rr += w * r * r;
+				for (int j = 0; j < TEX_DIRS; j++) {
+					b[j] += w * d[j] * r;
+					for (int k = 0; k < TEX_DIRS; k++)
+						M[j * TEX_DIRS + k] += w * d[j] * d[k];
+				}
+				n++;
 			}
-		}
+		if (!n)
+			continue;
+		d2 = rr;
+		if (!chol_solve_subset(M, b, TEX_DIRS, all, u))
+			for (int j = 0; j < TEX_DIRS; j++)
+				d2 -= b[j] * u[j];
+		z2 = fmax(d2, 0) / n;
+		chi2 += n * (z2 <= RESIDUAL_HUBER_K * RESIDUAL_HUBER_K ?
+				     z2 :
+				     2 * RESIDUAL_HUBER_K * sqrt(z2) - RESIDUAL_HUBER_K * RESIDUAL_HUBER_K);
+	}
 	return chi2;
 }
 
@@ -2519,6 +2703,7 @@ static int options_ok(const struct pearl_fit_options *o)
 	return o->downsample >= 1 && o->downsample <= 8 && o->max_evaluations >= 4 &&
 	       o->starts >= 1 && o->starts <= 8 && o->residual_limit > 0 &&
 	       o->identifiable_rel > 0 && o->saturated_limit > 0 && o->focus_limit >= 0 &&
+	       o->shape_tilt_limit_rad > 0 && o->model_error_rel >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -2599,7 +2784,23 @@ static void result_init(struct pearl_fit_result *r)
 	r->sharpness_ratio = NAN;
 	r->reduced_chi2_texture = NAN;
 	r->grain_tilt_rad = NAN;
+	r->shape_tilt_rad = NAN;
 	r->highlight_scale = 1;
+}
+
+/* The roughness under the grain's broadening (fit_run): m² = m_fit² − 2 (κ σ_t)², floored at
+ * (m_fit / 4)². κ measured on the sim's spheres (30 pearls, grain 0-1, seed 11): the smooth
+ * fit's m_fit against the truth gives κ = 0.9 ± 0.3 (the theory's 1 were the highlight's
+ * whole tilt unexplained; the tilt estimate explains a little of it near the highlight). */
+#define GRAIN_KAPPA 0.9
+#define SHAPE_GRAIN_SHARE 0.15
+#define GRAIN_KAPPA_SD 0.3
+
+static double roughness_less_grain(double m_fit, double sigma_t, double kappa)
+{
+	double m2 = m_fit * m_fit - 2 * (kappa * sigma_t) * (kappa * sigma_t);
+
+	return sqrt(fmax(m2, m_fit * m_fit / 16));
 }
 
 /* The luster index l = ln(m / 0.35) / ln(1/7) (render_controls.h) and back. */
@@ -2650,7 +2851,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	/* the outline before the roughness: the edge residual of a misplaced outline is what a
 	 * wide blur would bend to cover */
 	if (o->refine_geometry) {
-		err = search_geometry(f, 12, &chi);
+		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
@@ -2684,7 +2885,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	/* the outline again with this shading, the nacre again at this roughness, then the
 	 * body's brightness with the rest */
 	if (o->refine_geometry) {
-		err = search_geometry(f, 12, &chi);
+		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
@@ -2703,7 +2904,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	const struct pearl_fit_options *opt = f->opt;
 	struct geom g0;
 	double t_nm = NAN, t_sd = INFINITY, cov[NPAR_MAX * NPAR_MAX], dof, tilt_var = 0, sigma_t = 0;
-	double m, scale, zone_area = 0, chi2_tex, ln_m_sd;
+	double m, scale, zone_area = 0, chi2_tex, ln_m_sd, shape_limit;
 	int err, npar, spots = 0;
 
 	err = fit_setup(f, input, &g0);
@@ -2713,7 +2914,9 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		return err;
 	r->saturated_share = saturated_share(f);
 	if (r->saturated_share > opt->saturated_limit) {
-		set_status(r, FIT_SATURATED, "%.0f %% of the pearl is clipped in a frame (limit %.0f %%)",
+		set_status(r, FIT_SATURATED,
+			   "%.0f %% of the pearl is clipped (or within 3 sigma of the clip) in a frame "
+			   "(limit %.0f %%)",
 			   100 * r->saturated_share, 100 * opt->saturated_limit);
 		return 0;
 	}
@@ -2733,7 +2936,6 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 			/* the tilt explains nothing and is no more than its noise: a smooth
 			 * pearl, and the tilt only noise */
 			memset(f->tilt, 0, sizeof(float) * 3 * (size_t)f->npx);
-			memset(f->jt2, 0, sizeof(float) * 3 * (size_t)f->P * f->npx);
 			err = sample_geometry(f, &f->g);
 			if (!err)
 				err = render_static(f);
@@ -2749,7 +2951,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	}
 	if (err)
 		return err;
-	sigma_t = tilt_rms(f, tilt_var);
+	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks */
+	tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
 	/* the misfit reported: plain least squares at the (robust) estimate */
 	f->robust = 0;
 	f->hold_x = 1;
@@ -2764,21 +2967,26 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 
 	dof = (double)(f->nval - npar - 1);
 	r->reduced_chi2 = dof > 0 ? f->chi2 / dof : NAN;
-	chi2_tex = chi2_texture(f, sigma_t);
+	err = texture_directions(f, sigma_t);
+	if (err)
+		return err;
+	chi2_tex = chi2_texture(f);
 	r->reduced_chi2_texture = dof > 0 ? chi2_tex / dof : NAN;
 	residual_rms(f, &r->rms_residual, &r->pixels);
 	scale = sqrt(fmax(1, r->reduced_chi2_texture));
 	m = exp(f->ln_m);
 	{
 		int nl = f->nlin;
-		/* the grain's part: a tilt left unexplained broadens the highlight as
-		 * m_fit² = m² + 2 σ², so between none and all of the rms tilt σ_t left
-		 * (m_fit² − 2 σ_t², floored at (m_fit / 4)²) ln m may be biased by up to
-		 * Δ = ½ ln(m_fit² / that), which counts as a standard error (the estimate's
-		 * misses on the sim's grainy pearls reach it) */
-		double m2 = m * m, low = fmax(m2 - 2 * sigma_t * sigma_t, m2 / 16);
-		double sys = 0.5 * log(m2 / low);
+		/* the grain's part: the smooth model's highlight is the grain's broadened one,
+		 * m_fit² = m² + 2 (κ σ_t)² (slopes add in quadrature, σ_t per axis), κ the share
+		 * of the grain's tilt the highlight sees unexplained (the tilt estimate leaves
+		 * out the highlight's own pixels); so m² = m_fit² − 2 (κ σ_t)², floored at
+		 * (m_fit / 4)², and the spread of κ counts as a standard error of ln m */
+		double m_lo = roughness_less_grain(m, sigma_t, GRAIN_KAPPA + GRAIN_KAPPA_SD);
+		double m_hi = roughness_less_grain(m, sigma_t, GRAIN_KAPPA - GRAIN_KAPPA_SD);
+		double sys = 0.5 * log(m_hi / m_lo);
 
+		m = roughness_less_grain(m, sigma_t, GRAIN_KAPPA);
 		r->param[FIT_DIAMETER_MM].value = f->g.diameter;
 		r->param[FIT_DIAMETER_MM].stderr_ = scale * sqrt(cov[(nl + 4) * npar + nl + 4]);
 		for (int c = 0; c < 3; c++) {
@@ -2793,6 +3001,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		r->param[FIT_ARAGONITE_NM].stderr_ = scale * t_sd;
 		ln_m_sd = scale * sqrt(cov[nl * npar + nl]);
 		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys);
+		r->roughness_fit_m = exp(f->ln_m);
 		r->param[FIT_ROUGHNESS_M].value = m;
 		r->param[FIT_ROUGHNESS_M].stderr_ = m * r->ln_roughness_stderr;
 		r->param[FIT_BLUR_GROWTH].value = f->growth;
@@ -2832,6 +3041,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	/* the fitted pearl */
 	model_pearl(f, &f->g, &r->pearl);
 	r->pearl.tables = NULL;
+	r->pearl.roughness_m = m; /* with the grain, which broadens it back */
 	{
 		double amax = fmax(f->x[0], fmax(f->x[1], f->x[2]));
 		double bmax = fmax(f->body[0], fmax(f->body[1], f->body[2]));
@@ -2848,11 +3058,19 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	r->blur.growth = f->growth;
 	r->blur.strength = f->x[4];
 
-	/* the verdict */
+	/* the verdict. A random grain has a smooth part too: a quadratic's 6 terms take about
+	 * √(6 / N) of the rms of N independent features (N ≈ 300 grain features of 0.4 mm
+	 * on the visible half of an 8 mm pearl: 0.14) */
+	shape_limit = opt->shape_tilt_limit_rad + SHAPE_GRAIN_SHARE * sigma_t;
 	if (r->sharpness_ratio < opt->focus_limit) {
 		set_status(r, FIT_OUT_OF_FOCUS,
 			   "the outline is %.0f %% as sharp as the model's (limit %.0f %%)",
 			   100 * r->sharpness_ratio, 100 * opt->focus_limit);
+	} else if (!(r->shape_tilt_rad <= shape_limit)) {
+		set_status(r, FIT_HIGH_RESIDUAL,
+			   "the frames need the normals tilted smoothly by %.3f rad rms (limit %.3f "
+			   "with grain %.3f rad): the shape is not the model's", r->shape_tilt_rad,
+			   shape_limit, sigma_t);
 	} else if (!(r->reduced_chi2_texture <= opt->residual_limit)) {
 		set_status(r, FIT_HIGH_RESIDUAL,
 			   "reduced chi-square %.2f (%.2f with the grain's allowance) above %.2f",

@@ -92,6 +92,18 @@ struct pearl_fit_options {
 				    * of the view direction; default 60 */
 	double blemish_min_area_mm2; /* less usable zone than this: the blemish density is not
 				      * identifiable; default 10 */
+	double shape_tilt_limit_rad; /* the grain's tilt field may have a part smooth over the
+				      * whole pearl (a quadratic in the image) of at most this rms
+				      * per axis, plus 0.15 × the grain's own rms (its share of a
+				      * quadratic); more is a shape the model does not have:
+				      * FIT_HIGH_RESIDUAL; default 0.02 (sim spheres: ≤ 0.008
+				      * below grain tilt 0.09 rad; off-round pearls and misfits:
+				      * 0.026-0.16) */
+	double model_error_rel;      /* the residual test allows each value a model error of this
+				      * share of the model, besides the noise and the grain's
+				      * texture (what no smooth model of a textured pearl gets
+				      * right: rings crowding at the limb, spots beyond the
+				      * blemish zone); default 0.02 */
 };
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);
@@ -154,13 +166,18 @@ struct pearl_fit_result {
 	double seconds;                   /* wall time */
 	/* added */
 	double ln_roughness_stderr;       /* stderr of ln m (what grade_confidence takes) */
+	double roughness_fit_m;           /* the smooth model's m before the grain's broadening is
+					   * taken out (param[FIT_ROUGHNESS_M] is after) */
 	double centre_mm[3];              /* the fitted centre, rig frame */
 	double background[PEARL_FIT_MAX_PATTERNS][3]; /* each frame's background, frame units */
 	double saturated_share;           /* the largest share of the pearl clipped in a frame */
 	double sharpness_ratio;           /* edge sharpness, frames / fitted model (1 in focus) */
 	int blemish_count;                /* spots found in the usable part of the zone */
 	double blemish_zone_mm2;          /* the usable zone's area on the surface */
-	double grain_tilt_rad;            /* rms tilt of the normal per axis the grain causes */
+	double grain_tilt_rad;            /* rms tilt of the normal per axis the grain causes: the
+					   * tilt field's fine part (pearl_fit.c tilt_split) */
+	double shape_tilt_rad;            /* rms per axis of its smooth part (a quadratic over the
+					   * image): what the sphere or spheroid does not explain */
 	double highlight_scale;           /* 1 unless free_highlight */
 	/* the reduced chi-square with the variance of each value raised by what the grain's
 	 * per-pixel tilt estimate leaves unexplained, counted robustly (Huber: values beyond 8σ

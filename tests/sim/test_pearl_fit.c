@@ -821,6 +821,52 @@ static void test_perturbed_frames(void **state)
 	}
 }
 
+/* A shape the model does not have: an oval pearl whose axis leans 45° out of the image plane
+ * (its outline an ellipse of ratio ≈ 1.15; the fit's spheroid lies in the plane). The grain's
+ * tilt field takes up the shading's misfit as a tilt smooth over the whole pearl, and the
+ * fit says so instead of grading it; a grainy sphere's field has no such part. */
+static void test_shape_not_the_models(void **state)
+{
+	const double axis[3] = { 1, 0, 0 };
+	double sphere_tilt = 0;
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+
+		pearl_truth(20 + k, 0.4, k ? 0.3 : 0.8, 0, &t, &tab);
+		if (k) {
+			t.pearl.shape = RENDER_SHAPE_OVAL;
+			t.pearl.axis_ratio = 1.3;
+			render_rotation_axis_angle(axis, 45, t.pearl.orientation);
+		}
+		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "shape: %s %s tilt %.3f grain %.3f\n",
+				pearl_fit_status_name(r.status), r.reason, r.shape_tilt_rad,
+				r.grain_tilt_rad);
+		if (!k) {
+			/* the grainy sphere (grain tilt ≈ 0.08 rad): graded, its field's smooth
+			 * part small against the limit */
+			check_fit(&t, &r);
+			sphere_tilt = r.shape_tilt_rad;
+			assert_true(sphere_tilt < 0.5 * (0.02 + 0.15 * r.grain_tilt_rad));
+		} else {
+			assert_int_equal(r.status, FIT_HIGH_RESIDUAL);
+			assert_non_null(strstr(r.reason, "shape"));
+			assert_true(r.shape_tilt_rad > 3 * sphere_tilt);
+		}
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+}
+
 static void test_bad_input(void **state)
 {
 	struct pearl_fit_input in;
@@ -905,6 +951,7 @@ int main(void)
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_perturbed_frames),
+		cmocka_unit_test(test_shape_not_the_models),
 	};
 
 	return cmocka_run_group_tests(tests, group_setup, group_teardown);
