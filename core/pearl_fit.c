@@ -133,6 +133,8 @@ const char *pearl_fit_status_name(enum pearl_fit_status s)
 		return "not-identifiable";
 	case FIT_BAD_INPUT:
 		return "bad-input";
+	case FIT_SHAPE_NOT_MODELLED:
+		return "shape-not-modelled";
 	}
 	return "?";
 }
@@ -2912,6 +2914,14 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		err = sample_geometry(f, &g0);
 	if (err)
 		return err;
+	if (input->measurement.shape == SHAPE_SEMI_BAROQUE ||
+	    input->measurement.shape == SHAPE_BAROQUE) {
+		set_status(r, FIT_SHAPE_NOT_MODELLED,
+			   "the outline is %s (irregularity %.3f): the model takes spheres and "
+			   "spheroids only", vision_shape_name(input->measurement.shape),
+			   input->measurement.outline_irregularity);
+		return 0;
+	}
 	r->saturated_share = saturated_share(f);
 	if (r->saturated_share > opt->saturated_limit) {
 		set_status(r, FIT_SATURATED,

@@ -150,6 +150,8 @@ enum pearl_fit_status {
 			       * pinned down */
 	FIT_BAD_INPUT,       /* frames missing or of the wrong size, bank empty, no pattern
 			      * lights an LED, or a model the renderer cannot take */
+	FIT_SHAPE_NOT_MODELLED, /* the station measured a semi-baroque or baroque outline: the
+				 * model takes spheres and spheroids only (not fitted) */
 };
 
 const char *pearl_fit_status_name(enum pearl_fit_status s); /* "ok", "no-pearl", ... */

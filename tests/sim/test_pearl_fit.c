@@ -867,6 +867,31 @@ static void test_shape_not_the_models(void **state)
 	}
 }
 
+/* A baroque outline is not fitted: the station's shape class says the model cannot take it. */
+static void test_baroque_not_fitted(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+
+	(void)state;
+	pearl_truth(22, 0.4, 0.3, 0, &t, &tab);
+	t.pearl.shape = RENDER_SHAPE_BAROQUE;
+	t.pearl.relief_amplitude = 0.18;
+	t.pearl.relief_seed = 7;
+	make_frames(&t, &tab, NULL, NULL, NONE, 32, fr);
+	make_input(fr, &in);
+	assert_true(in.measurement.shape == SHAPE_SEMI_BAROQUE ||
+		    in.measurement.shape == SHAPE_BAROQUE);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	assert_int_equal(r.status, FIT_SHAPE_NOT_MODELLED);
+	assert_non_null(strstr(r.reason, "baroque"));
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
 static void test_bad_input(void **state)
 {
 	struct pearl_fit_input in;
@@ -952,6 +977,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
+		cmocka_unit_test(test_baroque_not_fitted),
 	};
 
 	return cmocka_run_group_tests(tests, group_setup, group_teardown);
