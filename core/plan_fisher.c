@@ -250,85 +250,82 @@ double plan_pattern_exposure_cap_us(const struct plan_problem *pb, const double 
 
 /* ---- Fisher information --------------------------------------------------------------------- */
 
-void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double *drive,
-			 double exposure_us, double *F)
+/* One pattern's information for one pearl into C[P][P] (overwritten, symmetric): the sum
+ * described in plan_fisher.h. on[0..n) are the LEDs the pattern drives (drive > 0), in
+ * order. No allocation; the loops run over contiguous rows of P. */
+static void pattern_info(const struct plan_problem *pb, const struct plan_pearl *pp,
+			 const int *on, int n, const double *drive, double exposure_us, double *C)
 {
-	const struct plan_pearl *pp = &pb->pearls[pearl];
 	const struct plan_sensor *s = &pb->sensor;
-	int L = pb->led_count, on[PLAN_MAX_LEDS], n = 0;
+	int L = pb->led_count;
 	double g = s->frame_per_radiance_us * exposure_us;
 	double b = s->read_var + s->dark_var_per_us * exposure_us;
 	double w[PLAN_MAX_LEDS][P];
 
-	for (int l = 0; l < L; l++)
-		if (drive[l] > 0)
-			on[n++] = l;
 	if (pp->hvar) {
-		/* own: each LED with itself (upper triangle); cross: Σ_t w_t[p] v_t[p][q] with
-		 * v_t = Σ_{u>t} G[t][u] ∘ w_u (the (u, t) blocks are its transpose) */
+		/* own: each LED with itself, M_l[r][q] = g² d_l² h_l,rq(t_lr) (row r of the table at
+		 * parameter r's level), symmetrised at the end: (M + Mᵀ) / 2 is the average of
+		 * h_pq(t_lp) and h_pq(t_lq); cross: Σ_t w_t[p] v_t[p][q] with v_t = Σ_{u>t}
+		 * G[t][u] ∘ w_u (the (u, t) blocks are its transpose) */
 		double own[P * P] = { 0 }, cross[P * P] = { 0 };
 
 		for (int t = 0; t < n; t++) {
-			int l = on[t], kp[P];
+			int l = on[t], k[P];
 			const double *bl = pp->beta + (size_t)l * L * P;
 			const double *Gll = pp->gram + ((size_t)l * L + l) * P * P;
 			const double *tab = pp->hvar + (size_t)l * PLAN_HV_COUNT * P * P;
-			double xp[P], inv[P], gd2 = g * g * drive[l] * drive[l];
+			double gd = g * drive[l], gd2 = gd * gd, kap[P], tl[P], x[P], inv[P], h[P];
 
 			/* per parameter: κ_lp = Σ_m d_m β[l][m][p] / β[l][l][p], t_lp = a g κ peak_l;
 			 * with one LED on κ = d_l for every parameter */
-			for (int p = 0; p < P; p++) {
-				double tl;
-
-				if (n == 1 && p > 0) {
-					kp[p] = kp[0];
-					xp[p] = xp[0];
-					inv[p] = inv[0];
-					continue;
-				}
-				if (n == 1) {
-					tl = s->noise_gain * g * drive[l] * pp->peak[l];
-				} else {
-					double m = 0, own_b = bl[(size_t)l * P + p];
-
-					for (int u = 0; u < n; u++)
-						m += drive[on[u]] * bl[(size_t)on[u] * P + p];
-					tl = s->noise_gain * g * (own_b > 0 ? m / own_b : drive[l]) *
-					     pp->peak[l];
-				}
-				hv_position(tl, &kp[p], &xp[p]);
-				inv[p] = 1.0 / (tl + pp->hv_b);
-			}
 			if (n == 1) {
-				/* one LED: a single t, one interpolation per entry */
-				const double *a0 = tab + (size_t)kp[0] * P * P, *a1 = a0 + P * P;
-				double c = gd2 * inv[0], x = xp[0];
-
 				for (int p = 0; p < P; p++)
-					for (int q = p; q < P; q++) {
-						int i = p * P + q;
+					kap[p] = drive[l];
+			} else {
+				for (int p = 0; p < P; p++)
+					kap[p] = 0;
+				for (int u = 0; u < n; u++) {
+					const double *bu = bl + (size_t)on[u] * P;
+					double du = drive[on[u]];
 
-						own[i] += c * (a0[i] + (a1[i] - a0[i]) * x);
-					}
-				continue;
-			}
-			/* from its table: h_pq at t_lp and t_lq, averaged */
-			for (int p = 0; p < P; p++) {
-				const double *a0 = tab + (size_t)kp[p] * P * P, *a1 = a0 + P * P;
-				double h, G = Gll[p * P + p], half = 0.5 * gd2;
-
-				for (int q = p; q < P; q++) {
-					const double *b0 = tab + (size_t)kp[q] * P * P, *b1 = b0 + P * P;
-					int i = p * P + q;
-					double hp = inv[p] * (a0[i] + (a1[i] - a0[i]) * xp[p]);
-					double hq = inv[q] * (b0[i] + (b1[i] - b0[i]) * xp[q]);
-
-					own[i] += half * (hp + hq);
+#pragma omp simd
+					for (int p = 0; p < P; p++)
+						kap[p] += du * bu[p];
 				}
-				/* its weight in the pairs with other LEDs: g d_l √(h_pp / G_pp) */
-				h = inv[p] * (a0[p * P + p] + (a1[p * P + p] - a0[p * P + p]) * xp[p]);
-				w[t][p] = G > 0 && h > 0 ? g * drive[l] * sqrt(h / G) : 0;
+				for (int p = 0; p < P; p++) {
+					double own_b = bl[(size_t)l * P + p];
+
+					kap[p] = own_b > 0 ? kap[p] / own_b : drive[l];
+				}
 			}
+			/* t_lr = a g κ_lr peak_l, where t_lr falls on the table's grid, 1 / (t_lr + b) */
+			for (int r = 0; r < P; r++)
+				tl[r] = s->noise_gain * g * kap[r] * pp->peak[l];
+			for (int r = 0; r < (n > 1 ? P : 1); r++)
+				hv_position(tl[r], &k[r], &x[r]);
+			for (int r = n > 1 ? P : 1; r < P; r++) {
+				k[r] = k[0];
+				x[r] = x[0];
+			}
+#pragma omp simd
+			for (int r = 0; r < P; r++)
+				inv[r] = 1.0 / (tl[r] + pp->hv_b);
+			for (int r = 0; r < P; r++) {
+				const double *a0 = tab + (size_t)k[r] * P * P + r * P, *a1 = a0 + P * P;
+				double c = gd2 * inv[r], xr = x[r];
+
+#pragma omp simd
+				for (int q = 0; q < P; q++)
+					own[r * P + q] += c * (a0[q] + (a1[q] - a0[q]) * xr);
+				h[r] = inv[r] * (a0[r] + (a1[r] - a0[r]) * xr);
+			}
+			/* its weight in the pairs with other LEDs: g d_l √(h_rr / G_rr) */
+			if (n > 1)
+				for (int r = 0; r < P; r++) {
+					double G = Gll[r * P + r];
+
+					w[t][r] = G > 0 && h[r] > 0 ? gd * sqrt(h[r] / G) : 0;
+				}
 		}
 		for (int t = 0; t + 1 < n; t++) {
 			double v[P * P] = { 0 };
@@ -338,22 +335,22 @@ void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double 
 				const double *wu = w[u];
 
 				for (int p = 0; p < P; p++)
+#pragma omp simd
 					for (int q = 0; q < P; q++)
 						v[p * P + q] += B[p * P + q] * wu[q];
 			}
 			for (int p = 0; p < P; p++)
+#pragma omp simd
 				for (int q = 0; q < P; q++)
 					cross[p * P + q] += w[t][p] * v[p * P + q];
 		}
 		for (int p = 0; p < P; p++)
-			for (int q = p; q < P; q++) {
-				double f = F[p * P + q] + own[p * P + q] + cross[p * P + q] +
-					   cross[q * P + p];
-
-				F[p * P + q] = F[q * P + p] = f;
-			}
+			for (int q = p; q < P; q++)
+				C[p * P + q] = C[q * P + p] = 0.5 * (own[p * P + q] + own[q * P + p]) +
+							      cross[p * P + q] + cross[q * P + p];
 		return;
 	}
+	memset(C, 0, P * P * sizeof(double));
 	/* V_klp = a g Σ_m d_m β[l][m][p] + b;  w_lp = g d_l / √V_klp */
 	for (int t = 0; t < n; t++) {
 		int l = on[t];
@@ -367,7 +364,7 @@ void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double 
 			w[t][p] = V > 0 ? g * drive[l] / sqrt(V) : 0;
 		}
 	}
-	/* F_pq += Σ_l Σ_l' w_lp w_l'q G[l][l'][p][q]; the (l', l) block is the transpose of
+	/* C_pq = Σ_l Σ_l' w_lp w_l'q G[l][l'][p][q]; the (l', l) block is the transpose of
 	 * (l, l'), so each unordered pair is read once */
 	for (int t = 0; t < n; t++) {
 		const double *wl = w[t];
@@ -375,17 +372,38 @@ void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double 
 
 		for (int p = 0; p < P; p++)
 			for (int q = 0; q < P; q++)
-				F[p * P + q] += wl[p] * wl[q] * B[p * P + q];
+				C[p * P + q] += wl[p] * wl[q] * B[p * P + q];
 		for (int u = t + 1; u < n; u++) {
 			const double *wm = w[u];
 
 			B = pp->gram + ((size_t)on[t] * L + on[u]) * P * P;
 			for (int p = 0; p < P; p++)
 				for (int q = 0; q < P; q++)
-					F[p * P + q] += wl[p] * wm[q] * B[p * P + q] +
+					C[p * P + q] += wl[p] * wm[q] * B[p * P + q] +
 							wm[p] * wl[q] * B[q * P + p];
 		}
 	}
+}
+
+static int leds_on(int L, const double *drive, int *on)
+{
+	int n = 0;
+
+	for (int l = 0; l < L; l++)
+		if (drive[l] > 0)
+			on[n++] = l;
+	return n;
+}
+
+void plan_fisher_pattern(const struct plan_problem *pb, int pearl, const double *drive,
+			 double exposure_us, double *F)
+{
+	int on[PLAN_MAX_LEDS], n = leds_on(pb->led_count, drive, on);
+	double C[P * P];
+
+	pattern_info(pb, &pb->pearls[pearl], on, n, drive, exposure_us, C);
+	for (int i = 0; i < P * P; i++)
+		F[i] += C[i];
 }
 
 void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t N, double weight,
@@ -522,6 +540,80 @@ int plan_crb_general(const double *F, int n, int g, double *cov)
 	return 0;
 }
 
+/* ---- evaluation --------------------------------------------------------------------------- */
+
+enum { CRB_G = PLAN_GRADED, CRB_M = P - PLAN_GRADED };
+
+/* plan_crb_general's steps at the fixed sizes (P parameters, PLAN_GRADED graded), the loop
+ * bounds known to the compiler: the same operations in the same order, so the same result. */
+static int crb_fixed(const double *A, double *cov)
+{
+	double S[CRB_G * CRB_G], Ln[CRB_M * CRB_M];
+
+	for (int i = 0; i < CRB_G; i++)
+		for (int j = 0; j < CRB_G; j++)
+			S[i * CRB_G + j] = A[i * P + j];
+	for (int i = 0; i < CRB_M; i++)
+		for (int j = 0; j < CRB_M; j++)
+			Ln[i * CRB_M + j] = A[(CRB_G + i) * P + CRB_G + j];
+	for (int j = 0; j < CRB_M; j++) {
+		double d = Ln[j * CRB_M + j];
+
+		for (int k = 0; k < j; k++)
+			d -= Ln[j * CRB_M + k] * Ln[j * CRB_M + k];
+		if (!(d > 0))
+			return -EDOM;
+		d = sqrt(d);
+		Ln[j * CRB_M + j] = d;
+		for (int i = j + 1; i < CRB_M; i++) {
+			double v = Ln[i * CRB_M + j];
+
+			for (int k = 0; k < j; k++)
+				v -= Ln[i * CRB_M + k] * Ln[j * CRB_M + k];
+			Ln[i * CRB_M + j] = v / d;
+		}
+	}
+	for (int j = 0; j < CRB_G; j++) {
+		double x[CRB_M];
+
+		for (int i = 0; i < CRB_M; i++)
+			x[i] = A[(CRB_G + i) * P + j];
+		for (int i = 0; i < CRB_M; i++) {
+			double v = x[i];
+
+			for (int k = 0; k < i; k++)
+				v -= Ln[i * CRB_M + k] * x[k];
+			x[i] = v / Ln[i * CRB_M + i];
+		}
+		for (int i = CRB_M - 1; i >= 0; i--) {
+			double v = x[i];
+
+			for (int k = i + 1; k < CRB_M; k++)
+				v -= Ln[k * CRB_M + i] * x[k];
+			x[i] = v / Ln[i * CRB_M + i];
+		}
+		for (int i = 0; i < CRB_G; i++) {
+			double v = 0;
+
+			for (int k = 0; k < CRB_M; k++)
+				v += A[i * P + CRB_G + k] * x[k];
+			S[i * CRB_G + j] -= v;
+		}
+	}
+	/* the graded block: its own Cholesky factor and inverse, as plan_crb_general */
+	if (cholesky(S, CRB_G))
+		return -EDOM;
+	for (int j = 0; j < CRB_G; j++) {
+		double x[CRB_G] = { 0 };
+
+		x[j] = 1;
+		cholesky_solve(S, CRB_G, x);
+		for (int i = 0; i < CRB_G; i++)
+			cov[i * CRB_G + j] = x[i];
+	}
+	return 0;
+}
+
 int plan_crb(const struct plan_problem *pb, const double *F, double *cov)
 {
 	double A[P * P];
@@ -530,10 +622,41 @@ int plan_crb(const struct plan_problem *pb, const double *F, double *cov)
 	for (int p = 0; p < P; p++)
 		if (pb->prior_sigma[p] > 0)
 			A[p * P + p] += 1.0 / (pb->prior_sigma[p] * pb->prior_sigma[p]);
-	return plan_crb_general(A, P, PLAN_GRADED, cov);
+	return crb_fixed(A, cov);
 }
 
-/* ---- evaluation --------------------------------------------------------------------------- */
+/* σ_g of one pearl's information F (INFINITY where the bound does not exist) */
+static void pearl_sigma(const struct plan_problem *pb, const double *F, double *sig)
+{
+	double cov[PLAN_GRADED * PLAN_GRADED];
+
+	if (plan_crb(pb, F, cov)) {
+		for (int g = 0; g < PLAN_GRADED; g++)
+			sig[g] = INFINITY;
+	} else {
+		for (int g = 0; g < PLAN_GRADED; g++)
+			sig[g] = sqrt(cov[g * PLAN_GRADED + g]);
+	}
+}
+
+/* the merit: e zeroed, then eval_add of each pearl's σ in pearl order, then eval_finish */
+static void eval_add(const struct plan_problem *pb, struct plan_eval *e, const double *sig)
+{
+	for (int g = 0; g < PLAN_GRADED; g++) {
+		e->objective += sig[g] / pb->graded_scale[g];
+		e->sigma_mean[g] += sig[g];
+		e->sigma_rms[g] += sig[g] * sig[g];
+	}
+}
+
+static void eval_finish(struct plan_eval *e, size_t np)
+{
+	e->objective /= (double)np;
+	for (int g = 0; g < PLAN_GRADED; g++) {
+		e->sigma_mean[g] /= (double)np;
+		e->sigma_rms[g] = sqrt(e->sigma_rms[g] / (double)np);
+	}
+}
 
 static int plan_check(const struct plan_problem *pb, const struct plan *pl)
 {
@@ -549,11 +672,104 @@ static int plan_check(const struct plan_problem *pb, const struct plan *pl)
 	return 0;
 }
 
+/* A batch's distinct patterns (the same drives and exposure, bit for bit): the search's
+ * candidates share all but one pattern with the plan they move from, so each distinct
+ * pattern is computed once per pearl and the plans sum their patterns from those. */
+struct batch {
+	int nu;                 /* distinct patterns */
+	int *idx;               /* [Σ pattern_count]: each plan's patterns, in order */
+	int *first;             /* [count + 1]: plan c's patterns are idx[first[c] ..] */
+	const double **drive;   /* [nu] */
+	double *exposure;       /* [nu] */
+	int *on_first;          /* [nu + 1]: pattern u's LEDs are on[on_first[u] ..] */
+	int *on;
+	void *mem;
+};
+
+static uint64_t pattern_hash(const double *drive, int L, double exposure)
+{
+	uint64_t h = 0xcbf29ce484222325ull, x;
+
+	for (int l = 0; l <= L; l++) {
+		memcpy(&x, l < L ? &drive[l] : &exposure, sizeof(x));
+		h = (h ^ x) * 0x100000001b3ull;
+		h ^= h >> 29;
+	}
+	return h;
+}
+
+static int batch_make(const struct plan_problem *pb, const struct plan *plans, int count,
+		      struct batch *bt)
+{
+	int L = pb->led_count, total = 0, tsize = 16, non = 0;
+	int *table;
+	size_t bytes;
+	unsigned char *m;
+
+	for (int c = 0; c < count; c++)
+		total += plans[c].pattern_count;
+	while (tsize < 2 * total)
+		tsize *= 2;
+	bytes = (size_t)total * sizeof(int) + (size_t)(count + 1) * sizeof(int) +
+		(size_t)total * (sizeof(double *) + sizeof(double)) +
+		(size_t)(total + 1) * sizeof(int) + (size_t)total * L * sizeof(int) +
+		(size_t)tsize * sizeof(int) + 64;
+	bt->mem = m = malloc(bytes);
+	if (!m)
+		return -ENOMEM;
+	/* pointers first (alignment), then doubles, then ints */
+	bt->drive = (const double **)(void *)m;
+	m += (size_t)total * sizeof(double *);
+	bt->exposure = (double *)(void *)m;
+	m += (size_t)total * sizeof(double);
+	bt->idx = (int *)(void *)m;
+	bt->first = bt->idx + total;
+	bt->on_first = bt->first + count + 1;
+	bt->on = bt->on_first + total + 1;
+	table = bt->on + (size_t)total * L;
+	for (int i = 0; i < tsize; i++)
+		table[i] = -1;
+	bt->nu = 0;
+	total = 0;
+	for (int c = 0; c < count; c++) {
+		bt->first[c] = total;
+		for (int k = 0; k < plans[c].pattern_count; k++) {
+			const double *d = plans[c].drive[k];
+			double ex = plans[c].exposure_us[k];
+			uint64_t h = pattern_hash(d, L, ex);
+			int slot = (int)(h & (uint64_t)(tsize - 1)), u;
+
+			for (;;) {
+				u = table[slot];
+				if (u < 0 || (!memcmp(&bt->exposure[u], &ex, sizeof(ex)) &&
+					      !memcmp(bt->drive[u], d, (size_t)L * sizeof(double))))
+					break;
+				slot = (slot + 1) & (tsize - 1);
+			}
+			if (u < 0) {
+				u = table[slot] = bt->nu++;
+				bt->drive[u] = d;
+				bt->exposure[u] = ex;
+				bt->on_first[u] = non;
+				for (int l = 0; l < L; l++)
+					if (d[l] > 0)
+						bt->on[non++] = l;
+			}
+			bt->idx[total++] = u;
+		}
+	}
+	bt->first[count] = total;
+	bt->on_first[bt->nu] = non;
+	return 0;
+}
+
 int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int count,
 		  struct plan_eval *out, double *per_pearl_sigma)
 {
-	size_t stride = (size_t)P * P, np = (size_t)pb->pearl_count;
-	double *buf;
+	size_t np = (size_t)pb->pearl_count;
+	struct batch bt;
+	double *sig;
+	int ret = 0, fail = 0;
 
 	if (count < 0 || pb->led_count < 1 || pb->led_count > PLAN_MAX_LEDS ||
 	    pb->pearl_count < 1 || pb->rank_count < 1)
@@ -563,47 +779,88 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 			return -EINVAL;
 	if (!count)
 		return 0;
-	buf = calloc((size_t)count * np * stride, sizeof(double));
-	if (!buf)
+	if (batch_make(pb, plans, count, &bt))
 		return -ENOMEM;
-	/* each matrix is summed whole by one thread in pattern order: the result does not depend
-	 * on the thread count, nor (with one contributor per slot in the reduce) on the ranks.
+	sig = calloc((size_t)count * np * PLAN_GRADED, sizeof(double));
+	if (!sig) {
+		free(bt.mem);
+		return -ENOMEM;
+	}
+	/* per pearl (one thread each, all of this rank's pearls): every distinct pattern's
+	 * information, then each plan's sum in pattern order and its bound. Each σ is made by
+	 * one thread the same way whatever the thread count, and (one contributor per slot in
+	 * the reduce) whatever the ranks. A pearl's blocks stay in cache over the batch.
 	 * Threads only for enough work: a parallel region costs more than a few small
 	 * evaluations on a busy machine. */
-#pragma omp parallel for collapse(2) schedule(dynamic, 4) \
-	if ((long)count * pb->pearl_count >= 32)
-	for (int c = 0; c < count; c++)
-		for (int i = 0; i < pb->pearl_count; i++) {
-			double *F = buf + ((size_t)c * np + (size_t)i) * stride;
+#pragma omp parallel if ((long)count * pb->pearl_count >= 32)
+	{
+		double *C = malloc((size_t)bt.nu * P * P * sizeof(double));
 
-			if (i % pb->rank_count != pb->rank)
+		if (!C) {
+#pragma omp atomic write
+			fail = 1;
+		}
+#pragma omp for schedule(dynamic, 1)
+		for (int i = 0; i < pb->pearl_count; i++) {
+			if (!C || i % pb->rank_count != pb->rank)
 				continue;
-			for (int k = 0; k < plans[c].pattern_count; k++) {
-				if (pb->exact)
-					plan_fisher_pattern_exact(pb, i, plans[c].drive[k],
-								  plans[c].exposure_us[k], F);
-				else
-					plan_fisher_pattern(pb, i, plans[c].drive[k],
-							    plans[c].exposure_us[k], F);
+			for (int u = 0; u < bt.nu; u++) {
+				double *Cu = C + (size_t)u * P * P;
+				const int *on = bt.on + bt.on_first[u];
+				int n = bt.on_first[u + 1] - bt.on_first[u];
+
+				if (pb->exact) {
+					memset(Cu, 0, P * P * sizeof(double));
+					plan_fisher_pattern_exact(pb, i, bt.drive[u], bt.exposure[u],
+								  Cu);
+				} else {
+					pattern_info(pb, &pb->pearls[i], on, n, bt.drive[u],
+						     bt.exposure[u], Cu);
+				}
+			}
+			for (int c = 0; c < count; c++) {
+				double F[P * P] = { 0 };
+
+				for (int j = bt.first[c]; j < bt.first[c + 1]; j++) {
+					const double *Cu = C + (size_t)bt.idx[j] * P * P;
+
+#pragma omp simd
+					for (int e = 0; e < P * P; e++)
+						F[e] += Cu[e];
+				}
+				pearl_sigma(pb, F, sig + ((size_t)c * np + (size_t)i) * PLAN_GRADED);
 			}
 		}
+		free(C);
+	}
+	if (fail) {
+		ret = -ENOMEM;
+		goto out;
+	}
 	if (pb->reduce && pb->rank_count > 1)
-		pb->reduce(buf, (size_t)count * np * stride, pb->reduce_user);
+		pb->reduce(sig, (size_t)count * np * PLAN_GRADED, pb->reduce_user);
 
 	for (int c = 0; c < count; c++) {
 		struct plan_eval *e = &out[c];
 		const struct plan *pl = &plans[c];
+		const double *sc = sig + (size_t)c * np * PLAN_GRADED;
 
-		plan_evaluate_fisher(pb, buf + (size_t)c * np * stride, e,
-				     per_pearl_sigma ? per_pearl_sigma + (size_t)c * np * PLAN_GRADED :
-						       NULL);
+		memset(e, 0, sizeof(*e));
+		for (size_t i = 0; i < np; i++)
+			eval_add(pb, e, sc + i * PLAN_GRADED);
+		eval_finish(e, np);
+		if (per_pearl_sigma)
+			memcpy(per_pearl_sigma + (size_t)c * np * PLAN_GRADED, sc,
+			       np * PLAN_GRADED * sizeof(double));
 		for (int k = 0; k < pl->pattern_count; k++)
 			e->capture_us += pl->exposure_us[k] + pb->settle_us;
 		if (!pl->pattern_count)
 			e->objective = INFINITY;
 	}
-	free(buf);
-	return 0;
+out:
+	free(sig);
+	free(bt.mem);
+	return ret;
 }
 
 double plan_peak_level(const struct plan_problem *pb, const struct plan *pl)
@@ -627,26 +884,12 @@ void plan_evaluate_fisher(const struct plan_problem *pb, const double *F, struct
 
 	memset(e, 0, sizeof(*e));
 	for (size_t i = 0; i < np; i++) {
-		double cov[PLAN_GRADED * PLAN_GRADED], sig[PLAN_GRADED];
+		double sig[PLAN_GRADED];
 
-		if (plan_crb(pb, F + i * P * P, cov)) {
-			for (int g = 0; g < PLAN_GRADED; g++)
-				sig[g] = INFINITY;
-		} else {
-			for (int g = 0; g < PLAN_GRADED; g++)
-				sig[g] = sqrt(cov[g * PLAN_GRADED + g]);
-		}
-		for (int g = 0; g < PLAN_GRADED; g++) {
-			e->objective += sig[g] / pb->graded_scale[g];
-			e->sigma_mean[g] += sig[g];
-			e->sigma_rms[g] += sig[g] * sig[g];
-			if (per_pearl_sigma)
-				per_pearl_sigma[i * PLAN_GRADED + g] = sig[g];
-		}
+		pearl_sigma(pb, F + i * P * P, sig);
+		eval_add(pb, e, sig);
+		if (per_pearl_sigma)
+			memcpy(per_pearl_sigma + i * PLAN_GRADED, sig, sizeof(sig));
 	}
-	e->objective /= (double)np;
-	for (int g = 0; g < PLAN_GRADED; g++) {
-		e->sigma_mean[g] /= (double)np;
-		e->sigma_rms[g] = sqrt(e->sigma_rms[g] / (double)np);
-	}
+	eval_finish(e, np);
 }
