@@ -609,7 +609,7 @@ int light_basis_compute(const struct light_basis_scene *s, const struct light_ba
 		/* q_l(t_k) = (t_k + b) Σ_i w D_li D_liᵀ / (t_k x_li + b), x = B / peak */
 		double b = o->sensor->read_var;
 
-		out->hvar = calloc((size_t)L * PLAN_HV_COUNT * P * P, sizeof(double));
+		out->hvar = calloc(plan_hvar_len(L), sizeof(double));
 		if (!out->hvar) {
 			ret = -ENOMEM;
 			goto out;
@@ -620,7 +620,7 @@ int light_basis_compute(const struct light_basis_scene *s, const struct light_ba
 			int l = job / PLAN_HV_COUNT, k = job % PLAN_HV_COUNT;
 			const float *D = dg + (size_t)l * P * n, *B = basis + (size_t)l * n;
 			double pk = out->peak[l], t = plan_hv_level(k), acc[P * P] = { 0 };
-			double *dst = out->hvar + (size_t)job * P * P;
+			const double *G = out->gram + ((size_t)l * L + l) * P * P;
 
 			for (size_t j = 0; j < n; j++) {
 				double x = pk > 0 ? B[j] / pk : 0, wv = 1.0 / (t * x + b), dp[P];
@@ -634,9 +634,15 @@ int light_basis_compute(const struct light_basis_scene *s, const struct light_ba
 						acc[p * P + q] += a * dp[q];
 				}
 			}
-			for (int p = 0; p < P; p++)
-				for (int q = p; q < P; q++)
-					dst[p * P + q] = dst[q * P + p] = (t + b) * weight * acc[p * P + q];
+			/* row p at level k: [l][p][k][PLAN_HV_ROW], the pair weight q_pp / G_pp last */
+			for (int p = 0; p < P; p++) {
+				double *dst = out->hvar + (((size_t)l * P + p) * PLAN_HV_COUNT + k) *
+								  PLAN_HV_ROW;
+
+				for (int q = 0; q < P; q++)
+					dst[q] = (t + b) * weight * acc[p < q ? p * P + q : q * P + p];
+				dst[P] = G[p * P + p] > 0 ? dst[p] / G[p * P + p] : 0;
+			}
 		}
 	}
 	ret = skyline(basis, core, n, L, out->peak, out);

@@ -70,7 +70,7 @@ void plan_pearl_free(struct plan_pearl *p)
 
 /* ---- packing ------------------------------------------------------------------------------ */
 
-#define PACK_MAGIC 0x706c616e70726c31ull /* "planprl1" */
+#define PACK_MAGIC 0x706c616e70726c32ull /* "planprl2": the tables by row, with pair weights */
 
 struct pack_header {
 	uint64_t magic;
@@ -84,6 +84,11 @@ static size_t gram_len(int L)
 	return (size_t)L * L * P * P;
 }
 
+size_t plan_hvar_len(int L)
+{
+	return (size_t)L * P * PLAN_HV_COUNT * PLAN_HV_ROW;
+}
+
 static size_t beta_len(int L)
 {
 	return (size_t)L * L * P;
@@ -95,7 +100,7 @@ size_t plan_pearl_pack_size(const struct plan_pearl *p)
 
 	return sizeof(struct pack_header) +
 	       (gram_len(L) + beta_len(L) + (size_t)L + (size_t)p->exact_count * P * P +
-		(p->hvar ? (size_t)L * PLAN_HV_COUNT * P * P : 0)) * sizeof(double) +
+		(p->hvar ? plan_hvar_len(L) : 0)) * sizeof(double) +
 	       (size_t)p->sky_count * L * sizeof(float);
 }
 
@@ -120,8 +125,8 @@ void plan_pearl_pack(const struct plan_pearl *p, void *buf)
 		memcpy(o, p->exact_fisher, (size_t)p->exact_count * P * P * sizeof(double));
 	o += (size_t)p->exact_count * P * P * sizeof(double);
 	if (p->hvar) {
-		memcpy(o, p->hvar, (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
-		o += (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double);
+		memcpy(o, p->hvar, plan_hvar_len(L) * sizeof(double));
+		o += plan_hvar_len(L) * sizeof(double);
 	}
 	if (p->sky_count)
 		memcpy(o, p->sky, (size_t)p->sky_count * L * sizeof(float));
@@ -146,7 +151,7 @@ int plan_pearl_unpack(const void *buf, size_t len, struct plan_pearl *p)
 	p->sky_count = h.sky_count;
 	p->exact_count = h.exact_count;
 	if (h.has_hvar) {
-		p->hvar = malloc((size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
+		p->hvar = malloc(plan_hvar_len(L) * sizeof(double));
 		if (!p->hvar)
 			return -ENOMEM;
 	}
@@ -175,8 +180,8 @@ int plan_pearl_unpack(const void *buf, size_t len, struct plan_pearl *p)
 	in += (size_t)h.exact_count * P * P * sizeof(double);
 	p->hv_b = h.hv_b;
 	if (p->hvar) {
-		memcpy(p->hvar, in, (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
-		in += (size_t)L * PLAN_HV_COUNT * P * P * sizeof(double);
+		memcpy(p->hvar, in, plan_hvar_len(L) * sizeof(double));
+		in += plan_hvar_len(L) * sizeof(double);
 	}
 	if (h.sky_count)
 		memcpy(p->sky, in, (size_t)h.sky_count * L * sizeof(float));
@@ -267,14 +272,14 @@ static void pattern_info(const struct plan_problem *pb, const struct plan_pearl 
 		 * parameter r's level), symmetrised at the end: (M + Mᵀ) / 2 is the average of
 		 * h_pq(t_lp) and h_pq(t_lq); cross: Σ_t w_t[p] v_t[p][q] with v_t = Σ_{u>t}
 		 * G[t][u] ∘ w_u (the (u, t) blocks are its transpose) */
-		double own[P * P] = { 0 }, cross[P * P] = { 0 };
+		enum { R = PLAN_HV_ROW };
+		double own[P * R] = { 0 }, cross[P * P] = { 0 };
 
 		for (int t = 0; t < n; t++) {
 			int l = on[t], k[P];
 			const double *bl = pp->beta + (size_t)l * L * P;
-			const double *Gll = pp->gram + ((size_t)l * L + l) * P * P;
-			const double *tab = pp->hvar + (size_t)l * PLAN_HV_COUNT * P * P;
-			double gd = g * drive[l], gd2 = gd * gd, kap[P], tl[P], x[P], inv[P], h[P];
+			const double *tab = pp->hvar + (size_t)l * P * PLAN_HV_COUNT * R;
+			double gd = g * drive[l], gd2 = gd * gd, kap[P], tl[P], x[P], inv[P], r2[P];
 
 			/* per parameter: κ_lp = Σ_m d_m β[l][m][p] / β[l][l][p], t_lp = a g κ peak_l;
 			 * with one LED on κ = d_l for every parameter */
@@ -310,22 +315,20 @@ static void pattern_info(const struct plan_problem *pb, const struct plan_pearl 
 #pragma omp simd
 			for (int r = 0; r < P; r++)
 				inv[r] = 1.0 / (tl[r] + pp->hv_b);
+			/* row r at its level (the row's last entry, q_rr / G_rr, rides along) */
 			for (int r = 0; r < P; r++) {
-				const double *a0 = tab + (size_t)k[r] * P * P + r * P, *a1 = a0 + P * P;
+				const double *a0 = tab + ((size_t)r * PLAN_HV_COUNT + k[r]) * R, *a1 = a0 + R;
 				double c = gd2 * inv[r], xr = x[r];
 
 #pragma omp simd
-				for (int q = 0; q < P; q++)
-					own[r * P + q] += c * (a0[q] + (a1[q] - a0[q]) * xr);
-				h[r] = inv[r] * (a0[r] + (a1[r] - a0[r]) * xr);
+				for (int q = 0; q < R; q++)
+					own[r * R + q] += c * (a0[q] + (a1[q] - a0[q]) * xr);
+				r2[r] = inv[r] * (a0[P] + (a1[P] - a0[P]) * xr);
 			}
 			/* its weight in the pairs with other LEDs: g d_l √(h_rr / G_rr) */
 			if (n > 1)
-				for (int r = 0; r < P; r++) {
-					double G = Gll[r * P + r];
-
-					w[t][r] = G > 0 && h[r] > 0 ? gd * sqrt(h[r] / G) : 0;
-				}
+				for (int r = 0; r < P; r++)
+					w[t][r] = r2[r] > 0 ? gd * sqrt(r2[r]) : 0;
 		}
 		for (int t = 0; t + 1 < n; t++) {
 			double v[P * P] = { 0 };
@@ -346,7 +349,7 @@ static void pattern_info(const struct plan_problem *pb, const struct plan_pearl 
 		}
 		for (int p = 0; p < P; p++)
 			for (int q = p; q < P; q++)
-				C[p * P + q] = C[q * P + p] = 0.5 * (own[p * P + q] + own[q * P + p]) +
+				C[p * P + q] = C[q * P + p] = 0.5 * (own[p * R + q] + own[q * R + p]) +
 							      cross[p * P + q] + cross[q * P + p];
 		return;
 	}

@@ -49,6 +49,8 @@
 #define PLAN_MAX_PATTERNS 16
 /* the grid of shot-noise levels the variance tables are kept at (plan_pearl.hvar) */
 #define PLAN_HV_COUNT 24
+/* the entries per table row (plan_pearl.hvar): P, then the row's pair weight */
+#define PLAN_HV_ROW (PLAN_PARAM_COUNT + 1)
 
 /* The parameters of one pearl the Fisher information is over. The first PLAN_GRADED are
  * graded (luster from ln m, surface from the blemish density); the rest are nuisance
@@ -75,10 +77,14 @@ struct plan_pearl {
 	int led_count;              /* L */
 	double *gram;               /* [L][L][P][P], P = PLAN_PARAM_COUNT, symmetric */
 	double *beta;               /* [L][L][P]: brightness of LED m where D_l·p is large */
-	/* [L][PLAN_HV_COUNT][P][P]: q_l(t_k) = (t_k + hv_b) Σ_i w D_lpi D_lqi / (t_k x_li + hv_b),
-	 * x_li = B_li / peak_l: the information of LED l alone at shot-noise level t (the
-	 * variance per unit g at its brightest entry), times t + b so that it varies slowly in
-	 * log t (it tends to Σ w D D / x as t → ∞); NULL = use β alone */
+	/* [L][P][PLAN_HV_COUNT][PLAN_HV_ROW] (plan_hvar_len): row p of LED l at grid level k,
+	 * q_l,pq(t_k) = (t_k + hv_b) Σ_i w D_lpi D_lqi / (t_k x_li + hv_b) for q < P, x_li =
+	 * B_li / peak_l: the information of LED l alone at shot-noise level t (the variance per
+	 * unit g at its brightest entry), times t + b so that it varies slowly in log t (it tends
+	 * to Σ w D D / x as t → ∞); then at q = P the row's diagonal over the Gram block's,
+	 * q_l,pp(t_k) / G[l][l][p][p] (0 where G is 0): the pair weight's r_lp. A row's levels
+	 * are adjacent (an evaluation reads two neighbouring levels of each row). NULL = use β
+	 * alone */
 	double *hvar;
 	double hv_b;                /* the fixed variance the tables were made with */
 	double peak[PLAN_MAX_LEDS]; /* largest entry of each basis image (radiance) */
@@ -101,6 +107,8 @@ struct plan_pearl {
 };
 
 void plan_pearl_free(struct plan_pearl *p);
+/* The doubles in plan_pearl.hvar for L LEDs. */
+size_t plan_hvar_len(int L);
 /* The shot-noise level t_k of grid point k: t_0 = 0, then log-spaced 1e-11 .. 1. */
 double plan_hv_level(int k);
 /* A flat copy for message passing (MPI): plan_pearl_pack_size bytes; unpack allocates. The
