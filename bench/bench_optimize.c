@@ -301,6 +301,38 @@ static int baseline_evaluate(const struct plan_problem *pb, const struct plan *p
 	return 0;
 }
 
+/* The baseline's pearls: the same blocks, the variance tables in the layout the old code read,
+ * [L][PLAN_HV_COUNT][P][P] (now [L][P][PLAN_HV_COUNT][PLAN_HV_ROW]). */
+static struct plan_pearl baseline_pearls[PEARLS];
+static struct plan_problem baseline_pb;
+
+static int baseline_setup(const struct plan_problem *pb)
+{
+	int L = pb->led_count;
+
+	baseline_pb = *pb;
+	baseline_pb.pearls = baseline_pearls;
+	for (int i = 0; i < pb->pearl_count; i++) {
+		const double *t = pb->pearls[i].hvar;
+		double *o = malloc((size_t)L * PLAN_HV_COUNT * P * P * sizeof(double));
+
+		if (!o || !t) {
+			free(o);
+			return -1;
+		}
+		for (int l = 0; l < L; l++)
+			for (int k = 0; k < PLAN_HV_COUNT; k++)
+				for (int p = 0; p < P; p++)
+					for (int q = 0; q < P; q++)
+						o[(((size_t)l * PLAN_HV_COUNT + k) * P + p) * P + q] =
+							t[(((size_t)l * P + p) * PLAN_HV_COUNT + k) *
+								  PLAN_HV_ROW + q];
+		baseline_pearls[i] = pb->pearls[i];
+		baseline_pearls[i].hvar = o;
+	}
+	return 0;
+}
+
 /* ---- plans ------------------------------------------------------------------------------- */
 
 static void random_plans(struct plan *plans, int n, bool dense, uint64_t seed)
@@ -430,9 +462,9 @@ static void report(const struct plan_problem *pb, const char *what, const struct
 		return;
 	}
 	r1 = rate(pb, plans, n, batch, 1, false, e);
-	b1 = rate(pb, plans, n, batch, 1, true, eb);
+	b1 = rate(&baseline_pb, plans, n, batch, 1, true, eb);
 	r2 = rate(pb, plans, n, batch, 2, false, e);
-	b2 = rate(pb, plans, n, batch, 2, true, eb);
+	b2 = rate(&baseline_pb, plans, n, batch, 2, true, eb);
 	for (int c = 0; c < n; c++)
 		if (isfinite(e[c].objective))
 			diff = fmax(diff, fabs(e[c].objective - eb[c].objective) / e[c].objective);
@@ -476,6 +508,10 @@ int main(int argc, char **argv)
 	}
 	printf("bench_optimize: basis of %d pearls x %d LEDs at 1/4 resolution: %.1f s\n",
 	       PEARLS, LEDS, bench_now_s() - t0);
+	if (baseline_setup(&pb)) {
+		fprintf(stderr, "bench_optimize: no variance tables for the baseline\n");
+		return 1;
+	}
 	random_plans(plans, PLANS, false, 7);
 	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", plans, PLANS, 1);
 	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", plans, PLANS, 64);
@@ -484,8 +520,10 @@ int main(int argc, char **argv)
 	random_plans(plans, DENSE_PLANS, true, 7);
 	report(&pb, "dense plans (16 LEDs in each of 4 patterns)", plans, DENSE_PLANS, 1);
 	omp_set_num_threads(omp_get_num_procs());
-	for (int i = 0; i < PEARLS; i++)
+	for (int i = 0; i < PEARLS; i++) {
 		plan_pearl_free(&pearls[i]);
+		free(baseline_pearls[i].hvar);
+	}
 	if (argc > 1 && !strcmp(argv[1], "--evaluations-only"))
 		return 0;
 

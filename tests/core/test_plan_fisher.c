@@ -2,8 +2,9 @@
  * basis images they are made from (core/light_basis.c): the bound against closed forms and a
  * Monte Carlo estimator on a linear-Gaussian model, the per-pattern variance approximation
  * against the exact per-pixel sum on a rendered pearl, light transport's linearity, the
- * saturation cap, packing, and a split across "ranks" giving the one-process result bit for
- * bit. */
+ * saturation cap, packing, a split across "ranks" giving the one-process result bit for
+ * bit, the evaluation's arithmetic against its formula written out, and a batch (computed by
+ * distinct patterns) giving what each plan gives alone. */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -375,8 +376,8 @@ static void test_pack_roundtrip(void **state)
 	pp.exact_count = 2;
 	pp.exact_fisher = calloc(2 * P * P, sizeof(double));
 	pp.exact_fisher[5] = 42;
-	pp.hvar = calloc(PLAN_HV_COUNT * P * P, sizeof(double));
-	pp.hvar[PLAN_HV_COUNT * P * P - 1] = 7;
+	pp.hvar = calloc(plan_hvar_len(1), sizeof(double));
+	pp.hvar[plan_hvar_len(1) - 1] = 7;
 	pp.hv_b = 3e-8;
 	size = plan_pearl_pack_size(&pp);
 	buf = malloc(size);
@@ -392,7 +393,7 @@ static void test_pack_roundtrip(void **state)
 	assert_int_equal(q.exact_count, 2);
 	assert_double_equal(q.exact_fisher[5], 42, 0);
 	assert_non_null(q.hvar);
-	assert_double_equal(q.hvar[PLAN_HV_COUNT * P * P - 1], 7, 0);
+	assert_double_equal(q.hvar[plan_hvar_len(1) - 1], 7, 0);
 	assert_double_equal(q.hv_b, 3e-8, 0);
 	assert_null(q.basis);
 	/* a truncated or corrupt buffer is refused */
@@ -565,6 +566,224 @@ static void rendered_problem(struct plan_problem *pb, struct plan_pearl *pp)
 	plan_problem_pick_saturation_pearls(pb);
 }
 
+/* ---- the evaluation's arithmetic against the formula written out --------------------------- */
+
+/* h_l,pq(t) from the tables as plan_fisher.h states it: q linear in t on [0, t_1], in log t
+ * between grid points, constant beyond the last; divided by t + b. */
+static double ref_h(const struct plan_pearl *pp, int l, int p, int q, double t)
+{
+	const int R = PLAN_HV_ROW, K = PLAN_HV_COUNT;
+	const double *row = pp->hvar + ((size_t)l * P + p) * K * R;
+	double v;
+
+	if (t <= plan_hv_level(1)) {
+		v = row[q] + (row[R + q] - row[q]) * t / plan_hv_level(1);
+	} else if (t >= plan_hv_level(K - 1)) {
+		v = row[(K - 1) * R + q];
+	} else {
+		int k = 1;
+		double x;
+
+		while (plan_hv_level(k + 1) <= t)
+			k++;
+		x = log(t / plan_hv_level(k)) / log(plan_hv_level(k + 1) / plan_hv_level(k));
+		v = row[k * R + q] + (row[(k + 1) * R + q] - row[k * R + q]) * x;
+	}
+	return v / (t + pp->hv_b);
+}
+
+/* F_pq = Σ_l g² d_l² (h_l,pq(t_lp) + h_l,pq(t_lq)) / 2
+ *      + Σ_{l≠l'} g² d_l d_l' G[l][l'][p][q] √(r_lp r_l'q),  r_lp = h_l,pp(t_lp) / G[l][l][p][p] */
+static void ref_pattern(const struct plan_problem *pb, const struct plan_pearl *pp,
+			const double *d, double exposure_us, double *F)
+{
+	int L = pp->led_count;
+	double g = pb->sensor.frame_per_radiance_us * exposure_us, t[PLAN_MAX_LEDS][P];
+	double rr[PLAN_MAX_LEDS][P];
+
+	for (int l = 0; l < L; l++)
+		for (int p = 0; p < P; p++) {
+			double m = 0, own = pp->beta[((size_t)l * L + l) * P + p], G;
+
+			for (int u = 0; u < L; u++)
+				m += d[u] * pp->beta[((size_t)l * L + u) * P + p];
+			t[l][p] = pb->sensor.noise_gain * g * (own > 0 ? m / own : d[l]) * pp->peak[l];
+			G = pp->gram[(((size_t)l * L + l) * P + p) * P + p];
+			rr[l][p] = G > 0 ? ref_h(pp, l, p, p, t[l][p]) / G : 0;
+		}
+	for (int p = 0; p < P; p++)
+		for (int q = 0; q < P; q++) {
+			double f = 0;
+
+			for (int l = 0; l < L; l++) {
+				if (!(d[l] > 0))
+					continue;
+				f += g * g * d[l] * d[l] *
+				     (ref_h(pp, l, p, q, t[l][p]) + ref_h(pp, l, p, q, t[l][q])) / 2;
+				for (int u = 0; u < L; u++)
+					if (u != l && d[u] > 0)
+						f += g * g * d[l] * d[u] *
+						     pp->gram[(((size_t)l * L + u) * P + p) * P + q] *
+						     sqrt(rr[l][p] * rr[u][q]);
+			}
+			F[p * P + q] += f;
+		}
+}
+
+/* Four LEDs with random images, Gram blocks from them and made-up tables (symmetric, varying
+ * over the grid, the pair weights as light_basis writes them). */
+static void random_pearl(struct plan_pearl *pp, int L, uint64_t seed)
+{
+	const int R = PLAN_HV_ROW, K = PLAN_HV_COUNT;
+	struct rng r;
+
+	synth_pearl(pp, 40, 0.5, seed);
+	free(pp->gram);
+	free(pp->beta);
+	free(pp->sky);
+	free(pp->basis);
+	free(pp->deriv);
+	pp->led_count = L;
+	pp->basis = malloc(40 * (size_t)L * sizeof(float));
+	pp->deriv = malloc(40 * (size_t)L * P * sizeof(float));
+	assert_non_null(pp->basis);
+	assert_non_null(pp->deriv);
+	rng_stream(&r, seed, 2);
+	for (int k = 0; k < 40 * L; k++)
+		pp->basis[k] = (float)(0.1 + rng_uniform(&r));
+	for (int k = 0; k < 40 * L * P; k++)
+		pp->deriv[k] = (float)rng_gaussian(&r);
+	synth_reduce(pp);
+	pp->hv_b = 1e-4;
+	pp->hvar = calloc(plan_hvar_len(L), sizeof(double));
+	assert_non_null(pp->hvar);
+	for (int l = 0; l < L; l++)
+		for (int p = 0; p < P; p++)
+			for (int k = 0; k < K; k++) {
+				double *row = pp->hvar + (((size_t)l * P + p) * K + k) * R;
+				const double *G = pp->gram + ((size_t)l * L + l) * P * P;
+
+				for (int q = 0; q < P; q++)
+					row[q] = G[p * P + q] *
+						 (1 + 0.4 * ((k * 7 + (p + q) * 3 + p * q + l) % 11) / 11.0);
+				row[P] = row[p] / G[p * P + p];
+			}
+}
+
+/* plan_fisher_pattern (rows of the tables, per-pattern sums, vector loops) against the sums
+ * written out above, over one- to four-LED patterns at exposures whose shot-noise levels span
+ * the grid (below t_1, between points, beyond the last). */
+static void test_pattern_matches_formula(void **state)
+{
+	enum { LEDS = 4 };
+	struct plan_pearl pp;
+	struct plan_problem pb;
+	struct rng r;
+	double worst = 0;
+
+	(void)state;
+	random_pearl(&pp, LEDS, 21);
+	problem_for(&pb, &pp, 1, LEDS);
+	pb.sensor.noise_gain = 1e-3;
+	rng_stream(&r, 21, 3);
+	for (int c = 0; c < 200; c++) {
+		double d[PLAN_MAX_LEDS] = { 0 }, F[P * P] = { 0 }, Fr[P * P] = { 0 }, scale = 0;
+		double e = pow(10, -8 + 14 * rng_uniform(&r));
+
+		for (int l = 0; l < LEDS; l++)
+			d[l] = rng_uniform(&r) < 0.5 ? 0.05 + rng_uniform(&r) : 0;
+		d[c % LEDS] = 0.5;
+		plan_fisher_pattern(&pb, 0, d, e, F);
+		ref_pattern(&pb, &pp, d, e, Fr);
+		for (int i = 0; i < P * P; i++)
+			scale = fmax(scale, fabs(Fr[i]));
+		for (int i = 0; i < P * P; i++)
+			worst = fmax(worst, fabs(F[i] - Fr[i]) / scale);
+		for (int p = 0; p < P; p++)
+			for (int q = 0; q < P; q++)
+				assert_memory_equal(&F[p * P + q], &F[q * P + p], sizeof(double));
+	}
+	print_message("# pattern vs formula: largest difference %.2e of the largest entry\n", worst);
+	assert_true(worst < 1e-12);
+	plan_pearl_free(&pp);
+}
+
+/* A batch is computed by distinct patterns: plans sharing patterns (the same plan twice, one
+ * pattern changed, the patterns reordered, one exposure changed by one ulp) give, in one call,
+ * what each gives alone, bit for bit; and plan_crb's fixed-size path gives the general one's. */
+static void test_batch_identical(void **state)
+{
+	enum { PEARLS = 3, LEDS = 4, PLANS = 7 };
+	struct plan_pearl pp[PEARLS];
+	struct plan_problem pb;
+	struct plan plans[PLANS];
+	struct plan_eval eb[PLANS], e1;
+	double sb[PLANS * PEARLS * 2], s1[PEARLS * 2];
+	struct rng r;
+
+	(void)state;
+	for (int i = 0; i < PEARLS; i++)
+		random_pearl(&pp[i], LEDS, 30 + i);
+	problem_for(&pb, pp, PEARLS, LEDS);
+	pb.sensor.noise_gain = 1e-3;
+	for (int p = 0; p < P; p++)
+		pb.prior_sigma[p] = 1;
+	rng_stream(&r, 31, 1);
+	memset(plans, 0, sizeof(plans));
+	plans[0].pattern_count = 3;
+	for (int k = 0; k < 3; k++) {
+		for (int l = 0; l < LEDS; l++)
+			plans[0].drive[k][l] = rng_uniform(&r) < 0.6 ? rng_uniform(&r) : 0;
+		plans[0].drive[k][k] = 1;
+		plans[0].exposure_us[k] = 100 + 900 * rng_uniform(&r);
+	}
+	plans[1] = plans[0];
+	plans[2] = plans[0];
+	plans[2].drive[1][3] = plans[2].drive[1][3] > 0 ? 0 : 0.5;
+	plans[3] = plans[0];
+	plans[3].exposure_us[2] = nextafter(plans[0].exposure_us[2], 1e9);
+	plans[4] = plans[0];
+	memcpy(plans[4].drive[0], plans[0].drive[2], sizeof(plans[0].drive[0]));
+	memcpy(plans[4].drive[2], plans[0].drive[0], sizeof(plans[0].drive[0]));
+	plans[4].exposure_us[0] = plans[0].exposure_us[2];
+	plans[4].exposure_us[2] = plans[0].exposure_us[0];
+	plans[5] = plans[2];
+	plans[5].pattern_count = 2;
+	plans[6] = plans[0];
+	plans[6].pattern_count = 4;
+	memcpy(plans[6].drive[3], plans[0].drive[1], sizeof(plans[0].drive[0]));
+	plans[6].exposure_us[3] = plans[0].exposure_us[1];
+	assert_int_equal(plan_evaluate(&pb, plans, PLANS, eb, sb), 0);
+	for (int c = 0; c < PLANS; c++) {
+		assert_int_equal(plan_evaluate(&pb, &plans[c], 1, &e1, s1), 0);
+		assert_memory_equal(&e1, &eb[c], sizeof(e1));
+		assert_memory_equal(s1, sb + c * PEARLS * 2, sizeof(s1));
+		assert_true(isfinite(e1.objective));
+	}
+	/* the same plan twice: the same; a changed pattern or exposure: not */
+	assert_memory_equal(&eb[0], &eb[1], sizeof(eb[0]));
+	assert_true(eb[2].objective != eb[0].objective);
+	assert_true(eb[3].objective != eb[0].objective);
+	assert_true(eb[6].objective < eb[0].objective);
+	/* reordered patterns: the same sums in another order */
+	assert_double_equal(eb[4].objective, eb[0].objective, 1e-12 * eb[0].objective);
+	/* the fixed-size bound is the general one */
+	for (int c = 0; c < 20; c++) {
+		double F[P * P] = { 0 }, A[P * P], cf[4], cg[4];
+
+		plan_fisher_pattern(&pb, c % PEARLS, plans[c % PLANS].drive[c % 3],
+				    plans[c % PLANS].exposure_us[c % 3], F);
+		memcpy(A, F, sizeof(A));
+		for (int p = 0; p < P; p++)
+			A[p * P + p] += 1; /* prior_sigma 1 */
+		assert_int_equal(plan_crb(&pb, F, cf), 0);
+		assert_int_equal(plan_crb_general(A, P, PLAN_GRADED, cg), 0);
+		assert_memory_equal(cf, cg, sizeof(cf));
+	}
+	for (int i = 0; i < PEARLS; i++)
+		plan_pearl_free(&pp[i]);
+}
+
 /* The variance approximation against the exact per-pixel sum on a rendered pearl (below
  * saturation, so nothing clips). With the one-LED tables a one-LED pattern is exact to the
  * table's interpolation (diagonal within 0.5 %, bounds within 1 %); with several LEDs the
@@ -592,6 +811,17 @@ static void test_variance_approximation(void **state)
 	assert_int_equal(light_basis_compute(&s, &o, &pp), 0);
 	assert_true(pp.entry_count > 1000);
 	assert_non_null(pp.hvar);
+	/* each table row's last entry is its diagonal over the Gram block's */
+	for (int l = 0; l < pp.led_count; l++)
+		for (int p = 0; p < P; p++)
+			for (int k = 0; k < PLAN_HV_COUNT; k++) {
+				const double *row = pp.hvar + (((size_t)l * P + p) * PLAN_HV_COUNT + k) *
+								      PLAN_HV_ROW;
+				double G = pp.gram[(((size_t)l * pp.led_count + l) * P + p) * P + p];
+
+				assert_true(G > 0);
+				assert_double_equal(row[P], row[p] / G, 1e-15 * row[P]);
+			}
 	rendered_problem(&pb, &pp);
 	for (int pass = 0; pass < 2; pass++) {
 		double *hvar = pp.hvar;
@@ -682,6 +912,8 @@ int main(void)
 		cmocka_unit_test(test_rank_split_identical),
 		cmocka_unit_test(test_pack_roundtrip),
 		cmocka_unit_test(test_linear_in_lights),
+		cmocka_unit_test(test_pattern_matches_formula),
+		cmocka_unit_test(test_batch_identical),
 		cmocka_unit_test(test_variance_approximation),
 		cmocka_unit_test(test_saturation_cap),
 	};
