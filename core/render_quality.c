@@ -14,11 +14,16 @@
 #define BLUR_FIT_VERSION 1
 
 /* Cost model, measured on this 2-core machine (docs/model.md, "Measured speed"): both nacre
- * tables at 81 wavelengths × 46 angles × 32 samples × 1000 periods take 8.9 s; an MC table of
- * 9 angles × 10^6 paths at 10 periods 13.8 s; a 512² frame ≈ 17 ms per light; the layered
- * fit 0.20 s (3 or 6 lobes at 9 angles, measured by make chart under load). */
+ * tables at 81 wavelengths × 46 angles × 32 samples × 1000 periods take 8.9 s; a 512² frame
+ * ≈ 17 ms per light; the layered fit 0.20 s (3 or 6 lobes at 9 angles, measured by make chart
+ * under load). The MC table (K-facet estimator, single-precision walk): build/bench/bench_brdf
+ * measures 1.19–1.21 M paths per CPU second at θ_in 30° and 20 periods (2.33–2.49 M/s on two
+ * idle threads); a default table of 9 θ_in (0–80°, the grazing ones' paths longer) built on one
+ * thread takes 0.97 CPU-s for 2·10^5 paths per angle at 10 periods and 2.01 s at 20 — 5.4·10^-8
+ * CPU-s per path, angle and period, halved for the two cores (was 13.8 s for 9·10^6 paths at 10
+ * periods, 1.53·10^-7, before the walk's rewrite). */
 #define COST_TABLE_S (8.9 / (81.0 * 46 * 32 * 1000))
-#define COST_MC_PATH_S (13.8 / 9e6 / 10)  /* per path and angle and period */
+#define COST_MC_PATH_S (5.4e-8 / 2)       /* per path and angle and period */
 #define COST_FIT_S 0.2
 #define COST_PIXEL_S (0.017 / 262144)      /* per pixel and light */
 
