@@ -152,7 +152,9 @@ struct plan_problem {
 	int sat_pearls[PLAN_MAX_LEDS];
 	double settle_us;                     /* per pattern, counted in the capture time */
 	/* this process evaluates pearls i with i % rank_count == rank (all ranks hold all
-	 * pearls); reduce sums the per-pearl Fisher matrices across ranks. */
+	 * pearls); reduce sums the per-pearl bounds σ [count][pearl_count][PLAN_GRADED]
+	 * across ranks (each pearl's bound needs only its own Fisher matrix, so ranks exchange
+	 * 2 numbers a pearl, not P²). */
 	int rank, rank_count;
 	plan_reduce_fn reduce;
 	void *reduce_user;
@@ -195,7 +197,8 @@ void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t n, doub
 			      double exposure_us, double *F);
 
 /* Marginal covariance of the graded parameters from an information matrix F[P][P] (prior
- * added here): cov[PLAN_GRADED][PLAN_GRADED]. Returns 0 or -EDOM (not positive definite). */
+ * added here): cov[PLAN_GRADED][PLAN_GRADED], plan_crb_general's operations at the fixed
+ * sizes (the same result). Returns 0 or -EDOM (not positive definite). */
 int plan_crb(const struct plan_problem *pb, const double *F, double *cov);
 
 /* General CRB of a Fisher matrix of size n: the block over the first g parameters of F⁻¹,
@@ -204,7 +207,12 @@ int plan_crb(const struct plan_problem *pb, const double *F, double *cov);
 int plan_crb_general(const double *F, int n, int g, double *cov);
 
 /* Evaluate `count` plans (one reduce for all). per_pearl_sigma may be NULL, else
- * [count][pearl_count][PLAN_GRADED]. Returns 0, -EINVAL (a plan out of range), -ENOMEM. */
+ * [count][pearl_count][PLAN_GRADED]. The batch's distinct patterns (the same drives and
+ * exposure, bit for bit) are computed once per pearl and each plan sums its own in pattern
+ * order, so a plan's result does not depend on what else is in the batch; the search's
+ * candidates share all but one pattern with the plan they move from, and a pearl's blocks
+ * stay in cache over the batch (one thread a pearl). Returns 0, -EINVAL (a plan out of
+ * range), -ENOMEM. */
 int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int count,
 		  struct plan_eval *out, double *per_pearl_sigma);
 
