@@ -449,8 +449,8 @@ static struct rates rate(const struct plan_problem *pb, const struct plan *plans
 
 /* One line: the current code on one core and on both, the baseline the same, and how far the
  * two paths' objectives differ (they compute the same sums in another order). */
-static void report(const struct plan_problem *pb, const char *what, const struct plan *plans,
-		   int n, int batch)
+static void report(const struct plan_problem *pb, const char *what, const char *note,
+		   const struct plan *plans, int n, int batch)
 {
 	struct plan_eval *e = malloc((size_t)n * sizeof(*e)), *eb = malloc((size_t)n * sizeof(*eb));
 	struct rates r1, r2, b1, b2;
@@ -468,10 +468,10 @@ static void report(const struct plan_problem *pb, const char *what, const struct
 	for (int c = 0; c < n; c++)
 		if (isfinite(e[c].objective))
 			diff = fmax(diff, fabs(e[c].objective - eb[c].objective) / e[c].objective);
-	printf("  %s, %d a call: one core %.0f evaluations/s (%.0f per CPU-s), both cores %.0f/s "
+	printf("  %s, %d a call%s: one core %.0f evaluations/s (%.0f per CPU-s), both cores %.0f/s "
 	       "(%.0f per CPU-s); before: %.0f/s (%.0f), %.0f/s (%.0f); x%.2f per CPU-s, x%.2f on "
 	       "both cores; objectives within %.1e\n",
-	       what, batch, r1.per_s, r1.per_cpu_s, r2.per_s, r2.per_cpu_s, b1.per_s, b1.per_cpu_s,
+	       what, batch, note, r1.per_s, r1.per_cpu_s, r2.per_s, r2.per_cpu_s, b1.per_s, b1.per_cpu_s,
 	       b2.per_s, b2.per_cpu_s, r1.per_cpu_s / b1.per_cpu_s, r2.per_s / b2.per_s, diff);
 	fflush(stdout);
 	free(e);
@@ -501,6 +501,7 @@ int main(int argc, char **argv)
 	double t0 = bench_now_s(), cold_s, warm_s;
 	char *slash;
 	int n;
+	double load[3];
 
 	if (build(pearls, &pb, cache_dir)) {
 		fprintf(stderr, "bench_optimize: cannot build the basis\n");
@@ -508,17 +509,22 @@ int main(int argc, char **argv)
 	}
 	printf("bench_optimize: basis of %d pearls x %d LEDs at 1/4 resolution: %.1f s\n",
 	       PEARLS, LEDS, bench_now_s() - t0);
+	if (getloadavg(load, 3) == 3)
+		printf("  load average %.2f %.2f %.2f on %d processors (other work shares the cores: "
+		       "per CPU-second figures are the steadier)\n", load[0], load[1], load[2],
+		       omp_get_num_procs());
 	if (baseline_setup(&pb)) {
 		fprintf(stderr, "bench_optimize: no variance tables for the baseline\n");
 		return 1;
 	}
 	random_plans(plans, PLANS, false, 7);
-	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", plans, PLANS, 1);
-	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", plans, PLANS, 64);
+	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)",
+	       " (one thread: below plan_evaluate's work for threads)", plans, PLANS, 1);
+	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", "", plans, PLANS, 64);
 	n = search_step(&pb, plans, PLANS);
-	report(&pb, "a search step's candidates (every move from a 4-pattern plan)", plans, n, n);
+	report(&pb, "a search step's candidates (every move from a 4-pattern plan)", "", plans, n, n);
 	random_plans(plans, DENSE_PLANS, true, 7);
-	report(&pb, "dense plans (16 LEDs in each of 4 patterns)", plans, DENSE_PLANS, 1);
+	report(&pb, "dense plans (16 LEDs in each of 4 patterns)", "", plans, DENSE_PLANS, 1);
 	omp_set_num_threads(omp_get_num_procs());
 	for (int i = 0; i < PEARLS; i++) {
 		plan_pearl_free(&pearls[i]);

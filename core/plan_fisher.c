@@ -547,6 +547,9 @@ int plan_crb_general(const double *F, int n, int g, double *cov)
 
 enum { CRB_G = PLAN_GRADED, CRB_M = P - PLAN_GRADED };
 
+/* plan_evaluate's threads: at least this much work (units below, ≈ 1.5 ms) */
+#define PARALLEL_WORK 8192
+
 /* plan_crb_general's steps at the fixed sizes (P parameters, PLAN_GRADED graded), the loop
  * bounds known to the compiler: the same operations in the same order, so the same result. */
 static int crb_fixed(const double *A, double *cov)
@@ -773,6 +776,7 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 	struct batch bt;
 	double *sig;
 	int ret = 0, fail = 0;
+	long work = 0;
 
 	if (count < 0 || pb->led_count < 1 || pb->led_count > PLAN_MAX_LEDS ||
 	    pb->pearl_count < 1 || pb->rank_count < 1)
@@ -784,6 +788,16 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 		return 0;
 	if (batch_make(pb, plans, count, &bt))
 		return -ENOMEM;
+	/* the work in units of about one LED's own term (≈ 0.2 µs): per pattern and pearl the
+	 * bound, each LED and each pair */
+	for (int u = 0; u < bt.nu; u++) {
+		long n = bt.on_first[u + 1] - bt.on_first[u];
+
+		work += 2 + n + n * (n - 1) / 2;
+	}
+	work *= (pb->pearl_count + pb->rank_count - 1 - pb->rank) / pb->rank_count;
+	if (pb->exact)
+		work = PARALLEL_WORK; /* per pixel: always enough */
 	sig = calloc((size_t)count * np * PLAN_GRADED, sizeof(double));
 	if (!sig) {
 		free(bt.mem);
@@ -793,9 +807,10 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 	 * information, then each plan's sum in pattern order and its bound. Each σ is made by
 	 * one thread the same way whatever the thread count, and (one contributor per slot in
 	 * the reduce) whatever the ranks. A pearl's blocks stay in cache over the batch.
-	 * Threads only for enough work: a parallel region costs more than a few small
-	 * evaluations on a busy machine. */
-#pragma omp parallel if ((long)count * pb->pearl_count >= 32)
+	 * Threads only for enough work: a region ends when its last thread does, and on a
+	 * busy machine a thread that is not running when one starts costs a time slice
+	 * (milliseconds), more than a sparse plan's evaluation (≈ 0.2 ms for 50 pearls). */
+#pragma omp parallel if (work >= PARALLEL_WORK)
 	{
 		double *C = malloc((size_t)bt.nu * P * P * sizeof(double));
 
