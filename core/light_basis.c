@@ -615,34 +615,52 @@ int light_basis_compute(const struct light_basis_scene *s, const struct light_ba
 			goto out;
 		}
 		out->hv_b = b;
+		/* one pass over the entries per LED for every level (the entry's derivatives read
+		 * once, the levels' sums in a vector loop): each sum over the entries in entry
+		 * order, as one level at a time would make it */
 #pragma omp parallel for schedule(dynamic, 1)
-		for (int job = 0; job < L * PLAN_HV_COUNT; job++) {
-			int l = job / PLAN_HV_COUNT, k = job % PLAN_HV_COUNT;
+		for (int l = 0; l < L; l++) {
+			enum { K = PLAN_HV_COUNT };
 			const float *D = dg + (size_t)l * P * n, *B = basis + (size_t)l * n;
-			double pk = out->peak[l], t = plan_hv_level(k), acc[P * P] = { 0 };
 			const double *G = out->gram + ((size_t)l * L + l) * P * P;
+			double pk = out->peak[l], tk[K], acc[P * P][K];
 
+			memset(acc, 0, sizeof(acc));
+			for (int k = 0; k < K; k++)
+				tk[k] = plan_hv_level(k);
 			for (size_t j = 0; j < n; j++) {
-				double x = pk > 0 ? B[j] / pk : 0, wv = 1.0 / (t * x + b), dp[P];
+				double x = pk > 0 ? B[j] / pk : 0, wv[K], dp[P];
 
+#pragma omp simd
+				for (int k = 0; k < K; k++)
+					wv[k] = 1.0 / (tk[k] * x + b);
 				for (int p = 0; p < P; p++)
 					dp[p] = D[(size_t)p * n + j];
 				for (int p = 0; p < P; p++) {
-					double a = dp[p] * wv;
+					double a[K];
 
-					for (int q = p; q < P; q++)
-						acc[p * P + q] += a * dp[q];
+#pragma omp simd
+					for (int k = 0; k < K; k++)
+						a[k] = dp[p] * wv[k];
+					for (int q = p; q < P; q++) {
+						double dq = dp[q], *ac = acc[p * P + q];
+
+#pragma omp simd
+						for (int k = 0; k < K; k++)
+							ac[k] += a[k] * dq;
+					}
 				}
 			}
 			/* row p at level k: [l][p][k][PLAN_HV_ROW], the pair weight q_pp / G_pp last */
-			for (int p = 0; p < P; p++) {
-				double *dst = out->hvar + (((size_t)l * P + p) * PLAN_HV_COUNT + k) *
-								  PLAN_HV_ROW;
+			for (int p = 0; p < P; p++)
+				for (int k = 0; k < K; k++) {
+					double *dst = out->hvar + (((size_t)l * P + p) * K + k) * PLAN_HV_ROW;
 
-				for (int q = 0; q < P; q++)
-					dst[q] = (t + b) * weight * acc[p < q ? p * P + q : q * P + p];
-				dst[P] = G[p * P + p] > 0 ? dst[p] / G[p * P + p] : 0;
-			}
+					for (int q = 0; q < P; q++)
+						dst[q] = (tk[k] + b) * weight *
+							 acc[p < q ? p * P + q : q * P + p][k];
+					dst[P] = G[p * P + p] > 0 ? dst[p] / G[p * P + p] : 0;
+				}
 		}
 	}
 	ret = skyline(basis, core, n, L, out->peak, out);
