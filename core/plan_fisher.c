@@ -416,15 +416,16 @@ void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t N, doub
 	int on[PLAN_MAX_LEDS], n = 0;
 	double g = s->frame_per_radiance_us * exposure_us;
 	double b = s->read_var + s->dark_var_per_us * exposure_us;
-	double clip = s->clip_level > 0 ? s->clip_level : INFINITY;
+	double clip = s->clip_level > 0 ? s->clip_level : INFINITY, A[P * P] = { 0 };
 
 	for (int l = 0; l < L; l++)
 		if (drive[l] > 0)
 			on[n++] = l;
 	/* F += Σ_i w J_i J_iᵀ / (a v_i + b),  v_i = g Σ d_l B_li,  J_ip = g Σ d_l D_lip,
-	 * over the entries the sensor does not clip (v_i < clip) */
+	 * over the entries the sensor does not clip (v_i < clip); the upper triangle summed
+	 * apart, one division an entry */
 	for (size_t i = 0; i < N; i++) {
-		double v = 0, J[P] = { 0 }, var;
+		double v = 0, J[P] = { 0 }, var, c;
 
 		for (int t = 0; t < n; t++) {
 			int l = on[t];
@@ -436,10 +437,20 @@ void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t N, doub
 		var = s->noise_gain * g * v + b;
 		if (!(var > 0) || g * v >= clip)
 			continue;
-		for (int p = 0; p < P; p++)
-			for (int q = 0; q < P; q++)
-				F[p * P + q] += weight * g * g * J[p] * J[q] / var;
+		c = weight * g * g / var;
+		for (int p = 0; p < P; p++) {
+			double cp = c * J[p];
+
+			for (int q = p; q < P; q++)
+				A[p * P + q] += cp * J[q];
+		}
 	}
+	for (int p = 0; p < P; p++)
+		for (int q = p; q < P; q++) {
+			F[p * P + q] += A[p * P + q];
+			if (q != p)
+				F[q * P + p] += A[p * P + q];
+		}
 }
 
 void plan_fisher_pattern_exact(const struct plan_problem *pb, int pearl, const double *drive,
