@@ -351,11 +351,41 @@ static int skyline(const float *basis, const unsigned char *core, size_t n, int 
 	return 0;
 }
 
-static int compare_float(const void *a, const void *b)
+/* The k-th smallest of a[0..n) (k < n), a reordered: quickselect (Hoare's partition about
+ * the middle element), the value a full sort would put at k. */
+static float select_float(float *a, size_t n, size_t k)
 {
-	float x = *(const float *)a, y = *(const float *)b;
+	size_t lo = 0, hi = n - 1;
 
-	return x < y ? -1 : x > y;
+	while (lo < hi) {
+		float pivot = a[lo + (hi - lo) / 2];
+		size_t i = lo, j = hi;
+
+		while (i <= j) {
+			while (a[i] < pivot)
+				i++;
+			while (a[j] > pivot)
+				j--;
+			if (i <= j) {
+				float t = a[i];
+
+				a[i] = a[j];
+				a[j] = t;
+				i++;
+				if (j == 0)
+					break;
+				j--;
+			}
+		}
+		/* a[lo..j] <= pivot <= a[i..hi], a[j+1..i-1] = pivot (j may end at lo - 1) */
+		if (j >= lo && k <= j)
+			hi = j;
+		else if (k >= i)
+			lo = i;
+		else
+			return a[k];
+	}
+	return a[k];
 }
 
 /* core[j] = 1 for the entries at or above the (1 − share) quantile of some LED's basis image;
@@ -385,8 +415,7 @@ static int highlight_cores(double share, int L, size_t n, const float *basis,
 		float t;
 
 		memcpy(sorted, b, n * sizeof(float));
-		qsort(sorted, n, sizeof(float), compare_float);
-		t = sorted[n - skip];
+		t = select_float(sorted, n, n - skip);
 		for (size_t j = 0; j < n; j++)
 			if (b[j] >= t)
 				(*core)[j] = 1;
