@@ -518,8 +518,7 @@ int main(int argc, char **argv)
 		return 1;
 	}
 	random_plans(plans, PLANS, false, 7);
-	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)",
-	       " (one thread: below plan_evaluate's work for threads)", plans, PLANS, 1);
+	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", "", plans, PLANS, 1);
 	report(&pb, "sparse plans (4 patterns of 1-4 LEDs)", "", plans, PLANS, 64);
 	n = search_step(&pb, plans, PLANS);
 	report(&pb, "a search step's candidates (every move from a 4-pattern plan)", "", plans, n, n);

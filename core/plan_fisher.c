@@ -5,6 +5,9 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #define P PLAN_PARAM_COUNT
 
@@ -558,8 +561,27 @@ int plan_crb_general(const double *F, int n, int g, double *cov)
 
 enum { CRB_G = PLAN_GRADED, CRB_M = P - PLAN_GRADED };
 
-/* plan_evaluate's threads: at least this much work (units below, ≈ 1.5 ms) */
-#define PARALLEL_WORK 8192
+static int max_threads(void)
+{
+#ifdef _OPENMP
+	return omp_get_max_threads();
+#else
+	return 1;
+#endif
+}
+
+static int thread_num(void)
+{
+#ifdef _OPENMP
+	return omp_get_thread_num();
+#else
+	return 0;
+#endif
+}
+
+/* plan_evaluate's threads: at least this much work (units below, ≈ 0.1 ms; a sparse plan of
+ * four patterns for 50 pearls is ≈ 1,200) */
+#define PARALLEL_WORK 512
 
 /* plan_crb_general's steps at the fixed sizes (P parameters, PLAN_GRADED graded), the loop
  * bounds known to the compiler: the same operations in the same order, so the same result. */
@@ -785,8 +807,8 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 {
 	size_t np = (size_t)pb->pearl_count;
 	struct batch bt;
-	double *sig;
-	int ret = 0, fail = 0;
+	double *sig = NULL, *scratch = NULL;
+	int ret = 0, threads;
 	long work = 0;
 
 	if (count < 0 || pb->led_count < 1 || pb->led_count > PLAN_MAX_LEDS ||
@@ -809,62 +831,58 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 	work *= (pb->pearl_count + pb->rank_count - 1 - pb->rank) / pb->rank_count;
 	if (pb->exact)
 		work = PARALLEL_WORK; /* per pixel: always enough */
+	threads = work >= PARALLEL_WORK ? max_threads() : 1;
+	/* each thread's distinct patterns for the pearl at hand, allocated before the region
+	 * (one barrier a call, at its end) */
+	scratch = malloc((size_t)threads * bt.nu * P * P * sizeof(double));
+	if (!scratch) {
+		ret = -ENOMEM;
+		goto out;
+	}
 	sig = calloc((size_t)count * np * PLAN_GRADED, sizeof(double));
 	if (!sig) {
-		free(bt.mem);
-		return -ENOMEM;
+		ret = -ENOMEM;
+		goto out;
 	}
 	/* per pearl (one thread each, all of this rank's pearls): every distinct pattern's
 	 * information, then each plan's sum in pattern order and its bound. Each σ is made by
 	 * one thread the same way whatever the thread count, and (one contributor per slot in
 	 * the reduce) whatever the ranks. A pearl's blocks stay in cache over the batch.
-	 * Threads only for enough work: a region ends when its last thread does, and on a
-	 * busy machine a thread that is not running when one starts costs a time slice
-	 * (milliseconds), more than a sparse plan's evaluation (≈ 0.2 ms for 50 pearls). */
-#pragma omp parallel if (work >= PARALLEL_WORK)
-	{
-		double *C = malloc((size_t)bt.nu * P * P * sizeof(double));
+	 * Threads only for enough work: a region ends when its last thread does, so on a busy
+	 * machine a thread that is not running costs up to a time slice (milliseconds), more
+	 * than a sparse plan's evaluation (≈ 0.2 ms for 50 pearls); on idle cores one plan
+	 * still gains from two threads, and that is the case this serves. */
+#pragma omp parallel for schedule(dynamic, 1) num_threads(threads) if (threads > 1)
+	for (int i = 0; i < pb->pearl_count; i++) {
+		double *C = scratch + (size_t)thread_num() * bt.nu * P * P;
 
-		if (!C) {
-#pragma omp atomic write
-			fail = 1;
-		}
-#pragma omp for schedule(dynamic, 1)
-		for (int i = 0; i < pb->pearl_count; i++) {
-			if (!C || i % pb->rank_count != pb->rank)
-				continue;
-			for (int u = 0; u < bt.nu; u++) {
-				double *Cu = C + (size_t)u * P * P;
-				const int *on = bt.on + bt.on_first[u];
-				int n = bt.on_first[u + 1] - bt.on_first[u];
+		if (i % pb->rank_count != pb->rank)
+			continue;
+		for (int u = 0; u < bt.nu; u++) {
+			double *Cu = C + (size_t)u * P * P;
+			const int *on = bt.on + bt.on_first[u];
+			int n = bt.on_first[u + 1] - bt.on_first[u];
 
-				if (pb->exact) {
-					memset(Cu, 0, P * P * sizeof(double));
-					plan_fisher_pattern_exact(pb, i, bt.drive[u], bt.exposure[u],
-								  Cu);
-				} else {
-					pattern_info(pb, &pb->pearls[i], on, n, bt.drive[u],
-						     bt.exposure[u], Cu);
-				}
+			if (pb->exact) {
+				memset(Cu, 0, P * P * sizeof(double));
+				plan_fisher_pattern_exact(pb, i, bt.drive[u], bt.exposure[u], Cu);
+			} else {
+				pattern_info(pb, &pb->pearls[i], on, n, bt.drive[u], bt.exposure[u],
+					     Cu);
 			}
-			for (int c = 0; c < count; c++) {
-				double F[P * P] = { 0 };
+		}
+		for (int c = 0; c < count; c++) {
+			double F[P * P] = { 0 };
 
-				for (int j = bt.first[c]; j < bt.first[c + 1]; j++) {
-					const double *Cu = C + (size_t)bt.idx[j] * P * P;
+			for (int j = bt.first[c]; j < bt.first[c + 1]; j++) {
+				const double *Cu = C + (size_t)bt.idx[j] * P * P;
 
 #pragma omp simd
-					for (int e = 0; e < P * P; e++)
-						F[e] += Cu[e];
-				}
-				pearl_sigma(pb, F, sig + ((size_t)c * np + (size_t)i) * PLAN_GRADED);
+				for (int e = 0; e < P * P; e++)
+					F[e] += Cu[e];
 			}
+			pearl_sigma(pb, F, sig + ((size_t)c * np + (size_t)i) * PLAN_GRADED);
 		}
-		free(C);
-	}
-	if (fail) {
-		ret = -ENOMEM;
-		goto out;
 	}
 	if (pb->reduce && pb->rank_count > 1)
 		pb->reduce(sig, (size_t)count * np * PLAN_GRADED, pb->reduce_user);
@@ -887,6 +905,7 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 			e->objective = INFINITY;
 	}
 out:
+	free(scratch);
 	free(sig);
 	free(bt.mem);
 	return ret;
