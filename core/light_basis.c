@@ -351,11 +351,41 @@ static int skyline(const float *basis, const unsigned char *core, size_t n, int 
 	return 0;
 }
 
-static int compare_float(const void *a, const void *b)
+/* The k-th smallest of a[0..n) (k < n), a reordered: quickselect (Hoare's partition about
+ * the middle element), the value a full sort would put at k. */
+static float select_float(float *a, size_t n, size_t k)
 {
-	float x = *(const float *)a, y = *(const float *)b;
+	size_t lo = 0, hi = n - 1;
 
-	return x < y ? -1 : x > y;
+	while (lo < hi) {
+		float pivot = a[lo + (hi - lo) / 2];
+		size_t i = lo, j = hi;
+
+		while (i <= j) {
+			while (a[i] < pivot)
+				i++;
+			while (a[j] > pivot)
+				j--;
+			if (i <= j) {
+				float t = a[i];
+
+				a[i] = a[j];
+				a[j] = t;
+				i++;
+				if (j == 0)
+					break;
+				j--;
+			}
+		}
+		/* a[lo..j] <= pivot <= a[i..hi], a[j+1..i-1] = pivot (j may end at lo - 1) */
+		if (j >= lo && k <= j)
+			hi = j;
+		else if (k >= i)
+			lo = i;
+		else
+			return a[k];
+	}
+	return a[k];
 }
 
 /* core[j] = 1 for the entries at or above the (1 − share) quantile of some LED's basis image;
@@ -385,8 +415,7 @@ static int highlight_cores(double share, int L, size_t n, const float *basis,
 		float t;
 
 		memcpy(sorted, b, n * sizeof(float));
-		qsort(sorted, n, sizeof(float), compare_float);
-		t = sorted[n - skip];
+		t = select_float(sorted, n, n - skip);
 		for (size_t j = 0; j < n; j++)
 			if (b[j] >= t)
 				(*core)[j] = 1;
@@ -609,34 +638,58 @@ int light_basis_compute(const struct light_basis_scene *s, const struct light_ba
 		/* q_l(t_k) = (t_k + b) Σ_i w D_li D_liᵀ / (t_k x_li + b), x = B / peak */
 		double b = o->sensor->read_var;
 
-		out->hvar = calloc((size_t)L * PLAN_HV_COUNT * P * P, sizeof(double));
+		out->hvar = calloc(plan_hvar_len(L), sizeof(double));
 		if (!out->hvar) {
 			ret = -ENOMEM;
 			goto out;
 		}
 		out->hv_b = b;
+		/* one pass over the entries per LED for every level (the entry's derivatives read
+		 * once, the levels' sums in a vector loop): each sum over the entries in entry
+		 * order, as one level at a time would make it */
 #pragma omp parallel for schedule(dynamic, 1)
-		for (int job = 0; job < L * PLAN_HV_COUNT; job++) {
-			int l = job / PLAN_HV_COUNT, k = job % PLAN_HV_COUNT;
+		for (int l = 0; l < L; l++) {
+			enum { K = PLAN_HV_COUNT };
 			const float *D = dg + (size_t)l * P * n, *B = basis + (size_t)l * n;
-			double pk = out->peak[l], t = plan_hv_level(k), acc[P * P] = { 0 };
-			double *dst = out->hvar + (size_t)job * P * P;
+			const double *G = out->gram + ((size_t)l * L + l) * P * P;
+			double pk = out->peak[l], tk[K], acc[P * P][K];
 
+			memset(acc, 0, sizeof(acc));
+			for (int k = 0; k < K; k++)
+				tk[k] = plan_hv_level(k);
 			for (size_t j = 0; j < n; j++) {
-				double x = pk > 0 ? B[j] / pk : 0, wv = 1.0 / (t * x + b), dp[P];
+				double x = pk > 0 ? B[j] / pk : 0, wv[K], dp[P];
 
+#pragma omp simd
+				for (int k = 0; k < K; k++)
+					wv[k] = 1.0 / (tk[k] * x + b);
 				for (int p = 0; p < P; p++)
 					dp[p] = D[(size_t)p * n + j];
 				for (int p = 0; p < P; p++) {
-					double a = dp[p] * wv;
+					double a[K];
 
-					for (int q = p; q < P; q++)
-						acc[p * P + q] += a * dp[q];
+#pragma omp simd
+					for (int k = 0; k < K; k++)
+						a[k] = dp[p] * wv[k];
+					for (int q = p; q < P; q++) {
+						double dq = dp[q], *ac = acc[p * P + q];
+
+#pragma omp simd
+						for (int k = 0; k < K; k++)
+							ac[k] += a[k] * dq;
+					}
 				}
 			}
+			/* row p at level k: [l][p][k][PLAN_HV_ROW], the pair weight q_pp / G_pp last */
 			for (int p = 0; p < P; p++)
-				for (int q = p; q < P; q++)
-					dst[p * P + q] = dst[q * P + p] = (t + b) * weight * acc[p * P + q];
+				for (int k = 0; k < K; k++) {
+					double *dst = out->hvar + (((size_t)l * P + p) * K + k) * PLAN_HV_ROW;
+
+					for (int q = 0; q < P; q++)
+						dst[q] = (tk[k] + b) * weight *
+							 acc[p < q ? p * P + q : q * P + p][k];
+					dst[P] = G[p * P + p] > 0 ? dst[p] / G[p * P + p] : 0;
+				}
 		}
 	}
 	ret = skyline(basis, core, n, L, out->peak, out);

@@ -49,6 +49,8 @@
 #define PLAN_MAX_PATTERNS 16
 /* the grid of shot-noise levels the variance tables are kept at (plan_pearl.hvar) */
 #define PLAN_HV_COUNT 24
+/* the entries per table row (plan_pearl.hvar): P, then the row's pair weight */
+#define PLAN_HV_ROW (PLAN_PARAM_COUNT + 1)
 
 /* The parameters of one pearl the Fisher information is over. The first PLAN_GRADED are
  * graded (luster from ln m, surface from the blemish density); the rest are nuisance
@@ -75,10 +77,14 @@ struct plan_pearl {
 	int led_count;              /* L */
 	double *gram;               /* [L][L][P][P], P = PLAN_PARAM_COUNT, symmetric */
 	double *beta;               /* [L][L][P]: brightness of LED m where D_l·p is large */
-	/* [L][PLAN_HV_COUNT][P][P]: q_l(t_k) = (t_k + hv_b) Σ_i w D_lpi D_lqi / (t_k x_li + hv_b),
-	 * x_li = B_li / peak_l: the information of LED l alone at shot-noise level t (the
-	 * variance per unit g at its brightest entry), times t + b so that it varies slowly in
-	 * log t (it tends to Σ w D D / x as t → ∞); NULL = use β alone */
+	/* [L][P][PLAN_HV_COUNT][PLAN_HV_ROW] (plan_hvar_len): row p of LED l at grid level k,
+	 * q_l,pq(t_k) = (t_k + hv_b) Σ_i w D_lpi D_lqi / (t_k x_li + hv_b) for q < P, x_li =
+	 * B_li / peak_l: the information of LED l alone at shot-noise level t (the variance per
+	 * unit g at its brightest entry), times t + b so that it varies slowly in log t (it tends
+	 * to Σ w D D / x as t → ∞); then at q = P the row's diagonal over the Gram block's,
+	 * q_l,pp(t_k) / G[l][l][p][p] (0 where G is 0): the pair weight's r_lp. A row's levels
+	 * are adjacent (an evaluation reads two neighbouring levels of each row). NULL = use β
+	 * alone */
 	double *hvar;
 	double hv_b;                /* the fixed variance the tables were made with */
 	double peak[PLAN_MAX_LEDS]; /* largest entry of each basis image (radiance) */
@@ -101,6 +107,8 @@ struct plan_pearl {
 };
 
 void plan_pearl_free(struct plan_pearl *p);
+/* The doubles in plan_pearl.hvar for L LEDs. */
+size_t plan_hvar_len(int L);
 /* The shot-noise level t_k of grid point k: t_0 = 0, then log-spaced 1e-11 .. 1. */
 double plan_hv_level(int k);
 /* A flat copy for message passing (MPI): plan_pearl_pack_size bytes; unpack allocates. The
@@ -144,7 +152,9 @@ struct plan_problem {
 	int sat_pearls[PLAN_MAX_LEDS];
 	double settle_us;                     /* per pattern, counted in the capture time */
 	/* this process evaluates pearls i with i % rank_count == rank (all ranks hold all
-	 * pearls); reduce sums the per-pearl Fisher matrices across ranks. */
+	 * pearls); reduce sums the per-pearl bounds σ [count][pearl_count][PLAN_GRADED]
+	 * across ranks (each pearl's bound needs only its own Fisher matrix, so ranks exchange
+	 * 2 numbers a pearl, not P²). */
 	int rank, rank_count;
 	plan_reduce_fn reduce;
 	void *reduce_user;
@@ -187,7 +197,8 @@ void plan_fisher_exact_images(const struct plan_sensor *s, int L, size_t n, doub
 			      double exposure_us, double *F);
 
 /* Marginal covariance of the graded parameters from an information matrix F[P][P] (prior
- * added here): cov[PLAN_GRADED][PLAN_GRADED]. Returns 0 or -EDOM (not positive definite). */
+ * added here): cov[PLAN_GRADED][PLAN_GRADED], plan_crb_general's operations at the fixed
+ * sizes (the same result). Returns 0 or -EDOM (not positive definite). */
 int plan_crb(const struct plan_problem *pb, const double *F, double *cov);
 
 /* General CRB of a Fisher matrix of size n: the block over the first g parameters of F⁻¹,
@@ -196,7 +207,12 @@ int plan_crb(const struct plan_problem *pb, const double *F, double *cov);
 int plan_crb_general(const double *F, int n, int g, double *cov);
 
 /* Evaluate `count` plans (one reduce for all). per_pearl_sigma may be NULL, else
- * [count][pearl_count][PLAN_GRADED]. Returns 0, -EINVAL (a plan out of range), -ENOMEM. */
+ * [count][pearl_count][PLAN_GRADED]. The batch's distinct patterns (the same drives and
+ * exposure, bit for bit) are computed once per pearl and each plan sums its own in pattern
+ * order, so a plan's result does not depend on what else is in the batch; the search's
+ * candidates share all but one pattern with the plan they move from, and a pearl's blocks
+ * stay in cache over the batch (one thread a pearl). Returns 0, -EINVAL (a plan out of
+ * range), -ENOMEM. */
 int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int count,
 		  struct plan_eval *out, double *per_pearl_sigma);
 
