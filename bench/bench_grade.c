@@ -14,7 +14,15 @@
  * PERTURBATION: none (default), jpeg (8-bit JPEG, quality 95, through OpenCV), blur (a
  * 1.5 px Gaussian defocus), noise2 (twice the sensor's noise), cast (red × 1.06, blue
  * × 0.94), offcentre (the pearl 5 mm off the axis); smooth (no perturbation, but every
- * pearl a sphere without grain: the model's own family). Prints; never fails on time. */
+ * pearl a sphere without grain: the model's own family). Prints; never fails on time.
+ *
+ * Blemishes: per gradable pearl the estimated density (spots found / usable zone) against the
+ * truth pearl_fit_visible_blemish_density (the renderer's spots with centres in the zone):
+ * error mean, 95th percentile of |error|, bias, the surface class (config/grades.ini, or
+ * BENCH_GRADE_TABLE) right, and spots found on pearls with no true spot in the zone.
+ * BENCH_GRADE_VERBOSE=1 adds a line per pearl (true visible density and spots, found spots
+ * and zone); BENCH_GRADE_SPOTS=1 also a line per true spot near the zone ("truthspot PEARL
+ * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera). */
 #include <math.h>
 #include <omp.h>
 #include <stdio.h>
@@ -25,8 +33,10 @@
 
 #include "bench_util.h"
 #include "cli.h"
+#include "grade_table.h"
 #include "pearl_fit.h"
 #include "render.h"
+#include "render_geometry.h"
 #include "rng.h"
 #include "sensor_model.h"
 #include "sim_world.h"
@@ -256,7 +266,97 @@ struct outcome {
 	int index, status, evaluations;
 	double wall_s, cpu_s, l_true, l_err, l_sd, d_err, t_err;
 	int shape, family;
+	double b_true, b_est, b_zone; /* visible blemish density: truth, estimate; usable zone */
+	int b_seen, b_found;          /* true spots in the zone, spots found */
 };
+
+static void cross(const double a[3], const double b[3], double c[3])
+{
+	c[0] = a[1] * b[2] - a[2] * b[1];
+	c[1] = a[2] * b[0] - a[0] * b[2];
+	c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static void unit(double v[3])
+{
+	double n = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+
+	for (int k = 0; k < 3; k++)
+		v[k] /= n;
+}
+
+/* The true spots of a pearl: how many have their centre in the zone (zone_deg about the
+ * direction to the camera, as pearl_fit_visible_blemish_density counts them) and, when
+ * printing, the full-frame pixel of every spot facing the camera within 80 degrees. */
+static int true_spots(int index, const struct render_pearl *pearl, double zone_deg, int print)
+{
+	const struct render_camera *cam = &rig.camera;
+	struct render_geometry g;
+	double back[3], right[3], up[3], pitch = cam->sensor_width_mm / cam->width, (*c)[3];
+	int n = render_blemish_count(pearl), seen = 0;
+
+	if (n <= 0)
+		return 0;
+	c = malloc(sizeof(*c) * (size_t)n);
+	if (!c)
+		return 0;
+	render_blemish_centres(pearl, n, c);
+	render_geometry_init(&g, pearl);
+	for (int k = 0; k < 3; k++)
+		back[k] = cam->position_mm[k] - cam->target_mm[k];
+	unit(back);
+	cross(cam->up, back, right);
+	unit(right);
+	cross(back, right, up);
+	for (int i = 0; i < n; i++) {
+		float u[3] = { (float)c[i][0], (float)c[i][1], (float)c[i][2] }, gr[3];
+		double r = render_geometry_radius(&g, u, gr), gu = 0, nl[3], p[3], nw[3], v[3], nv;
+		double z, x, y;
+
+		/* the renderer draws a spot only where the surface is within its chord of the
+		 * unit sphere's point (pearl_fit_visible_blemish_density) */
+		if (!(fabs(r / g.a_mm - 1) < 2 * sin(pearl->blemish_radius_mm / g.a_mm / 2)))
+			continue;
+		for (int k = 0; k < 3; k++)
+			gu += gr[k] * c[i][k];
+		for (int k = 0; k < 3; k++)
+			nl[k] = c[i][k] - (gr[k] - gu * c[i][k]) / r;
+		unit(nl);
+		for (int k = 0; k < 3; k++) {
+			p[k] = pearl->position_mm[k];
+			nw[k] = 0;
+			for (int j = 0; j < 3; j++) {
+				p[k] += pearl->orientation[k][j] * r * c[i][j];
+				nw[k] += pearl->orientation[k][j] * nl[j];
+			}
+			v[k] = cam->position_mm[k] - p[k];
+		}
+		unit(v);
+		nv = nw[0] * v[0] + nw[1] * v[1] + nw[2] * v[2];
+		seen += nv >= cos(zone_deg * M_PI / 180);
+		if (!print || nv < cos(80 * M_PI / 180))
+			continue;
+		for (int k = 0; k < 3; k++)
+			v[k] = p[k] - cam->position_mm[k];
+		z = -(v[0] * back[0] + v[1] * back[1] + v[2] * back[2]);
+		x = 0.5 * cam->width + cam->principal_offset_px[0] +
+		    cam->focal_length_mm * (v[0] * right[0] + v[1] * right[1] + v[2] * right[2]) / z / pitch;
+		y = 0.5 * cam->height + cam->principal_offset_px[1] -
+		    cam->focal_length_mm * (v[0] * up[0] + v[1] * up[1] + v[2] * up[2]) / z / pitch;
+		printf("truthspot %d %.2f %.2f %.4f\n", index, x, y, nv);
+	}
+	free(c);
+	return seen;
+}
+
+static int surface_class(const struct grade_table *t, double density)
+{
+	int k = 0;
+
+	while (k < t->surface_count - 1 && !(density <= t->surface[k].bound))
+		k++;
+	return k;
+}
 
 static int luster_class(double l)
 {
@@ -283,11 +383,21 @@ int main(int argc, char **argv)
 	const char *cache = cli_cache_dir(cache_buf, sizeof(cache_buf));
 	double wall[MAXN], cpu[MAXN], t0, batch_s;
 	int n_ok = 0, class_right = 0, ns = 0, nacre_count, nbatch;
+	static struct grade_table gt;
+	const char *gt_path = getenv("BENCH_GRADE_TABLE") ? getenv("BENCH_GRADE_TABLE") :
+							     "config/grades.ini";
+	char gt_err[512];
+	int have_gt, spots_print = getenv("BENCH_GRADE_SPOTS") != NULL;
+	struct pearl_fit_options fopt;
 
 	if (count < 1 || count > MAXN) {
 		fprintf(stderr, "bench_grade: COUNT must be 1..%d\n", MAXN);
 		return 1;
 	}
+	have_gt = grade_table_load(gt_path, &gt, gt_err, sizeof(gt_err)) == 0;
+	if (!have_gt)
+		fprintf(stderr, "bench_grade: no surface classes (%s)\n", gt_err);
+	pearl_fit_options_default(&fopt);
 	sim_geometry_default(&geom);
 	sensor_model_default(&sensor);
 	sensor.vignetting = 0.1;
@@ -374,6 +484,12 @@ int main(int argc, char **argv)
 		o->l_sd = r.ln_roughness_stderr / log(7.0);
 		o->d_err = r.param[FIT_DIAMETER_MM].value - truth[i].pearl.diameter_mm;
 		o->t_err = r.param[FIT_ARAGONITE_NM].value - truth[i].nacre.aragonite_nm;
+		o->b_est = r.param[FIT_BLEMISH_DENSITY_PER_MM2].value;
+		o->b_zone = r.blemish_zone_mm2;
+		o->b_found = r.blemish_count;
+		if (pearl_fit_visible_blemish_density(&rig, &truth[i].pearl, &o->b_true))
+			o->b_true = NAN;
+		o->b_seen = true_spots((int)(first + i), &truth[i].pearl, fopt.zone_deg, spots_print);
 		wall[i] = o->wall_s;
 		cpu[i] = o->cpu_s;
 		if (r.status == FIT_OK) {
@@ -387,6 +503,11 @@ int main(int argc, char **argv)
 			       truth[i].grain, pearl_fit_status_name(r.status), o->l_true, o->l_err, o->l_sd, o->d_err,
 			       o->t_err, r.reduced_chi2, r.reduced_chi2_texture, r.evaluations,
 			       1e3 * o->wall_s, r.reason);
+		if (getenv("BENCH_GRADE_VERBOSE"))
+			printf("  pearl %3d blemish true %.4f (%2d spots) est %.4f (%2d found in %5.1f mm2)  err %+.4f  class %d %d\n",
+			       (int)(first + i), o->b_true, o->b_seen, o->b_est, o->b_found, o->b_zone,
+			       o->b_est - o->b_true, have_gt ? surface_class(&gt, o->b_true) : -1,
+			       have_gt ? surface_class(&gt, o->b_est) : -1);
 		if (i >= BATCH)
 			for (int p = 0; p < NPAT; p++)
 				image_free(&fr[p]);
@@ -427,6 +548,42 @@ int main(int argc, char **argv)
 		printf("            median |l error|       %.4f (largest %.4f)\n", ml, al[ns - 1]);
 		printf("            median |diameter err|  %.4f mm (largest %.4f)\n", md, ad[ns - 1]);
 		printf("            median |aragonite err| %.2f nm (largest %.2f)\n", mt, at[ns - 1]);
+	}
+	{
+		/* the blemish estimate on the gradable pearls (the population is not graded
+		 * otherwise) */
+		double ab[MAXN], sum = 0;
+		int nb = 0, srf_right = 0, clean_n = 0, clean_fp = 0, clean_fp_spots = 0;
+
+		for (int i = 0; i < count; i++) {
+			double e = out[i].b_est - out[i].b_true;
+
+			if (out[i].status != FIT_OK || !isfinite(e))
+				continue;
+			sum += e;
+			ab[nb++] = fabs(e);
+			if (have_gt)
+				srf_right += surface_class(&gt, out[i].b_est) ==
+					     surface_class(&gt, out[i].b_true);
+			if (out[i].b_seen == 0) {
+				clean_n++;
+				clean_fp += out[i].b_found > 0;
+				clean_fp_spots += out[i].b_found;
+			}
+		}
+		if (nb) {
+			double mean_abs = 0;
+
+			for (int k = 0; k < nb; k++)
+				mean_abs += ab[k];
+			qsort(ab, (size_t)nb, sizeof(double), bench_compare_double);
+			printf("  blemish density (%d gradable)  |error| mean %.4f, p95 %.4f /mm2, bias %+.4f\n",
+			       nb, mean_abs / nb, ab[(int)ceil(0.95 * nb) - 1], sum / nb);
+			if (have_gt)
+				printf("            surface class right   %d of %d\n", srf_right, nb);
+			printf("            no true spot in zone  %d pearls, %d with spots found (%d spots)\n",
+			       clean_n, clean_fp, clean_fp_spots);
+		}
 	}
 	for (int i = 0; i < nbatch; i++)
 		for (int p = 0; p < NPAT; p++)
