@@ -2245,42 +2245,244 @@ static double sharpness_ratio(const struct fit *f)
 
 /* The blemish zone (the part of the surface the estimator searches and the truth is counted
  * on): surface points whose outward normal is within zone_deg of the direction to the camera.
- * A spot is counted where its centre lies. The estimator sees a spot as a residual of the
- * renderer's shape: a spot of coverage β dims every surface component by (1 − β) and adds
- * β × grey albedo × irradiance/π (render.h), so with the model m of a value and D its white
- * Lambert term the residual is β t, t = BLEMISH_GREY F α D − (pearl part of m). Per pixel
- * β̂ = Σ w t r / Σ w t² (its variance 1 / Σ w t²) over every frame and channel; spots are the
- * local maxima of the inverse-variance-weighted 3 × 3 mean of β̂ (the spot spans about
- * 2 × 2 reduced pixels of 0.08 mm) less that of the ring around it out to 5 × 5 (the grain's
- * sheen dims broader patches than a spot), that exceed BLEMISH_BETA and 5 standard errors,
- * at least BLEMISH_SEP pixels apart, where the spot's shape β̂ t explains at least
- * BLEMISH_EXPLAINED of the residual's squares over the 3 × 3 (a spot dims every frame alike;
- * the grain's and a glint's residuals do not look like that). Dark spots on a light pearl and light spots on a dark
- * one alike. Usable pixels: in the zone, fully covered, at least half their values
- * unclipped and σ(β̂) below 0.2; the zone's usable area is Σ pixel footprint / (n·v). */
-#define BLEMISH_GREY 0.35    /* render_scene_default's blemish_albedo, the sim's */
-#define BLEMISH_BETA 0.35
+ * A spot is counted where its centre lies.
+ *
+ * A spot of coverage β dims every surface component by (1 − β) and adds β × grey albedo ×
+ * irradiance/π (render.h), so with the model m of a value and D its white Lambert term the
+ * residual is β t, t = BLEMISH_GREY F α D − (pearl part of m): one β for every frame and
+ * channel. The grain leaves a residual far above the noise that no spot search may count:
+ * its sheen (a grey albedo field with features of 0.4 mm, about five pixels), the error of
+ * the per-pixel tilt estimate (largest where the shading is steep) and the highlight's
+ * misfit (glints, a roughness or shape the model has not quite). So each candidate centre is
+ * a weighted least squares over the (2 BLEMISH_WIN + 1)² pixels about it,
+ *
+ *   r_o(x) = β T(x) t_o(x) + c_o + c_o' dx + c_o'' dy + e,
+ *
+ * every value o (frame and channel) with a plane of its own (any smooth residual, whatever
+ * its colour or frame, is not a spot), and T the spot's coverage as the renderer draws it (1
+ * within 0.7 of the radius, a smoothstep to 0 at it, in the chord on the pearl's sphere),
+ * averaged over each pixel's four full-resolution sub-pixels, from the pixels' surface
+ * points: foreshortening and the sub-pixel position included, so a spot's β̂ is about 1. A
+ * value's variance is the noise model's, plus what a tilt error of BLEMISH_TILT_SHARE of the
+ * grain's rms tilt leaves (|∂m/∂tilt|², as chi2_texture), plus (BLEMISH_SPEC_REL × its
+ * highlight and blur)²; values the highlight and blur dominate (above BLEMISH_SPEC_MAX of
+ * the model) are left out, as in tilt_step. A spot: the largest z = β̂ / σ(β̂) within
+ * BLEMISH_SEP pixels (one count per spot; pixels outside the zone compete too, so a spot
+ * centred just outside is not counted in the zone beside it), at a centre in the usable
+ * zone, refined over a third of a pixel, with z
+ * above BLEMISH_Z κ, β̂ within [BLEMISH_BETA_MIN, BLEMISH_BETA_MAX] (β is a coverage: grain
+ * that happens to match the profile does so at any scale) and the spot's term explaining at
+ * least BLEMISH_EXPLAINED of what is left under its profile once the planes are out (a spot
+ * dims every frame alike; a glint does not). κ ≥ 1 scales the threshold to the residual's
+ * real spread, what the variance model misses: 1.4826 × the median |z| over the zone's
+ * centres (spots are few). The usable zone: centres with coverage 1 and at least half
+ * their values, where a spot would clear the threshold (BLEMISH_Z κ σ(β̂) ≤ BLEMISH_SEEN);
+ * its area is Σ pixel footprint / (n·v). Spots are counted on that area only, so the parts
+ * of the zone where none could be seen (the highlight, a body whose albedo is the spot's
+ * grey) do not bias the density. Dark spots on a light pearl and light spots on a dark one
+ * alike. Measured (bench/bench_grade.c): a spot near the zone's rim (n·v ≈ 0.6) comes out
+ * at β̂ ≈ 0.2–0.4 and is missed, as is one under a dark pearl's highlight. */
+#define BLEMISH_GREY 0.35      /* render_scene_default's blemish_albedo, the sim's */
+#define BLEMISH_RADIUS_MM 0.15 /* and its blemish_radius_mm (model_pearl's) */
+#define BLEMISH_WIN 3
+#define BLEMISH_Z 5.0
+#define BLEMISH_BETA_MIN 0.5
+#define BLEMISH_BETA_MAX 1.6
+#define BLEMISH_SEEN 0.5
+#define BLEMISH_EXPLAINED 0.5
+#define BLEMISH_TILT_SHARE 0.5
+#define BLEMISH_SPEC_MAX 0.5
+#define BLEMISH_SPEC_REL 0.2
 #define BLEMISH_SEP 3
-#define BLEMISH_EXPLAINED 0.5 /* share of the 3 × 3 residual the spot's shape must explain */
+
+/* The pixels: each one's surface point (from the pearl's centre, mm) and whether it has data;
+ * per pixel and value t, r and the weight 1 / variance (0: no value). */
+struct blemish_data {
+	float *p;
+	unsigned char *ok;
+	float *tv, *rv, *wv;
+	int nv;
+};
+
+/* The spot's coverage at squared chord ratio t (render.c's blemish_coverage). */
+static double blemish_profile(double t)
+{
+	double u;
+
+	if (t >= 1)
+		return 0;
+	if (t <= 0.49)
+		return 1;
+	u = (1 - t) / 0.51;
+	return u * u * (3 - 2 * u);
+}
+
+/* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
+ * the residual's squares under the profile (the planes taken out) that the spot's term
+ * explains; 0, or -1 where the window does not determine β. */
+static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, int cx, int cy,
+			  double ox, double oy, double *beta, double *sigma, double *explained)
+{
+	enum { W = 2 * BLEMISH_WIN + 1 };
+	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0;
+	int c = cy * f->cw + cx;
+
+	/* the surface's Jacobian per pixel at the centre, by differences */
+	for (int d = 0; d < 2; d++) {
+		int lo = c, hi = c, span = 0;
+		int xl = cx - (d == 0), yl = cy - (d == 1), xh = cx + (d == 0), yh = cy + (d == 1);
+
+		if (xl >= 0 && yl >= 0 && bd->ok[yl * f->cw + xl]) {
+			lo = yl * f->cw + xl;
+			span++;
+		}
+		if (xh < f->cw && yh < f->ch && bd->ok[yh * f->cw + xh]) {
+			hi = yh * f->cw + xh;
+			span++;
+		}
+		if (!span)
+			return -1;
+		for (int k = 0; k < 3; k++)
+			J[d][k] = (bd->p[3 * hi + k] - bd->p[3 * lo + k]) / span;
+	}
+	for (int k = 0; k < 3; k++)
+		pc[k] = bd->p[3 * c + k] + ox * J[0][k] + oy * J[1][k];
+	/* the spot's chord on the model's sphere, in mm: (a · 2 sin(α/2))², α = radius / a */
+	{
+		double ra = f->g.diameter / 2, ch = ra * 2 * sin(BLEMISH_RADIUS_MM / ra / 2);
+
+		a2 = ch * ch;
+	}
+	/* the template: the coverage over each pixel's four sub-pixels (−1: no data) */
+	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+			int xx = cx + dx, yy = cy + dy, q = yy * f->cw + xx;
+			double T = 0;
+
+			if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch || !bd->ok[q]) {
+				Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = -1;
+				continue;
+			}
+			for (int sy = -1; sy <= 1; sy += 2)
+				for (int sx = -1; sx <= 1; sx += 2) {
+					double d2 = 0;
+
+					for (int k = 0; k < 3; k++) {
+						double e = bd->p[3 * q + k] +
+							   0.25 * (sx * J[0][k] + sy * J[1][k]) - pc[k];
+
+						d2 += e * e;
+					}
+					T += 0.25 * blemish_profile(d2 / a2);
+				}
+			Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = T;
+		}
+	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both */
+	for (int o = 0; o < bd->nv; o++) {
+		double G[9] = { 0 }, gx[3] = { 0 }, gr[3] = { 0 }, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = 0, xr = 0;
+
+		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+				double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
+				double ph[3] = { 1, dx, dy }, w, X, r;
+				size_t q;
+
+				if (T < 0)
+					continue;
+				q = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv + o;
+				w = bd->wv[q];
+				if (!(w > 0))
+					continue;
+				X = T * bd->tv[q];
+				r = bd->rv[q];
+				for (int i = 0; i < 3; i++) {
+					gx[i] += w * ph[i] * X;
+					gr[i] += w * ph[i] * r;
+					for (int j = 0; j < 3; j++)
+						G[i * 3 + j] += w * ph[i] * ph[j];
+				}
+				xx += w * X * X;
+				xr += w * X * r;
+			}
+		if (!(G[0] > 0) || spd_invert(G, 3))
+			continue;
+		for (int i = 0; i < 3; i++)
+			for (int j = 0; j < 3; j++) {
+				cxp[i] += G[i * 3 + j] * gx[j];
+				crp[i] += G[i * 3 + j] * gr[j];
+			}
+		/* the projections' residuals: Σ w X̃ X̃ = Σ w X X − cxᵀ gx, Σ w X̃ r̃ likewise */
+		for (int i = 0; i < 3; i++) {
+			xx -= cxp[i] * gx[i];
+			xr -= cxp[i] * gr[i];
+		}
+		sxx += xx;
+		sxr += xr;
+		/* under the profile: the residual less its plane */
+		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+				double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN], w, r;
+				size_t q;
+
+				if (!(T > 0))
+					continue;
+				q = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv + o;
+				w = bd->wv[q];
+				if (!(w > 0))
+					continue;
+				r = bd->rv[q] - crp[0] - crp[1] * dx - crp[2] * dy;
+				srr += w * r * r;
+			}
+	}
+	if (!(sxx > 0))
+		return -1;
+	*beta = sxr / sxx;
+	*sigma = 1 / sqrt(sxx);
+	/* the spot's own χ² drop, β̂² / σ², against what is left under its profile */
+	*explained = srr > 0 ? sxr * sxr / sxx / srr : 1;
+	return isfinite(*beta) ? 0 : -1;
+}
+
+static int compare_float(const void *a, const void *b)
+{
+	float x = *(const float *)a, y = *(const float *)b;
+
+	return (x > y) - (x < y);
+}
 
 static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double *area_mm2)
 {
-	float *beta = calloc((size_t)f->npx, sizeof(float)), *bw = calloc((size_t)f->npx, sizeof(float));
-	float *ee = calloc((size_t)f->npx * 2, sizeof(float));
-	unsigned char *usable = calloc((size_t)f->npx, 1);
-	double area = 0;
-	int n = 0;
+	struct blemish_data bd = { NULL, NULL, NULL, NULL, NULL, f->P * 3 };
+	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
+	float *az = malloc(sizeof(float) * (size_t)f->npx);
+	unsigned char *zone = calloc((size_t)f->npx, 1);
+	double area = 0, kappa = 1, s2, st = 0;
+	int n = 0, nz = 0, err = 0;
+	long nt = 0;
 
-	if (!beta || !bw || !usable || !ee) {
-		free(beta);
-		free(bw);
-		free(ee);
-		free(usable);
-		return -ENOMEM;
+	bd.p = calloc((size_t)f->npx * 3, sizeof(float));
+	bd.ok = calloc((size_t)f->npx, 1);
+	bd.tv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	bd.rv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	bd.wv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	if (!z || !sg || !az || !zone || !bd.p || !bd.ok || !bd.tv || !bd.rv || !bd.wv) {
+		err = -ENOMEM;
+		goto out;
 	}
+	/* the grain's rms tilt per axis (as tilt_rms, without its noise correction) */
+	for (int i = 0; i < f->ns; i++) {
+		const float *t = f->tilt + (size_t)f->spx[i] * 3;
+
+		if (t[0] == 0 && t[1] == 0 && t[2] == 0)
+			continue;
+		st += (double)t[0] * t[0] + (double)t[1] * t[1] + (double)t[2] * t[2];
+		nt++;
+	}
+	s2 = nt ? BLEMISH_TILT_SHARE * BLEMISH_TILT_SHARE * st / (2.0 * nt) : 0;
 	for (int i = 0; i < f->ns; i++) {
 		int px = f->spx[i], good = 0;
-		double stt = 0, str = 0, srr = 0, nv, d2 = 0, v[3];
+		double d2 = 0, v[3], nv, stt = 0;
 		const float *ng = f->ngeo + (size_t)i * 3;
 
 		if (!f->region[px] || f->smp[i].coverage < 1)
@@ -2288,123 +2490,143 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 		for (int k = 0; k < 3; k++) {
 			v[k] = f->cam.pos[k] - (f->g.pos[k] + f->smp[i].pos_mm[k]);
 			d2 += v[k] * v[k];
+			bd.p[3 * px + k] = f->smp[i].pos_mm[k];
 		}
 		nv = (ng[0] * v[0] + ng[1] * v[1] + ng[2] * v[2]) / sqrt(d2);
-		if (nv < zone_cos)
-			continue;
 		for (int p = 0; p < f->P; p++)
 			for (int c = 0; c < 3; c++) {
 				size_t o = ((size_t)p * f->npx + px) * 3 + c;
 				size_t q = ((size_t)p * f->npx + i) * 3 + c;
-				double m, t, bgpart = (1 - f->smp[i].coverage) * f->bg[p][c];
+				size_t u = (size_t)px * bd.nv + p * 3 + c;
+				double m, t, spec, iv, bgpart = (1 - f->smp[i].coverage) * f->bg[p][c];
 
 				if (!(f->w[o] > 0))
 					continue;
 				m = model_value(f, p, px, c, NULL);
+				spec = f->F[p] * f->smp[i].coverage *
+				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
+				if (spec > BLEMISH_SPEC_MAX * m)
+					continue;
 				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
-				stt += f->w[o] * t * t;
-				str += f->w[o] * t * (f->y[o] - m);
-				srr += f->w[o] * (f->y[o] - m) * (f->y[o] - m);
+				iv = 1 / (1 / f->w[o] + s2 * f->jt2[q] +
+					  BLEMISH_SPEC_REL * BLEMISH_SPEC_REL * spec * spec);
+				bd.tv[u] = (float)t;
+				bd.rv[u] = (float)(f->y[o] - m);
+				bd.wv[u] = (float)iv;
+				stt += iv * t * t;
 				good++;
 			}
-		if (2 * good < 3 * f->P || !(stt > 0) || 1 / sqrt(stt) > 0.2)
-			continue;
-		beta[px] = (float)(str / stt);
-		bw[px] = (float)stt;
-		ee[2 * px] = (float)(str * str / stt); /* what β̂ t explains of the residual */
-		ee[2 * px + 1] = (float)srr;
-		usable[px] = 1;
-		/* the pixel's footprint on the surface: (pitch × depth / focal)² / (n·v) */
-		{
+		bd.ok[px] = 2 * good >= 3 * f->P && stt > 0;
+		if (bd.ok[px] && nv >= zone_cos) {
 			double depth = sqrt(d2), side = f->pitch_r * depth / f->cam.focal_mm;
 
-			area += side * side / nv;
+			zone[px] = 1;
+			az[px] = (float)(side * side / nv); /* the pixel's footprint on the surface */
 		}
 	}
-	/* the weighted 3 × 3 mean, its standard error, and the local maxima */
-	{
-		float *sm = calloc((size_t)f->npx, sizeof(float)), *se = calloc((size_t)f->npx, sizeof(float));
+	/* every centre with data: z and σ (outside the zone too: a spot centred outside is a
+	 * peak there, not in the zone next to it) */
+	for (int px = 0; px < f->npx; px++) {
+		double b, s, e;
 
-		if (!sm || !se) {
-			free(sm);
-			free(se);
-			free(beta);
-			free(bw);
-			free(ee);
-			free(usable);
-			return -ENOMEM;
+		z[px] = NAN;
+		if (!bd.ok[px])
+			continue;
+		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0, &b, &s, &e)) {
+			zone[px] = 0;
+			continue;
 		}
-		for (int y = 0; y < f->ch; y++)
-			for (int x = 0; x < f->cw; x++) {
-				double s = 0, w = 0, ex = 0, er = 0, so = 0, wo = 0;
-
-				if (!usable[y * f->cw + x])
-					continue;
-				for (int b = -2; b <= 2; b++)
-					for (int a = -2; a <= 2; a++) {
-						int xx = x + a, yy = y + b, q = yy * f->cw + xx;
-
-						if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch ||
-						    !usable[q])
-							continue;
-						if (abs(a) == 2 || abs(b) == 2) {
-							so += bw[q] * beta[q];
-							wo += bw[q];
-							continue;
-						}
-						s += bw[q] * beta[q];
-						w += bw[q];
-						ex += ee[2 * q];
-						er += ee[2 * q + 1];
-					}
-				/* centre less surround: the spot against the grain's sheen, whose
-				 * features are broader than a spot */
-				sm[y * f->cw + x] = (float)(s / w - (wo > 0 ? so / wo : 0));
-				se[y * f->cw + x] = (float)sqrt(1 / w + (wo > 0 ? 1 / wo : 0));
-				/* a spot dims every frame alike: most of the residual must be its
-				 * shape (a glint or grain residual is not) */
-				if (!(ex > BLEMISH_EXPLAINED * er))
-					se[y * f->cw + x] = INFINITY;
-			}
-		for (int y = 0; y < f->ch; y++)
-			for (int x = 0; x < f->cw; x++) {
-				int px = y * f->cw + x, peak = 1;
-
-				if (!usable[px] || sm[px] < BLEMISH_BETA || sm[px] < 5 * se[px])
-					continue;
-				for (int b = -BLEMISH_SEP; b <= BLEMISH_SEP && peak; b++)
-					for (int a = -BLEMISH_SEP; a <= BLEMISH_SEP && peak; a++) {
-						int xx = x + a, yy = y + b, q;
-
-						if ((!a && !b) || xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch)
-							continue;
-						q = yy * f->cw + xx;
-						/* ties go to the first in raster order */
-						if (usable[q] && (sm[q] > sm[px] || (sm[q] == sm[px] && q < px)))
-							peak = 0;
-					}
-				n += peak;
-				/* the spot's pixels leave the final chi-square: the smooth model has
-				 * no spots */
-				for (int b = -2; b <= 2 && peak; b++)
-					for (int a = -2; a <= 2; a++) {
-						int xx = x + a, yy = y + b;
-
-						if (xx >= 0 && yy >= 0 && xx < f->cw && yy < f->ch &&
-						    a * a + b * b <= 5)
-							f->excl[yy * f->cw + xx] = 1;
-					}
-			}
-		free(sm);
-		free(se);
+		z[px] = (float)(b / s);
+		sg[px] = (float)s;
+		nz += zone[px];
 	}
-	free(beta);
-	free(bw);
-	free(ee);
-	free(usable);
+	/* κ: the spread of z over the zone, spots being few */
+	if (nz > 20) {
+		float *a = malloc(sizeof(float) * (size_t)nz);
+		int k = 0;
+
+		if (!a) {
+			err = -ENOMEM;
+			goto out;
+		}
+		for (int px = 0; px < f->npx; px++)
+			if (zone[px])
+				a[k++] = fabsf(z[px]);
+		qsort(a, (size_t)k, sizeof(float), compare_float);
+		kappa = fmax(1, 1.4826 * a[k / 2]);
+		free(a);
+	}
+	for (int px = 0; px < f->npx; px++) {
+		if (zone[px] && BLEMISH_Z * kappa * sg[px] <= BLEMISH_SEEN)
+			area += az[px];
+		else
+			zone[px] = 0;
+	}
+	/* the spots: local maxima of z (over every pixel with data) in the usable zone that pass
+	 * the tests */
+	for (int y = 0; y < f->ch; y++)
+		for (int x = 0; x < f->cw; x++) {
+			int px = y * f->cw + x, peak = 1;
+			double b = 0, s = 1, e = 0, best = -INFINITY;
+
+			if (!zone[px] || !(z[px] >= 0.5 * BLEMISH_Z * kappa))
+				continue;
+			for (int dy = -BLEMISH_SEP; dy <= BLEMISH_SEP && peak; dy++)
+				for (int dx = -BLEMISH_SEP; dx <= BLEMISH_SEP && peak; dx++) {
+					int xx = x + dx, yy = y + dy, q;
+
+					if ((!dx && !dy) || xx < 0 || yy < 0 || xx >= f->cw ||
+					    yy >= f->ch)
+						continue;
+					q = yy * f->cw + xx;
+					/* ties go to the first in raster order */
+					if (z[q] > z[px] || (z[q] == z[px] && q < px))
+						peak = 0;
+				}
+			if (!peak)
+				continue;
+			/* the centre within the pixel: the best of a 3 × 3 grid of shifts */
+			for (int oy = -1; oy <= 1; oy++)
+				for (int ox = -1; ox <= 1; ox++) {
+					double bb, ss, ee;
+
+					if (blemish_fit_at(f, &bd, x, y, ox / 3.0, oy / 3.0, &bb, &ss,
+							   &ee) == 0 &&
+					    bb / ss > best) {
+						best = bb / ss;
+						b = bb;
+						s = ss;
+						e = ee;
+					}
+				}
+			if (!(b >= BLEMISH_BETA_MIN && b <= BLEMISH_BETA_MAX &&
+			      e >= BLEMISH_EXPLAINED && b / s >= BLEMISH_Z * kappa))
+				continue;
+			n++;
+			/* the spot's pixels leave the final chi-square: the smooth model has no
+			 * spots */
+			for (int dy = -2; dy <= 2; dy++)
+				for (int dx = -2; dx <= 2; dx++) {
+					int xx = x + dx, yy = y + dy;
+
+					if (xx >= 0 && yy >= 0 && xx < f->cw && yy < f->ch &&
+					    dx * dx + dy * dy <= 5)
+						f->excl[yy * f->cw + xx] = 1;
+				}
+		}
 	*count = n;
 	*area_mm2 = area;
-	return 0;
+out:
+	free(bd.p);
+	free(bd.ok);
+	free(bd.tv);
+	free(bd.rv);
+	free(bd.wv);
+	free(z);
+	free(sg);
+	free(az);
+	free(zone);
+	return err;
 }
 
 /* The grain strength (render.h's grain_strength, the bump's tilt scale) from the rms tilt per
