@@ -790,6 +790,72 @@ static void test_blemish_count(void **state)
 	nacre_tables_free(&tab);
 }
 
+/* The blemish estimate on grainy pearls, against the renderer's truth
+ * (pearl_fit_visible_blemish_density: the spots whose centres lie in the zone). The grain's
+ * bump and sheen leave a residual far above the noise; none of it may count as a spot: a
+ * clean pearl reads clean (no spot found at all, the grade's clean bound being less than one
+ * spot in the zone). Spotted grainy pearls: the spots found, pooled, match the truth's
+ * expected count in the usable zone within twice its Poisson error (and each pearl within
+ * twice its own plus one), so spots are neither invented nor lost to the grain. */
+static void test_blemish_grain(void **state)
+{
+	const double clean_grain[2] = { 0.5, 0.85 }, spotted_grain[2] = { 0.4, 0.7 };
+	double expect = 0;
+	int found = 0;
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+		double truth;
+
+		pearl_truth(40 + k, 0.5, clean_grain[k], 0, &t, &tab);
+		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
+		assert_true(truth == 0);
+		make_frames(&t, &tab, NULL, NULL, NONE, 20 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		assert_true(r.grain_tilt_rad > 0); /* the grain is there, and seen */
+		assert_true(r.blemish_zone_mm2 > 10);
+		if (r.blemish_count != 0)
+			fail_msg("clean pearl, grain %.2f: %d spots found in %.1f mm² (%s)",
+				 clean_grain[k], r.blemish_count, r.blemish_zone_mm2,
+				 pearl_fit_status_name(r.status));
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+		double truth, n;
+
+		pearl_truth(50 + k, 0.5, spotted_grain[k], 0.1, &t, &tab);
+		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
+		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		assert_true(r.blemish_zone_mm2 > 10);
+		n = truth * r.blemish_zone_mm2; /* the truth's spots expected in the usable zone */
+		assert_true(n >= 2);
+		if (!(fabs(r.blemish_count - n) <= 2 * sqrt(n) + 1))
+			fail_msg("grain %.2f: %d spots found, %.1f expected in %.1f mm² (%s)",
+				 spotted_grain[k], r.blemish_count, n, r.blemish_zone_mm2,
+				 pearl_fit_status_name(r.status));
+		expect += n;
+		found += r.blemish_count;
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+	if (!(fabs(found - expect) <= 2 * sqrt(expect)))
+		fail_msg("%d spots found on the spotted pearls, %.1f expected", found, expect);
+}
+
 /* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
  * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
  * nacre. */
@@ -904,6 +970,7 @@ int main(void)
 		cmocka_unit_test(test_fit_noisy_and_deterministic),
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_blemish_count),
+		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_perturbed_frames),
 	};
 
