@@ -14,7 +14,8 @@
  * PERTURBATION: none (default), jpeg (8-bit JPEG, quality 95, through OpenCV), blur (a
  * 1.5 px Gaussian defocus), noise2 (twice the sensor's noise), cast (red × 1.06, blue
  * × 0.94), offcentre (the pearl 5 mm off the axis); smooth (no perturbation, but every
- * pearl a sphere without grain: the model's own family). Prints; never fails on time. */
+ * pearl a sphere without grain: the model's own family). Prints; never fails on time.
+ * BENCH_GRADE_VERBOSE set: a line per pearl; BENCH_GRADE_NO_BATCH set: no two-core batch. */
 #include <math.h>
 #include <omp.h>
 #include <stdio.h>
@@ -381,12 +382,12 @@ int main(int argc, char **argv)
 			class_right += luster_class(o->l_true + o->l_err) == luster_class(o->l_true);
 		}
 		if (getenv("BENCH_GRADE_VERBOSE"))
-			printf("  pearl %3d %-7s %-6s g %.2f %-16s l %.3f %+.3f ±%.3f  D %+.3f  t %+.1f  chi2 %.2f (%.2f)  %3d evals %5.0f ms  %s\n",
+			printf("  pearl %3d %-7s %-6s g %.2f %-16s l %.3f %+.3f ±%.3f  D %+.3f  t %+.1f  chi2 %.2f (%.2f)  %3d evals %5.0f ms (%5.0f CPU)  %s\n",
 			       (int)(first + i), sim_body_family_name(truth[i].family),
 			       truth[i].pearl.shape == RENDER_SHAPE_SPHERE ? "sphere" : "other",
 			       truth[i].grain, pearl_fit_status_name(r.status), o->l_true, o->l_err, o->l_sd, o->d_err,
 			       o->t_err, r.reduced_chi2, r.reduced_chi2_texture, r.evaluations,
-			       1e3 * o->wall_s, r.reason);
+			       1e3 * o->wall_s, 1e3 * o->cpu_s, r.reason);
 		if (i >= BATCH)
 			for (int p = 0; p < NPAT; p++)
 				image_free(&fr[p]);
@@ -394,6 +395,8 @@ int main(int argc, char **argv)
 	/* both cores: pearls side by side, one thread each */
 	omp_set_num_threads(2);
 	nbatch = count < BATCH ? count : BATCH;
+	if (getenv("BENCH_GRADE_NO_BATCH"))
+		nbatch = 0;
 	t0 = bench_now_s();
 #pragma omp parallel for schedule(dynamic, 1) num_threads(2)
 	for (int i = 0; i < nbatch; i++) {
@@ -407,7 +410,16 @@ int main(int argc, char **argv)
 	       "perturbation %s\n", count, perturb);
 	printf("  one core, per pearl              median %8.1f ms wall, %8.1f ms CPU (aim <= 150 ms)\n",
 	       1e3 * bench_median(wall, count), 1e3 * bench_median(cpu, count));
-	printf("  both cores, batch of %2d         %8.2f pearls/s\n", nbatch, nbatch / batch_s);
+	{
+		double ev[MAXN];
+
+		for (int i = 0; i < count; i++)
+			ev[i] = out[i].evaluations;
+		printf("  model evaluations per pearl      median %5.0f\n", bench_median(ev, count));
+	}
+	if (nbatch)
+		printf("  both cores, batch of %2d         %8.2f pearls/s\n", nbatch,
+		       nbatch / batch_s);
 	printf("  gradable (status ok)             %d of %d\n", n_ok, count);
 	if (n_ok) {
 		double al[MAXN], ad[MAXN], at[MAXN];
@@ -428,7 +440,7 @@ int main(int argc, char **argv)
 		printf("            median |diameter err|  %.4f mm (largest %.4f)\n", md, ad[ns - 1]);
 		printf("            median |aragonite err| %.2f nm (largest %.2f)\n", mt, at[ns - 1]);
 	}
-	for (int i = 0; i < nbatch; i++)
+	for (int i = 0; i < (count < BATCH ? count : BATCH); i++)
 		for (int p = 0; p < NPAT; p++)
 			image_free(&frames[i][p]);
 	for (int e = 0; e < bank.count; e++)
