@@ -250,6 +250,11 @@ struct fit {
 	int P, pat[PEARL_FIT_MAX_PATTERNS]; /* fitted patterns (some LED on): rig indices */
 	int L, led[PEARL_FIT_MAX_LEDS];     /* LEDs a fitted pattern drives: rig indices */
 	double drive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
+	/* LEDs with the same drive in every fitted pattern are rendered together (their sum is
+	 * all the model takes): G groups, each a mask of used LEDs, and the group's drive */
+	int G;
+	unsigned gmask[PEARL_FIT_MAX_LEDS];
+	double gdrive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
 	double F[PEARL_FIT_MAX_PATTERNS];
 	int ds, wr, hr;                     /* downsample, reduced frame size */
 	int x0, y0, cw, ch, npx;            /* the crop window, reduced pixels */
@@ -272,7 +277,7 @@ struct fit {
 	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
 	float *jt2;                         /* [p][npx][3] |∂model/∂tilt|² per value (by sample) */
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
-	float *cd, *ci, *chl, *cb, *cm;     /* per used LED [L][npx*3]; mirror [npx*3] */
+	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
 	/* box-filtered specular: where the highlight curves within a pixel, the point-sampled
 	 * model differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f''
@@ -299,6 +304,9 @@ struct fit {
 	int hold_x;                         /* solve_linear: keep x, only the chi-square */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
+	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
+	struct render_sample *plain_smp;
+	int plain_cap;
 };
 
 /* Free the arrays sized by the window (not smp, which sample_geometry owns). */
@@ -328,6 +336,11 @@ static void fit_free_arrays(struct fit *f)
 	free(f->jt2);
 	free(f->ngeo);
 	free(f->rows);
+	free(f->plain_idx);
+	free(f->plain_smp);
+	f->plain_idx = NULL;
+	f->plain_smp = NULL;
+	f->plain_cap = 0;
 	f->y = f->w = NULL;
 	f->region = f->excl = f->fine_px = NULL;
 	f->spx = f->pix_smp = f->fine_smp = NULL;
@@ -735,26 +748,76 @@ static int sample_geometry(struct fit *f, const struct geom *g)
 	return 0;
 }
 
-/* Shade the samples with each used LED alone; copy the asked components per LED. */
+/* Put the shade of sample i into the asked component arrays (group g). */
+static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], float *d,
+		      float *it, float *hl, float *bl, float *mirror)
+{
+	size_t o = (size_t)g * f->npx * 3 + (size_t)i * 3;
+
+	for (int c = 0; c < 3; c++) {
+		if (d)
+			d[o + c] = sh[RENDER_DIFFUSE][c];
+		if (it)
+			it[o + c] = sh[RENDER_INTERFERENCE][c];
+		if (hl)
+			hl[o + c] = sh[RENDER_HIGHLIGHT][c];
+		if (bl)
+			bl[o + c] = sh[RENDER_BLUR][c];
+		if (mirror && g == 0)
+			mirror[(size_t)i * 3 + c] = sh[RENDER_MIRROR][c];
+	}
+}
+
+/* Shade the samples with each LED group alone; copy the asked components per group. A
+ * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
+ * (unless none of its sub-samples is covered). */
 static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
 		      float *hl, float *bl, float *mirror)
 {
 	struct render_context *ctx;
-	size_t n3 = (size_t)f->npx * 3;
-	int err = render_prepare(s, &ctx);
+	int err, d2 = f->ds * f->ds, np = 0;
 
+	if (f->ns > f->plain_cap) {
+		free(f->plain_idx);
+		free(f->plain_smp);
+		f->plain_idx = malloc(sizeof(int) * (size_t)f->ns);
+		f->plain_smp = malloc(sizeof(*f->plain_smp) * (size_t)f->ns);
+		f->plain_cap = f->plain_idx && f->plain_smp ? f->ns : 0;
+		if (!f->plain_cap)
+			return -ENOMEM;
+	}
+	/* the samples shaded at their centre: mark the box-filtered ones */
+	for (int i = 0; i < f->ns; i++)
+		f->plain_idx[i] = 1;
+	for (int k = 0; k < f->nfine; k++) {
+		double cov = 0;
+
+		for (int q = 0; q < d2; q++)
+			cov += f->fine_sub[k * d2 + q].coverage;
+		if (cov > 0)
+			f->plain_idx[f->fine_smp[k]] = 0;
+	}
+	for (int i = 0; i < f->ns; i++)
+		if (f->plain_idx[i]) {
+			f->plain_idx[np] = i;
+			f->plain_smp[np++] = f->smp[i];
+		}
+	err = render_prepare(s, &ctx);
 	if (err)
 		return err;
-	for (int l = 0; l < f->L && !err; l++) {
-		err = render_shade_samples(ctx, f->smp, f->ns, 1u << l, f->shade);
-		if (!err && f->nfine > 0) {
+	for (int g = 0; g < f->G && !err; g++) {
+		err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+		if (err)
+			break;
+		for (int k = 0; k < np; k++)
+			shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, hl,
+				  bl, mirror);
+		if (f->nfine > 0) {
 			/* the flagged pixels: the mean over their sub-samples */
-			int d2 = f->ds * f->ds;
-
-			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, 1u << l,
+			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g],
 						   f->fine_shade);
 			for (int k = 0; k < f->nfine && !err; k++) {
-				float *dst = f->shade[f->fine_smp[k]][0];
+				float mean[RENDER_COMPONENT_COUNT][3];
 				double cov = 0;
 
 				/* the coverage-weighted mean (fine_build) */
@@ -762,6 +825,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 					cov += f->fine_sub[k * d2 + q].coverage;
 				if (!(cov > 0))
 					continue;
+				memset(mean, 0, sizeof(mean));
 				for (int j = 0; j < RENDER_TEXTURE; j++)
 					for (int c = 0; c < 3 && (s->mask & RENDER_MASK(j)); c++) {
 						double sum = 0;
@@ -769,27 +833,12 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 						for (int q = 0; q < d2; q++)
 							sum += f->fine_sub[k * d2 + q].coverage *
 							       f->fine_shade[k * d2 + q][j][c];
-						dst[j * 3 + c] = (float)(sum / cov);
+						mean[j][c] = (float)(sum / cov);
 					}
+				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
+					  mirror);
 			}
 		}
-		if (err)
-			break;
-		for (int i = 0; i < f->ns; i++)
-			for (int c = 0; c < 3; c++) {
-				size_t o = (size_t)l * n3 + (size_t)i * 3 + c;
-
-				if (d)
-					d[o] = f->shade[i][RENDER_DIFFUSE][c];
-				if (it)
-					it[o] = f->shade[i][RENDER_INTERFERENCE][c];
-				if (hl)
-					hl[o] = f->shade[i][RENDER_HIGHLIGHT][c];
-				if (bl)
-					bl[o] = f->shade[i][RENDER_BLUR][c];
-				if (mirror && l == 0)
-					mirror[(size_t)i * 3 + c] = f->shade[i][RENDER_MIRROR][c];
-			}
 	}
 	render_context_free(ctx);
 	return err;
@@ -804,9 +853,9 @@ static void combine(const struct fit *f, const float *comp, float *out)
 		float *o = out + (size_t)p * n3;
 
 		memset(o, 0, sizeof(float) * m);
-		for (int l = 0; l < f->L; l++) {
+		for (int l = 0; l < f->G; l++) {
 			const float *a = comp + (size_t)l * n3;
-			float dr = (float)f->drive[p][l];
+			float dr = (float)f->gdrive[p][l];
 
 			if (dr == 0)
 				continue;
@@ -1067,16 +1116,20 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
+/* A row of the least squares: the value's own albedo column (its channel's), interference,
+ * blur, highlight (when fitted), the target and the weight; solve_linear keeps them by channel
+ * (the albedo columns of the other two channels are 0). */
+#define ROW_W 6
+
 static void solve_linear(struct fit *f)
 {
-	int n = f->nlin;
-	size_t need = (size_t)f->P * f->ns * 3, nv = 0;
+	int n = f->nlin, hl = n > 5;
+	size_t need = (size_t)f->P * f->ns, nc[3] = { 0, 0, 0 }, nv;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
-	float *rw;
 
 	if (need > f->rows_cap) {
 		free(f->rows);
-		f->rows = malloc(sizeof(float) * (NLIN_MAX + 2) * (need ? need : 1));
+		f->rows = malloc(sizeof(float) * ROW_W * 3 * (need ? need : 1));
 		f->rows_cap = f->rows ? need : 0;
 		if (!f->rows) {
 			f->err = -ENOMEM;
@@ -1095,66 +1148,108 @@ static void solve_linear(struct fit *f)
 				continue;
 			for (int c = 0; c < 3; c++) {
 				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
+				float *rw;
 
 				if (!(wt > 0))
 					continue;
 				value_row(f, p, i, c, cols, &off);
-				rw = f->rows + nv * (NLIN_MAX + 2);
-				for (int j = 0; j < n; j++)
-					rw[j] = (float)cols[j];
-				rw[NLIN_MAX] = (float)(y[(size_t)px * 3 + c] - off);
-				rw[NLIN_MAX + 1] = (float)wt;
-				nv++;
+				rw = f->rows + (c * need + nc[c]++) * ROW_W;
+				rw[0] = (float)cols[c];
+				rw[1] = (float)cols[3];
+				rw[2] = (float)cols[4];
+				rw[3] = hl ? (float)cols[5] : 0.0f;
+				rw[4] = (float)(y[(size_t)px * 3 + c] - off);
+				rw[5] = (float)wt;
 			}
 		}
 	}
+	nv = nc[0] + nc[1] + nc[2];
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
 	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
 	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
-		memset(A, 0, sizeof(A));
-		memset(b, 0, sizeof(b));
-		for (size_t v = 0; v < nv; v++) {
-			const float *r = f->rows + v * (NLIN_MAX + 2);
-			double wt = r[NLIN_MAX + 1], t = r[NLIN_MAX];
+		/* per channel: its albedo against itself, interference, blur, highlight and the
+		 * target; shared: the products of interference, blur and highlight */
+		double saa[3] = { 0 }, sai[3] = { 0 }, sab[3] = { 0 }, sah[3] = { 0 }, sat[3] = { 0 };
+		double sii = 0, sib = 0, sih = 0, sbb = 0, sbh = 0, shh = 0, sit = 0, sbt = 0, sht = 0;
 
-			if (iter > 0) {
-				double e = t, z;
+		for (int c = 0; c < 3; c++) {
+			const float *r = f->rows + c * need * ROW_W;
+			double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
+			double caa = 0, cai = 0, cab = 0, cah = 0, cat = 0;
 
-				for (int j = 0; j < n; j++)
-					e -= r[j] * f->x[j];
-				z = fabs(e) * sqrt(wt);
-				if (z > HUBER_K)
-					wt *= HUBER_K / z;
+			for (size_t v = 0; v < nc[c]; v++, r += ROW_W) {
+				double a = r[0], ii = r[1], bb = r[2], h = r[3], t = r[4], wt = r[5];
+				double wa, wi, wb;
+
+				if (iter > 0) {
+					double e = t - a * xa - ii * xi - bb * xb - h * xh;
+					double z2 = e * e * wt;
+
+					if (z2 > HUBER_K * HUBER_K)
+						wt *= HUBER_K / sqrt(z2);
+				}
+				wa = wt * a;
+				wi = wt * ii;
+				wb = wt * bb;
+				caa += wa * a;
+				cai += wa * ii;
+				cab += wa * bb;
+				cah += wa * h;
+				cat += wa * t;
+				sii += wi * ii;
+				sib += wi * bb;
+				sih += wi * h;
+				sit += wi * t;
+				sbb += wb * bb;
+				sbh += wb * h;
+				sbt += wb * t;
+				shh += wt * h * h;
+				sht += wt * h * t;
 			}
-			for (int j = 0; j < n; j++) {
-				double wc = wt * r[j];
-
-				if (wc == 0)
-					continue;
-				b[j] += wc * t;
-				for (int k = 0; k <= j; k++)
-					A[j * n + k] += wc * r[k];
-			}
+			saa[c] = caa;
+			sai[c] = cai;
+			sab[c] = cab;
+			sah[c] = cah;
+			sat[c] = cat;
 		}
-		for (int j = 0; j < n; j++)
-			for (int k = 0; k < j; k++)
-				A[k * n + j] = A[j * n + k];
+		memset(A, 0, sizeof(A));
+		for (int c = 0; c < 3; c++) {
+			A[c * n + c] = saa[c];
+			A[c * n + 3] = A[3 * n + c] = sai[c];
+			A[c * n + 4] = A[4 * n + c] = sab[c];
+			b[c] = sat[c];
+			if (hl)
+				A[c * n + 5] = A[5 * n + c] = sah[c];
+		}
+		A[3 * n + 3] = sii;
+		A[3 * n + 4] = A[4 * n + 3] = sib;
+		A[4 * n + 4] = sbb;
+		b[3] = sit;
+		b[4] = sbt;
+		if (hl) {
+			A[3 * n + 5] = A[5 * n + 3] = sih;
+			A[4 * n + 5] = A[5 * n + 4] = sbh;
+			A[5 * n + 5] = shh;
+			b[5] = sht;
+		}
 		nnls_normal(A, b, n, f->x);
 		if (f->nlin == 5)
 			f->x[5] = 1;
 	}
 	/* chi² (robust: Huber's ρ, z² within k and 2k|z| − k² beyond) */
-	for (size_t v = 0; v < nv; v++) {
-		const float *r = f->rows + v * (NLIN_MAX + 2);
-		double e = r[NLIN_MAX], z2;
+	for (int c = 0; c < 3; c++) {
+		const float *r = f->rows + c * need * ROW_W;
+		double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
 
-		for (int j = 0; j < n; j++)
-			e -= r[j] * f->x[j];
-		z2 = e * e * r[NLIN_MAX + 1];
-		if (f->robust && z2 > HUBER_K * HUBER_K)
-			chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
-		else
-			chi2 += z2;
+		for (size_t v = 0; v < nc[c]; v++, r += ROW_W) {
+			double e = r[4] - r[0] * xa - r[1] * xi - r[2] * xb - r[3] * xh;
+			double z2 = e * e * r[5];
+
+			if (f->robust && z2 > HUBER_K * HUBER_K)
+				chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
+			else
+				chi2 += z2;
+		}
 	}
 	/* clipped values: the model must reach their lower bound */
 	for (int p = 0; p < f->P; p++) {
@@ -1818,6 +1913,27 @@ static int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geo
 		f->F[q] = rig->frame_per_radiance[f->pat[q]];
 		for (int l = 0; l < f->L; l++)
 			f->drive[q][l] = rig->drive[f->pat[q]][f->led[l]];
+	}
+	for (int l = 0; l < f->L; l++) {
+		int g = 0;
+
+		for (; g < f->G; g++) {
+			int l0 = 0, same = 1;
+
+			while (!(f->gmask[g] & (1u << l0)))
+				l0++;
+
+			for (int q = 0; q < f->P; q++)
+				same &= f->drive[q][l0] == f->drive[q][l];
+			if (same)
+				break;
+		}
+		if (g == f->G) {
+			f->gmask[f->G++] = 0;
+			for (int q = 0; q < f->P; q++)
+				f->gdrive[q][g] = f->drive[q][l];
+		}
+		f->gmask[g] |= 1u << l;
 	}
 	f->ds = f->opt->downsample;
 	f->wr = rig->camera.width / f->ds;
