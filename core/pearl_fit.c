@@ -68,6 +68,9 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
 
 #include "render_geometry.h"
 #include "render_noise.h"
@@ -1113,23 +1116,73 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* The least squares' rows are kept by channel (a value's albedo column is its channel's;
+ * the other two channels' are 0), each field an array of its own, 4 floats at a time: the
+ * albedo column, interference, blur, highlight (when fitted), the target (frame less the
+ * known part), the weight, and the weight with Huber's factor. Every channel's rows are
+ * padded to a multiple of 4 with rows of weight 0. */
+enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_WE, ROW_FIELDS };
+#define ROW_BLOCK 64 /* rows summed in single precision before the double sums */
+
+typedef float v4f __attribute__((vector_size(16)));
+
+static inline v4f v4f_load(const float *p)
+{
+	v4f v;
+
+	memcpy(&v, p, sizeof(v));
+	return v;
+}
+
+static inline v4f v4f_set1(double x)
+{
+	float y = (float)x;
+
+	return (v4f){ y, y, y, y };
+}
+
+static inline double v4f_sum(v4f v)
+{
+	return ((double)v[0] + v[1]) + ((double)v[2] + v[3]);
+}
+
+/* Huber's weights at x: w min(1, k / |z|), z the normalised residual (4 rows at a time). */
+static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t nr, int c)
+{
+	v4f xa = v4f_set1(f->x[c]), xi = v4f_set1(f->x[3]), xb = v4f_set1(f->x[4]);
+	v4f xh = v4f_set1(f->nlin > 5 ? f->x[5] : 0), k = v4f_set1(HUBER_K);
+
+	for (size_t v = 0; v < nr; v += 4) {
+		v4f w = v4f_load(r[ROW_W] + v), z, e;
+
+		e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * xa -
+		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb -
+		    v4f_load(r[ROW_H] + v) * xh;
+		z = e * e * w;
+#if defined(__SSE__)
+		z = (v4f)_mm_max_ps(_mm_sqrt_ps((__m128)z), (__m128)k);
+#else
+		for (int q = 0; q < 4; q++)
+			z[q] = fmaxf(sqrtf(z[q]), HUBER_K);
+#endif
+		w = w * (k / z);
+		memcpy(r[ROW_WE] + v, &w, sizeof(w));
+	}
+}
+
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
-/* A row of the least squares: the value's own albedo column (its channel's), interference,
- * blur, highlight (when fitted), the target and the weight; solve_linear keeps them by channel
- * (the albedo columns of the other two channels are 0). */
-#define ROW_W 6
-
 static void solve_linear(struct fit *f)
 {
 	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns, nc[3] = { 0, 0, 0 }, nv;
+	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
+	float *rr[3][ROW_FIELDS];
 
 	if (need > f->rows_cap) {
 		free(f->rows);
-		f->rows = malloc(sizeof(float) * ROW_W * 3 * (need ? need : 1));
+		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
 		f->rows_cap = f->rows ? need : 0;
 		if (!f->rows) {
 			f->err = -ENOMEM;
@@ -1137,6 +1190,9 @@ static void solve_linear(struct fit *f)
 			return;
 		}
 	}
+	for (int c = 0; c < 3; c++)
+		for (int k = 0; k < ROW_FIELDS; k++)
+			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
 	/* the rows: the columns, the target (frame less the known part), the weight */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
@@ -1148,22 +1204,26 @@ static void solve_linear(struct fit *f)
 				continue;
 			for (int c = 0; c < 3; c++) {
 				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
-				float *rw;
+				size_t v;
 
 				if (!(wt > 0))
 					continue;
 				value_row(f, p, i, c, cols, &off);
-				rw = f->rows + (c * need + nc[c]++) * ROW_W;
-				rw[0] = (float)cols[c];
-				rw[1] = (float)cols[3];
-				rw[2] = (float)cols[4];
-				rw[3] = hl ? (float)cols[5] : 0.0f;
-				rw[4] = (float)(y[(size_t)px * 3 + c] - off);
-				rw[5] = (float)wt;
+				v = nc[c]++;
+				rr[c][ROW_A][v] = (float)cols[c];
+				rr[c][ROW_I][v] = (float)cols[3];
+				rr[c][ROW_B][v] = (float)cols[4];
+				rr[c][ROW_H][v] = hl ? (float)cols[5] : 0.0f;
+				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
+				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
 			}
 		}
 	}
 	nv = nc[0] + nc[1] + nc[2];
+	for (int c = 0; c < 3; c++)
+		for (; nc[c] % 4; nc[c]++)
+			for (int k = 0; k < ROW_FIELDS; k++)
+				rr[c][k][nc[c]] = 0;
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
 	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
 	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
@@ -1173,44 +1233,61 @@ static void solve_linear(struct fit *f)
 		double sii = 0, sib = 0, sih = 0, sbb = 0, sbh = 0, shh = 0, sit = 0, sbt = 0, sht = 0;
 
 		for (int c = 0; c < 3; c++) {
-			const float *r = f->rows + c * need * ROW_W;
-			double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
-			double caa = 0, cai = 0, cab = 0, cah = 0, cat = 0;
+			const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
+			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_WE];
 
-			for (size_t v = 0; v < nc[c]; v++, r += ROW_W) {
-				double a = r[0], ii = r[1], bb = r[2], h = r[3], t = r[4], wt = r[5];
-				double wa, wi, wb;
+			if (iter > 0)
+				rows_huber(f, rr[c], nc[c], c);
+			for (size_t v0 = 0; v0 < nc[c]; v0 += ROW_BLOCK) {
+				size_t v1 = v0 + ROW_BLOCK < nc[c] ? v0 + ROW_BLOCK : nc[c];
+				v4f caa = { 0 }, cai = { 0 }, cab = { 0 }, cat = { 0 }, cii = { 0 };
+				v4f cib = { 0 }, cit = { 0 }, cbb = { 0 }, cbt = { 0 };
 
-				if (iter > 0) {
-					double e = t - a * xa - ii * xi - bb * xb - h * xh;
-					double z2 = e * e * wt;
+				for (size_t v = v0; v < v1; v += 4) {
+					v4f a = v4f_load(ra + v), ii = v4f_load(ri + v);
+					v4f bb = v4f_load(rb + v), t = v4f_load(rt + v);
+					v4f wt = v4f_load(rw + v), wa = wt * a, wi = wt * ii, wb = wt * bb;
 
-					if (z2 > HUBER_K * HUBER_K)
-						wt *= HUBER_K / sqrt(z2);
+					caa += wa * a;
+					cai += wa * ii;
+					cab += wa * bb;
+					cat += wa * t;
+					cii += wi * ii;
+					cib += wi * bb;
+					cit += wi * t;
+					cbb += wb * bb;
+					cbt += wb * t;
 				}
-				wa = wt * a;
-				wi = wt * ii;
-				wb = wt * bb;
-				caa += wa * a;
-				cai += wa * ii;
-				cab += wa * bb;
-				cah += wa * h;
-				cat += wa * t;
-				sii += wi * ii;
-				sib += wi * bb;
-				sih += wi * h;
-				sit += wi * t;
-				sbb += wb * bb;
-				sbh += wb * h;
-				sbt += wb * t;
-				shh += wt * h * h;
-				sht += wt * h * t;
+				saa[c] += v4f_sum(caa);
+				sai[c] += v4f_sum(cai);
+				sab[c] += v4f_sum(cab);
+				sat[c] += v4f_sum(cat);
+				sii += v4f_sum(cii);
+				sib += v4f_sum(cib);
+				sit += v4f_sum(cit);
+				sbb += v4f_sum(cbb);
+				sbt += v4f_sum(cbt);
+				if (!hl)
+					continue;
+				{
+					v4f cah = { 0 }, cih = { 0 }, cbh = { 0 }, chh = { 0 }, cht = { 0 };
+
+					for (size_t v = v0; v < v1; v += 4) {
+						v4f h = v4f_load(rh + v), wh = v4f_load(rw + v) * h;
+
+						cah += wh * v4f_load(ra + v);
+						cih += wh * v4f_load(ri + v);
+						cbh += wh * v4f_load(rb + v);
+						chh += wh * h;
+						cht += wh * v4f_load(rt + v);
+					}
+					sah[c] += v4f_sum(cah);
+					sih += v4f_sum(cih);
+					sbh += v4f_sum(cbh);
+					shh += v4f_sum(chh);
+					sht += v4f_sum(cht);
+				}
 			}
-			saa[c] = caa;
-			sai[c] = cai;
-			sab[c] = cab;
-			sah[c] = cah;
-			sat[c] = cat;
 		}
 		memset(A, 0, sizeof(A));
 		for (int c = 0; c < 3; c++) {
@@ -1238,12 +1315,13 @@ static void solve_linear(struct fit *f)
 	}
 	/* chi² (robust: Huber's ρ, z² within k and 2k|z| − k² beyond) */
 	for (int c = 0; c < 3; c++) {
-		const float *r = f->rows + c * need * ROW_W;
+		const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
+		const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_W];
 		double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
 
-		for (size_t v = 0; v < nc[c]; v++, r += ROW_W) {
-			double e = r[4] - r[0] * xa - r[1] * xi - r[2] * xb - r[3] * xh;
-			double z2 = e * e * r[5];
+		for (size_t v = 0; v < nc[c]; v++) {
+			double e = rt[v] - ra[v] * xa - ri[v] * xi - rb[v] * xb - rh[v] * xh;
+			double z2 = e * e * rw[v];
 
 			if (f->robust && z2 > HUBER_K * HUBER_K)
 				chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
