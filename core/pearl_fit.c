@@ -690,7 +690,47 @@ static int fine_build(struct fit *f)
 
 /* Sample the geometry g: the covered pixels of the crop and the background-only residual of
  * the region's other pixels. */
+static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
+
 static int sample_geometry(struct fit *f, const struct geom *g)
+{
+	return sample_geometry_in(f, g, NULL);
+}
+
+/* The covered pixels among those of `only` ([npx], row order), as render_samples finds
+ * them. */
+static int samples_only(struct fit *f, const struct render_context *ctx,
+			const unsigned char *only)
+{
+	int n = 0, k = 0, (*px)[2];
+
+	for (int i = 0; i < f->npx; i++)
+		n += only[i] != 0;
+	px = malloc(sizeof(*px) * (size_t)(n ? n : 1));
+	f->smp = malloc(sizeof(*f->smp) * (size_t)(n ? n : 1));
+	if (!px || !f->smp) {
+		free(px);
+		return -ENOMEM;
+	}
+	for (int i = 0; i < f->npx; i++)
+		if (only[i]) {
+			px[k][0] = i % f->cw;
+			px[k++][1] = i / f->cw;
+		}
+	n = render_samples_pixels(ctx, n, (const int (*)[2])px, f->smp);
+	free(px);
+	if (n < 0)
+		return n;
+	f->ns = 0;
+	for (int i = 0; i < k; i++)
+		if (f->smp[i].coverage > 0)
+			f->smp[f->ns++] = f->smp[i];
+	return 0;
+}
+
+/* As sample_geometry, the pixels of `only` alone (NULL: all): for a chi-square over them
+ * (band_chi2), which is then the same as over every sample. */
+static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only)
 {
 	struct render_scene s;
 	struct render_context *ctx;
@@ -702,7 +742,8 @@ static int sample_geometry(struct fit *f, const struct geom *g)
 		return err;
 	free(f->smp);
 	f->smp = NULL;
-	err = render_samples(ctx, &f->smp, &f->ns);
+	f->ns = 0;
+	err = only ? samples_only(f, ctx, only) : render_samples(ctx, &f->smp, &f->ns);
 	if (err) {
 		render_context_free(ctx);
 		return err;
@@ -1589,7 +1630,7 @@ static void band_mark(const struct fit *f, int reach, unsigned char *band)
 static double band_chi2(struct geom_search *gs, const struct geom *g)
 {
 	struct fit *f = gs->f;
-	int err = sample_geometry(f, g);
+	int err = sample_geometry_in(f, g, gs->band);
 	double chi2 = 0;
 
 	if (!err)
