@@ -1513,25 +1513,53 @@ static int search_specular(struct fit *f, double ln_m0, double growth0, int budg
 	return f->err;
 }
 
-/* chi² of every bank entry at the current roughness and geometry; picks the best entry and
+/* chi² of the bank's entries at the current roughness and geometry; picks the best entry and
  * returns the parabola's vertex and curvature through it and its neighbours. */
-static int scan_bank(struct fit *f, double *t_nm, double *t_stderr)
+static int bank_chi2(struct fit *f, int e, double *chi)
+{
+	int err;
+
+	f->entry = e;
+	err = render_interference(f);
+	if (!err)
+		err = render_highlight(f);
+	if (err)
+		return err;
+	solve_linear(f);
+	*chi = f->chi2;
+	return 0;
+}
+
+/* near < 0: every entry; else the entry `near` (the best of an earlier scan) and its
+ * neighbours, widened while the best lies at an end of the entries scanned. */
+static int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 {
 	const struct nacre_bank *bk = f->bank;
 	double chi[PEARL_FIT_MAX_BANK];
-	int best = 0, err;
+	int best, err, lo = 0, hi = bk->count - 1;
 
-	for (int e = 0; e < bk->count; e++) {
-		f->entry = e;
-		err = render_interference(f);
-		if (!err)
-			err = render_highlight(f);
+	if (near >= 0 && bk->count > 3) {
+		lo = near - 1 < 0 ? 0 : near - 1 > bk->count - 3 ? bk->count - 3 : near - 1;
+		hi = lo + 2;
+	}
+	for (int e = lo; e <= hi; e++) {
+		err = bank_chi2(f, e, &chi[e]);
 		if (err)
 			return err;
-		solve_linear(f);
-		chi[e] = f->chi2;
-		if (chi[e] < chi[best])
-			best = e;
+	}
+	for (;;) {
+		int e;
+
+		best = lo;
+		for (e = lo; e <= hi; e++)
+			if (chi[e] < chi[best])
+				best = e;
+		e = best == lo && lo > 0 ? --lo : best == hi && hi < bk->count - 1 ? ++hi : -1;
+		if (e < 0)
+			break;
+		err = bank_chi2(f, e, &chi[e]);
+		if (err)
+			return err;
 	}
 	*t_nm = bk->aragonite_nm[best];
 	*t_stderr = INFINITY;
@@ -2889,7 +2917,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (err)
 			return err;
 	}
-	err = scan_bank(f, t_nm, t_sd);
+	err = scan_bank(f, -1, t_nm, t_sd);
 	if (err)
 		return err;
 	/* a search from the scan's best point, and from the best point of each other part of the
@@ -2923,7 +2951,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (err)
 			return err;
 	}
-	err = scan_bank(f, t_nm, t_sd);
+	err = scan_bank(f, f->entry, t_nm, t_sd);
 	if (!err)
 		err = search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
 	if (!err)
