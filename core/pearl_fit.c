@@ -1515,7 +1515,30 @@ static int search_specular(struct fit *f, double ln_m0, double growth0, int budg
 
 /* chi² of the bank's entries at the current roughness and geometry; picks the best entry and
  * returns the parabola's vertex and curvature through it and its neighbours. */
-static int bank_chi2(struct fit *f, int e, double *chi)
+/* The images of the best entry so far (the lowest of the smallest chi-square), so that
+ * scan_bank need not render it again. */
+struct bank_keep {
+	float *buf;
+	int entry;
+	double chi;
+};
+
+static void bank_images(struct fit *f, float *buf, int save)
+{
+	size_t g = (size_t)f->G * f->npx * 3, p = (size_t)f->P * f->npx * 3;
+	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
+	size_t n[4] = { g, g, p, p };
+
+	for (int k = 0; k < 4; k++) {
+		if (save)
+			memcpy(buf, a[k], sizeof(float) * n[k]);
+		else
+			memcpy(a[k], buf, sizeof(float) * n[k]);
+		buf += n[k];
+	}
+}
+
+static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
 {
 	int err;
 
@@ -1527,6 +1550,12 @@ static int bank_chi2(struct fit *f, int e, double *chi)
 		return err;
 	solve_linear(f);
 	*chi = f->chi2;
+	if (keep->buf && (keep->entry < 0 || *chi < keep->chi ||
+			  (*chi == keep->chi && e < keep->entry))) {
+		bank_images(f, keep->buf, 1);
+		keep->entry = e;
+		keep->chi = *chi;
+	}
 	return 0;
 }
 
@@ -1537,15 +1566,18 @@ static int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 	const struct nacre_bank *bk = f->bank;
 	double chi[PEARL_FIT_MAX_BANK];
 	int best, err, lo = 0, hi = bk->count - 1;
+	struct bank_keep keep = { .entry = -1 };
 
+	/* without the memory the best entry is rendered again */
+	keep.buf = malloc(sizeof(float) * (size_t)(f->G + f->P) * 2 * f->npx * 3);
 	if (near >= 0 && bk->count > 3) {
 		lo = near - 1 < 0 ? 0 : near - 1 > bk->count - 3 ? bk->count - 3 : near - 1;
 		hi = lo + 2;
 	}
 	for (int e = lo; e <= hi; e++) {
-		err = bank_chi2(f, e, &chi[e]);
+		err = bank_chi2(f, e, &chi[e], &keep);
 		if (err)
-			return err;
+			goto out;
 	}
 	for (;;) {
 		int e;
@@ -1557,9 +1589,9 @@ static int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 		e = best == lo && lo > 0 ? --lo : best == hi && hi < bk->count - 1 ? ++hi : -1;
 		if (e < 0)
 			break;
-		err = bank_chi2(f, e, &chi[e]);
+		err = bank_chi2(f, e, &chi[e], &keep);
 		if (err)
-			return err;
+			goto out;
 	}
 	*t_nm = bk->aragonite_nm[best];
 	*t_stderr = INFINITY;
@@ -1585,11 +1617,18 @@ static int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 		*t_stderr = dchi > 0 ? dx / sqrt(dchi) : INFINITY;
 	}
 	f->entry = best;
-	err = render_interference(f);
-	if (!err)
-		err = render_highlight(f);
+	if (keep.entry == best) {
+		bank_images(f, keep.buf, 0);
+		err = 0;
+	} else {
+		err = render_interference(f);
+		if (!err)
+			err = render_highlight(f);
+	}
 	if (!err)
 		solve_linear(f);
+out:
+	free(keep.buf);
 	return err;
 }
 
