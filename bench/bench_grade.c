@@ -22,7 +22,8 @@
  * BENCH_GRADE_TABLE) right, and spots found on pearls with no true spot in the zone.
  * BENCH_GRADE_VERBOSE=1 adds a line per pearl (true visible density and spots, found spots
  * and zone); BENCH_GRADE_SPOTS=1 also a line per true spot near the zone ("truthspot PEARL
- * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera). */
+ * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera).
+ * BENCH_GRADE_NO_BATCH set: no two-core batch. */
 #include <math.h>
 #include <omp.h>
 #include <stdio.h>
@@ -39,6 +40,7 @@
 #include "render_geometry.h"
 #include "rng.h"
 #include "sensor_model.h"
+#include "sim_radiance.h"
 #include "sim_world.h"
 #include "vision.h"
 
@@ -47,6 +49,9 @@
 #define NPAT 4
 #define MAXN 400
 #define BATCH 10  /* pearls kept for the two-core batch */
+/* config/sim.ini's backlight: channel 4, its silhouette step 1500 µs */
+#define SILHOUETTE_CHANNEL 4
+#define SILHOUETTE_EXPOSURE_US 1500
 
 static const char *const pat_name[NPAT] = { "ring", "right", "top", "left-bottom" };
 static const double pat_drive[NPAT][4] = { { 1, 1, 1, 1 }, { 1, 0, 0, 0 }, { 0, 1, 0, 0 },
@@ -79,8 +84,8 @@ static void setup_rig(void)
 	memcpy(rig.camera.position_mm, geom.camera_position_mm, sizeof(double) * 3);
 	memcpy(rig.camera.target_mm, geom.camera_target_mm, sizeof(double) * 3);
 	memcpy(rig.camera.up, geom.camera_up, sizeof(double) * 3);
-	rig.led_count = geom.led_count;
-	for (int k = 0; k < geom.led_count; k++) {
+	rig.led_count = SILHOUETTE_CHANNEL; /* the LEDs: channels 0-3 */
+	for (int k = 0; k < rig.led_count; k++) {
 		struct render_light *l = &rig.leds[k];
 
 		l->kind = RENDER_LIGHT_DISC;
@@ -102,65 +107,23 @@ static void setup_rig(void)
 	rig.saturation_level = 0.999;
 }
 
-static double lit_share(const double *drive)
+/* The sim camera's radiance of the seated pearl under pattern p (NPAT: the backlit
+ * silhouette the station measures the outline in, config/sim.ini's "silhouette"). */
+static int radiance(struct sim_radiance *scratch, const struct sim_pearl_truth *t,
+		    const struct nacre_tables *tab, int p, struct image *rad)
 {
-	double on = 0, all = 0;
+	double power[HAL_MAX_CHANNELS] = { 0 };
+	char err[256];
+	int ret;
 
-	for (int c = 0; c < geom.led_count; c++) {
-		const double *p = geom.leds[c].position_mm;
-		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-		double e = geom.leds[c].power / (d2 > 1 ? d2 : 1);
-
-		all += e;
-		on += e * drive[c];
-	}
-	return all > 0 ? on / all : 0;
-}
-
-/* The sim camera's radiance of the seated pearl under pattern p (camera_sim.c). */
-static int radiance(const struct sim_pearl_truth *t, const struct nacre_tables *tab, int p,
-		    struct image *rad)
-{
-	double share = lit_share(pat_drive[p]), bg[3];
-	struct render_scene s;
-	struct render_context *ctx;
-	struct render_output out;
-	int err;
-
-	for (int c = 0; c < 3; c++)
-		bg[c] = geom.enclosure_rgb[c] * share;
-	sim_pearl_scene(t, &s);
-	s.pearl.tables = tab;
-	s.camera = rig.camera;
-	s.light_count = 0;
-	for (int c = 0; c < geom.led_count; c++)
-		if (pat_drive[p][c] > 0) {
-			s.lights[s.light_count] = rig.leds[c];
-			s.lights[s.light_count].power *= pat_drive[p][c];
-			s.light_count++;
-		}
-	s.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
-	memcpy(s.surroundings.top_rgb, bg, sizeof(bg));
-	memcpy(s.surroundings.bottom_rgb, bg, sizeof(bg));
-	s.mask = RENDER_MASK_ALL;
-	err = render_prepare(&s, &ctx);
-	if (err)
-		return err;
-	err = render_output_init_composite(&out, &s);
-	if (!err)
-		err = render_components(ctx, &out);
-	if (!err)
-		err = image_init(rad, W, H, 3);
-	if (!err)
-		for (size_t i = 0; i < (size_t)W * H; i++) {
-			const float *in = out.composite.pixels + 4 * i;
-
-			for (int c = 0; c < 3; c++)
-				rad->pixels[3 * i + c] = (float)(in[c] * in[3] + bg[c] * (1 - in[3]));
-		}
-	render_output_free(&out);
-	render_context_free(ctx);
-	return err;
+	if (p == NPAT)
+		power[SILHOUETTE_CHANNEL] = 1;
+	else
+		memcpy(power, pat_drive[p], sizeof(pat_drive[p]));
+	ret = sim_radiance_render(scratch, &geom, t, tab, power, W, H, rad, err, sizeof(err));
+	if (ret)
+		fprintf(stderr, "bench_grade: %s\n", err);
+	return ret;
 }
 
 static void blur_image(struct image *img, double sigma)
@@ -196,13 +159,16 @@ static void blur_image(struct image *img, double sigma)
 	image_free(&tmp);
 }
 
-/* The frames of one pearl, perturbed; 0 or an error. */
-static int make_frames(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
-		       const char *perturb, uint64_t seq, struct image *frames)
+/* The frames of one pearl, perturbed, and the silhouette (frames[NPAT]); 0 or an error. */
+static int make_frames(struct sim_radiance *scratch, const struct sim_pearl_truth *t,
+		       const struct nacre_tables *tab, const char *perturb, uint64_t seq,
+		       struct image *frames)
 {
-	for (int p = 0; p < NPAT; p++) {
+	for (int p = 0; p <= NPAT; p++) {
 		struct image rad = { 0 }, raw = { 0 };
-		int err = radiance(t, tab, p, &rad);
+		double frame_per_radiance = p < NPAT ? rig.frame_per_radiance[p] :
+				SILHOUETTE_EXPOSURE_US * sensor.e_per_radiance_us / sensor.full_well_e;
+		int err = radiance(scratch, t, tab, p, &rad);
 
 		if (err)
 			return err;
@@ -210,7 +176,7 @@ static int make_frames(const struct sim_pearl_truth *t, const struct nacre_table
 			blur_image(&rad, 1.5);
 		memset(&frames[p], 0, sizeof(frames[p]));
 		err = sensor_model_apply(&sensor, &rad,
-					 rig.frame_per_radiance[p] * sensor.full_well_e /
+					 frame_per_radiance * sensor.full_well_e /
 						 sensor.e_per_radiance_us,
 					 1, 7, seq * NPAT + p, &frames[p], &raw);
 		image_free(&rad);
@@ -376,7 +342,8 @@ int main(int argc, char **argv)
 	struct nacre_bank bank = { 0 };
 	static struct nacre_tables bank_tables[PEARL_FIT_MAX_BANK];
 	static struct outcome out[MAXN];
-	static struct image frames[BATCH + 1][NPAT];
+	static struct image frames[BATCH + 1][NPAT + 1];
+	struct sim_radiance scratch;
 	static struct sim_pearl_truth truth[MAXN];
 	static struct pearl_fit_input input[BATCH + 1];
 	char cache_buf[4096];
@@ -398,7 +365,12 @@ int main(int argc, char **argv)
 	if (!have_gt)
 		fprintf(stderr, "bench_grade: no surface classes (%s)\n", gt_err);
 	pearl_fit_options_default(&fopt);
+	sim_radiance_init(&scratch);
 	sim_geometry_default(&geom);
+	/* config/sim.ini's backlight panel on channel 4 (channels 0-3 the LEDs) */
+	geom.led_count = SILHOUETTE_CHANNEL + 1;
+	geom.backlight = true;
+	geom.backlight_channel = SILHOUETTE_CHANNEL;
 	sensor_model_default(&sensor);
 	sensor.vignetting = 0.1;
 	setup_rig();
@@ -452,7 +424,7 @@ int main(int argc, char **argv)
 		}
 		e = (int)lround((truth[i].nacre.aragonite_nm - pop.aragonite_nm_min) /
 				pop.aragonite_nm_step);
-		if (make_frames(&truth[i], bank.tables[e], perturb, (uint64_t)i, fr)) {
+		if (make_frames(&scratch, &truth[i], bank.tables[e], perturb, (uint64_t)i, fr)) {
 			fprintf(stderr, "bench_grade: cannot make the frames\n");
 			return 1;
 		}
@@ -460,10 +432,15 @@ int main(int argc, char **argv)
 		in->frame_count = NPAT;
 		for (int p = 0; p < NPAT; p++)
 			in->frames[p] = &fr[p];
+		/* the station's measurement in the silhouette (its threshold half the panel's
+		 * level), as the rig takes it */
 		vision_params_default(&vp);
 		vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] /
 			       geom.focal_length_mm;
-		vision_measure(&fr[0], &vp, &in->measurement);
+		vp.polarity = VISION_DARK_ON_BRIGHT;
+		vp.background_level = 0.5 * fmin(1, SILHOUETTE_EXPOSURE_US * sensor.e_per_radiance_us /
+							     sensor.full_well_e);
+		vision_measure(&fr[NPAT], &vp, &in->measurement);
 
 		omp_set_num_threads(1);
 		c0 = thread_cpu_s();
@@ -497,24 +474,26 @@ int main(int argc, char **argv)
 			class_right += luster_class(o->l_true + o->l_err) == luster_class(o->l_true);
 		}
 		if (getenv("BENCH_GRADE_VERBOSE"))
-			printf("  pearl %3d %-7s %-6s g %.2f %-16s l %.3f %+.3f ±%.3f  D %+.3f  t %+.1f  chi2 %.2f (%.2f)  %3d evals %5.0f ms  %s\n",
+			printf("  pearl %3d %-7s %-6s g %.2f %-16s l %.3f %+.3f ±%.3f  D %+.3f  t %+.1f  chi2 %.2f (%.2f)  %3d evals %5.0f ms (%5.0f CPU)  %s\n",
 			       (int)(first + i), sim_body_family_name(truth[i].family),
 			       truth[i].pearl.shape == RENDER_SHAPE_SPHERE ? "sphere" : "other",
 			       truth[i].grain, pearl_fit_status_name(r.status), o->l_true, o->l_err, o->l_sd, o->d_err,
 			       o->t_err, r.reduced_chi2, r.reduced_chi2_texture, r.evaluations,
-			       1e3 * o->wall_s, r.reason);
+			       1e3 * o->wall_s, 1e3 * o->cpu_s, r.reason);
 		if (getenv("BENCH_GRADE_VERBOSE"))
 			printf("  pearl %3d blemish true %.4f (%2d spots) est %.4f (%2d found in %5.1f mm2)  err %+.4f  class %d %d\n",
 			       (int)(first + i), o->b_true, o->b_seen, o->b_est, o->b_found, o->b_zone,
 			       o->b_est - o->b_true, have_gt ? surface_class(&gt, o->b_true) : -1,
 			       have_gt ? surface_class(&gt, o->b_est) : -1);
 		if (i >= BATCH)
-			for (int p = 0; p < NPAT; p++)
+			for (int p = 0; p <= NPAT; p++)
 				image_free(&fr[p]);
 	}
 	/* both cores: pearls side by side, one thread each */
 	omp_set_num_threads(2);
 	nbatch = count < BATCH ? count : BATCH;
+	if (getenv("BENCH_GRADE_NO_BATCH"))
+		nbatch = 0;
 	t0 = bench_now_s();
 #pragma omp parallel for schedule(dynamic, 1) num_threads(2)
 	for (int i = 0; i < nbatch; i++) {
@@ -528,7 +507,16 @@ int main(int argc, char **argv)
 	       "perturbation %s\n", count, perturb);
 	printf("  one core, per pearl              median %8.1f ms wall, %8.1f ms CPU (aim <= 150 ms)\n",
 	       1e3 * bench_median(wall, count), 1e3 * bench_median(cpu, count));
-	printf("  both cores, batch of %2d         %8.2f pearls/s\n", nbatch, nbatch / batch_s);
+	{
+		double ev[MAXN];
+
+		for (int i = 0; i < count; i++)
+			ev[i] = out[i].evaluations;
+		printf("  model evaluations per pearl      median %5.0f\n", bench_median(ev, count));
+	}
+	if (nbatch)
+		printf("  both cores, batch of %2d         %8.2f pearls/s\n", nbatch,
+		       nbatch / batch_s);
 	printf("  gradable (status ok)             %d of %d\n", n_ok, count);
 	if (n_ok) {
 		double al[MAXN], ad[MAXN], at[MAXN];
@@ -585,9 +573,10 @@ int main(int argc, char **argv)
 			       clean_n, clean_fp, clean_fp_spots);
 		}
 	}
-	for (int i = 0; i < nbatch; i++)
-		for (int p = 0; p < NPAT; p++)
+	for (int i = 0; i < (count < BATCH ? count : BATCH); i++)
+		for (int p = 0; p <= NPAT; p++)
 			image_free(&frames[i][p]);
+	sim_radiance_free(&scratch);
 	for (int e = 0; e < bank.count; e++)
 		nacre_tables_free(&bank_tables[e]);
 	return 0;

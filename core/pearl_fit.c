@@ -76,6 +76,9 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
 
 #include "render_geometry.h"
 #include "render_noise.h"
@@ -267,6 +270,11 @@ struct fit {
 	int P, pat[PEARL_FIT_MAX_PATTERNS]; /* fitted patterns (some LED on): rig indices */
 	int L, led[PEARL_FIT_MAX_LEDS];     /* LEDs a fitted pattern drives: rig indices */
 	double drive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
+	/* LEDs with the same drive in every fitted pattern are rendered together (their sum is
+	 * all the model takes): G groups, each a mask of used LEDs, and the group's drive */
+	int G;
+	unsigned gmask[PEARL_FIT_MAX_LEDS];
+	double gdrive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
 	double F[PEARL_FIT_MAX_PATTERNS];
 	int ds, wr, hr;                     /* downsample, reduced frame size */
 	int x0, y0, cw, ch, npx;            /* the crop window, reduced pixels */
@@ -290,7 +298,7 @@ struct fit {
 	float *tex_dir;                     /* [p][npx][3][4] the model's response to the grain's
 					     * tilt still unknown (texture_directions; by sample) */
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
-	float *cd, *ci, *chl, *cb, *cm;     /* per used LED [L][npx*3]; mirror [npx*3] */
+	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
 	/* box-filtered specular: where the highlight curves within a pixel, the point-sampled
 	 * model differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f''
@@ -317,6 +325,9 @@ struct fit {
 	int hold_x;                         /* solve_linear: keep x, only the chi-square */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
+	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
+	struct render_sample *plain_smp;
+	int plain_cap;
 };
 
 /* Free the arrays sized by the window (not smp, which sample_geometry owns). */
@@ -346,6 +357,11 @@ static void fit_free_arrays(struct fit *f)
 	free(f->tex_dir);
 	free(f->ngeo);
 	free(f->rows);
+	free(f->plain_idx);
+	free(f->plain_smp);
+	f->plain_idx = NULL;
+	f->plain_smp = NULL;
+	f->plain_cap = 0;
 	f->y = f->w = NULL;
 	f->region = f->excl = f->fine_px = NULL;
 	f->spx = f->pix_smp = f->fine_smp = NULL;
@@ -698,7 +714,47 @@ static int fine_build(struct fit *f)
 
 /* Sample the geometry g: the covered pixels of the crop and the background-only residual of
  * the region's other pixels. */
+static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
+
 static int sample_geometry(struct fit *f, const struct geom *g)
+{
+	return sample_geometry_in(f, g, NULL);
+}
+
+/* The covered pixels among those of `only` ([npx], row order), as render_samples finds
+ * them. */
+static int samples_only(struct fit *f, const struct render_context *ctx,
+			const unsigned char *only)
+{
+	int n = 0, k = 0, (*px)[2];
+
+	for (int i = 0; i < f->npx; i++)
+		n += only[i] != 0;
+	px = malloc(sizeof(*px) * (size_t)(n ? n : 1));
+	f->smp = malloc(sizeof(*f->smp) * (size_t)(n ? n : 1));
+	if (!px || !f->smp) {
+		free(px);
+		return -ENOMEM;
+	}
+	for (int i = 0; i < f->npx; i++)
+		if (only[i]) {
+			px[k][0] = i % f->cw;
+			px[k++][1] = i / f->cw;
+		}
+	n = render_samples_pixels(ctx, n, (const int (*)[2])px, f->smp);
+	free(px);
+	if (n < 0)
+		return n;
+	f->ns = 0;
+	for (int i = 0; i < k; i++)
+		if (f->smp[i].coverage > 0)
+			f->smp[f->ns++] = f->smp[i];
+	return 0;
+}
+
+/* As sample_geometry, the pixels of `only` alone (NULL: all): for a chi-square over them
+ * (band_chi2), which is then the same as over every sample. */
+static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only)
 {
 	struct render_scene s;
 	struct render_context *ctx;
@@ -710,7 +766,8 @@ static int sample_geometry(struct fit *f, const struct geom *g)
 		return err;
 	free(f->smp);
 	f->smp = NULL;
-	err = render_samples(ctx, &f->smp, &f->ns);
+	f->ns = 0;
+	err = only ? samples_only(f, ctx, only) : render_samples(ctx, &f->smp, &f->ns);
 	if (err) {
 		render_context_free(ctx);
 		return err;
@@ -759,26 +816,76 @@ static int sample_geometry(struct fit *f, const struct geom *g)
 	return 0;
 }
 
-/* Shade the samples with each used LED alone; copy the asked components per LED. */
+/* Put the shade of sample i into the asked component arrays (group g). */
+static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], float *d,
+		      float *it, float *hl, float *bl, float *mirror)
+{
+	size_t o = (size_t)g * f->npx * 3 + (size_t)i * 3;
+
+	for (int c = 0; c < 3; c++) {
+		if (d)
+			d[o + c] = sh[RENDER_DIFFUSE][c];
+		if (it)
+			it[o + c] = sh[RENDER_INTERFERENCE][c];
+		if (hl)
+			hl[o + c] = sh[RENDER_HIGHLIGHT][c];
+		if (bl)
+			bl[o + c] = sh[RENDER_BLUR][c];
+		if (mirror && g == 0)
+			mirror[(size_t)i * 3 + c] = sh[RENDER_MIRROR][c];
+	}
+}
+
+/* Shade the samples with each LED group alone; copy the asked components per group. A
+ * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
+ * (unless none of its sub-samples is covered). */
 static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
 		      float *hl, float *bl, float *mirror)
 {
 	struct render_context *ctx;
-	size_t n3 = (size_t)f->npx * 3;
-	int err = render_prepare(s, &ctx);
+	int err, d2 = f->ds * f->ds, np = 0;
 
+	if (f->ns > f->plain_cap) {
+		free(f->plain_idx);
+		free(f->plain_smp);
+		f->plain_idx = malloc(sizeof(int) * (size_t)f->ns);
+		f->plain_smp = malloc(sizeof(*f->plain_smp) * (size_t)f->ns);
+		f->plain_cap = f->plain_idx && f->plain_smp ? f->ns : 0;
+		if (!f->plain_cap)
+			return -ENOMEM;
+	}
+	/* the samples shaded at their centre: mark the box-filtered ones */
+	for (int i = 0; i < f->ns; i++)
+		f->plain_idx[i] = 1;
+	for (int k = 0; k < f->nfine; k++) {
+		double cov = 0;
+
+		for (int q = 0; q < d2; q++)
+			cov += f->fine_sub[k * d2 + q].coverage;
+		if (cov > 0)
+			f->plain_idx[f->fine_smp[k]] = 0;
+	}
+	for (int i = 0; i < f->ns; i++)
+		if (f->plain_idx[i]) {
+			f->plain_idx[np] = i;
+			f->plain_smp[np++] = f->smp[i];
+		}
+	err = render_prepare(s, &ctx);
 	if (err)
 		return err;
-	for (int l = 0; l < f->L && !err; l++) {
-		err = render_shade_samples(ctx, f->smp, f->ns, 1u << l, f->shade);
-		if (!err && f->nfine > 0) {
+	for (int g = 0; g < f->G && !err; g++) {
+		err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+		if (err)
+			break;
+		for (int k = 0; k < np; k++)
+			shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, hl,
+				  bl, mirror);
+		if (f->nfine > 0) {
 			/* the flagged pixels: the mean over their sub-samples */
-			int d2 = f->ds * f->ds;
-
-			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, 1u << l,
+			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g],
 						   f->fine_shade);
 			for (int k = 0; k < f->nfine && !err; k++) {
-				float *dst = f->shade[f->fine_smp[k]][0];
+				float mean[RENDER_COMPONENT_COUNT][3];
 				double cov = 0;
 
 				/* the coverage-weighted mean (fine_build) */
@@ -786,6 +893,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 					cov += f->fine_sub[k * d2 + q].coverage;
 				if (!(cov > 0))
 					continue;
+				memset(mean, 0, sizeof(mean));
 				for (int j = 0; j < RENDER_TEXTURE; j++)
 					for (int c = 0; c < 3 && (s->mask & RENDER_MASK(j)); c++) {
 						double sum = 0;
@@ -793,27 +901,12 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 						for (int q = 0; q < d2; q++)
 							sum += f->fine_sub[k * d2 + q].coverage *
 							       f->fine_shade[k * d2 + q][j][c];
-						dst[j * 3 + c] = (float)(sum / cov);
+						mean[j][c] = (float)(sum / cov);
 					}
+				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
+					  mirror);
 			}
 		}
-		if (err)
-			break;
-		for (int i = 0; i < f->ns; i++)
-			for (int c = 0; c < 3; c++) {
-				size_t o = (size_t)l * n3 + (size_t)i * 3 + c;
-
-				if (d)
-					d[o] = f->shade[i][RENDER_DIFFUSE][c];
-				if (it)
-					it[o] = f->shade[i][RENDER_INTERFERENCE][c];
-				if (hl)
-					hl[o] = f->shade[i][RENDER_HIGHLIGHT][c];
-				if (bl)
-					bl[o] = f->shade[i][RENDER_BLUR][c];
-				if (mirror && l == 0)
-					mirror[(size_t)i * 3 + c] = f->shade[i][RENDER_MIRROR][c];
-			}
 	}
 	render_context_free(ctx);
 	return err;
@@ -828,9 +921,9 @@ static void combine(const struct fit *f, const float *comp, float *out)
 		float *o = out + (size_t)p * n3;
 
 		memset(o, 0, sizeof(float) * m);
-		for (int l = 0; l < f->L; l++) {
+		for (int l = 0; l < f->G; l++) {
 			const float *a = comp + (size_t)l * n3;
-			float dr = (float)f->drive[p][l];
+			float dr = (float)f->gdrive[p][l];
 
 			if (dr == 0)
 				continue;
@@ -1088,19 +1181,73 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* The least squares' rows are kept by channel (a value's albedo column is its channel's;
+ * the other two channels' are 0), each field an array of its own, 4 floats at a time: the
+ * albedo column, interference, blur, highlight (when fitted), the target (frame less the
+ * known part), the weight, and the weight with Huber's factor. Every channel's rows are
+ * padded to a multiple of 4 with rows of weight 0. */
+enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_WE, ROW_FIELDS };
+#define ROW_BLOCK 64 /* rows summed in single precision before the double sums */
+
+typedef float v4f __attribute__((vector_size(16)));
+
+static inline v4f v4f_load(const float *p)
+{
+	v4f v;
+
+	memcpy(&v, p, sizeof(v));
+	return v;
+}
+
+static inline v4f v4f_set1(double x)
+{
+	float y = (float)x;
+
+	return (v4f){ y, y, y, y };
+}
+
+static inline double v4f_sum(v4f v)
+{
+	return ((double)v[0] + v[1]) + ((double)v[2] + v[3]);
+}
+
+/* Huber's weights at x: w min(1, k / |z|), z the normalised residual (4 rows at a time). */
+static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t nr, int c)
+{
+	v4f xa = v4f_set1(f->x[c]), xi = v4f_set1(f->x[3]), xb = v4f_set1(f->x[4]);
+	v4f xh = v4f_set1(f->nlin > 5 ? f->x[5] : 0), k = v4f_set1(HUBER_K);
+
+	for (size_t v = 0; v < nr; v += 4) {
+		v4f w = v4f_load(r[ROW_W] + v), z, e;
+
+		e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * xa -
+		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb -
+		    v4f_load(r[ROW_H] + v) * xh;
+		z = e * e * w;
+#if defined(__SSE__)
+		z = (v4f)_mm_max_ps(_mm_sqrt_ps((__m128)z), (__m128)k);
+#else
+		for (int q = 0; q < 4; q++)
+			z[q] = fmaxf(sqrtf(z[q]), HUBER_K);
+#endif
+		w = w * (k / z);
+		memcpy(r[ROW_WE] + v, &w, sizeof(w));
+	}
+}
+
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
 static void solve_linear(struct fit *f)
 {
-	int n = f->nlin;
-	size_t need = (size_t)f->P * f->ns * 3, nv = 0;
+	int n = f->nlin, hl = n > 5;
+	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
-	float *rw;
+	float *rr[3][ROW_FIELDS];
 
 	if (need > f->rows_cap) {
 		free(f->rows);
-		f->rows = malloc(sizeof(float) * (NLIN_MAX + 2) * (need ? need : 1));
+		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
 		f->rows_cap = f->rows ? need : 0;
 		if (!f->rows) {
 			f->err = -ENOMEM;
@@ -1108,6 +1255,9 @@ static void solve_linear(struct fit *f)
 			return;
 		}
 	}
+	for (int c = 0; c < 3; c++)
+		for (int k = 0; k < ROW_FIELDS; k++)
+			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
 	/* the rows: the columns, the target (frame less the known part), the weight */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
@@ -1119,66 +1269,130 @@ static void solve_linear(struct fit *f)
 				continue;
 			for (int c = 0; c < 3; c++) {
 				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
+				size_t v;
 
 				if (!(wt > 0))
 					continue;
 				value_row(f, p, i, c, cols, &off);
-				rw = f->rows + nv * (NLIN_MAX + 2);
-				for (int j = 0; j < n; j++)
-					rw[j] = (float)cols[j];
-				rw[NLIN_MAX] = (float)(y[(size_t)px * 3 + c] - off);
-				rw[NLIN_MAX + 1] = (float)wt;
-				nv++;
+				v = nc[c]++;
+				rr[c][ROW_A][v] = (float)cols[c];
+				rr[c][ROW_I][v] = (float)cols[3];
+				rr[c][ROW_B][v] = (float)cols[4];
+				rr[c][ROW_H][v] = hl ? (float)cols[5] : 0.0f;
+				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
+				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
 			}
 		}
 	}
+	nv = nc[0] + nc[1] + nc[2];
+	for (int c = 0; c < 3; c++)
+		for (; nc[c] % 4; nc[c]++)
+			for (int k = 0; k < ROW_FIELDS; k++)
+				rr[c][k][nc[c]] = 0;
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
 	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
 	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
-		memset(A, 0, sizeof(A));
-		memset(b, 0, sizeof(b));
-		for (size_t v = 0; v < nv; v++) {
-			const float *r = f->rows + v * (NLIN_MAX + 2);
-			double wt = r[NLIN_MAX + 1], t = r[NLIN_MAX];
+		/* per channel: its albedo against itself, interference, blur, highlight and the
+		 * target; shared: the products of interference, blur and highlight */
+		double saa[3] = { 0 }, sai[3] = { 0 }, sab[3] = { 0 }, sah[3] = { 0 }, sat[3] = { 0 };
+		double sii = 0, sib = 0, sih = 0, sbb = 0, sbh = 0, shh = 0, sit = 0, sbt = 0, sht = 0;
 
-			if (iter > 0) {
-				double e = t, z;
+		for (int c = 0; c < 3; c++) {
+			const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
+			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_WE];
 
-				for (int j = 0; j < n; j++)
-					e -= r[j] * f->x[j];
-				z = fabs(e) * sqrt(wt);
-				if (z > HUBER_K)
-					wt *= HUBER_K / z;
-			}
-			for (int j = 0; j < n; j++) {
-				double wc = wt * r[j];
+			if (iter > 0)
+				rows_huber(f, rr[c], nc[c], c);
+			for (size_t v0 = 0; v0 < nc[c]; v0 += ROW_BLOCK) {
+				size_t v1 = v0 + ROW_BLOCK < nc[c] ? v0 + ROW_BLOCK : nc[c];
+				v4f caa = { 0 }, cai = { 0 }, cab = { 0 }, cat = { 0 }, cii = { 0 };
+				v4f cib = { 0 }, cit = { 0 }, cbb = { 0 }, cbt = { 0 };
 
-				if (wc == 0)
+				for (size_t v = v0; v < v1; v += 4) {
+					v4f a = v4f_load(ra + v), ii = v4f_load(ri + v);
+					v4f bb = v4f_load(rb + v), t = v4f_load(rt + v);
+					v4f wt = v4f_load(rw + v), wa = wt * a, wi = wt * ii, wb = wt * bb;
+
+					caa += wa * a;
+					cai += wa * ii;
+					cab += wa * bb;
+					cat += wa * t;
+					cii += wi * ii;
+					cib += wi * bb;
+					cit += wi * t;
+					cbb += wb * bb;
+					cbt += wb * t;
+				}
+				saa[c] += v4f_sum(caa);
+				sai[c] += v4f_sum(cai);
+				sab[c] += v4f_sum(cab);
+				sat[c] += v4f_sum(cat);
+				sii += v4f_sum(cii);
+				sib += v4f_sum(cib);
+				sit += v4f_sum(cit);
+				sbb += v4f_sum(cbb);
+				sbt += v4f_sum(cbt);
+				if (!hl)
 					continue;
-				b[j] += wc * t;
-				for (int k = 0; k <= j; k++)
-					A[j * n + k] += wc * r[k];
+				{
+					v4f cah = { 0 }, cih = { 0 }, cbh = { 0 }, chh = { 0 }, cht = { 0 };
+
+					for (size_t v = v0; v < v1; v += 4) {
+						v4f h = v4f_load(rh + v), wh = v4f_load(rw + v) * h;
+
+						cah += wh * v4f_load(ra + v);
+						cih += wh * v4f_load(ri + v);
+						cbh += wh * v4f_load(rb + v);
+						chh += wh * h;
+						cht += wh * v4f_load(rt + v);
+					}
+					sah[c] += v4f_sum(cah);
+					sih += v4f_sum(cih);
+					sbh += v4f_sum(cbh);
+					shh += v4f_sum(chh);
+					sht += v4f_sum(cht);
+				}
 			}
 		}
-		for (int j = 0; j < n; j++)
-			for (int k = 0; k < j; k++)
-				A[k * n + j] = A[j * n + k];
+		memset(A, 0, sizeof(A));
+		for (int c = 0; c < 3; c++) {
+			A[c * n + c] = saa[c];
+			A[c * n + 3] = A[3 * n + c] = sai[c];
+			A[c * n + 4] = A[4 * n + c] = sab[c];
+			b[c] = sat[c];
+			if (hl)
+				A[c * n + 5] = A[5 * n + c] = sah[c];
+		}
+		A[3 * n + 3] = sii;
+		A[3 * n + 4] = A[4 * n + 3] = sib;
+		A[4 * n + 4] = sbb;
+		b[3] = sit;
+		b[4] = sbt;
+		if (hl) {
+			A[3 * n + 5] = A[5 * n + 3] = sih;
+			A[4 * n + 5] = A[5 * n + 4] = sbh;
+			A[5 * n + 5] = shh;
+			b[5] = sht;
+		}
 		nnls_normal(A, b, n, f->x);
 		if (f->nlin == 5)
 			f->x[5] = 1;
 	}
 	/* chi² (robust: Huber's ρ, z² within k and 2k|z| − k² beyond) */
-	for (size_t v = 0; v < nv; v++) {
-		const float *r = f->rows + v * (NLIN_MAX + 2);
-		double e = r[NLIN_MAX], z2;
+	for (int c = 0; c < 3; c++) {
+		const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
+		const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_W];
+		double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
 
-		for (int j = 0; j < n; j++)
-			e -= r[j] * f->x[j];
-		z2 = e * e * r[NLIN_MAX + 1];
-		if (f->robust && z2 > HUBER_K * HUBER_K)
-			chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
-		else
-			chi2 += z2;
+		for (size_t v = 0; v < nc[c]; v++) {
+			double e = rt[v] - ra[v] * xa - ri[v] * xi - rb[v] * xb - rh[v] * xh;
+			double z2 = e * e * rw[v];
+
+			if (f->robust && z2 > HUBER_K * HUBER_K)
+				chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
+			else
+				chi2 += z2;
+		}
 	}
 	/* clipped values: the model must reach their lower bound */
 	for (int p = 0; p < f->P; p++) {
@@ -1323,25 +1537,85 @@ static int search_specular(struct fit *f, double ln_m0, double growth0, int budg
 	return f->err;
 }
 
-/* chi² of every bank entry at the current roughness and geometry; picks the best entry and
+/* chi² of the bank's entries at the current roughness and geometry; picks the best entry and
  * returns the parabola's vertex and curvature through it and its neighbours. */
-static int scan_bank(struct fit *f, double *t_nm, double *t_stderr)
+/* The images of the best entry so far (the lowest of the smallest chi-square), so that
+ * scan_bank need not render it again. */
+struct bank_keep {
+	float *buf;
+	int entry;
+	double chi;
+};
+
+static void bank_images(struct fit *f, float *buf, int save)
+{
+	size_t g = (size_t)f->G * f->npx * 3, p = (size_t)f->P * f->npx * 3;
+	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
+	size_t n[4] = { g, g, p, p };
+
+	for (int k = 0; k < 4; k++) {
+		if (save)
+			memcpy(buf, a[k], sizeof(float) * n[k]);
+		else
+			memcpy(a[k], buf, sizeof(float) * n[k]);
+		buf += n[k];
+	}
+}
+
+static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
+{
+	int err;
+
+	f->entry = e;
+	err = render_interference(f);
+	if (!err)
+		err = render_highlight(f);
+	if (err)
+		return err;
+	solve_linear(f);
+	*chi = f->chi2;
+	if (keep->buf && (keep->entry < 0 || *chi < keep->chi ||
+			  (*chi == keep->chi && e < keep->entry))) {
+		bank_images(f, keep->buf, 1);
+		keep->entry = e;
+		keep->chi = *chi;
+	}
+	return 0;
+}
+
+/* near < 0: every entry; else the entry `near` (the best of an earlier scan) and its
+ * neighbours, widened while the best lies at an end of the entries scanned. */
+static int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 {
 	const struct nacre_bank *bk = f->bank;
 	double chi[PEARL_FIT_MAX_BANK];
-	int best = 0, err;
+	int best, err, lo = 0, hi = bk->count - 1;
+	struct bank_keep keep = { .entry = -1 };
 
-	for (int e = 0; e < bk->count; e++) {
-		f->entry = e;
-		err = render_interference(f);
-		if (!err)
-			err = render_highlight(f);
+	/* without the memory the best entry is rendered again */
+	keep.buf = malloc(sizeof(float) * (size_t)(f->G + f->P) * 2 * f->npx * 3);
+	if (near >= 0 && bk->count > 3) {
+		lo = near - 1 < 0 ? 0 : near - 1 > bk->count - 3 ? bk->count - 3 : near - 1;
+		hi = lo + 2;
+	}
+	for (int e = lo; e <= hi; e++) {
+		err = bank_chi2(f, e, &chi[e], &keep);
 		if (err)
-			return err;
-		solve_linear(f);
-		chi[e] = f->chi2;
-		if (chi[e] < chi[best])
-			best = e;
+			goto out;
+	}
+	for (;;) {
+		int e;
+
+		best = lo;
+		for (e = lo; e <= hi; e++)
+			if (chi[e] < chi[best])
+				best = e;
+		e = best == lo && lo > 0 ? --lo : best == hi && hi < bk->count - 1 ? ++hi : -1;
+		if (e < 0)
+			break;
+		err = bank_chi2(f, e, &chi[e], &keep);
+		if (err)
+			goto out;
 	}
 	*t_nm = bk->aragonite_nm[best];
 	*t_stderr = INFINITY;
@@ -1367,11 +1641,18 @@ static int scan_bank(struct fit *f, double *t_nm, double *t_stderr)
 		*t_stderr = dchi > 0 ? dx / sqrt(dchi) : INFINITY;
 	}
 	f->entry = best;
-	err = render_interference(f);
-	if (!err)
-		err = render_highlight(f);
+	if (keep.entry == best) {
+		bank_images(f, keep.buf, 0);
+		err = 0;
+	} else {
+		err = render_interference(f);
+		if (!err)
+			err = render_highlight(f);
+	}
 	if (!err)
 		solve_linear(f);
+out:
+	free(keep.buf);
 	return err;
 }
 
@@ -1440,7 +1721,7 @@ static void band_mark(const struct fit *f, int reach, unsigned char *band)
 static double band_chi2(struct geom_search *gs, const struct geom *g)
 {
 	struct fit *f = gs->f;
-	int err = sample_geometry(f, g);
+	int err = sample_geometry_in(f, g, gs->band);
 	double chi2 = 0;
 
 	if (!err)
@@ -1907,6 +2188,27 @@ static int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geo
 		for (int l = 0; l < f->L; l++)
 			f->drive[q][l] = rig->drive[f->pat[q]][f->led[l]];
 	}
+	for (int l = 0; l < f->L; l++) {
+		int g = 0;
+
+		for (; g < f->G; g++) {
+			int l0 = 0, same = 1;
+
+			while (!(f->gmask[g] & (1u << l0)))
+				l0++;
+
+			for (int q = 0; q < f->P; q++)
+				same &= f->drive[q][l0] == f->drive[q][l];
+			if (same)
+				break;
+		}
+		if (g == f->G) {
+			f->gmask[f->G++] = 0;
+			for (int q = 0; q < f->P; q++)
+				f->gdrive[q][g] = f->drive[q][l];
+		}
+		f->gmask[g] |= 1u << l;
+	}
 	f->ds = f->opt->downsample;
 	f->wr = rig->camera.width / f->ds;
 	f->hr = rig->camera.height / f->ds;
@@ -2329,6 +2631,157 @@ static double sharpness_ratio(const struct fit *f)
 	return model > 0 ? (data - noise) / model : 1;
 }
 
+/* ---- the grain's texture in the residual ----------------------------------------------- */
+
+/* The model's response to the grain's tilt the estimate leaves unknown: of rms k σ_t per
+ * axis, k = TILT_ERROR_SHARE where the pixel has a tilt estimate (measured: the per-pixel
+ * estimate misses the true tilt by about half its rms) and 1 where it has none (the
+ * outline's partly covered pixels, pixels with too few diffuse values). Taken by sigma
+ * points at ±σ_t along both tangent axes (the unscented transform): for a model
+ * f(t) ≈ f₀ + g t + ½ h t² and t ~ N(0, (kσ_t)²) per axis, a pixel's values vary along
+ *
+ *   l_a = k (f₊ − f₋) / 2   and   q_a = k² (f₊ + f₋ − 2 f₀) / √2       (a = 1, 2)
+ *
+ * with unit variance each (Var f = Σ_a l_a² + q_a²): the texture's covariance over the
+ * pixel's frames and channels is Σ_a l_a l_aᵀ + q_a q_aᵀ, of rank 4. Unlike the linearised
+ * |∂f/∂t|² this holds across a highlight narrower than the tilt. Four renders; the images
+ * and normals are as they were on return. */
+#define TILT_ERROR_SHARE 0.5
+
+static int texture_directions(struct fit *f, double sigma_t)
+{
+	size_t nv = (size_t)f->P * f->ns * 3, nsub = (size_t)f->nfine * f->ds * f->ds;
+	float *m0 = NULL, *mp = NULL, *mm = NULL, (*keep)[3] = NULL;
+	int err = 0;
+
+	memset(f->tex_dir, 0, sizeof(float) * (size_t)f->P * f->npx * 3 * TEX_DIRS);
+	if (!(sigma_t > 0))
+		return 0;
+	m0 = malloc(sizeof(float) * nv);
+	mp = malloc(sizeof(float) * nv);
+	mm = malloc(sizeof(float) * nv);
+	keep = malloc(sizeof(*keep) * ((size_t)f->ns + nsub));
+	if (!m0 || !mp || !mm || !keep) {
+		err = -ENOMEM;
+		goto out;
+	}
+	for (int i = 0; i < f->ns; i++)
+		memcpy(keep[i], f->smp[i].normal, sizeof(keep[i]));
+	for (size_t q = 0; q < nsub; q++)
+		memcpy(keep[f->ns + q], f->fine_sub[q].normal, sizeof(keep[0]));
+	model_samples(f, m0);
+	for (int a = 0; a < 2 && !err; a++) {
+		for (int sgn = 0; sgn < 2 && !err; sgn++) {
+			tilt_samples(f, a, sgn ? -sigma_t : sigma_t);
+			err = render_static(f);
+			if (!err)
+				err = render_specular(f);
+			if (!err)
+				model_samples(f, sgn ? mm : mp);
+			for (int i = 0; i < f->ns; i++)
+				memcpy(f->smp[i].normal, keep[i], sizeof(keep[i]));
+			for (size_t q = 0; q < nsub; q++)
+				memcpy(f->fine_sub[q].normal, keep[f->ns + q], sizeof(keep[0]));
+		}
+		if (err)
+			break;
+		for (int i = 0; i < f->ns; i++) {
+			const float *t = f->tilt + (size_t)f->spx[i] * 3;
+			double k = t[0] != 0 || t[1] != 0 || t[2] != 0 ? TILT_ERROR_SHARE : 1;
+
+			for (int p = 0; p < f->P; p++)
+				for (int c = 0; c < 3; c++) {
+					size_t v = ((size_t)p * f->ns + i) * 3 + c;
+					float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
+
+					d[a] = (float)(k * 0.5 * (mp[v] - mm[v]));
+					d[2 + a] = (float)(k * k * (mp[v] + mm[v] - 2 * m0[v]) / M_SQRT2);
+				}
+		}
+	}
+	/* the images at the estimate again */
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+out:
+	free(m0);
+	free(mp);
+	free(mm);
+	free(keep);
+	return err;
+}
+
+/* chi² with the grain's unknown tilt allowed for: per pixel, the Mahalanobis distance of its
+ * residuals r (every frame and channel not clipped) under the noise N plus the texture's
+ * covariance D Dᵀ (texture_directions), by Woodbury
+ *
+ *   d² = rᵀ N⁻¹ r − bᵀ (I + Dᵀ N⁻¹ D)⁻¹ b,   b = Dᵀ N⁻¹ r
+ *
+ * so a residual the grain's tilt could make (a glint's shift, a ring's wobble) is forgiven
+ * and one it could not (a colour the highlight does not have) is not. Robust: with n values
+ * in the pixel, Huber's ρ (k = RESIDUAL_HUBER_K) of d²/n counts n times — a few pixels no
+ * smooth model has (a spot the blemish search missed: tens of σ) count linearly, a misfit of
+ * the whole pearl (colour, focus: a few σ everywhere) in full. */
+static double chi2_texture(const struct fit *f)
+{
+	const int all[TEX_DIRS] = { 0, 1, 2, 3 };
+	double floor2 = f->opt->model_error_rel * f->opt->model_error_rel;
+	double chi2 = f->chi2_bg;
+
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], n = 0;
+		double rr = 0, b[TEX_DIRS] = { 0 }, M[TEX_DIRS * TEX_DIRS] = { 0 }, u[TEX_DIRS], d2, z2;
+
+		if (!f->region[px] || f->excl[px])
+			continue;
+		for (int j = 0; j < TEX_DIRS; j++)
+			M[j * TEX_DIRS + j] = 1;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				const float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
+				double w = f->w[o], r, m;
+
+				if (!(w > 0))
+					continue;
+				m = model_value(f, p, px, c, NULL);
+				r = f->y[o] - m;
+				w = 1 / (1 / w + floor2 * m * m);
+				rr += w * r * r;
+				for (int j = 0; j < TEX_DIRS; j++) {
+					b[j] += w * d[j] * r;
+					for (int k = 0; k < TEX_DIRS; k++)
+						M[j * TEX_DIRS + k] += w * d[j] * d[k];
+				}
+				n++;
+			}
+		if (!n)
+			continue;
+		d2 = rr;
+		if (!chol_solve_subset(M, b, TEX_DIRS, all, u))
+			for (int j = 0; j < TEX_DIRS; j++)
+				d2 -= b[j] * u[j];
+		z2 = fmax(d2, 0) / n;
+		chi2 += n * (z2 <= RESIDUAL_HUBER_K * RESIDUAL_HUBER_K ?
+				     z2 :
+				     2 * RESIDUAL_HUBER_K * sqrt(z2) - RESIDUAL_HUBER_K * RESIDUAL_HUBER_K);
+	}
+	return chi2;
+}
+
+/* One value's variance under the grain's texture: the diagonal of D Dᵀ (texture_directions),
+ * q the value's index ([p][npx][3] by sample). */
+static double texture_variance(const struct fit *f, size_t q)
+{
+	const float *d = f->tex_dir + q * TEX_DIRS;
+	double v = 0;
+
+	for (int j = 0; j < TEX_DIRS; j++)
+		v += (double)d[j] * d[j];
+	return v;
+}
+
 /* ---- blemishes -------------------------------------------------------------------------- */
 
 /* The blemish zone (the part of the surface the estimator searches and the truth is counted
@@ -2351,8 +2804,8 @@ static double sharpness_ratio(const struct fit *f)
  * within 0.7 of the radius, a smoothstep to 0 at it, in the chord on the pearl's sphere),
  * averaged over each pixel's four full-resolution sub-pixels, from the pixels' surface
  * points: foreshortening and the sub-pixel position included, so a spot's β̂ is about 1. A
- * value's variance is the noise model's, plus what a tilt error of BLEMISH_TILT_SHARE of the
- * grain's rms tilt leaves (|∂m/∂tilt|², as chi2_texture), plus (BLEMISH_SPEC_REL × its
+ * value's variance is the noise model's, plus the grain texture's (the diagonal of
+ * chi2_texture's D Dᵀ: what the tilt the estimate leaves unknown does to it), plus (BLEMISH_SPEC_REL × its
  * highlight and blur)²; values the highlight and blur dominate (above BLEMISH_SPEC_MAX of
  * the model) are left out, as in tilt_step. A spot: the largest z = β̂ / σ(β̂) within
  * BLEMISH_SEP pixels (one count per spot; pixels outside the zone compete too, so a spot
@@ -2378,7 +2831,6 @@ static double sharpness_ratio(const struct fit *f)
 #define BLEMISH_BETA_MAX 1.6
 #define BLEMISH_SEEN 0.5
 #define BLEMISH_EXPLAINED 0.5
-#define BLEMISH_TILT_SHARE 0.5
 #define BLEMISH_SPEC_MAX 0.5
 #define BLEMISH_SPEC_REL 0.2
 #define BLEMISH_SEP 3
@@ -2545,9 +2997,8 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
 	float *az = malloc(sizeof(float) * (size_t)f->npx);
 	unsigned char *zone = calloc((size_t)f->npx, 1);
-	double area = 0, kappa = 1, s2, st = 0;
+	double area = 0, kappa = 1;
 	int n = 0, nz = 0, err = 0;
-	long nt = 0;
 
 	bd.p = calloc((size_t)f->npx * 3, sizeof(float));
 	bd.ok = calloc((size_t)f->npx, 1);
@@ -2558,16 +3009,6 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 		err = -ENOMEM;
 		goto out;
 	}
-	/* the grain's rms tilt per axis (as tilt_rms, without its noise correction) */
-	for (int i = 0; i < f->ns; i++) {
-		const float *t = f->tilt + (size_t)f->spx[i] * 3;
-
-		if (t[0] == 0 && t[1] == 0 && t[2] == 0)
-			continue;
-		st += (double)t[0] * t[0] + (double)t[1] * t[1] + (double)t[2] * t[2];
-		nt++;
-	}
-	s2 = nt ? BLEMISH_TILT_SHARE * BLEMISH_TILT_SHARE * st / (2.0 * nt) : 0;
 	for (int i = 0; i < f->ns; i++) {
 		int px = f->spx[i], good = 0;
 		double d2 = 0, v[3], nv, stt = 0;
@@ -2596,7 +3037,7 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 				if (spec > BLEMISH_SPEC_MAX * m)
 					continue;
 				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
-				iv = 1 / (1 / f->w[o] + s2 * f->jt2[q] +
+				iv = 1 / (1 / f->w[o] + texture_variance(f, q) +
 					  BLEMISH_SPEC_REL * BLEMISH_SPEC_REL * spec * spec);
 				bd.tv[u] = (float)t;
 				bd.rv[u] = (float)(f->y[o] - m);
@@ -2741,143 +3182,6 @@ static double noise_gradient_rms(void)
 		s += (double)g[0] * g[0] + (double)g[1] * g[1] + (double)g[2] * g[2];
 	}
 	return sqrt(s / 4096 / 3);
-}
-
-/* The model's response to the grain's tilt the estimate leaves unknown: of rms k σ_t per
- * axis, k = TILT_ERROR_SHARE where the pixel has a tilt estimate (measured: the per-pixel
- * estimate misses the true tilt by about half its rms) and 1 where it has none (the
- * outline's partly covered pixels, pixels with too few diffuse values). Taken by sigma
- * points at ±σ_t along both tangent axes (the unscented transform): for a model
- * f(t) ≈ f₀ + g t + ½ h t² and t ~ N(0, (kσ_t)²) per axis, a pixel's values vary along
- *
- *   l_a = k (f₊ − f₋) / 2   and   q_a = k² (f₊ + f₋ − 2 f₀) / √2       (a = 1, 2)
- *
- * with unit variance each (Var f = Σ_a l_a² + q_a²): the texture's covariance over the
- * pixel's frames and channels is Σ_a l_a l_aᵀ + q_a q_aᵀ, of rank 4. Unlike the linearised
- * |∂f/∂t|² this holds across a highlight narrower than the tilt. Four renders; the images
- * and normals are as they were on return. */
-#define TILT_ERROR_SHARE 0.5
-
-static int texture_directions(struct fit *f, double sigma_t)
-{
-	size_t nv = (size_t)f->P * f->ns * 3, nsub = (size_t)f->nfine * f->ds * f->ds;
-	float *m0 = NULL, *mp = NULL, *mm = NULL, (*keep)[3] = NULL;
-	int err = 0;
-
-	memset(f->tex_dir, 0, sizeof(float) * (size_t)f->P * f->npx * 3 * TEX_DIRS);
-	if (!(sigma_t > 0))
-		return 0;
-	m0 = malloc(sizeof(float) * nv);
-	mp = malloc(sizeof(float) * nv);
-	mm = malloc(sizeof(float) * nv);
-	keep = malloc(sizeof(*keep) * ((size_t)f->ns + nsub));
-	if (!m0 || !mp || !mm || !keep) {
-		err = -ENOMEM;
-		goto out;
-	}
-	for (int i = 0; i < f->ns; i++)
-		memcpy(keep[i], f->smp[i].normal, sizeof(keep[i]));
-	for (size_t q = 0; q < nsub; q++)
-		memcpy(keep[f->ns + q], f->fine_sub[q].normal, sizeof(keep[0]));
-	model_samples(f, m0);
-	for (int a = 0; a < 2 && !err; a++) {
-		for (int sgn = 0; sgn < 2 && !err; sgn++) {
-			tilt_samples(f, a, sgn ? -sigma_t : sigma_t);
-			err = render_static(f);
-			if (!err)
-				err = render_specular(f);
-			if (!err)
-				model_samples(f, sgn ? mm : mp);
-			for (int i = 0; i < f->ns; i++)
-				memcpy(f->smp[i].normal, keep[i], sizeof(keep[i]));
-			for (size_t q = 0; q < nsub; q++)
-				memcpy(f->fine_sub[q].normal, keep[f->ns + q], sizeof(keep[0]));
-		}
-		if (err)
-			break;
-		for (int i = 0; i < f->ns; i++) {
-			const float *t = f->tilt + (size_t)f->spx[i] * 3;
-			double k = t[0] != 0 || t[1] != 0 || t[2] != 0 ? TILT_ERROR_SHARE : 1;
-
-			for (int p = 0; p < f->P; p++)
-				for (int c = 0; c < 3; c++) {
-					size_t v = ((size_t)p * f->ns + i) * 3 + c;
-					float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
-
-					d[a] = (float)(k * 0.5 * (mp[v] - mm[v]));
-					d[2 + a] = (float)(k * k * (mp[v] + mm[v] - 2 * m0[v]) / M_SQRT2);
-				}
-		}
-	}
-	/* the images at the estimate again */
-	if (!err)
-		err = render_static(f);
-	if (!err)
-		err = render_specular(f);
-out:
-	free(m0);
-	free(mp);
-	free(mm);
-	free(keep);
-	return err;
-}
-
-/* chi² with the grain's unknown tilt allowed for: per pixel, the Mahalanobis distance of its
- * residuals r (every frame and channel not clipped) under the noise N plus the texture's
- * covariance D Dᵀ (texture_directions), by Woodbury
- *
- *   d² = rᵀ N⁻¹ r − bᵀ (I + Dᵀ N⁻¹ D)⁻¹ b,   b = Dᵀ N⁻¹ r
- *
- * so a residual the grain's tilt could make (a glint's shift, a ring's wobble) is forgiven
- * and one it could not (a colour the highlight does not have) is not. Robust: with n values
- * in the pixel, Huber's ρ (k = RESIDUAL_HUBER_K) of d²/n counts n times — a few pixels no
- * smooth model has (a spot the blemish search missed: tens of σ) count linearly, a misfit of
- * the whole pearl (colour, focus: a few σ everywhere) in full. */
-static double chi2_texture(const struct fit *f)
-{
-	const int all[TEX_DIRS] = { 0, 1, 2, 3 };
-	double floor2 = f->opt->model_error_rel * f->opt->model_error_rel;
-	double chi2 = f->chi2_bg;
-
-	for (int i = 0; i < f->ns; i++) {
-		int px = f->spx[i], n = 0;
-		double rr = 0, b[TEX_DIRS] = { 0 }, M[TEX_DIRS * TEX_DIRS] = { 0 }, u[TEX_DIRS], d2, z2;
-
-		if (!f->region[px] || f->excl[px])
-			continue;
-		for (int j = 0; j < TEX_DIRS; j++)
-			M[j * TEX_DIRS + j] = 1;
-		for (int p = 0; p < f->P; p++)
-			for (int c = 0; c < 3; c++) {
-				size_t o = ((size_t)p * f->npx + px) * 3 + c;
-				const float *d = f->tex_dir + (((size_t)p * f->npx + i) * 3 + c) * TEX_DIRS;
-				double w = f->w[o], r, m;
-
-				if (!(w > 0))
-					continue;
-				m = model_value(f, p, px, c, NULL);
-				r = f->y[o] - m;
-				w = 1 / (1 / w + floor2 * m * m);
-				rr += w * r * r;
-				for (int j = 0; j < TEX_DIRS; j++) {
-					b[j] += w * d[j] * r;
-					for (int k = 0; k < TEX_DIRS; k++)
-						M[j * TEX_DIRS + k] += w * d[j] * d[k];
-				}
-				n++;
-			}
-		if (!n)
-			continue;
-		d2 = rr;
-		if (!chol_solve_subset(M, b, TEX_DIRS, all, u))
-			for (int j = 0; j < TEX_DIRS; j++)
-				d2 -= b[j] * u[j];
-		z2 = fmax(d2, 0) / n;
-		chi2 += n * (z2 <= RESIDUAL_HUBER_K * RESIDUAL_HUBER_K ?
-				     z2 :
-				     2 * RESIDUAL_HUBER_K * sqrt(z2) - RESIDUAL_HUBER_K * RESIDUAL_HUBER_K);
-	}
-	return chi2;
 }
 
 /* ---- the fit ---------------------------------------------------------------------------- */
@@ -3079,7 +3383,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (err)
 			return err;
 	}
-	err = scan_bank(f, t_nm, t_sd);
+	err = scan_bank(f, -1, t_nm, t_sd);
 	if (err)
 		return err;
 	/* a search from the scan's best point, and from the best point of each other part of the
@@ -3113,7 +3417,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (err)
 			return err;
 	}
-	err = scan_bank(f, t_nm, t_sd);
+	err = scan_bank(f, f->entry, t_nm, t_sd);
 	if (!err)
 		err = search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
 	if (!err)
@@ -3191,6 +3495,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	solve_linear(f);
 	err = curvature(f, cov, &npar);
 	if (!err)
+		err = texture_directions(f, sigma_t);
+	if (!err)
 		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), &spots, &zone_area);
 	if (err)
 		return err;
@@ -3199,9 +3505,6 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 
 	dof = (double)(f->nval - npar - 1);
 	r->reduced_chi2 = dof > 0 ? f->chi2 / dof : NAN;
-	err = texture_directions(f, sigma_t);
-	if (err)
-		return err;
 	chi2_tex = chi2_texture(f);
 	r->reduced_chi2_texture = dof > 0 ? chi2_tex / dof : NAN;
 	residual_rms(f, &r->rms_residual, &r->pixels);

@@ -26,6 +26,7 @@
 #include "render.h"
 #include "rng.h"
 #include "sensor_model.h"
+#include "sim_radiance.h"
 #include "sim_world.h"
 
 #define FAULT_SALT 0x6661756c74730a01ull /* fault draws use a stream apart from the noise */
@@ -41,8 +42,7 @@ struct camera_sim {
 	bool started, vanished;
 	uint32_t sequence;  /* grabs attempted */
 	uint32_t delivered; /* frames handed out */
-	struct render_output out;
-	bool out_ready;
+	struct sim_radiance scratch;
 	struct image radiance; /* 3 channels */
 	struct image raw;      /* the mosaic's scratch */
 };
@@ -177,124 +177,13 @@ static int camera_sim_stop(struct camera *cam)
 	return 0;
 }
 
-/* The enclosure's share of its full-drive radiance: the on share of the seat's irradiance
- * from the LEDs (the backlight's channel is not one). */
-static double lit_share(const struct sim_geometry *g, const double *power)
-{
-	double on = 0, all = 0;
-
-	for (int c = 0; c < g->led_count; c++) {
-		if (!sim_geometry_is_led(g, c))
-			continue;
-		const double *p = g->leds[c].position_mm;
-		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-		double e = g->leds[c].power / (d2 > 1 ? d2 : 1);
-
-		all += e;
-		on += e * power[c];
-	}
-	return all > 0 ? on / all : 0;
-}
-
 /* Render the view into s->radiance (3 channels): the pearl over the enclosure (and the
  * backlight, when it is on). */
 static int render_view(struct camera *cam, struct camera_sim *s, const struct sim_view *view)
 {
-	const struct sim_geometry *g = sim_world_geometry(s->world);
-	struct render_scene scene;
-	struct render_context *ctx;
-	double share = lit_share(g, view->power), bg[3];
-	double backlight = sim_geometry_backlight_drive(g, view->power);
-	float bgf[3];
-	int w = cam->width, h = cam->height, ret;
-
-	if (!s->radiance.pixels) {
-		ret = image_init(&s->radiance, w, h, 3);
-		if (ret)
-			goto out_nomem;
-	}
-	for (int c = 0; c < 3; c++) {
-		bg[c] = g->enclosure_rgb[c] * share; /* what the pearl mirrors */
-		bgf[c] = (float)(bg[c] + g->backlight_rgb[c] * backlight); /* behind it */
-	}
-	if (!view->pearl_present || (share <= 0 && backlight <= 0)) {
-		/* nothing to render: the empty seat, or every light off (only the enclosure, which
-		 * is then dark, could light the pearl) */
-		size_t n = (size_t)w * h;
-
-		for (size_t i = 0; i < n; i++)
-			memcpy(s->radiance.pixels + 3 * i, bgf, sizeof(bgf));
-		return 0;
-	}
-
-	sim_pearl_scene(&view->truth, &scene);
-	scene.pearl.tables = view->tables;
-	scene.camera.width = w;
-	scene.camera.height = h;
-	scene.camera.kind = RENDER_CAMERA_PINHOLE;
-	scene.camera.focal_length_mm = g->focal_length_mm;
-	scene.camera.sensor_width_mm = g->sensor_width_mm;
-	memcpy(scene.camera.position_mm, g->camera_position_mm, sizeof(scene.camera.position_mm));
-	memcpy(scene.camera.target_mm, g->camera_target_mm, sizeof(scene.camera.target_mm));
-	memcpy(scene.camera.up, g->camera_up, sizeof(scene.camera.up));
-	scene.light_count = 0;
-	for (int c = 0; c < g->led_count; c++) {
-		struct render_light *l;
-
-		if (!sim_geometry_is_led(g, c) || !(view->power[c] > 0) || !(g->leds[c].power > 0))
-			continue;
-		l = &scene.lights[scene.light_count++];
-		memset(l, 0, sizeof(*l));
-		l->kind = RENDER_LIGHT_DISC;
-		memcpy(l->position_mm, g->leds[c].position_mm, sizeof(l->position_mm));
-		l->radius_mm = g->leds[c].radius_mm;
-		l->power = g->leds[c].power * view->power[c];
-		l->spectrum = g->leds[c].spectrum;
-	}
-	scene.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
-	memcpy(scene.surroundings.top_rgb, bg, sizeof(bg));
-	memcpy(scene.surroundings.bottom_rgb, bg, sizeof(bg));
-	/* no LED on and a dark enclosure: every component is 0, only the coverage is wanted */
-	scene.mask = scene.light_count > 0 || share > 0 ? RENDER_MASK_ALL : RENDER_MASK_COMPOSITE;
-
-	ret = render_prepare(&scene, &ctx);
-	if (ret) {
-		snprintf(cam->error, sizeof(cam->error), "sim camera: cannot render pearl %llu: %s",
-			 (unsigned long long)view->truth.id, strerror(-ret));
-		return ret;
-	}
-	if (!s->out_ready) {
-		ret = render_output_init_composite(&s->out, &scene);
-		if (ret) {
-			render_context_free(ctx);
-			goto out_nomem;
-		}
-		s->out_ready = true;
-	}
-	ret = render_components(ctx, &s->out);
-	render_context_free(ctx);
-	if (ret) {
-		snprintf(cam->error, sizeof(cam->error), "sim camera: render failed: %s",
-			 strerror(-ret));
-		return ret;
-	}
-#pragma omp parallel for schedule(static)
-	for (int y = 0; y < h; y++) {
-		const float *in = image_at(&s->out.composite, 0, y);
-		float *o = image_at(&s->radiance, 0, y);
-
-		for (int x = 0; x < w; x++, in += 4, o += 3) {
-			float a = in[3];
-
-			for (int c = 0; c < 3; c++)
-				o[c] = in[c] * a + bgf[c] * (1 - a);
-		}
-	}
-	return 0;
-
-out_nomem:
-	snprintf(cam->error, sizeof(cam->error), "sim camera: out of memory for %d x %d", w, h);
-	return -ENOMEM;
+	return sim_radiance_render(&s->scratch, sim_world_geometry(s->world),
+				   view->pearl_present ? &view->truth : NULL, view->tables, view->power,
+				   cam->width, cam->height, &s->radiance, cam->error, sizeof(cam->error));
 }
 
 static int camera_sim_grab(struct camera *cam, struct camera_frame *frame, int timeout_ms)
@@ -362,8 +251,7 @@ static void camera_sim_close(struct camera *cam)
 	if (!s)
 		return;
 	s->started = false;
-	if (s->out_ready)
-		render_output_free(&s->out);
+	sim_radiance_free(&s->scratch);
 	image_free(&s->radiance);
 	image_free(&s->raw);
 	free(s);

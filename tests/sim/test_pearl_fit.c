@@ -22,6 +22,7 @@
 #include "render.h"
 #include "render_controls.h"
 #include "sensor_model.h"
+#include "sim_radiance.h"
 #include "sim_world.h"
 #include "vision.h"
 #include "../core/test_util.h"
@@ -164,50 +165,16 @@ static void radiance(const struct sim_pearl_truth *t, const struct nacre_tables 
 		     const struct sim_pearl_truth *t2, const struct nacre_tables *tab2, int p,
 		     struct image *rad)
 {
-	double share = lit_share(pat_drive[p]), bg[3];
+	double power[HAL_MAX_CHANNELS] = { 0 };
+	struct sim_radiance scratch;
+	char err[256];
 
-	assert_int_equal(image_init(rad, W, H, 3), 0);
-	for (int c = 0; c < 3; c++)
-		bg[c] = geom.enclosure_rgb[c] * share;
-	for (size_t i = 0; i < (size_t)W * H; i++)
-		for (int c = 0; c < 3; c++)
-			rad->pixels[3 * i + c] = (float)bg[c];
-	for (int k = 0; k < 2; k++) {
-		const struct sim_pearl_truth *tk = k ? t2 : t;
-		struct render_scene s;
-		struct render_context *ctx;
-		struct render_output out;
-
-		if (!tk)
-			continue;
-		sim_pearl_scene(tk, &s);
-		s.pearl.tables = k ? tab2 : tab;
-		s.camera = rig.camera;
-		s.light_count = 0;
-		for (int c = 0; c < geom.led_count; c++) {
-			if (!(pat_drive[p][c] > 0))
-				continue;
-			s.lights[s.light_count] = rig.leds[c];
-			s.lights[s.light_count].power *= pat_drive[p][c];
-			s.light_count++;
-		}
-		s.surroundings.kind = RENDER_SURROUNDINGS_UNIFORM;
-		memcpy(s.surroundings.top_rgb, bg, sizeof(bg));
-		memcpy(s.surroundings.bottom_rgb, bg, sizeof(bg));
-		s.mask = RENDER_MASK_ALL;
-		assert_int_equal(render_prepare(&s, &ctx), 0);
-		assert_int_equal(render_output_init_composite(&out, &s), 0);
-		assert_int_equal(render_components(ctx, &out), 0);
-		for (size_t i = 0; i < (size_t)W * H; i++) {
-			const float *in = out.composite.pixels + 4 * i;
-
-			for (int c = 0; c < 3; c++)
-				rad->pixels[3 * i + c] =
-					in[c] * in[3] + rad->pixels[3 * i + c] * (1 - in[3]);
-		}
-		render_output_free(&out);
-		render_context_free(ctx);
-	}
+	memcpy(power, pat_drive[p], sizeof(pat_drive[p]));
+	sim_radiance_init(&scratch);
+	if (sim_radiance_render(&scratch, &geom, t, tab, power, W, H, rad, err, sizeof(err)) ||
+	    (t2 && sim_radiance_over(&scratch, &geom, t2, tab2, power, rad, err, sizeof(err))))
+		fail_msg("%s", err);
+	sim_radiance_free(&scratch);
 }
 
 enum perturb { NONE = 0, NOISELESS = 1, BLUR = 2, CAST = 4, JPEG_LIKE = 8 };
@@ -329,6 +296,40 @@ static void make_input(struct image frames[NPAT], struct pearl_fit_input *in)
 	vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] / geom.focal_length_mm;
 	assert_int_equal(vision_measure(&frames[0], &vp, &in->measurement), 0);
 	in->measure_frame = 0;
+}
+
+/* The station's measurement as the rig takes it: from a backlit silhouette (the pearl's
+ * coverage, dark on a bright panel), so spots and glints at the limb do not notch the outline
+ * as they do in a front-lit frame. Replaces in->measurement. */
+static void measure_silhouette(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+			       struct pearl_fit_input *in)
+{
+	struct render_scene s;
+	struct render_context *ctx;
+	struct render_output out;
+	struct vision_params vp;
+	struct image sil;
+
+	sim_pearl_scene(t, &s);
+	s.pearl.tables = tab;
+	s.camera = rig.camera;
+	s.light_count = 0;
+	s.mask = RENDER_MASK_ALL;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_output_init_composite(&out, &s), 0);
+	assert_int_equal(render_components(ctx, &out), 0);
+	assert_int_equal(image_init(&sil, W, H, 3), 0);
+	for (size_t i = 0; i < (size_t)W * H; i++)
+		for (int c = 0; c < 3; c++)
+			sil.pixels[3 * i + c] = 0.9f * (1 - out.composite.pixels[4 * i + 3]);
+	vision_params_default(&vp);
+	vp.polarity = VISION_DARK_ON_BRIGHT;
+	vp.background_level = 0.45;
+	vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] / geom.focal_length_mm;
+	assert_int_equal(vision_measure(&sil, &vp, &in->measurement), 0);
+	image_free(&sil);
+	render_output_free(&out);
+	render_context_free(ctx);
 }
 
 /* Pearl `index` of the population as a sphere with the given luster and grain (the other
@@ -839,6 +840,7 @@ static void test_blemish_grain(void **state)
 		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
 		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
 		make_input(fr, &in);
+		measure_silhouette(&t, &tab, &in); /* a spot at the limb would notch a lit outline */
 		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
 		assert_true(r.blemish_zone_mm2 > 10);
 		n = truth * r.blemish_zone_mm2; /* the truth's spots expected in the usable zone */
