@@ -61,6 +61,8 @@ struct eval_row {
 	int grade[2], luster[2], surface[2], shape[2], body[2], overtone[2]; /* truth, graded */
 	double size_mm[2];
 	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
+	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
+	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
 	double seconds, confidence;
 };
 
@@ -157,6 +159,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->body[0] = colour_index(t->body_colour, t->body_colour_count, truth_grade.body_colour);
 	row->overtone[0] = colour_index(t->overtone, t->overtone_count, truth_grade.overtone);
 	row->size_mm[0] = truth_grade.size_mm;
+	row->roughness_m[0] = truth_in.roughness_m;
+	row->grain = slot->truth.grain;
 	if (!res->graded)
 		return;
 	row->grade[1] = res->grade.grade;
@@ -171,6 +175,10 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->err_aragonite_nm = res->fit.param[FIT_ARAGONITE_NM].value -
 				slot->truth.nacre.aragonite_nm;
 	row->err_ln_m = log(res->inputs.roughness_m) - log(truth_in.roughness_m);
+	row->roughness_m[1] = res->inputs.roughness_m;
+	row->ln_m_stderr = res->fit.ln_roughness_stderr;
+	row->grain_tilt_rad = res->fit.grain_tilt_rad;
+	row->shape_tilt_rad = res->fit.shape_tilt_rad;
 	row->err_blemish = res->inputs.blemish_density_per_mm2 - truth_in.blemish_density_per_mm2;
 }
 
@@ -212,11 +220,15 @@ static void *worker(void *arg)
 			const struct grade_table *t = &ev->g->table;
 
 			if (row->graded)
-				fprintf(stderr, "pearl %d/%d (id %llu): %s, truth %s, luster %s/%s, "
+				fprintf(stderr, "pearl %d/%d (id %llu): %s, truth %s, luster %s/%s "
+					"(m %.4f / %.4f, stderr of ln m %.3f; grain %.2f, tilt %.3f rad, "
+					"smooth part %.3f rad), "
 					"confidence %.2f, %.2f s\n", slot->index + 1, ev->count,
 					(unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
 					t->luster[row->luster[1]].name, t->luster[row->luster[0]].name,
+					row->roughness_m[1], row->roughness_m[0], row->ln_m_stderr,
+					row->grain, row->grain_tilt_rad, row->shape_tilt_rad,
 					row->confidence, row->seconds);
 			else if (row->captured)
 				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s, "
