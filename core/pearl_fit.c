@@ -87,7 +87,8 @@
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)
-#define TEX_DIRS 4            /* the grain's response per value: 2 axes, linear and quadratic */
+#define TEX_DIRS 5            /* the grain's response per value: tilt (2 axes, linear and
+                               * quadratic) and sheen */
 #define LN_M_MIN (-4.0)       /* m in [0.018, 0.8] */
 #define LN_M_MAX (-0.22)
 #define GROWTH_MIN 0.0
@@ -295,8 +296,8 @@ struct fit {
 	int *pix_smp;                       /* [npx] sample of each crop pixel, or -1 */
 	float (*shade)[RENDER_COMPONENT_COUNT][3]; /* [npx] scratch */
 	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
-	float *tex_dir;                     /* [p][npx][3][4] the model's response to the grain's
-					     * tilt still unknown (texture_directions; by sample) */
+	float *tex_dir;                     /* [p][npx][3][TEX_DIRS] the model's response to the
+					     * grain still unknown (texture_directions; by sample) */
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
 	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
@@ -2633,6 +2634,44 @@ static double sharpness_ratio(const struct fit *f)
 
 /* ---- the grain's texture in the residual ----------------------------------------------- */
 
+/* The grain strength (render.h's grain_strength, the bump's tilt scale) from the rms tilt per
+ * axis: the renderer tilts the normal by grain_strength × the tangential gradient of its
+ * value noise (∂n/∂q, q the noise coordinate), whose rms per axis c is a property of the
+ * noise alone: √(E|∇n|² / 3), sampled here at 4096 points of a fixed lattice. The per-pixel
+ * estimate at 1/downsample resolution averages the tilt over a pixel (and is smoothed over
+ * 3 × 3): measured on the sim's pearls it recovers the true rms tilt to about 10 % (see
+ * tests/core/test_pearl_fit.c), so grain_strength = σ_t / c. */
+static void noise_rms(double *value_rms, double *gradient_rms)
+{
+	struct render_noise nz;
+	struct rng r;
+	double s = 0, v = 0;
+
+	render_noise_init(&nz, 12345, 2);
+	rng_stream(&r, 54321, 0);
+	for (int i = 0; i < 4096; i++) {
+		float q[3], g[3], n;
+
+		for (int k = 0; k < 3; k++)
+			q[k] = (float)(256 * rng_uniform(&r));
+		n = render_noise_eval(&nz, q, g);
+		v += (double)n * n;
+		s += (double)g[0] * g[0] + (double)g[1] * g[1] + (double)g[2] * g[2];
+	}
+	if (value_rms)
+		*value_rms = sqrt(v / 4096);
+	if (gradient_rms)
+		*gradient_rms = sqrt(s / 4096 / 3);
+}
+
+static double noise_gradient_rms(void)
+{
+	double c;
+
+	noise_rms(NULL, &c);
+	return c;
+}
+
 /* The model's response to the grain's tilt the estimate leaves unknown: of rms k σ_t per
  * axis, k = TILT_ERROR_SHARE where the pixel has a tilt estimate (measured: the per-pixel
  * estimate misses the true tilt by about half its rms) and 1 where it has none (the
@@ -2647,6 +2686,30 @@ static double sharpness_ratio(const struct fit *f)
  * |∂f/∂t|² this holds across a highlight narrower than the tilt. Four renders; the images
  * and normals are as they were on return. */
 #define TILT_ERROR_SHARE 0.5
+/* render_control_grain's sheen per grain strength (0.04 / 0.12): the grain control sets both */
+#define SHEEN_PER_GRAIN_STRENGTH (1.0 / 3)
+
+/* The grain's sheen (render.c: albedo grain_sheen (1 + n) / 2 added, n the grain's value
+ * noise) varies the albedo by σ_a = grain_sheen × rms(n) / 2 about its mean, which the
+ * fitted albedo takes; grain_sheen from the grain strength σ_t / c (noise_rms) as the grain
+ * control sets them. A fifth direction per value, grey albedo times the diffuse shading:
+ * d₅ = σ_a F α D. The noise's value and gradient at a point are uncorrelated, so it is
+ * independent of the tilt's four. */
+static void sheen_direction(struct fit *f, double sigma_t)
+{
+	double n_rms, c, sigma_a;
+
+	noise_rms(&n_rms, &c);
+	sigma_a = SHEEN_PER_GRAIN_STRENGTH * (sigma_t / c) * n_rms / 2;
+	for (int i = 0; i < f->ns; i++)
+		for (int p = 0; p < f->P; p++)
+			for (int ch = 0; ch < 3; ch++) {
+				size_t q = ((size_t)p * f->npx + i) * 3 + ch;
+
+				f->tex_dir[q * TEX_DIRS + 4] =
+					(float)(sigma_a * f->F[p] * f->smp[i].coverage * f->pd[q]);
+			}
+}
 
 static int texture_directions(struct fit *f, double sigma_t)
 {
@@ -2704,6 +2767,8 @@ static int texture_directions(struct fit *f, double sigma_t)
 		err = render_static(f);
 	if (!err)
 		err = render_specular(f);
+	if (!err)
+		sheen_direction(f, sigma_t);
 out:
 	free(m0);
 	free(mp);
@@ -2725,7 +2790,7 @@ out:
  * the whole pearl (colour, focus: a few σ everywhere) in full. */
 static double chi2_texture(const struct fit *f)
 {
-	const int all[TEX_DIRS] = { 0, 1, 2, 3 };
+	const int all[TEX_DIRS] = { 0, 1, 2, 3, 4 };
 	double floor2 = f->opt->model_error_rel * f->opt->model_error_rel;
 	double chi2 = f->chi2_bg;
 
@@ -3158,31 +3223,6 @@ out:
 	return err;
 }
 
-/* The grain strength (render.h's grain_strength, the bump's tilt scale) from the rms tilt per
- * axis: the renderer tilts the normal by grain_strength × the tangential gradient of its
- * value noise (∂n/∂q, q the noise coordinate), whose rms per axis c is a property of the
- * noise alone: √(E|∇n|² / 3), sampled here at 4096 points of a fixed lattice. The per-pixel
- * estimate at 1/downsample resolution averages the tilt over a pixel (and is smoothed over
- * 3 × 3): measured on the sim's pearls it recovers the true rms tilt to about 10 % (see
- * tests/core/test_pearl_fit.c), so grain_strength = σ_t / c. */
-static double noise_gradient_rms(void)
-{
-	struct render_noise nz;
-	struct rng r;
-	double s = 0;
-
-	render_noise_init(&nz, 12345, 2);
-	rng_stream(&r, 54321, 0);
-	for (int i = 0; i < 4096; i++) {
-		float q[3], g[3];
-
-		for (int k = 0; k < 3; k++)
-			q[k] = (float)(256 * rng_uniform(&r));
-		render_noise_eval(&nz, q, g);
-		s += (double)g[0] * g[0] + (double)g[1] * g[1] + (double)g[2] * g[2];
-	}
-	return sqrt(s / 4096 / 3);
-}
 
 /* ---- the fit ---------------------------------------------------------------------------- */
 

@@ -384,8 +384,8 @@ static void check_fit_tol(const struct sim_pearl_truth *t, const struct pearl_fi
 	double a_err = q[FIT_ARAGONITE_NM].value - t->nacre.aragonite_nm;
 
 	if (getenv("FIT_DEBUG"))
-		fprintf(stderr, "fit: %s chi2 %.2f l %.3f/%.3f D %.3f/%.3f ar %.1f/%.0f gs %.3f/%.3f sat %.2f sharp %.2f %.0f ms\n",
-			pearl_fit_status_name(r->status), r->reduced_chi2, luster_of(q[FIT_ROUGHNESS_M].value),
+		fprintf(stderr, "fit: %s chi2 %.2f tex %.2f l %.3f/%.3f D %.3f/%.3f ar %.1f/%.0f gs %.3f/%.3f sat %.2f sharp %.2f %.0f ms\n",
+			pearl_fit_status_name(r->status), r->reduced_chi2, r->reduced_chi2_texture, luster_of(q[FIT_ROUGHNESS_M].value),
 			t->luster, q[FIT_DIAMETER_MM].value, t->pearl.diameter_mm, q[FIT_ARAGONITE_NM].value,
 			t->nacre.aragonite_nm, q[FIT_GRAIN_STRENGTH_RAD].value, t->pearl.grain_strength,
 			r->saturated_share, r->sharpness_ratio, 1e3 * r->seconds);
@@ -858,6 +858,37 @@ static void test_blemish_grain(void **state)
 		fail_msg("%d spots found on the spotted pearls, %.1f expected", found, expect);
 }
 
+/* The grain's sheen (a grey albedo that follows the grain's noise) on a golden body, whose
+ * blue is low: a tilt cannot make its colour, so unless the residual test allows for it a
+ * clean, fully graded grainy golden pearl would read as a misfit (here: reduced chi-square
+ * 4.12 with the tilt alone, above the limit 4; 2.83 with the sheen). It must be gradable, with
+ * its luster, size and nacre right; the albedo within 20 % (a grainy body's fitted albedo
+ * runs high: 0.160 for 0.135 in green at luster 0.3, grain 0.8, more than the mean sheen the truth adds; open). */
+static void test_grain_sheen_golden(void **state)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+	struct pearl_fit_result r;
+	uint64_t index = 0;
+
+	(void)state;
+	for (;; index++) {
+		sim_population_draw(&pop, 11, index, &t);
+		if (t.family == SIM_BODY_GOLDEN)
+			break;
+	}
+	pearl_truth(index, 0.05, 0.95, 0, &t, &tab); /* rough and grainy: the sheen near its largest */
+	assert_true(t.pearl.grain_sheen > 0);
+	make_frames(&t, &tab, NULL, NULL, NONE, 60, fr);
+	make_input(fr, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	check_fit_tol(&t, &r, 0.2);
+	free_frames(fr);
+	nacre_tables_free(&tab);
+}
+
 /* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
  * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
  * nacre. */
@@ -1044,6 +1075,7 @@ int main(void)
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
+		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_baroque_not_fitted),
