@@ -324,6 +324,7 @@ struct fit {
 	int err;                            /* a render error inside an NLopt callback */
 	int robust;                         /* Huber weights in the linear solve (solve_linear) */
 	int hold_x;                         /* solve_linear: keep x, only the chi-square */
+	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
@@ -1563,6 +1564,8 @@ static void bank_images(struct fit *f, float *buf, int save)
 	}
 }
 
+static double chi2_texture(const struct fit *f);
+
 static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
 {
 	int err;
@@ -1574,7 +1577,7 @@ static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
 	if (err)
 		return err;
 	solve_linear(f);
-	*chi = f->chi2;
+	*chi = f->bank_by_texture ? chi2_texture(f) : f->chi2;
 	if (keep->buf && (keep->entry < 0 || *chi < keep->chi ||
 			  (*chi == keep->chi && e < keep->entry))) {
 		bank_images(f, keep->buf, 1);
@@ -3465,6 +3468,28 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	return err;
 }
 
+/* The nacre again, by the residual test's chi-square (the texture's covariance at the grain
+ * the first tilt step saw): on a grainy pearl the plain chi-square is the grain's texture
+ * more than the rings, and can pick the wrong entry (a white pearl of 300 nm, grain 0.9,
+ * read 310 nm: reduced chi-square 246 there against 704 at 300, but 11.6 against 2.0 with
+ * the texture allowed for). The tilt steps after it then see the right rings. */
+static int bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd)
+{
+	double sigma_t, broad_rad;
+	int err;
+
+	tilt_split(f, tilt_var, &sigma_t, &broad_rad);
+	if (!(sigma_t > 0))
+		return 0;
+	err = texture_directions(f, sigma_t);
+	if (err)
+		return err;
+	f->bank_by_texture = 1;
+	err = scan_bank(f, f->entry, t_nm, t_sd);
+	f->bank_by_texture = 0;
+	return err;
+}
+
 /* The fit (pearl_fit.h): set-up, the smooth fit (robust while the grain is unknown), the
  * grain's tilt and the roughness with it, the curvature, the spots, and the verdict. */
 static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pearl_fit_result *r)
@@ -3524,6 +3549,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		}
 		/* the roughness with this tilt (a better highlight gives a better tilt next) */
 		err = search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
+		if (!err && it == 0)
+			err = bank_by_texture(f, tilt_var, &t_nm, &t_sd);
 	}
 	if (err)
 		return err;
