@@ -9,6 +9,8 @@
 #include <omp.h>
 #endif
 
+#include "plan_directions.h"
+
 #define P PLAN_PARAM_COUNT
 
 static const char *const param_names[P] = {
@@ -901,6 +903,7 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 			       np * PLAN_GRADED * sizeof(double));
 		for (int k = 0; k < pl->pattern_count; k++)
 			e->capture_us += pl->exposure_us[k] + pb->settle_us;
+		e->direction_share = plan_direction_share(pb->irradiance, pb->led_count, pl);
 		if (!pl->pattern_count)
 			e->objective = INFINITY;
 	}

@@ -159,6 +159,12 @@ struct plan_problem {
 	plan_reduce_fn reduce;
 	void *reduce_user;
 	bool exact;                           /* use the per-pixel sum (kept images needed) */
+	/* each LED's irradiance vector at the seat at full drive (pointing at the LED, any
+	 * common unit) and the least direction share a plan must have (plan_directions.h: the
+	 * grader's per-pixel tilt needs three independent directions; plan_search enforces it;
+	 * 0 = no constraint, the default) */
+	double irradiance[PLAN_MAX_LEDS][3];
+	double min_direction_share;
 };
 
 /* Fill what a problem needs besides the pearls: ranks 0 of 1, no reduce, approximated. */
@@ -172,6 +178,7 @@ struct plan_eval {
 	double sigma_mean[PLAN_GRADED];/* mean over pearls of σ_g (CRB standard deviation) */
 	double sigma_rms[PLAN_GRADED]; /* root mean square over pearls */
 	double capture_us;             /* Σ exposure + settle */
+	double direction_share;        /* plan_direction_share over pb->irradiance */
 };
 
 /* The brightest frame value of the saturation pearls (the entries that may not clip) under
@@ -217,7 +224,7 @@ int plan_evaluate(const struct plan_problem *pb, const struct plan *plans, int c
 		  struct plan_eval *out, double *per_pearl_sigma);
 
 /* The merit of given per-pearl information matrices F[pearl_count][P][P] (prior added),
- * e.g. a plan's exact_fisher; capture_us is left 0. */
+ * e.g. a plan's exact_fisher; capture_us and direction_share are left 0. */
 void plan_evaluate_fisher(const struct plan_problem *pb, const double *F, struct plan_eval *out,
 			  double *per_pearl_sigma);
 

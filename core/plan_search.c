@@ -107,6 +107,22 @@ int plan_allocate_exposures(const struct plan_problem *pb, const struct plan_sea
 	return 0;
 }
 
+/* The search's merit: the bound plus an exact penalty on a direction share below the
+ * problem's least (plan_directions.h), DIRECTION_PENALTY per unit of shortfall — far above
+ * any difference of bounds (class widths, 10⁻³–3), so a plan short of three directions
+ * loses to any that has them, while the greedy steps from one pattern still see the
+ * shortfall shrink as directions are added. */
+#define DIRECTION_PENALTY 1e3
+/* the final plan may fall this far short (rounding; the penalty makes more cost 1) */
+#define DIRECTION_SHARE_TOL 1e-3
+
+static double merit(const struct plan_problem *pb, const struct plan_eval *e)
+{
+	double short_by = pb->min_direction_share - e->direction_share;
+
+	return e->objective + (short_by > 0 ? DIRECTION_PENALTY * short_by : 0);
+}
+
 /* ---- the combinatorial phase --------------------------------------------------------------- */
 
 /* A plan as on-sets (every drive 1). */
@@ -156,7 +172,7 @@ static int score(struct search *s, const struct masks *cand, int n, double *obj,
 	for (int i = 0; i < n; i++) {
 		if (feasible[i] < 0)
 			continue;
-		obj[i] = s->evs[feasible[i]].objective;
+		obj[i] = merit(s->pb, &s->evs[feasible[i]]);
 		s->evals++;
 		if (obj[i] < s->best_seen)
 			s->best_seen = obj[i];
@@ -320,10 +336,10 @@ static double cont_objective(unsigned n, const double *x, double *grad, void *da
 		return 1e300;
 	}
 	s->evals++;
-	if (e.objective < s->best_seen)
-		s->best_seen = e.objective;
+	if (merit(s->pb, &e) < s->best_seen)
+		s->best_seen = merit(s->pb, &e);
 	trace_add(s->trace, s->best_seen, 2);
-	return e.objective;
+	return merit(s->pb, &e);
 }
 
 static int continuous(struct search *s, const struct masks *ms, struct plan *out, double *obj)
@@ -383,7 +399,8 @@ int plan_search(const struct plan_problem *pb, const struct plan_search_options 
 	if (o->max_patterns < 1 || o->max_patterns > PLAN_MAX_PATTERNS || pb->led_count < 1 ||
 	    pb->led_count > PLAN_MAX_LEDS || !(o->budget_us > 0) || !(o->min_exposure_us > 0) ||
 	    !(o->max_exposure_us >= o->min_exposure_us) || o->restarts < 0 || o->max_steps < 1 ||
-	    o->continuous_evals < 0)
+	    o->continuous_evals < 0 || !(pb->min_direction_share >= 0) ||
+	    pb->min_direction_share > 1 || (pb->min_direction_share > 0 && o->max_patterns < 3))
 		return -EINVAL;
 	s.plans = malloc(MAX_MOVES * sizeof(*s.plans));
 	s.evs = malloc(MAX_MOVES * sizeof(*s.evs));
@@ -451,7 +468,8 @@ int plan_search(const struct plan_problem *pb, const struct plan_search_options 
 			o->progress(o->user, "continuous", s.evals, fmin(cobj, top_obj));
 	}
 	ret = plan_evaluate(pb, best, 1, best_eval, NULL);
-	if (!ret && isinf(best_eval->objective))
+	if (!ret && (isinf(best_eval->objective) ||
+		     best_eval->direction_share < pb->min_direction_share - DIRECTION_SHARE_TOL))
 		ret = -ERANGE;
 out:
 	free(s.plans);

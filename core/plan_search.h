@@ -15,7 +15,12 @@
  * `restarts` random plans drawn from rng_stream(seed, r). Continuous phase: NLopt's Subplex
  * (LN_SBPLX, derivative free: the objective has kinks where a cap starts to bind) over the
  * drives of the on LEDs in [0, 1] and the time weights in [0.05, 1], from the best plan.
- * Deterministic: every tie goes to the first candidate in a fixed order. */
+ * Deterministic: every tie goes to the first candidate in a fixed order.
+ *
+ * The patterns must light the pearl from three independent directions when the problem asks
+ * (plan_problem.min_direction_share > 0, plan_directions.h): every phase minimises the bound
+ * plus an exact penalty on the direction share's shortfall, and the plan returned has the
+ * share to within 10⁻³. */
 #ifndef PEARLRIG_PLAN_SEARCH_H
 #define PEARLRIG_PLAN_SEARCH_H
 
@@ -56,7 +61,9 @@ int plan_allocate_exposures(const struct plan_problem *pb, const struct plan_sea
 			    struct plan *plan, const double *u);
 
 /* Search. best receives the plan, best_eval its evaluation; trace (may be NULL) the
- * objective history. Returns 0, -EINVAL (bad options), -ERANGE (no feasible plan), -ENOMEM. */
+ * history of the search's merit (the objective, plus the direction penalty while short).
+ * Returns 0, -EINVAL (bad options; also a direction share asked of fewer than 3 patterns),
+ * -ERANGE (no feasible plan), -ENOMEM. */
 int plan_search(const struct plan_problem *pb, const struct plan_search_options *o,
 		struct plan *best, struct plan_eval *best_eval, struct plan_search_trace *trace);
 

@@ -1,13 +1,15 @@
 /* The lighting search (core/plan_search.c) on problems whose answer is known: a parameter
  * visible only under a grazing LED (dimmer than the others) must make the search light it;
  * with one pattern and no continuous phase the search finds the exhaustive optimum over
- * every on-set; exposures follow the caps and the budget; a seed gives one plan. */
+ * every on-set; exposures follow the caps and the budget; a seed gives one plan; a least
+ * direction share is kept where the unconstrained plan repeats one LED. */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <setjmp.h>
 #include <cmocka.h>
 
+#include "plan_directions.h"
 #include "plan_fisher.h"
 #include "plan_search.h"
 #include "rng.h"
@@ -280,6 +282,62 @@ static void test_deterministic(void **state)
 		plan_pearl_free(&pearls[i]);
 }
 
+/* Unconstrained, the best plan repeats LED 0 (four times dimmer, so four times the exposure
+ * before it saturates and a quarter of the shot noise: every pattern is LED 0 alone, one
+ * direction); with a least direction share (plan_directions.h) the search returns a plan
+ * that has it, within the budget and the saturation level, at a bound no better. */
+static void test_three_directions_kept(void **state)
+{
+	enum { PEARLS = 3, L = 4 };
+	struct plan_pearl pearls[PEARLS];
+	struct plan_problem pb;
+	struct plan_search_options o;
+	struct plan free_plan, held;
+	struct plan_eval ef, eh;
+	static const double brightness[L] = { 0.25, 1, 1, 1 };
+	bool visible[L][P];
+	struct rng r;
+
+	(void)state;
+	for (int l = 0; l < L; l++)
+		for (int p = 0; p < P; p++)
+			visible[l][p] = true;
+	rng_stream(&r, 5, 0);
+	for (int i = 0; i < PEARLS; i++)
+		make_pearl(&pearls[i], L, brightness, (const bool(*)[P])visible, &r);
+	make_problem(&pb, pearls, PEARLS, L);
+	for (int l = 0; l < L; l++) { /* a 45° ring */
+		pb.irradiance[l][0] = sin(M_PI / 4) * cos(l * M_PI / 2);
+		pb.irradiance[l][1] = sin(M_PI / 4) * sin(l * M_PI / 2);
+		pb.irradiance[l][2] = cos(M_PI / 4);
+	}
+	plan_search_options_default(&o);
+	o.max_patterns = 4;
+	o.budget_us = 8000;
+	o.continuous_evals = 200;
+
+	assert_int_equal(plan_search(&pb, &o, &free_plan, &ef, NULL), 0);
+	for (int k = 0; k < free_plan.pattern_count; k++)
+		for (int l = 1; l < L; l++)
+			assert_true(free_plan.drive[k][l] == 0);
+	assert_true(ef.direction_share < 1e-12);
+
+	pb.min_direction_share = 0.25;
+	assert_int_equal(plan_search(&pb, &o, &held, &eh, NULL), 0);
+	assert_true(eh.direction_share >= 0.25 - 1e-3);
+	assert_double_equal(eh.direction_share,
+			    plan_direction_share(pb.irradiance, L, &held), 1e-15);
+	assert_true(plan_peak_level(&pb, &held) <= 0.9 * (1 + 1e-9));
+	assert_true(eh.capture_us <= o.budget_us * (1 + 1e-9));
+	assert_true(eh.objective >= ef.objective * (1 - 1e-9));
+
+	/* three directions cannot come from fewer than three patterns */
+	o.max_patterns = 2;
+	assert_int_equal(plan_search(&pb, &o, &held, &eh, NULL), -EINVAL);
+	for (int i = 0; i < PEARLS; i++)
+		plan_pearl_free(&pearls[i]);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -287,6 +345,7 @@ int main(void)
 		cmocka_unit_test(test_exhaustive_optimum),
 		cmocka_unit_test(test_exposure_allocation),
 		cmocka_unit_test(test_deterministic),
+		cmocka_unit_test(test_three_directions_kept),
 	};
 
 	return cmocka_run_group_tests(tests, NULL, NULL);
