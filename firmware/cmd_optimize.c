@@ -37,19 +37,27 @@
 #define CMD "optimize"
 #define ARAGONITE_FD_NM 5.0
 #define MAX_CANDIDATE_RINGS 8
+/* the least direction share (core/plan_directions.h) by default. Measured with evaluate on
+ * config/sim.ini (40 pearls, seed 2002; docs/model.md, "Three directions"): plans at 0 and
+ * 0.25 graded the surface wrong (half and 60 % right), the shipped plan (0.39) and the
+ * optimised one at 0.49 right; 0.35 lies between and admits the shipped plan. */
+#define DEFAULT_DIRECTION_SHARE 0.35
 
 static const char optimize_usage[] =
 	"Usage: pearlrig optimize --rig FILE --out PLAN.ini [--population N] [--patterns K]\n"
 	"                         [--budget-ms T] [--seed S] [--candidates ring:EL:AZSTEP,...]\n"
 	"                         [--downsample N] [--restarts N] [--evals N] [--exact-check N]\n"
 	"                         [--saturation LEVEL] [--highlight-share F] [--grades FILE]\n"
+	"                         [--min-direction-share S]\n"
 	"\n"
 	"Chooses the rig's lighting by simulation: renders one image per LED (and its\n"
 	"derivatives) for N synthetic pearls of the rig's population, then searches which LEDs\n"
 	"are on in each of 1..K patterns, their powers and the exposures, for the smallest\n"
 	"Cramer-Rao bound on the graded parameters (ln roughness: luster; blemish density:\n"
 	"surface) in units of their class widths, the nuisance parameters marginalised, within\n"
-	"the capture-time budget and without saturating the population's brightest pearl.\n"
+	"the capture-time budget, without saturating the population's brightest pearl, and\n"
+	"with the patterns lighting the pearl from three independent directions (the grader\n"
+	"estimates the grain's tilt per pixel from them).\n"
 	"Writes PLAN.ini ([pattern opt-N] sections and a [plan] steps line: include it from the\n"
 	"rig's [plan] with include = PLAN.ini), PLAN.sheet.png (a reference pearl under each\n"
 	"pattern: the rig's plan on top, the optimised one below), PLAN.objective.dat and\n"
@@ -76,6 +84,11 @@ static const char optimize_usage[] =
 	"                      other pixel stays below LEVEL (default 0.02; 0 = no pixel clips)\n"
 	"  --grades FILE       grade table (default: the rig's [grading] table, else grades.ini\n"
 	"                      beside the rig file)\n"
+	"  --min-direction-share S  the least share of the lighting's information in its\n"
+	"                      weakest direction, 3 lambda_min(M) / tr(M) with M the patterns'\n"
+	"                      irradiance vectors' exposure-weighted scatter: 0 for one LED mix\n"
+	"                      repeated, 0.75 for each LED of a 45-degree ring alone (default\n"
+	"                      0.35; 0 = no constraint; above 0 needs K >= 3)\n"
 	"Exit: 0 done, 1 no feasible plan or a file could not be written, 2 bad options/config,\n"
 	"4 internal error.\n";
 
@@ -86,7 +99,7 @@ struct ring {
 struct opt_args {
 	const char *rig_path, *out_path, *grades_path;
 	int population, patterns, downsample, restarts, evals, exact_check;
-	double budget_ms, saturation, highlight_share;
+	double budget_ms, saturation, highlight_share, min_direction_share;
 	uint64_t seed;
 	int ring_count;
 	struct ring rings[MAX_CANDIDATE_RINGS];
@@ -227,7 +240,7 @@ bad:
 static int parse_args(int argc, char **argv, struct opt_args *a)
 {
 	enum { O_RIG = 256, O_OUT, O_POP, O_PAT, O_BUDGET, O_SEED, O_CAND, O_DS, O_RESTARTS,
-	       O_EVALS, O_EXACT, O_SAT, O_GRADES, O_HL };
+	       O_EVALS, O_EXACT, O_SAT, O_GRADES, O_HL, O_DIRS };
 	static const struct option longopts[] = {
 		{ "rig", required_argument, NULL, O_RIG },
 		{ "out", required_argument, NULL, O_OUT },
@@ -243,6 +256,7 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 		{ "saturation", required_argument, NULL, O_SAT },
 		{ "grades", required_argument, NULL, O_GRADES },
 		{ "highlight-share", required_argument, NULL, O_HL },
+		{ "min-direction-share", required_argument, NULL, O_DIRS },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
@@ -258,6 +272,7 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 	a->budget_ms = -1;
 	a->saturation = 0.9;
 	a->highlight_share = 0.02;
+	a->min_direction_share = DEFAULT_DIRECTION_SHARE;
 	a->seed = 1;
 	optind = 1;
 	while ((c = cli_getopt(CMD, argc, argv, ":h", longopts)) != -1) {
@@ -315,6 +330,10 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 		case O_SAT:
 			bad = cli_parse_double(CMD, "--saturation", optarg, 0.01, 1, &a->saturation);
 			break;
+		case O_DIRS:
+			bad = cli_parse_double(CMD, "--min-direction-share", optarg, 0, 1,
+					       &a->min_direction_share);
+			break;
 		default:
 			return -EINVAL;
 		}
@@ -323,6 +342,11 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 	}
 	if (cli_reject_positional(CMD, argc, argv))
 		return -EINVAL;
+	if (a->min_direction_share > 0 && a->patterns < 3) {
+		cli_error(CMD, "--patterns %d: patterns from three independent directions need "
+			  "K >= 3 (or --min-direction-share 0)", a->patterns);
+		return -EINVAL;
+	}
 	if (!a->rig_path || !a->out_path) {
 		cli_error(CMD, "%s is required (see --help)", a->rig_path ? "--out PLAN.ini" :
 									  "--rig FILE");
@@ -456,6 +480,10 @@ static int setup_leds(struct ctx *c)
 
 		for (int k = 0; k < 3; k++)
 			c->enclosure[l][k] = g->enclosure_rgb[k] * share;
+		/* the LED's irradiance vector at the seat: power / r² toward the LED */
+		for (int k = 0; k < 3; k++)
+			c->pb.irradiance[l][k] =
+				d2 > 0 ? c->leds[l].light.power / d2 * p[k] / sqrt(d2) : 0;
 	}
 	return 0;
 }
@@ -740,6 +768,7 @@ static void print_report(const struct ctx *c, const struct summary *b, const str
 			 double search_s)
 {
 	const char *before_names[PLAN_MAX_PATTERNS];
+	char lab[64];
 
 	for (int k = 0; k < c->before.pattern_count; k++)
 		before_names[k] = c->cfg->patterns[c->cfg->steps[c->fit_step[k]].pattern].name;
@@ -768,6 +797,8 @@ static void print_report(const struct ctx *c, const struct summary *b, const str
 	printf("%-34s %16.3f %16.3f\n", "front-lit capture ms", b->approx.capture_us / 1000,
 	       a->approx.capture_us / 1000);
 	printf("%-34s %16.3f %16.3f\n", "brightest frame value", b->peak_level, a->peak_level);
+	snprintf(lab, sizeof(lab), "direction share (at least %.3g)", c->pb.min_direction_share);
+	printf("%-34s %16.3f %16.3f\n", lab, b->approx.direction_share, a->approx.direction_share);
 	if (c->a.exact_check > 0)
 		printf("%-34s %8.4g/%-7.4g %8.4g/%-7.4g\n", "exact check (first pearls) ap/ex",
 		       b->check_approx, b->check_exact, a->check_approx, a->check_exact);
@@ -861,6 +892,9 @@ static int write_plan(const struct ctx *c, const struct plan *pl, char names[][R
 		b->approx.objective, a->approx.objective);
 	fprintf(f, "# expected grade accuracy: rig plan %.4f, this plan %.4f\n",
 		b->accuracy_approx, a->accuracy_approx);
+	fprintf(f, "# direction share (the weakest lighting direction's, at least %.3g): rig plan "
+		   "%.3f, this plan %.3f\n", c->pb.min_direction_share, b->approx.direction_share,
+		a->approx.direction_share);
 	if (extra) {
 		fprintf(f, "# This plan uses %d candidate LEDs: the rig needs [lights] channels = %d "
 			   "and in [geometry]:\n", extra, channels + extra);
@@ -1076,6 +1110,7 @@ static int run(struct ctx *c)
 	c->pb.graded_scale[0] = class_scale(c->table.luster, c->table.luster_count, true);
 	c->pb.graded_scale[1] = class_scale(c->table.surface, c->table.surface_count, false);
 	c->pb.settle_us = c->cfg->settle_ms * 1000.0;
+	c->pb.min_direction_share = c->a.min_direction_share;
 	c->pb.led_count = c->led_count;
 	c->pb.pearl_count = c->a.population;
 	c->pb.rank = c->rank;
@@ -1144,7 +1179,8 @@ static int run(struct ctx *c)
 	if (ret == -ERANGE) {
 		if (c->rank == 0)
 			cli_error(CMD, "no feasible plan: the budget cannot hold a pattern that does "
-				  "not saturate");
+				  "not saturate, or no plan found reaches --min-direction-share %g",
+				  c->a.min_direction_share);
 		plan_search_trace_free(&trace);
 		return PEARLRIG_EXIT_FAILED;
 	}

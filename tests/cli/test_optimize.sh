@@ -28,7 +28,7 @@ write_rig() { # FILE [PLAN LINES...]
 write_rig "$rig" "[plan]" "steps = ring:3000, right:6000" "settle_ms = 0"
 cp "$repo/config/grades.ini" "$tmp/grades.ini"
 
-small="--population 3 --patterns 2 --restarts 1 --evals 60 --seed 4 --exact-check 2"
+small="--population 3 --patterns 3 --restarts 1 --evals 60 --seed 4 --exact-check 2"
 
 # --- help and bad input -------------------------------------------------------------------
 
@@ -36,7 +36,8 @@ pr optimize --help
 [ "$status" -eq 0 ] && grep -q '^Usage: pearlrig optimize' "$tmp/out" && [ ! -s "$tmp/err" ]
 result "optimize --help exits 0 with usage on stdout" $?
 missing=
-for o in --rig --out --population --patterns --budget-ms --seed --candidates --highlight-share; do
+for o in --rig --out --population --patterns --budget-ms --seed --candidates --highlight-share \
+	--min-direction-share; do
 	grep -qe "$o" "$tmp/out" || missing="$missing $o"
 done
 [ -z "$missing" ]
@@ -47,6 +48,8 @@ expect_error 2 "--candidates 'ring:95:45'" "a ring above 90 degrees is refused" 
 	optimize --rig "$rig" --out "$tmp/x.ini" --candidates ring:95:45
 expect_error 2 "--patterns" "--patterns 0 is refused" \
 	optimize --rig "$rig" --out "$tmp/x.ini" --patterns 0
+expect_error 2 "min-direction-share 0" "two patterns cannot span three directions: exits 2" \
+	optimize --rig "$rig" --out "$tmp/x.ini" --patterns 2
 expect_error 2 "no-such.ini" "a missing rig file exits 2" \
 	optimize --rig "$tmp/no-such.ini" --out "$tmp/x.ini"
 
@@ -75,6 +78,9 @@ awk -v p="$peak" 'BEGIN { exit !(p + 0 > 0 && p + 0 <= 0.9 + 1e-9) }'
 result "the optimised plan does not saturate (peak $peak)" $?
 awk -v t="$cap_ms" 'BEGIN { exit !(t + 0 > 0 && t + 0 <= 9.0 + 1e-6) }'
 result "the optimised plan keeps within the 9 ms budget ($cap_ms ms)" $?
+share=$(awk '/^direction share/ { print $NF }' "$tmp/report.txt")
+awk -v s="$share" 'BEGIN { exit !(s + 0 >= 0.35 - 1e-3) }'
+result "the optimised plan lights from three directions (share $share, at least 0.35)" $?
 
 # the files
 [ -s "$tmp/plan.ini" ] && grep -q '^\[pattern opt-1\]' "$tmp/plan.ini" &&
@@ -112,7 +118,7 @@ pr optimize --rig "$rig" $small --out "$tmp/plan2.ini"
 result "the same seed writes the same plan" $?
 
 # candidate LEDs: a grazing ring joins the four
-pr optimize --rig "$rig" --population 2 --patterns 2 --restarts 0 --evals 20 \
+pr optimize --rig "$rig" --population 2 --patterns 3 --restarts 0 --evals 20 \
 	--candidates ring:85:90 --out "$tmp/cand.ini"
 [ "$status" -eq 0 ] && grep -q ', 8 LEDs (4 candidates)' "$tmp/out" &&
 	awk '/^power/ { sub(/^power = /, ""); if (split($0, v, /, */) != 8) exit 1 }' \
@@ -132,7 +138,7 @@ result "a 15-pattern plan fits the config's lines and loads" $? "$(head -n 3 "$t
 
 # a budget the silhouette-free plan cannot hold at the shortest exposure
 expect_error 1 "no feasible plan" "an impossible budget exits 1" \
-	optimize --rig "$rig" --population 1 --patterns 2 --budget-ms 0.001 --out "$tmp/x.ini"
+	optimize --rig "$rig" --population 1 --patterns 3 --budget-ms 0.001 --out "$tmp/x.ini"
 
 # --- MPI: two ranks, the one-process plan ---------------------------------------------------
 
