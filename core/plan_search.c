@@ -321,6 +321,7 @@ static double cont_objective(unsigned n, const double *x, double *grad, void *da
 	struct search *s = c->s;
 	struct plan pl;
 	struct plan_eval e;
+	double f;
 	int ret, ok;
 
 	(void)n;
@@ -336,10 +337,11 @@ static double cont_objective(unsigned n, const double *x, double *grad, void *da
 		return 1e300;
 	}
 	s->evals++;
-	if (merit(s->pb, &e) < s->best_seen)
-		s->best_seen = merit(s->pb, &e);
+	f = merit(s->pb, &e);
+	if (f < s->best_seen)
+		s->best_seen = f;
 	trace_add(s->trace, s->best_seen, 2);
-	return merit(s->pb, &e);
+	return f;
 }
 
 static int continuous(struct search *s, const struct masks *ms, struct plan *out, double *obj)
