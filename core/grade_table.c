@@ -19,6 +19,7 @@
 #include <strings.h>
 
 #include "colour.h"
+#include "ini_lines.h"
 
 #define SHAPE_COUNT ((int)SHAPE_BAROQUE + 1)
 #define ALL_SHAPES ((1u << SHAPE_COUNT) - 1u)
@@ -48,9 +49,8 @@ struct grade_src {
 };
 
 struct parse {
-	FILE *file;
+	struct ini_lines in; /* the file, and the line the reader handed to inih last */
 	const char *path;
-	int line;          /* the line the reader handed to inih last */
 	int error_line;    /* first error found here (0: none) */
 	char error[512];
 	struct grade_table t;
@@ -81,7 +81,7 @@ static int fail_line(struct parse *p, int line, const char *fmt, ...)
 	return 0;
 }
 
-#define fail(p, ...) fail_line((p), (p)->line, __VA_ARGS__)
+#define fail(p, ...) fail_line((p), (p)->in.line, __VA_ARGS__)
 
 /* ---- values ------------------------------------------------------------------------------ */
 
@@ -183,7 +183,7 @@ static enum sec_kind open_single(struct parse *p, enum sec_kind kind, int *seen_
 		fail(p, "section [%s] appears twice (first at line %d)", p->sec_name, *seen_line);
 		return SEC_BAD;
 	}
-	*seen_line = p->line;
+	*seen_line = p->in.line;
 	return kind;
 }
 
@@ -223,7 +223,7 @@ static enum sec_kind open_colour(struct parse *p, enum sec_kind kind, const char
 	c->chroma_max = INFINITY;
 	c->hue_min_deg = 0;
 	c->hue_max_deg = 360;
-	src[*count].line = p->line;
+	src[*count].line = p->in.line;
 	p->idx = (*count)++;
 	return kind;
 }
@@ -249,7 +249,7 @@ static enum sec_kind open_grade(struct parse *p, const char *name)
 	snprintf(g->name, sizeof(g->name), "%s", name);
 	g->luster_worst = -1;
 	g->surface_worst = -1;
-	p->grade_src[p->t.grade_count].line = p->line;
+	p->grade_src[p->t.grade_count].line = p->in.line;
 	p->idx = p->t.grade_count++;
 	return SEC_GRADE;
 }
@@ -296,59 +296,23 @@ static enum sec_kind open_section(struct parse *p)
 	return SEC_BAD;
 }
 
-/* Checks inih does not make: section headers (empty sections too), indentation (inih would
- * take an indented line as a continuation of the last value). */
-static void check_line(struct parse *p, const char *line)
+/* ini_lines' callbacks: a section header opens the section, a bad line fails. */
+static void on_section(void *user, const char *name, size_t len)
 {
-	const char *start = line, *q;
-	size_t len;
+	struct parse *p = user;
 
-	if (p->line == 1 && !strncmp(start, "\xef\xbb\xbf", 3))
-		start += 3; /* a UTF-8 byte-order mark, which inih skips */
-	q = start + strspn(start, " \t");
-	if (*q == '\0' || *q == '\n' || *q == '\r' || *q == '#' || *q == ';')
-		return;
-	if (q != start) {
-		fail(p, "a line may not start with spaces or tabs");
-		return;
-	}
-	if (*q != '[')
-		return;
-	len = strcspn(q + 1, "]\n");
-	if (q[1 + len] != ']')
-		return; /* inih reports it as a syntax error */
 	if (len >= sizeof(p->sec_name))
 		len = sizeof(p->sec_name) - 1;
-	memcpy(p->sec_name, q + 1, len);
+	memcpy(p->sec_name, name, len);
 	p->sec_name[len] = '\0';
-	trim(p->sec_name);
 	p->sec = open_section(p);
 }
 
-/* inih reads through this so the handler knows which line it is on. */
-static char *read_line(char *str, int num, void *stream)
+static void on_line_error(void *user, const char *message)
 {
-	struct parse *p = stream;
-	char *s = fgets(str, num, p->file);
-	size_t len;
+	struct parse *p = user;
 
-	if (!s)
-		return NULL;
-	p->line++;
-	len = strlen(s);
-	if (len == (size_t)num - 1 && s[len - 1] != '\n' && !feof(p->file)) {
-		const char *q = s + strspn(s, " \t");
-		int c;
-
-		/* a long comment is fine: drop its tail; anything else is an error */
-		while ((c = fgetc(p->file)) != EOF && c != '\n')
-			;
-		if (*q != '#' && *q != ';')
-			fail(p, "line longer than %d characters", num - 2);
-		return s;
-	}
-	check_line(p, s);
-	return s;
+	fail(p, "%s", message);
 }
 
 /* ---- keys -------------------------------------------------------------------------------- */
@@ -361,7 +325,7 @@ static int size_key(struct parse *p, const char *name, const char *value)
 		return fail(p, "unknown key '%s' in [size] (known: step_mm)", name);
 	if (p->step_line)
 		return fail(p, "'step_mm' is set twice in [size] (first at line %d)", p->step_line);
-	p->step_line = p->line;
+	p->step_line = p->in.line;
 	if (parse_number(value, false, &v) || !(v > 0) || v > 10)
 		return fail(p, "step_mm = '%s' is not a number in (0, 10]", value);
 	p->t.size_step_mm = v;
@@ -377,7 +341,7 @@ static int overtone_settings_key(struct parse *p, const char *name, const char *
 	if (p->min_chroma_line)
 		return fail(p, "'min_chroma' is set twice in [overtone] (first at line %d)",
 			    p->min_chroma_line);
-	p->min_chroma_line = p->line;
+	p->min_chroma_line = p->in.line;
 	if (parse_number(value, false, &v) || v < 0 || v > 200)
 		return fail(p, "min_chroma = '%s' is not a CIELAB chroma in [0, 200]", value);
 	p->t.overtone_min_chroma = v;
@@ -420,7 +384,7 @@ static int class_key(struct parse *p, bool luster, const char *name, const char 
 	}
 	snprintf(list[*count].name, sizeof(list[0].name), "%s", name);
 	list[*count].bound = v;
-	lines[*count] = p->line;
+	lines[*count] = p->in.line;
 	(*count)++;
 	return 1;
 }
@@ -445,7 +409,7 @@ static int colour_key(struct parse *p, bool body, const char *name, const char *
 	if (*seen)
 		return fail(p, "'%s' is set twice in [%s %s] (first at line %d)", name, word,
 			    c->name, *seen);
-	*seen = p->line;
+	*seen = p->in.line;
 	if (seen == &src->hue_line) {
 		if (parse_pair(value, false, v) || v[0] < 0 || v[0] > 360 || v[1] < 0 ||
 		    v[1] > 360 || v[0] == v[1])
@@ -482,7 +446,7 @@ static int grade_key(struct parse *p, const char *name, const char *value)
 		if (*line)
 			return fail(p, "'%s' is set twice in [grade %s] (first at line %d)", name,
 				    g->name, *line);
-		*line = p->line;
+		*line = p->in.line;
 		if (!*value)
 			return fail(p, "%s: give the worst %s class grade %s allows", name, name,
 				    g->name);
@@ -496,7 +460,7 @@ static int grade_key(struct parse *p, const char *name, const char *value)
 	if (src->shapes_line)
 		return fail(p, "'shapes' is set twice in [grade %s] (first at line %d)", g->name,
 			    src->shapes_line);
-	src->shapes_line = p->line;
+	src->shapes_line = p->in.line;
 	snprintf(buf, sizeof(buf), "%s", value);
 	n = split_list(buf, fields, 2 * SHAPE_COUNT);
 	if (n < 0)
@@ -706,8 +670,11 @@ int grade_table_load(const char *path, struct grade_table *table, char *err, siz
 		return -ENOMEM;
 	}
 	p->path = path;
-	p->file = fopen(path, "r");
-	if (!p->file) {
+	p->in.file = fopen(path, "r");
+	p->in.user = p;
+	p->in.on_section = on_section;
+	p->in.on_error = on_line_error;
+	if (!p->in.file) {
 		ret = -errno;
 		snprintf(err, err_len, "%s: %s", path, strerror(errno));
 		free(p);
@@ -716,8 +683,8 @@ int grade_table_load(const char *path, struct grade_table *table, char *err, siz
 	snprintf(p->t.path, sizeof(p->t.path), "%s", path);
 	p->t.size_step_mm = SIZE_STEP_DEFAULT_MM;
 	p->t.overtone_min_chroma = 0;
-	line = ini_parse_stream(read_line, p, on_key, p);
-	fclose(p->file);
+	line = ini_parse_stream(ini_lines_read, &p->in, on_key, p);
+	fclose(p->in.file);
 	if (line < 0) {
 		snprintf(err, err_len, "%s: out of memory", path);
 		free(p);

@@ -16,6 +16,7 @@
 #include <unistd.h>
 
 #include "illuminant.h"
+#include "ini_lines.h"
 
 enum section {
 	SEC_LIGHTS = 1 << 0,
@@ -221,18 +222,17 @@ struct parse_ctx {
 /* One file being read: the config, an included plan, or the calibration file. */
 struct parse_file {
 	struct parse_ctx *ctx;
-	FILE *file;
+	struct ini_lines in; /* the file, and the line the reader handed to inih last */
 	const char *path;
 	char dir[RIG_PATH_LEN];
 	unsigned allowed; /* sections this file may hold */
 	int depth;
-	int line;         /* the line the reader handed to inih last */
 	int error_line;   /* first error in this file (0: none) */
 };
 
 static void loc_set(struct loc *loc, const struct parse_file *pf)
 {
-	snprintf(loc->text, sizeof(loc->text), "%s:%d", pf->path, pf->line);
+	snprintf(loc->text, sizeof(loc->text), "%s:%d", pf->path, pf->in.line);
 }
 
 /* The first error wins; later ones are ignored. Returns 0 (inih: stop this key). */
@@ -273,7 +273,7 @@ static int fail_file(struct parse_file *pf, const char *fmt, ...)
 
 	loc_set(&loc, pf);
 	if (!pf->error_line && !pf->ctx->failed)
-		pf->error_line = pf->line;
+		pf->error_line = pf->in.line;
 	va_start(ap, fmt);
 	vfail_at(pf->ctx, loc.text, fmt, ap);
 	va_end(ap);
@@ -534,62 +534,24 @@ static void open_section(struct parse_file *pf, const char *name)
 	cfg->pattern_count++;
 }
 
-/* Checks inih does not make: section headers (empty sections too), indentation (inih would
- * take an indented line as a continuation of the last value). */
-static void check_line(struct parse_file *pf, const char *line)
+/* ini_lines' callbacks: a section header opens the section, a bad line fails. */
+static void on_section(void *user, const char *name, size_t len)
 {
-	const char *start = line, *p;
-	char name[RIG_NAME_LEN + 16];
-	size_t len;
+	struct parse_file *pf = user;
+	char buf[RIG_NAME_LEN + 16];
 
-	if (pf->line == 1 && !strncmp(start, "\xef\xbb\xbf", 3))
-		start += 3; /* a UTF-8 byte-order mark, which inih skips */
-	p = start + strspn(start, " \t");
-	if (*p == '\0' || *p == '\n' || *p == '\r' || *p == '#' || *p == ';')
-		return;
-	if (p != start) {
-		fail_file(pf, "a line may not start with spaces or tabs");
-		return;
-	}
-	if (*p != '[')
-		return;
-	len = strcspn(p + 1, "]\n");
-	if (p[1 + len] != ']')
-		return; /* inih reports it as a syntax error */
-	while (len > 0 && (p[len] == ' ' || p[len] == '\t'))
-		len--;
-	if (len >= sizeof(name)) {
+	if (len >= sizeof(buf)) {
 		fail_file(pf, "section name too long");
 		return;
 	}
-	snprintf(name, sizeof(name), "%.*s", (int)len, p + 1);
-	open_section(pf, name);
+	memcpy(buf, name, len);
+	buf[len] = '\0';
+	open_section(pf, buf);
 }
 
-/* inih reads through this so the handler knows which line it is on. */
-static char *read_line(char *str, int num, void *stream)
+static void on_line_error(void *user, const char *message)
 {
-	struct parse_file *pf = stream;
-	char *s = fgets(str, num, pf->file);
-	size_t len;
-
-	if (!s)
-		return NULL;
-	pf->line++;
-	len = strlen(s);
-	if (len == (size_t)num - 1 && s[len - 1] != '\n' && !feof(pf->file)) {
-		const char *p = s + strspn(s, " \t");
-		int c;
-
-		/* a long comment is fine: drop its tail; anything else is an error */
-		while ((c = fgetc(pf->file)) != EOF && c != '\n')
-			;
-		if (*p != '#' && *p != ';')
-			fail_file(pf, "line longer than %d characters", num - 2);
-		return s;
-	}
-	check_line(pf, s);
-	return s;
+	fail_file(user, "%s", message);
 }
 
 /* ---- keys ----------------------------------------------------------------------------- */
@@ -931,7 +893,7 @@ static int apply_key(struct parse_file *pf, const struct rig_key *k, const char 
 		loc_set(&from, pf);
 		parse_file_at(ctx, path, SEC_INCLUDED, pf->depth + 1, &from);
 		if (ctx->failed && !pf->error_line)
-			pf->error_line = pf->line;
+			pf->error_line = pf->in.line;
 		return ctx->failed ? 0 : 1;
 	}
 	}
@@ -1000,8 +962,11 @@ static int parse_file_at(struct parse_ctx *ctx, const char *path, unsigned allow
 	struct parse_file pf = { .ctx = ctx, .path = path, .allowed = allowed, .depth = depth };
 	int line;
 
-	pf.file = fopen(path, "r");
-	if (!pf.file) {
+	pf.in.file = fopen(path, "r");
+	pf.in.user = &pf;
+	pf.in.on_section = on_section;
+	pf.in.on_error = on_line_error;
+	if (!pf.in.file) {
 		int ret = -errno;
 
 		if (from)
@@ -1011,8 +976,8 @@ static int parse_file_at(struct parse_ctx *ctx, const char *path, unsigned allow
 		return ret;
 	}
 	dir_of(path, pf.dir, sizeof(pf.dir));
-	line = ini_parse_stream(read_line, &pf, on_key, &pf);
-	fclose(pf.file);
+	line = ini_parse_stream(ini_lines_read, &pf.in, on_key, &pf);
+	fclose(pf.in.file);
 	if (line < 0)
 		return fail_at(ctx, path, "out of memory"), -ENOMEM;
 	/* inih's own syntax errors come before any later error of ours */
