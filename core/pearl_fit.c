@@ -84,6 +84,11 @@
 #include "render_noise.h"
 #include "rng.h"
 
+/* κ of the grain's broadening under config/sim.ini's plan (56 sim spheres, seeds 11 and 21:
+ * the smooth fit's m_fit against the truth; the theory's 1 were the highlight's whole tilt
+ * unexplained, the tilt estimate explains a little of it near the highlight) */
+#define GRAIN_KAPPA 0.9
+#define GRAIN_KAPPA_SD 0.3
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)
@@ -155,6 +160,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->focus_limit = 0.7;
 	opt->shape_tilt_limit_rad = 0.02;
 	opt->model_error_rel = 0.02;
+	opt->grain_kappa = GRAIN_KAPPA;
+	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
 	opt->grain_normals = true;
@@ -3275,6 +3282,8 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->starts >= 1 && o->starts <= 8 && o->residual_limit > 0 &&
 	       o->identifiable_rel > 0 && o->saturated_limit > 0 && o->focus_limit >= 0 &&
 	       o->shape_tilt_limit_rad > 0 && o->model_error_rel >= 0 &&
+	       o->grain_kappa >= 0 && o->grain_kappa <= 2 && o->grain_kappa_sd >= 0 &&
+	       o->grain_kappa_sd <= 2 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -3359,13 +3368,10 @@ static void result_init(struct pearl_fit_result *r)
 	r->highlight_scale = 1;
 }
 
-/* The roughness under the grain's broadening (fit_run): m² = m_fit² − 2 (κ σ_t)², floored at
- * (m_fit / 4)². κ measured on the sim's spheres (30 pearls, grain 0-1, seed 11): the smooth
- * fit's m_fit against the truth gives κ = 0.9 ± 0.3 (the theory's 1 were the highlight's
- * whole tilt unexplained; the tilt estimate explains a little of it near the highlight). */
-#define GRAIN_KAPPA 0.9
 #define SHAPE_GRAIN_SHARE 0.15
-#define GRAIN_KAPPA_SD 0.3
+
+/* The roughness under the grain's broadening (fit_run): m² = m_fit² − 2 (κ σ_t)², floored at
+ * (m_fit / 4)² (κ: pearl_fit_options.grain_kappa). */
 
 static double roughness_less_grain(double m_fit, double sigma_t, double kappa)
 {
@@ -3584,11 +3590,12 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		 * of the grain's tilt the highlight sees unexplained (the tilt estimate leaves
 		 * out the highlight's own pixels); so m² = m_fit² − 2 (κ σ_t)², floored at
 		 * (m_fit / 4)², and the spread of κ counts as a standard error of ln m */
-		double m_lo = roughness_less_grain(m, sigma_t, GRAIN_KAPPA + GRAIN_KAPPA_SD);
-		double m_hi = roughness_less_grain(m, sigma_t, GRAIN_KAPPA - GRAIN_KAPPA_SD);
+		double k = opt->grain_kappa, k_sd = opt->grain_kappa_sd;
+		double m_lo = roughness_less_grain(m, sigma_t, k + k_sd);
+		double m_hi = roughness_less_grain(m, sigma_t, fmax(0, k - k_sd));
 		double sys = 0.5 * log(m_hi / m_lo);
 
-		m = roughness_less_grain(m, sigma_t, GRAIN_KAPPA);
+		m = roughness_less_grain(m, sigma_t, k);
 		r->param[FIT_DIAMETER_MM].value = f->g.diameter;
 		r->param[FIT_DIAMETER_MM].stderr_ = scale * sqrt(cov[(nl + 4) * npar + nl + 4]);
 		for (int c = 0; c < 3; c++) {

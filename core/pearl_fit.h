@@ -104,6 +104,14 @@ struct pearl_fit_options {
 				      * texture (what no smooth model of a textured pearl gets
 				      * right: rings crowding at the limb, spots beyond the
 				      * blemish zone); default 0.02 */
+	/* The grain's broadening of the highlight the roughness is corrected for: m² = m_fit² −
+	 * 2 (κ σ_t)², κ the share of the grain's rms tilt σ_t the highlight still sees, a
+	 * property of the plan (how well its lights pin down the per-pixel tilt); its spread
+	 * counts as a standard error of ln m. Default 0.9 ± 0.3, measured on the sim's spheres
+	 * under config/sim.ini's plan; `pearlrig evaluate` reports the κ its graded pearls
+	 * imply, to set for another plan ([grading] grain_kappa, grain_kappa_sd). */
+	double grain_kappa;
+	double grain_kappa_sd;
 };
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);

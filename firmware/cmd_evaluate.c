@@ -63,6 +63,7 @@ struct eval_row {
 	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
 	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
 	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
+	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
 	double seconds, confidence;
 };
 
@@ -109,6 +110,23 @@ static int colour_index(const struct grade_colour *list, int count, const char *
 	return count; /* GRADE_COLOUR_OTHER */
 }
 
+
+/* The κ of the fitter's grain correction (pearl_fit_options.grain_kappa) this pearl's truth
+ * implies: m_fit² = m² + 2 (κ σ_t)², from the fit's raw roughness and grain tilt, for a fit
+ * that explains the frames (graded or not identifiable) with grain enough to tell (σ_t ≥
+ * 0.02 rad); NAN otherwise. */
+#define KAPPA_MIN_TILT_RAD 0.02
+
+static double implied_kappa(const struct pearl_fit_result *fit, double m_true)
+{
+	double mf = fit->roughness_fit_m, st = fit->grain_tilt_rad;
+
+	if ((fit->status != FIT_OK && fit->status != FIT_NOT_IDENTIFIABLE) || !(mf > 0) ||
+	    !(st >= KAPPA_MIN_TILT_RAD) || !(m_true > 0))
+		return NAN;
+	return sqrt(fmax(0, mf * mf - m_true * m_true) / 2) / st;
+}
+
 static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_result *res)
 {
 	const struct grader *g = ev->g;
@@ -120,6 +138,7 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	struct grade_result truth_grade;
 	int n = g->cfg->step_count, ret;
 
+	row->kappa = NAN; /* until the fit says otherwise */
 	for (int i = 0; i < n; i++) {
 		imgs[i] = &slot->frames[i].rgb;
 		cimgs[i] = imgs[i];
@@ -161,6 +180,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->size_mm[0] = truth_grade.size_mm;
 	row->roughness_m[0] = truth_in.roughness_m;
 	row->grain = slot->truth.grain;
+	if (strcmp(res->status_name, "fit-error"))
+		row->kappa = implied_kappa(&res->fit, truth_in.roughness_m);
 	if (!res->graded)
 		return;
 	row->grade[1] = res->grade.grade;
@@ -324,6 +345,31 @@ static double share(int a, int b)
 	return b ? (double)a / b : NAN;
 }
 
+/* κ over the pearls: its rms (the correction takes κ², so the rms is the κ that leaves ln m
+ * unbiased on average) and its standard deviation (the spread one pearl's has). */
+struct kappa_stats {
+	int n;
+	double rms, sd;
+};
+
+static struct kappa_stats kappa_stats(const struct eval_row *rows, int n)
+{
+	struct kappa_stats ks = { 0, NAN, NAN };
+	double sum = 0, sum2 = 0;
+
+	for (int i = 0; i < n; i++)
+		if (rows[i].done && rows[i].captured && isfinite(rows[i].kappa)) {
+			sum += rows[i].kappa;
+			sum2 += rows[i].kappa * rows[i].kappa;
+			ks.n++;
+		}
+	if (ks.n > 0)
+		ks.rms = sqrt(sum2 / ks.n);
+	if (ks.n > 1)
+		ks.sd = sqrt(fmax(0, (sum2 - sum * sum / ks.n) / (ks.n - 1)));
+	return ks;
+}
+
 static void print_number_json(double v)
 {
 	if (isfinite(v))
@@ -428,6 +474,13 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 			printf("%s error: mean %.4g, p95 %.4g, bias %+.4g (n %d)\n", errs[e].name,
 			       st.mean_abs, st.p95_abs, st.bias, st.n);
 		}
+		{
+			struct kappa_stats ks = kappa_stats(rows, n);
+
+			printf("grain kappa implied %.3f rms, sd %.3f (n %d fitted pearls with grain; "
+			       "the fitter's %.2f +- %.2f)\n", ks.rms, ks.sd, ks.n,
+			       ev->g->fit_options.grain_kappa, ev->g->fit_options.grain_kappa_sd);
+		}
 		printf("ungradable %d", captured - graded);
 		for (int k = 0; k < reasons_n; k++)
 			printf("%s %s %d", k ? "," : ":", reasons[k], reason_count[k]);
@@ -480,6 +533,16 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 		printf(",\"bias\":");
 		print_number_json(st.n ? st.bias : NAN);
 		putchar('}');
+	}
+	{
+		struct kappa_stats ks = kappa_stats(rows, n);
+
+		printf("},\"grain_kappa\":{\"n\":%d,\"rms\":", ks.n);
+		print_number_json(ks.rms);
+		printf(",\"sd\":");
+		print_number_json(ks.sd);
+		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", ev->g->fit_options.grain_kappa,
+		       ev->g->fit_options.grain_kappa_sd);
 	}
 	printf("},\"confusion\":{");
 	for (int f = 0; f < 6; f++) {

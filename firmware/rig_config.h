@@ -42,7 +42,9 @@
  *                 SIM_NACRE_PERIODS), responsivity_per_us (frame value per unit radiance per
  *                 µs at unity gain; required for a real camera, the sim's is
  *                 SENSOR_E_PER_RADIANCE_US / full_well_e), downsample, max_evaluations,
- *                 starts, residual_limit (pearl_fit_options; 0 = the fitter's defaults)
+ *                 starts, residual_limit, grain_kappa, grain_kappa_sd (pearl_fit_options;
+ *                 0 = the fitter's defaults; κ is the plan's: `pearlrig evaluate` reports
+ *                 what its graded pearls imply)
  *
  * Relative paths are relative to the directory of the file they are written in. Unknown
  * sections and keys, repeated keys, values out of range are errors. */
@@ -79,6 +81,7 @@ struct rig_grading {
 	double responsivity_per_us;
 	int downsample, max_evaluations, starts;
 	double residual_limit;
+	double grain_kappa, grain_kappa_sd;
 };
 
 struct rig_config {

@@ -554,6 +554,28 @@ static void test_open_errors(void **state)
 	free(c);
 }
 
+/* The plan's grain kappa from [grading] reaches the fitter; unset, the fitter's default. */
+static void test_grain_kappa_option(void **state)
+{
+	struct rig_config *c = malloc(sizeof(*c));
+	struct pearl_fit_options def;
+	struct grader *g;
+
+	(void)state;
+	assert_non_null(c);
+	pearl_fit_options_default(&def);
+	assert_double_equal(grader->fit_options.grain_kappa, def.grain_kappa, 0);
+	assert_double_equal(grader->fit_options.grain_kappa_sd, def.grain_kappa_sd, 0);
+	*c = cfg;
+	c->grading.grain_kappa = 0.6;
+	c->grading.grain_kappa_sd = 0.1;
+	assert_int_equal(grader_open(&g, c, NULL, err, sizeof(err)), 0);
+	assert_double_equal(g->fit_options.grain_kappa, 0.6, 0);
+	assert_double_equal(g->fit_options.grain_kappa_sd, 0.1, 0);
+	grader_close(g);
+	free(c);
+}
+
 /* ---- perturbations ------------------------------------------------------------------------- */
 
 static void test_perturb_parse(void **state)
@@ -715,6 +737,7 @@ int main(void)
 		cmocka_unit_test(test_empty_seat_is_ungradable),
 		cmocka_unit_test(test_references_file),
 		cmocka_unit_test(test_open_errors),
+		cmocka_unit_test(test_grain_kappa_option),
 		cmocka_unit_test(test_perturb_parse),
 		cmocka_unit_test(test_jpeg_model_matches_encoder),
 		cmocka_unit_test(test_perturb_noise_and_defocus),

@@ -76,6 +76,20 @@ static void expect_error_at(const char *text, int line, const char *what)
 		fail_msg("expected '%s...%s', got '%s'", want, what, err);
 }
 
+/* The grain correction's kappa per plan ([grading] grain_kappa, grain_kappa_sd): read when
+ * given, 0 (the fitter's default) when not, refused out of range. */
+static void test_grain_kappa_keys(void **state)
+{
+	(void)state;
+	assert_int_equal(load("[grading]\ngrain_kappa = 0.62\ngrain_kappa_sd = 0.15\n"), 0);
+	assert_double_equal(cfg.grading.grain_kappa, 0.62, 0);
+	assert_double_equal(cfg.grading.grain_kappa_sd, 0.15, 0);
+	assert_int_equal(load("# defaults\n"), 0);
+	assert_double_equal(cfg.grading.grain_kappa, 0, 0);
+	expect_error_at("[grading]\ngrain_kappa = 3\n", 2, "grain_kappa");
+	expect_error_at("[grading]\ngrain_kappa_sd = -1\n", 2, "grain_kappa_sd");
+}
+
 static void test_defaults(void **state)
 {
 	(void)state;
@@ -577,6 +591,7 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_defaults),
+		cmocka_unit_test(test_grain_kappa_keys),
 		cmocka_unit_test(test_every_key),
 		cmocka_unit_test(test_active_low_one_value),
 		cmocka_unit_test(test_errors_name_the_line),

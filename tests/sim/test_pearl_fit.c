@@ -1006,6 +1006,9 @@ static void test_bad_input(void **state)
 	pearl_fit_options_default(&o);
 	o.downsample = 0;
 	assert_int_equal(pearl_fit(&rig, &bank, &in, &o, &r), -EINVAL);
+	pearl_fit_options_default(&o);
+	o.grain_kappa = 2.5;
+	assert_int_equal(pearl_fit(&rig, &bank, &in, &o, &r), -EINVAL);
 	/* frames missing */
 	in.frame_count = NPAT;
 	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
