@@ -328,7 +328,24 @@ struct fit {
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
 	int plain_cap;
+	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
+	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
+	 * by the first specular render after the samples change, dropped where they change
+	 * (sample_geometry_in, fine_build) and by render_static, which follows every change of
+	 * their normals (tilt_samples, texture_directions) */
+	struct render_specular_terms *terms[PEARL_FIT_MAX_LEDS][2];
+	int terms_ok;
 };
+
+static void terms_drop(struct fit *f)
+{
+	for (int g = 0; g < PEARL_FIT_MAX_LEDS; g++)
+		for (int k = 0; k < 2; k++) {
+			render_specular_terms_free(f->terms[g][k]);
+			f->terms[g][k] = NULL;
+		}
+	f->terms_ok = 0;
+}
 
 /* Free the arrays sized by the window (not smp, which sample_geometry owns). */
 static void fit_free_arrays(struct fit *f)
@@ -378,6 +395,7 @@ static void fit_free_arrays(struct fit *f)
 
 static void fit_free(struct fit *f)
 {
+	terms_drop(f);
 	fit_free_arrays(f);
 	free(f->smp);
 	memset(f, 0, sizeof(*f));
@@ -660,6 +678,7 @@ static int fine_build(struct fit *f)
 	struct render_context *ctx;
 
 	f->nfine = 0;
+	terms_drop(f);
 	if (f->ds < 2)
 		return 0;
 	for (int i = 0; i < f->ns; i++)
@@ -764,6 +783,7 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	err = render_prepare(&s, &ctx);
 	if (err)
 		return err;
+	terms_drop(f);
 	free(f->smp);
 	f->smp = NULL;
 	f->ns = 0;
@@ -838,12 +858,14 @@ static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], f
 
 /* Shade the samples with each LED group alone; copy the asked components per group. A
  * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
- * (unless none of its sub-samples is covered). */
+ * (unless none of its sub-samples is covered). The highlight and blur alone (a new
+ * roughness, blur or nacre entry) from the samples' terms (the same values). */
 static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
 		      float *hl, float *bl, float *mirror)
 {
 	struct render_context *ctx;
 	int err, d2 = f->ds * f->ds, np = 0;
+	int specular = !(s->mask & ~(RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR)));
 
 	if (f->ns > f->plain_cap) {
 		free(f->plain_idx);
@@ -873,8 +895,20 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 	err = render_prepare(s, &ctx);
 	if (err)
 		return err;
+	if (specular && !f->terms_ok) {
+		terms_drop(f);
+		for (int g = 0; g < f->G && !err; g++) {
+			err = render_specular_terms(ctx, f->plain_smp, np, f->gmask[g],
+						    &f->terms[g][0]);
+			if (!err)
+				err = render_specular_terms(ctx, f->fine_sub, f->nfine * d2,
+							    f->gmask[g], &f->terms[g][1]);
+		}
+		f->terms_ok = !err;
+	}
 	for (int g = 0; g < f->G && !err; g++) {
-		err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+		err = specular ? render_shade_specular(ctx, f->terms[g][0], f->shade) :
+				 render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
 		if (err)
 			break;
 		for (int k = 0; k < np; k++)
@@ -882,8 +916,9 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 				  bl, mirror);
 		if (f->nfine > 0) {
 			/* the flagged pixels: the mean over their sub-samples */
-			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g],
-						   f->fine_shade);
+			err = specular ? render_shade_specular(ctx, f->terms[g][1], f->fine_shade) :
+					 render_shade_samples(ctx, f->fine_sub, f->nfine * d2,
+							      f->gmask[g], f->fine_shade);
 			for (int k = 0; k < f->nfine && !err; k++) {
 				float mean[RENDER_COMPONENT_COUNT][3];
 				double cov = 0;
@@ -1002,6 +1037,7 @@ static int render_static(struct fit *f)
 	struct render_scene s;
 	int err;
 
+	terms_drop(f);
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_INTERFERENCE) |
 			    RENDER_MASK(RENDER_MIRROR), &s);
 	for (int c = 0; c < 3; c++)

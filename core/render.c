@@ -456,15 +456,98 @@ light_const(const struct render_context *ctx, const struct block *b, struct shad
 	}
 }
 
+/* A disc light seen from the point pos (relative to the pearl's centre): the unit direction
+ * l toward its centre, the irradiance factor e = 1/d² and t2 = tan²α of its angular radius α
+ * (r²/d²), which widens the lobes (light_general). */
+static inline __attribute__((always_inline)) void
+disc_light_at(const float lr[3], float r2, float px, float py, float pz, float l[3], float *e,
+	      float *t2)
+{
+	float dl[3] = { lr[0] - px, lr[1] - py, lr[2] - pz };
+	float d2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2], id = 1 / sqrtf(d2);
+
+	for (int c = 0; c < 3; c++)
+		l[c] = dl[c] * id;
+	*e = id * id;
+	*t2 = r2 * *e;
+}
+
+/* The half vector h = l + v at normal n: sn = tan δ (δ = ∠(n, h)), s2c = (1 + tan²δ)²
+ * (= 1/cos⁴δ) and lh = cos θ_d = l·h/|h|. Returns whether the point is specularly lit
+ * (lit: n·l > 0 and n·v > 0 already), h not degenerate and n·h > 0. */
+static inline __attribute__((always_inline)) int
+half_vector_terms(const float n[3], const float l[3], const float v[3], int lit, float *sn,
+		  float *s2c, float *lh)
+{
+	float h[3], hl, nh;
+	int ok;
+
+	for (int c = 0; c < 3; c++)
+		h[c] = l[c] + v[c];
+	hl = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+	ok = lit && hl > 1e-6f;
+	hl = ok ? hl : 1;
+	nh = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]) / hl;
+	ok = ok && nh > 0;
+	nh = ok ? nh : 1;
+	*sn = sqrtf(maxf(1 - nh * nh, 0)) / nh;
+	*s2c = (1 + *sn * *sn) * (1 + *sn * *sn);
+	*lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl;
+	return ok;
+}
+
+/* Light k's highlight and blur at one point from the terms above (e, nl = n·l, the G1/cos of
+ * the view for the surface and the widest blur lobe, and the lobes' widening by the disc,
+ * ikh and ikb), added to hl[c] and blur[c]; nothing where !ok. */
+static inline __attribute__((always_inline)) void
+specular_lobes(const struct render_context *ctx, int k, float e, float nl, float sn, float s2c,
+	       float lh, const float g1v[2], float ikh, float ikb, int ok, int do_hl, int do_blur,
+	       float *hl, float *blur, size_t stride)
+{
+	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
+	const float *dh = ctx->d_hl.v, *db = ctx->d_blur.v;
+	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step, fr, g1h, g1b;
+	int ic, i, in;
+
+	fr = cos_index(nl, &ic);
+	g1h = g1c[ic][0] + fr * (g1c[ic + 1][0] - g1c[ic][0]);
+	g1b = g1c[ic][1] + fr * (g1c[ic + 1][1] - g1c[ic][1]);
+	if (do_hl) {
+		/* Cook–Torrance / Walter 2007: P (n·l) D G F / (4 (n·l)(n·v)), F = the stack's
+		 * partially coherent reflectance at θ_d = ∠(l, h) */
+		const float (*lut)[3] =
+			(const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3);
+		float d, common, ft;
+		int it;
+
+		i = lobe_at(&ctx->d_hl, sn * ikh * ish, &fr, &in);
+		d = dh[i] + fr * (dh[i + 1] - dh[i]);
+		d *= ikh * ikh * s2c;
+		common = ctx->hl_strength * e * ctx->power[k] * 0.25f * d * g1h * nl * g1v[0];
+		common = ok && in ? common : 0.0f;
+		ft = cos_index(lh, &it);
+		for (int c = 0; c < 3; c++)
+			hl[c * stride] += common * (lut[it][c] + ft * (lut[it + 1][c] - lut[it][c]));
+	}
+	if (do_blur) {
+		/* layered blur: Σ_i w_i tint_i D_{m_i}, shadowed by the widest lobe's G */
+		const float *a, *pr = ctx->prgb[k];
+		float common;
+
+		i = lobe_at(&ctx->d_blur, sn * ikb * isb, &fr, &in);
+		a = db + 3 * i;
+		common = 0.25f * e * g1b * nl * g1v[1] * ikb * ikb * s2c;
+		common = ok && in ? common : 0.0f;
+		for (int c = 0; c < 3; c++)
+			blur[c * stride] += common * pr[c] * (a[c] + fr * (a[c + 3] - a[c]));
+	}
+}
+
 /* Light k over the block in general: a disc light, or a view that varies (pinhole). */
 static void light_general(const struct render_context *ctx, const struct block *b,
 			  struct shade_tmp *s, float (*o)[3][BLK], int k, int spec, int do_hl,
 			  int do_blur)
 {
-	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
-	const float (*lut)[3] = (const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3);
-	const float *dh = ctx->d_hl.v, *db = ctx->d_blur.v;
-	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step, P = ctx->power[k];
 	float pr[3] = { ctx->prgb[k][0], ctx->prgb[k][1], ctx->prgb[k][2] };
 	int nn = b->n, vstep = b->v_const ? 0 : 1;
 
@@ -475,13 +558,11 @@ static void light_general(const struct render_context *ctx, const struct block *
 #pragma omp simd
 		for (int t = 0; t < nn; t++) {
 			/* a point light at the disc's centre: E = P cos θ / d² */
-			float dl[3] = { lr[0] - b->pos[0][t], lr[1] - b->pos[1][t],
-					lr[2] - b->pos[2][t] };
-			float d2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2], id = 1 / sqrtf(d2);
-			float e = id * id, t2;
+			float l[3], e, t2;
 
+			disc_light_at(lr, r2, b->pos[0][t], b->pos[1][t], b->pos[2][t], l, &e, &t2);
 			for (int c = 0; c < 3; c++)
-				s->l[c][t] = dl[c] * id;
+				s->l[c][t] = l[c];
 			s->e[t] = e;
 			/* The disc's size, by widening the lobe (a moment-matching approximation):
 			 * Beckmann slopes are Gaussian with variance m²/2 per axis. Light from a
@@ -493,7 +574,6 @@ static void light_general(const struct render_context *ctx, const struct block *
 			 * k = m'/m and T the table's D_m cos⁴δ. A point light (radius 0) has k = 1.
 			 * The blur's summed table is widened by the k of its first (narrowest)
 			 * lobe, an overestimate for its wider lobes, which the disc barely widens. */
-			t2 = r2 * e;
 			s->ikh[t] = 1 / sqrtf(1 + t2 * wh);
 			s->ikb[t] = 1 / sqrtf(1 + t2 * wb);
 		}
@@ -515,50 +595,14 @@ static void light_general(const struct render_context *ctx, const struct block *
 		for (int c = 0; c < 3; c++)
 			s->irr[c][t] += lit ? nl * e * pr[c] : 0.0f;
 		if (spec) {
-			float h[3], hl, nh, sn, s2c, fr, g1h, g1b, ikh = s->ikh[t], ikb = s->ikb[t];
-			int ok, ic, i, in;
+			float n[3] = { s->n[0][t], s->n[1][t], s->n[2][t] }, sn, s2c, lh;
+			float v[3] = { b->v[0][t * vstep], b->v[1][t * vstep], b->v[2][t * vstep] };
+			float g1v[2] = { s->g1v[0][t], s->g1v[1][t] };
+			int ok = half_vector_terms(n, l, v, lit && s->specw[t] > 0, &sn, &s2c, &lh);
 
-			for (int c = 0; c < 3; c++)
-				h[c] = l[c] + b->v[c][t * vstep];
-			hl = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
-			ok = lit && s->specw[t] > 0 && hl > 1e-6f;
-			hl = ok ? hl : 1;
-			nh = (s->n[0][t] * h[0] + s->n[1][t] * h[1] + s->n[2][t] * h[2]) / hl;
-			ok = ok && nh > 0;
-			nh = ok ? nh : 1;
-			sn = sqrtf(maxf(1 - nh * nh, 0)) / nh;
-			s2c = (1 + sn * sn) * (1 + sn * sn);
-			fr = cos_index(nl, &ic);
-			g1h = g1c[ic][0] + fr * (g1c[ic + 1][0] - g1c[ic][0]);
-			g1b = g1c[ic][1] + fr * (g1c[ic + 1][1] - g1c[ic][1]);
-			if (do_hl) {
-				/* Cook–Torrance / Walter 2007: P (n·l) D G F / (4 (n·l)(n·v)), F =
-				 * the stack's partially coherent reflectance at θ_d = ∠(l, h) */
-				float d, common, lh = (l[0] * h[0] + l[1] * h[1] + l[2] * h[2]) / hl, ft;
-				int it;
-
-				i = lobe_at(&ctx->d_hl, sn * ikh * ish, &fr, &in);
-				d = dh[i] + fr * (dh[i + 1] - dh[i]);
-				d *= ikh * ikh * s2c;
-				common = ctx->hl_strength * e * P * 0.25f * d * g1h * nl * s->g1v[0][t];
-				common = ok && in ? common : 0.0f;
-				ft = cos_index(lh, &it);
-				for (int c = 0; c < 3; c++)
-					o[RENDER_HIGHLIGHT][c][t] +=
-						common * (lut[it][c] + ft * (lut[it + 1][c] - lut[it][c]));
-			}
-			if (do_blur) {
-				/* layered blur: Σ_i w_i tint_i D_{m_i}, shadowed by the widest lobe's G */
-				const float *a;
-				float common;
-
-				i = lobe_at(&ctx->d_blur, sn * ikb * isb, &fr, &in);
-				a = db + 3 * i;
-				common = 0.25f * e * g1b * nl * s->g1v[1][t] * ikb * ikb * s2c;
-				common = ok && in ? common : 0.0f;
-				for (int c = 0; c < 3; c++)
-					o[RENDER_BLUR][c][t] += common * pr[c] * (a[c] + fr * (a[c + 3] - a[c]));
-			}
+			specular_lobes(ctx, k, e, nl, sn, s2c, lh, g1v, s->ikh[t], s->ikb[t], ok,
+				       do_hl, do_blur, &o[RENDER_HIGHLIGHT][0][t],
+				       &o[RENDER_BLUR][0][t], BLK);
 		}
 	}
 }
@@ -2068,5 +2112,155 @@ int render_shade_samples(const struct render_context *ctx, const struct render_s
 	if (sub->hl_tint != ctx->hl_tint)
 		free(sub->hl_tint);
 	free(sub);
+	return 0;
+}
+
+/* The terms of render_shade_specular: per light (scene index) the pairs (sample, light) that
+ * are specularly lit, and per sample the view's G1 index. */
+struct render_specular_terms {
+	int count;                        /* samples */
+	int light_count, light[RENDER_MAX_LIGHTS];
+	int *iv;                          /* [count] cos_index(n·v) */
+	float *fv;
+	int *pairs;                       /* [light_count + 1]: light j's pairs from pairs[j] */
+	int *smp;                         /* [pair] the sample */
+	float *e, *t2, *nl, *sn, *s2c, *lh;
+};
+
+void render_specular_terms_free(struct render_specular_terms *t)
+{
+	if (!t)
+		return;
+	free(t->iv);
+	free(t->fv);
+	free(t->pairs);
+	free(t->smp);
+	free(t->e);
+	free(t->t2);
+	free(t->nl);
+	free(t->sn);
+	free(t->s2c);
+	free(t->lh);
+	free(t);
+}
+
+/* What shade_block would do to the samples' normals or values besides the lobes: a grain
+ * bump, spots, or the Monte Carlo blur. */
+static int specular_terms_apply(const struct render_context *ctx)
+{
+	return !(ctx->grain_strength > 0) && ctx->blemish_count == 0 &&
+	       !(ctx->mc_lut && (ctx->mask & RENDER_MASK(RENDER_BLUR)));
+}
+
+int render_specular_terms(const struct render_context *ctx, const struct render_sample *samples,
+			  int count, unsigned light_mask, struct render_specular_terms **out)
+{
+	struct render_specular_terms *t;
+	size_t cap;
+	int np = 0;
+
+	*out = NULL;
+	if (count < 0 || (count > 0 && !samples))
+		return -EINVAL;
+	if (!specular_terms_apply(ctx))
+		return -EOPNOTSUPP;
+	t = calloc(1, sizeof(*t));
+	if (!t)
+		return -ENOMEM;
+	t->count = count;
+	for (int k = 0; k < ctx->light_count; k++)
+		if (light_mask & (1u << k))
+			t->light[t->light_count++] = k;
+	cap = (size_t)(count ? count : 1) * (t->light_count ? t->light_count : 1);
+	t->iv = malloc(sizeof(int) * (size_t)(count ? count : 1));
+	t->fv = malloc(sizeof(float) * (size_t)(count ? count : 1));
+	t->pairs = malloc(sizeof(int) * (size_t)(t->light_count + 1));
+	t->smp = malloc(sizeof(int) * cap);
+	t->e = malloc(sizeof(float) * cap);
+	t->t2 = malloc(sizeof(float) * cap);
+	t->nl = malloc(sizeof(float) * cap);
+	t->sn = malloc(sizeof(float) * cap);
+	t->s2c = malloc(sizeof(float) * cap);
+	t->lh = malloc(sizeof(float) * cap);
+	if (!t->iv || !t->fv || !t->pairs || !t->smp || !t->e || !t->t2 || !t->nl || !t->sn ||
+	    !t->s2c || !t->lh) {
+		render_specular_terms_free(t);
+		return -ENOMEM;
+	}
+	/* as shade_block: n·v, and G1/cos at it */
+	for (int i = 0; i < count; i++) {
+		const float *n = samples[i].normal, *v = samples[i].view;
+		float nv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
+
+		t->fv[i] = cos_index(nv, &t->iv[i]);
+	}
+	for (int j = 0; j < t->light_count; j++) {
+		int k = t->light[j];
+
+		t->pairs[j] = np;
+		for (int i = 0; i < count; i++) {
+			const struct render_sample *sm = &samples[i];
+			const float *n = sm->normal, *v = sm->view;
+			float l[3], e = 1, t2 = 0, nl, sn, s2c, lh;
+			int lit;
+
+			/* as light_general (a distant light: e = 1 and no widening, k = 1) */
+			if (ctx->light_kind[k] == RENDER_LIGHT_DISC)
+				disc_light_at(ctx->lrel[k], ctx->disc_r2[k], sm->pos_mm[0],
+					      sm->pos_mm[1], sm->pos_mm[2], l, &e, &t2);
+			else
+				memcpy(l, ctx->l[k], sizeof(l));
+			nl = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
+			lit = nl > 0 && n[0] * v[0] + n[1] * v[1] + n[2] * v[2] > 0;
+			if (!half_vector_terms(n, l, v, lit, &sn, &s2c, &lh))
+				continue; /* adds nothing */
+			t->smp[np] = i;
+			t->e[np] = e;
+			t->t2[np] = t2;
+			t->nl[np] = nl;
+			t->sn[np] = sn;
+			t->s2c[np] = s2c;
+			t->lh[np] = lh;
+			np++;
+		}
+	}
+	t->pairs[t->light_count] = np;
+	*out = t;
+	return 0;
+}
+
+int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
+			  float (*out)[RENDER_COMPONENT_COUNT][3])
+{
+	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
+	int do_hl = (ctx->mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
+	int do_blur = (ctx->mask & RENDER_MASK(RENDER_BLUR)) != 0;
+	float wh = ctx->widen_hl, wb = ctx->widen_blur;
+
+	if (!specular_terms_apply(ctx))
+		return -EOPNOTSUPP;
+	for (int i = 0; i < t->count; i++)
+		for (int c = 0; c < 3; c++) {
+			out[i][RENDER_HIGHLIGHT][c] = 0;
+			out[i][RENDER_BLUR][c] = 0;
+		}
+	if (!do_hl && !do_blur)
+		return 0;
+	for (int j = 0; j < t->light_count; j++) {
+		int k = t->light[j];
+
+		for (int q = t->pairs[j]; q < t->pairs[j + 1]; q++) {
+			int i = t->smp[q], iv = t->iv[i];
+			float fv = t->fv[i], t2 = t->t2[q];
+			/* as shade_block and light_general */
+			float g1v[2] = { g1c[iv][0] + fv * (g1c[iv + 1][0] - g1c[iv][0]),
+					 g1c[iv][1] + fv * (g1c[iv + 1][1] - g1c[iv][1]) };
+			float ikh = 1 / sqrtf(1 + t2 * wh), ikb = 1 / sqrtf(1 + t2 * wb);
+
+			specular_lobes(ctx, k, t->e[q], t->nl[q], t->sn[q], t->s2c[q], t->lh[q], g1v,
+				       ikh, ikb, 1, do_hl, do_blur, out[i][RENDER_HIGHLIGHT],
+				       out[i][RENDER_BLUR], 1);
+		}
+	}
 	return 0;
 }

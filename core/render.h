@@ -304,6 +304,23 @@ int render_samples_pixels(const struct render_context *ctx, int count, const int
 int render_shade_samples(const struct render_context *ctx, const struct render_sample *samples,
 			 int count, unsigned light_mask, float (*out)[RENDER_COMPONENT_COUNT][3]);
 
+/* added (issue 6): the highlight and the blur of fixed samples shaded at many roughnesses, as
+ * a fit shades them. render_specular_terms keeps what the samples and the lights in
+ * light_mask fix (each light's direction, distance and disc size at each sample, the half
+ * vector's angles); render_shade_specular adds what the context's roughness, blur and nacre
+ * tables make of them: out[i][RENDER_HIGHLIGHT] and out[i][RENDER_BLUR] as
+ * render_shade_samples(ctx, samples, count, light_mask, out) gives them, bit for bit (0 when
+ * not in ctx's mask; the other components are not written), for any context whose scene
+ * differs from the terms' context in pearl.roughness_m, pearl.body_rgb, pearl.tables, blur
+ * and mask alone. Not for a pearl with grain or spots (RENDER_FLAG_MEAN_TEXTURE takes them
+ * away) or the Monte Carlo blur: -EOPNOTSUPP. Else 0, -EINVAL, -ENOMEM. */
+struct render_specular_terms;
+int render_specular_terms(const struct render_context *ctx, const struct render_sample *samples,
+			  int count, unsigned light_mask, struct render_specular_terms **out);
+int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
+			  float (*out)[RENDER_COMPONENT_COUNT][3]);
+void render_specular_terms_free(struct render_specular_terms *t);
+
 /* The Monte Carlo table's BRDF without the outer surface's single reflection: per bin, the
  * table minus the bin mean (cosine weighted, sub × sub samples) of the single rough interface
  * air → aragonite as the VISIBLE-facet tracer sees it, F D G1(l) / (4 cos θ_l cos θ_v)

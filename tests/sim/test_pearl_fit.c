@@ -499,6 +499,72 @@ static void test_samples_match_components(void **state)
 	render_context_free(ctx);
 }
 
+
+/* The highlight and blur from render_specular_terms are render_shade_samples', bit for bit,
+ * for another roughness, blur, body and nacre table, tilted normals and a light mask. */
+static void test_specular_terms_match_samples(void **state)
+{
+	struct render_scene s, s2;
+	struct render_context *ctx, *c2;
+	struct render_specular_terms *t;
+	struct render_sample *smp;
+	int n;
+	float (*a)[RENDER_COMPONENT_COUNT][3], (*b)[RENDER_COMPONENT_COUNT][3];
+
+	(void)state;
+	small_scene(&s, &bank_tables[1]);
+	s.pearl.grain_strength = 0;
+	s.pearl.blemish_density_per_mm2 = 0;
+	s.flags = RENDER_FLAG_MEAN_TEXTURE;
+	s.mask = RENDER_MASK(RENDER_DIFFUSE);
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_samples(ctx, &smp, &n), 0);
+	assert_true(n > 100);
+	for (int i = 0; i < n; i += 7) {
+		/* a grain-like tilt, renormalised */
+		float *nv = smp[i].normal, len;
+
+		nv[0] += 0.05f * (float)((i % 5) - 2);
+		len = sqrtf(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2]);
+		for (int k = 0; k < 3; k++)
+			nv[k] /= len;
+	}
+	a = malloc(sizeof(*a) * (size_t)n);
+	b = malloc(sizeof(*b) * (size_t)n);
+	assert_non_null(a);
+	assert_non_null(b);
+	s2 = s;
+	s2.pearl.tables = &bank_tables[2];
+	s2.pearl.roughness_m = 0.07;
+	s2.pearl.body_rgb[0] = 0.9;
+	s2.pearl.body_rgb[2] = 0.6;
+	s2.blur.growth = 0.4;
+	s2.mask = RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR);
+	assert_int_equal(render_prepare(&s2, &c2), 0);
+	for (unsigned mask = 2; mask <= 3; mask++) {
+		assert_int_equal(render_specular_terms(ctx, smp, n, mask, &t), 0);
+		assert_int_equal(render_shade_samples(c2, smp, n, mask, a), 0);
+		assert_int_equal(render_shade_specular(c2, t, b), 0);
+		for (int i = 0; i < n; i++)
+			for (int c = 0; c < 3; c++) {
+				assert_true(a[i][RENDER_HIGHLIGHT][c] == b[i][RENDER_HIGHLIGHT][c]);
+				assert_true(a[i][RENDER_BLUR][c] == b[i][RENDER_BLUR][c]);
+			}
+		render_specular_terms_free(t);
+	}
+	render_context_free(c2);
+	/* a pearl with grain: its bump is the shading's, not the terms' */
+	s2.pearl.grain_strength = 0.05;
+	s2.flags = 0;
+	assert_int_equal(render_prepare(&s2, &c2), 0);
+	assert_int_equal(render_specular_terms(c2, smp, n, 3u, &t), -EOPNOTSUPP);
+	assert_null(t);
+	render_context_free(c2);
+	free(a);
+	free(b);
+	free(smp);
+	render_context_free(ctx);
+}
 /* A crop rendered with the principal point offset is the full frame's window. */
 static void test_principal_offset_crop(void **state)
 {
@@ -1033,6 +1099,7 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_samples_match_components),
+		cmocka_unit_test(test_specular_terms_match_samples),
 		cmocka_unit_test(test_principal_offset_crop),
 		cmocka_unit_test(test_blemish_centres),
 		cmocka_unit_test(test_bad_input),
