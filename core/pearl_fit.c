@@ -330,14 +330,18 @@ struct fit {
 	int plain_cap;
 	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
 	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
-	 * by the first specular render after the samples change, dropped where they change
+	 * by the first specular render after the samples change, freed where they change
 	 * (sample_geometry_in, fine_build) and by render_static, which follows every change of
 	 * their normals (tilt_samples, texture_directions) */
 	struct render_specular_terms *terms[PEARL_FIT_MAX_LEDS][2];
 	int terms_ok;
+	/* the specular renders' context, for the geometry and the entry spec_entry: a new
+	 * roughness, blur or body makes its lobes again (render_context_respecular) */
+	struct render_context *spec_ctx;
+	int spec_entry;
 };
 
-static void terms_drop(struct fit *f)
+static void terms_free(struct fit *f)
 {
 	for (int g = 0; g < PEARL_FIT_MAX_LEDS; g++)
 		for (int k = 0; k < 2; k++) {
@@ -345,6 +349,14 @@ static void terms_drop(struct fit *f)
 			f->terms[g][k] = NULL;
 		}
 	f->terms_ok = 0;
+}
+
+/* The terms and the specular context (a new geometry). */
+static void terms_drop(struct fit *f)
+{
+	terms_free(f);
+	render_context_free(f->spec_ctx);
+	f->spec_ctx = NULL;
 }
 
 /* Free the arrays sized by the window (not smp, which sample_geometry owns). */
@@ -678,7 +690,7 @@ static int fine_build(struct fit *f)
 	struct render_context *ctx;
 
 	f->nfine = 0;
-	terms_drop(f);
+	terms_free(f);
 	if (f->ds < 2)
 		return 0;
 	for (int i = 0; i < f->ns; i++)
@@ -892,11 +904,24 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 			f->plain_idx[np] = i;
 			f->plain_smp[np++] = f->smp[i];
 		}
-	err = render_prepare(s, &ctx);
-	if (err)
-		return err;
-	if (specular && !f->terms_ok) {
+	if (specular && f->spec_ctx && f->spec_entry == f->entry) {
+		err = render_context_respecular(f->spec_ctx, s);
+	} else if (specular) {
+		render_context_free(f->spec_ctx);
+		f->spec_ctx = NULL;
+		err = render_prepare(s, &f->spec_ctx);
+		f->spec_entry = f->entry;
+	} else {
+		err = render_prepare(s, &ctx);
+	}
+	if (err) {
 		terms_drop(f);
+		return err;
+	}
+	if (specular)
+		ctx = f->spec_ctx;
+	if (specular && !f->terms_ok) {
+		terms_free(f);
 		for (int g = 0; g < f->G && !err; g++) {
 			err = render_specular_terms(ctx, f->plain_smp, np, f->gmask[g],
 						    &f->terms[g][0]);
@@ -943,7 +968,8 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 			}
 		}
 	}
-	render_context_free(ctx);
+	if (!specular)
+		render_context_free(ctx);
 	return err;
 }
 
@@ -1037,7 +1063,7 @@ static int render_static(struct fit *f)
 	struct render_scene s;
 	int err;
 
-	terms_drop(f);
+	terms_free(f);
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_INTERFERENCE) |
 			    RENDER_MASK(RENDER_MIRROR), &s);
 	for (int c = 0; c < 3; c++)

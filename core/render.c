@@ -1540,6 +1540,28 @@ fail:
 	return err;
 }
 
+int render_context_respecular(struct render_context *ctx, const struct render_scene *scene)
+{
+	int err = validate(scene);
+
+	if (err)
+		return err;
+	if (ctx->mc_lut || scene->blur.model != RENDER_BLUR_LAYERED)
+		return -EOPNOTSUPP;
+	ctx->scene.pearl.roughness_m = scene->pearl.roughness_m;
+	memcpy(ctx->scene.pearl.body_rgb, scene->pearl.body_rgb, sizeof(scene->pearl.body_rgb));
+	ctx->scene.blur = scene->blur;
+	ctx->scene.mask = ctx->mask = scene->mask;
+	free(ctx->d_hl.v);
+	free(ctx->d_blur.v);
+	memset(&ctx->d_hl, 0, sizeof(ctx->d_hl));
+	memset(&ctx->d_blur, 0, sizeof(ctx->d_blur));
+	for (int c = 0; c < 3; c++)
+		ctx->diffuse_rgb[c] = (float)(ctx->scene.pearl.diffuse_strength *
+					      ctx->scene.pearl.body_rgb[c] / M_PI);
+	return prepare_lobes(ctx);
+}
+
 void render_context_free(struct render_context *ctx)
 {
 	if (!ctx)

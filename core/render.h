@@ -320,6 +320,11 @@ int render_specular_terms(const struct render_context *ctx, const struct render_
 int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
 			  float (*out)[RENDER_COMPONENT_COUNT][3]);
 void render_specular_terms_free(struct render_specular_terms *t);
+/* ctx made over for a scene that differs from the one it was prepared for in
+ * pearl.roughness_m, pearl.body_rgb, blur (layered) and mask alone: only the lobes' tables
+ * are made again, and ctx is then what render_prepare(scene) would give. 0, -EINVAL (the
+ * scene), -EOPNOTSUPP (the Monte Carlo blur), -ENOMEM (ctx is then only fit to be freed). */
+int render_context_respecular(struct render_context *ctx, const struct render_scene *scene);
 
 /* The Monte Carlo table's BRDF without the outer surface's single reflection: per bin, the
  * table minus the bin mean (cosine weighted, sub × sub samples) of the single rough interface

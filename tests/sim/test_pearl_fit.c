@@ -501,7 +501,8 @@ static void test_samples_match_components(void **state)
 
 
 /* The highlight and blur from render_specular_terms are render_shade_samples', bit for bit,
- * for another roughness, blur, body and nacre table, tilted normals and a light mask. */
+ * for another roughness, blur, body and nacre table, tilted normals and a light mask; and so
+ * are a context's made over by render_context_respecular. */
 static void test_specular_terms_match_samples(void **state)
 {
 	struct render_scene s, s2;
@@ -551,6 +552,26 @@ static void test_specular_terms_match_samples(void **state)
 				assert_true(a[i][RENDER_BLUR][c] == b[i][RENDER_BLUR][c]);
 			}
 		render_specular_terms_free(t);
+	}
+	/* a context made over for the roughness, blur and body shades as a new one */
+	{
+		struct render_scene s3 = s2;
+		struct render_context *c3;
+
+		s3.pearl.roughness_m = 0.2;
+		s3.pearl.body_rgb[1] = 0.3;
+		s3.blur.growth = 1.1;
+		s3.mask = RENDER_MASK(RENDER_HIGHLIGHT);
+		assert_int_equal(render_prepare(&s3, &c3), 0);
+		assert_int_equal(render_context_respecular(c3, &s2), 0);
+		assert_int_equal(render_shade_samples(c2, smp, n, 3u, a), 0);
+		assert_int_equal(render_shade_samples(c3, smp, n, 3u, b), 0);
+		for (int i = 0; i < n; i++)
+			for (int c = 0; c < 3; c++) {
+				assert_true(a[i][RENDER_HIGHLIGHT][c] == b[i][RENDER_HIGHLIGHT][c]);
+				assert_true(a[i][RENDER_BLUR][c] == b[i][RENDER_BLUR][c]);
+			}
+		render_context_free(c3);
 	}
 	render_context_free(c2);
 	/* a pearl with grain: its bump is the shading's, not the terms' */
