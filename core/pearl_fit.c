@@ -325,6 +325,7 @@ struct fit {
 	int hold_x;                         /* solve_linear: keep x, only the chi-square */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
+	int *clipped;                       /* solve_linear's clipped values: (p ns + i) 3 + c */
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
 	int plain_cap;
@@ -386,6 +387,8 @@ static void fit_free_arrays(struct fit *f)
 	free(f->tex_dir);
 	free(f->ngeo);
 	free(f->rows);
+	free(f->clipped);
+	f->clipped = NULL;
 	free(f->plain_idx);
 	free(f->plain_smp);
 	f->plain_idx = NULL;
@@ -1303,15 +1306,17 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 static void solve_linear(struct fit *f)
 {
 	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv;
+	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv, ncl = 0;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
 	float *rr[3][ROW_FIELDS];
 
 	if (need > f->rows_cap) {
 		free(f->rows);
+		free(f->clipped);
 		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
-		f->rows_cap = f->rows ? need : 0;
-		if (!f->rows) {
+		f->clipped = malloc(sizeof(int) * 3 * need);
+		f->rows_cap = f->rows && f->clipped ? need : 0;
+		if (!f->rows_cap) {
 			f->err = -ENOMEM;
 			f->chi2 = HUGE_VAL;
 			return;
@@ -1320,27 +1325,38 @@ static void solve_linear(struct fit *f)
 	for (int c = 0; c < 3; c++)
 		for (int k = 0; k < ROW_FIELDS; k++)
 			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
-	/* the rows: the columns, the target (frame less the known part), the weight */
+	/* the rows: the columns, the target (frame less the known part), the weight (as
+	 * value_row); the clipped values listed for their own term */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
+		size_t op = (size_t)p * f->npx * 3; /* component arrays: [pattern][sample][channel] */
+		const float *pd = f->pd + op, *pi = f->pi + op, *pb = f->pb + op, *ph = f->phl + op;
 
 		for (int i = 0; i < f->ns; i++) {
 			int px = f->spx[i];
+			double a = f->smp[i].coverage, fa = f->F[p] * a;
 
 			if (!f->region[px] || f->excl[px])
 				continue;
 			for (int c = 0; c < 3; c++) {
-				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
-				size_t v;
+				size_t o = (size_t)i * 3 + c, v;
+				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c], off;
 
-				if (!(wt > 0))
+				if (!(wt > 0)) {
+					f->clipped[ncl++] = (int)(((size_t)p * f->ns + i) * 3 + c);
 					continue;
-				value_row(f, p, i, c, cols, &off);
+				}
+				off = a * f->cm[o] * bg + (1 - a) * bg;
 				v = nc[c]++;
-				rr[c][ROW_A][v] = (float)cols[c];
-				rr[c][ROW_I][v] = (float)cols[3];
-				rr[c][ROW_B][v] = (float)cols[4];
-				rr[c][ROW_H][v] = hl ? (float)cols[5] : 0.0f;
+				rr[c][ROW_A][v] = (float)(fa * pd[o]);
+				rr[c][ROW_I][v] = (float)(fa * pi[o]);
+				rr[c][ROW_B][v] = (float)(fa * pb[o]);
+				if (hl) {
+					rr[c][ROW_H][v] = (float)(fa * ph[o]);
+				} else {
+					rr[c][ROW_H][v] = 0.0f;
+					off += fa * ph[o];
+				}
 				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
 				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
 			}
@@ -1446,40 +1462,40 @@ static void solve_linear(struct fit *f)
 		const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_W];
 		double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
 
-		for (size_t v = 0; v < nc[c]; v++) {
-			double e = rt[v] - ra[v] * xa - ri[v] * xi - rb[v] * xb - rh[v] * xh;
-			double z2 = e * e * rw[v];
+		/* a block's terms apart (they vectorise), then summed in order */
+		for (size_t v0 = 0; v0 < nc[c]; v0 += ROW_BLOCK) {
+			size_t m = nc[c] - v0 < ROW_BLOCK ? nc[c] - v0 : ROW_BLOCK;
+			double z2[ROW_BLOCK];
 
-			if (f->robust && z2 > HUBER_K * HUBER_K)
-				chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
-			else
-				chi2 += z2;
+			for (size_t v = 0; v < m; v++) {
+				size_t q = v0 + v;
+				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb - rh[q] * xh;
+
+				z2[v] = e * e * rw[q];
+			}
+			if (f->robust)
+				for (size_t v = 0; v < m; v++) {
+					double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
+
+					z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
+				}
+			for (size_t v = 0; v < m; v++)
+				chi2 += z2[v];
 		}
 	}
 	/* clipped values: the model must reach their lower bound */
-	for (int p = 0; p < f->P; p++) {
-		const float *w = f->w + (size_t)p * f->npx * 3, *y = f->y + (size_t)p * f->npx * 3;
+	for (size_t k = 0; k < ncl; k++) {
+		int q = f->clipped[k], c = q % 3, i = q / 3 % f->ns, p = q / 3 / f->ns;
+		double cols[NLIN_MAX], off, m, lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
 
-		for (int i = 0; i < f->ns; i++) {
-			int px = f->spx[i];
-
-			if (!f->region[px] || f->excl[px])
-				continue;
-			for (int c = 0; c < 3; c++) {
-				double cols[NLIN_MAX], off, m, lb = y[(size_t)px * 3 + c];
-
-				if (w[(size_t)px * 3 + c] > 0)
-					continue;
-				value_row(f, p, i, c, cols, &off);
-				m = off;
-				for (int j = 0; j < n; j++)
-					m += cols[j] * f->x[j];
-				/* the mean of the readings, clipped ones at their clip, is a lower
-				 * bound of the true value */
-				if (m < lb)
-					chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
-			}
-		}
+		value_row(f, p, i, c, cols, &off);
+		m = off;
+		for (int j = 0; j < n; j++)
+			m += cols[j] * f->x[j];
+		/* the mean of the readings, clipped ones at their clip, is a lower bound of the
+		 * true value */
+		if (m < lb)
+			chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
 	}
 	f->chi2 = chi2 + f->chi2_bg;
 	f->nval = (long)nv + f->nval_bg;
