@@ -340,6 +340,16 @@ struct fit {
 	 * roughness, blur or body makes its lobes again (render_context_respecular) */
 	struct render_context *spec_ctx;
 	int spec_entry;
+	/* the state the specular images (chl, cb, phl, pb) were rendered at: ln m, growth, the
+	 * body tint and the entry; spec_ok while the samples are those they were made of
+	 * (cleared with the terms) and no other render wrote them */
+	int spec_ok, spec_at_entry;
+	double spec_at[5];
+	/* search_specular: the images of the best point so far (swapped with the current ones,
+	 * not copied) and that point */
+	float *best_img[4];
+	int best_on, best_ok;
+	double best_chi, best_x[3], best_at[5];
 };
 
 static void terms_free(struct fit *f)
@@ -350,6 +360,7 @@ static void terms_free(struct fit *f)
 			f->terms[g][k] = NULL;
 		}
 	f->terms_ok = 0;
+	f->spec_ok = 0;
 }
 
 /* The terms and the specular context (a new geometry). */
@@ -386,6 +397,10 @@ static void fit_free_arrays(struct fit *f)
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
+	for (int k = 0; k < 4; k++) {
+		free(f->best_img[k]);
+		f->best_img[k] = NULL;
+	}
 	free(f->rows);
 	free(f->clipped);
 	f->clipped = NULL;
@@ -1102,10 +1117,29 @@ static int render_highlight(struct fit *f)
 	int err;
 
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT), &s);
+	f->spec_ok = 0;
 	err = shade_leds(f, &s, NULL, NULL, f->chl, NULL, NULL);
 	if (!err)
 		combine(f, f->chl, f->phl);
 	return err;
+}
+
+/* The state the specular images depend on besides the samples and the entry. */
+static void spec_state(const struct fit *f, double at[5])
+{
+	at[0] = f->ln_m;
+	at[1] = f->growth;
+	for (int c = 0; c < 3; c++)
+		at[2 + c] = f->body[c];
+}
+
+/* Whether the specular images are those of the current state. */
+static int spec_current(const struct fit *f)
+{
+	double at[5];
+
+	spec_state(f, at);
+	return f->spec_ok && f->spec_at_entry == f->entry && !memcmp(at, f->spec_at, sizeof(at));
 }
 
 /* Highlight and blur at the current roughness, growth and body tint (unit blur strength). */
@@ -1117,11 +1151,15 @@ static int render_specular(struct fit *f)
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR), &s);
 	for (int c = 0; c < 3; c++)
 		s.pearl.body_rgb[c] = f->body[c];
+	f->spec_ok = 0;
 	err = shade_leds(f, &s, NULL, NULL, f->chl, f->cb, NULL);
 	if (err)
 		return err;
 	combine(f, f->chl, f->phl);
 	combine(f, f->cb, f->pb);
+	spec_state(f, f->spec_at);
+	f->spec_at_entry = f->entry;
+	f->spec_ok = 1;
 	return 0;
 }
 
@@ -1531,14 +1569,15 @@ static void body_from_albedo(struct fit *f, int guess_brightness)
 	set_body(f);
 }
 
-/* chi² at (ln m, growth), geometry and entry as they are. */
+/* chi² at (ln m, growth), geometry and entry as they are (the images rendered unless they are
+ * this state's already). */
 static double eval_specular(struct fit *f, double ln_m, double growth)
 {
 	int err;
 
 	f->ln_m = ln_m;
 	f->growth = growth;
-	err = render_specular(f);
+	err = spec_current(f) ? 0 : render_specular(f);
 	if (err) {
 		f->err = err;
 		return HUGE_VAL;
@@ -1559,16 +1598,41 @@ static double growth_of_uv(double u, double v)
 	return g < GROWTH_MIN ? GROWTH_MIN : g > GROWTH_MAX ? GROWTH_MAX : g;
 }
 
+/* The specular images and search_specular's best ones trade places. */
+static void swap_best(struct fit *f)
+{
+	float **cur[4] = { &f->chl, &f->cb, &f->phl, &f->pb };
+
+	for (int k = 0; k < 4; k++) {
+		float *t = *cur[k];
+
+		*cur[k] = f->best_img[k];
+		f->best_img[k] = t;
+	}
+}
+
 static double nlopt_specular(unsigned n, const double *x, double *grad, void *data)
 {
 	struct fit *f = data;
+
+	double chi;
 
 	(void)grad;
 	if (n > 2) {
 		f->body_max = exp(x[2]);
 		set_body(f);
 	}
-	return eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	chi = eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	if (f->best_on && f->spec_ok && chi < f->best_chi) {
+		/* keep this point's images (the current ones are then free to overwrite) */
+		swap_best(f);
+		f->best_ok = 1;
+		f->best_chi = chi;
+		memcpy(f->best_x, x, sizeof(double) * n);
+		memcpy(f->best_at, f->spec_at, sizeof(f->best_at));
+		f->spec_ok = 0;
+	}
+	return chi;
 }
 
 /* BOBYQA on (u, v) from (ln m0, growth0); leaves the state at the best point. */
@@ -1600,12 +1664,30 @@ static int search_specular(struct fit *f, double ln_m0, double growth0, int budg
 	nlopt_set_xtol_abs1(o, 4e-3);
 	nlopt_set_ftol_abs(o, 0.5);
 	nlopt_set_maxeval(o, budget);
+	if (!f->best_img[0]) {
+		size_t g = (size_t)f->L * f->npx * 3, p = (size_t)f->P * f->npx * 3;
+		size_t sz[4] = { g, g, p, p };
+
+		for (int k = 0; k < 4; k++)
+			f->best_img[k] = malloc(sizeof(float) * sz[k]);
+	}
+	f->best_on = f->best_img[0] && f->best_img[1] && f->best_img[2] && f->best_img[3];
+	f->best_ok = 0;
+	f->best_chi = HUGE_VAL;
 	ret = nlopt_optimize(o, x, &minf);
 	nlopt_destroy(o);
+	f->best_on = 0;
 	if (f->err)
 		return f->err;
 	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED)
 		return -EIO;
+	if (f->best_ok && !memcmp(x, f->best_x, sizeof(double) * n)) {
+		/* the optimum's images are the kept ones */
+		swap_best(f);
+		memcpy(f->spec_at, f->best_at, sizeof(f->spec_at));
+		f->spec_at_entry = f->entry;
+		f->spec_ok = 1;
+	}
 	/* leave the images at the optimum */
 	if (with_body) {
 		f->body_max = exp(x[2]);
@@ -1631,6 +1713,8 @@ static void bank_images(struct fit *f, float *buf, int save)
 	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
 	size_t n[4] = { g, g, p, p };
 
+	if (!save)
+		f->spec_ok = 0;
 	for (int k = 0; k < 4; k++) {
 		if (save)
 			memcpy(buf, a[k], sizeof(float) * n[k]);
