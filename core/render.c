@@ -1113,6 +1113,7 @@ static int prepare_lobes(struct render_context *ctx)
 {
 	const struct render_scene *s = &ctx->scene;
 	double m = s->pearl.roughness_m, w[MAX_BLUR_LAYERS], mi[MAX_BLUR_LAYERS], wsum = 0;
+	double tint[MAX_BLUR_LAYERS][3];
 	struct render_blur blur = s->blur;
 	int nl, err;
 
@@ -1124,6 +1125,8 @@ static int prepare_lobes(struct render_context *ctx)
 		blur.strength = 0;
 	}
 	nl = blur.layers;
+	if (nl < 1 || nl > MAX_BLUR_LAYERS)
+		return -EINVAL; /* validate's */
 
 	err = lobe_init(&ctx->d_hl, m, m, 1);
 	if (err)
@@ -1140,15 +1143,17 @@ static int prepare_lobes(struct render_context *ctx)
 	err = lobe_init(&ctx->d_blur, mi[0], mi[nl - 1], 3);
 	if (err)
 		return err;
+	for (int i = 0; i < nl; i++)
+		for (int c = 0; c < 3; c++) /* tint_i = albedo^(i/N) */
+			tint[i][c] = pow(s->pearl.body_rgb[c], (double)(i + 1) / nl);
 	for (int j = 0; j < ctx->d_blur.count - 1; j++) {
 		double tan_d = j / ctx->d_blur.inv_step;
 
 		for (int i = 0; i < nl; i++) {
 			double d = blur.strength * w[i] / wsum * beckmann_d_tan(tan_d, mi[i]);
 
-			for (int c = 0; c < 3; c++) /* tint_i = albedo^(i/N) */
-				ctx->d_blur.v[3 * j + c] +=
-					(float)(d * pow(s->pearl.body_rgb[c], (double)(i + 1) / nl));
+			for (int c = 0; c < 3; c++)
+				ctx->d_blur.v[3 * j + c] += (float)(d * tint[i][c]);
 		}
 	}
 	ctx->widen_hl = (float)(1 / (8 * m * m));
