@@ -308,6 +308,8 @@ struct fit {
 	int nfine;
 	int *fine_smp;                      /* [npx] the flagged samples */
 	struct render_sample *fine_sub;     /* [nfine * ds²] */
+	float *fine_cov;                    /* [nfine * ds²] their coverages */
+	double *fine_covsum;                /* [nfine] the sum of a pixel's (0: shaded plain) */
 	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
 	double chi2_bg;                     /* region pixels with no sample: y vs background */
 	long nval_bg;
@@ -393,6 +395,8 @@ static void fit_free_arrays(struct fit *f)
 	free(f->fine_px);
 	free(f->fine_smp);
 	free(f->fine_sub);
+	free(f->fine_cov);
+	free(f->fine_covsum);
 	free(f->fine_shade);
 	free(f->tilt);
 	free(f->tex_dir);
@@ -416,6 +420,8 @@ static void fit_free_arrays(struct fit *f)
 	f->cd = f->ci = f->chl = f->cb = f->cm = NULL;
 	f->pd = f->pi = f->phl = f->pb = NULL;
 	f->fine_sub = NULL;
+	f->fine_cov = NULL;
+	f->fine_covsum = NULL;
 	f->fine_shade = NULL;
 	f->tilt = f->tex_dir = f->ngeo = NULL;
 	f->rows = NULL;
@@ -715,11 +721,15 @@ static int fine_build(struct fit *f)
 		if (f->fine_px[f->spx[i]])
 			f->fine_smp[n++] = i;
 	free(f->fine_sub);
+	free(f->fine_cov);
+	free(f->fine_covsum);
 	free(f->fine_shade);
 	f->fine_sub = malloc(sizeof(*f->fine_sub) * (size_t)(n ? n : 1) * d2);
+	f->fine_cov = malloc(sizeof(float) * (size_t)(n ? n : 1) * d2);
+	f->fine_covsum = malloc(sizeof(double) * (size_t)(n ? n : 1));
 	f->fine_shade = malloc(sizeof(*f->fine_shade) * (size_t)(n ? n : 1) * d2);
 	px = malloc(sizeof(*px) * (size_t)(n ? n : 1) * d2);
-	if (!f->fine_sub || !f->fine_shade || !px) {
+	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !px) {
 		free(px);
 		return -ENOMEM;
 	}
@@ -753,9 +763,11 @@ static int fine_build(struct fit *f)
 
 		for (int q = 0; q < d2; q++) {
 			cov += f->fine_sub[k * d2 + q].coverage;
+			f->fine_cov[k * d2 + q] = f->fine_sub[k * d2 + q].coverage;
 			if (f->fine_sub[k * d2 + q].coverage > 0)
 				apply_tilt(f, f->spx[f->fine_smp[k]], &f->fine_sub[k * d2 + q]);
 		}
+		f->fine_covsum[k] = cov;
 		f->smp[f->fine_smp[k]].coverage = (float)(cov / d2);
 	}
 	return 0;
@@ -909,14 +921,9 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 	/* the samples shaded at their centre: mark the box-filtered ones */
 	for (int i = 0; i < f->ns; i++)
 		f->plain_idx[i] = 1;
-	for (int k = 0; k < f->nfine; k++) {
-		double cov = 0;
-
-		for (int q = 0; q < d2; q++)
-			cov += f->fine_sub[k * d2 + q].coverage;
-		if (cov > 0)
+	for (int k = 0; k < f->nfine; k++)
+		if (f->fine_covsum[k] > 0)
 			f->plain_idx[f->fine_smp[k]] = 0;
-	}
 	for (int i = 0; i < f->ns; i++)
 		if (f->plain_idx[i]) {
 			f->plain_idx[np] = i;
@@ -964,11 +971,10 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 							      f->gmask[g], f->fine_shade);
 			for (int k = 0; k < f->nfine && !err; k++) {
 				float mean[RENDER_COMPONENT_COUNT][3];
-				double cov = 0;
+				const float *cv = f->fine_cov + (size_t)k * d2;
+				double cov = f->fine_covsum[k];
 
 				/* the coverage-weighted mean (fine_build) */
-				for (int q = 0; q < d2; q++)
-					cov += f->fine_sub[k * d2 + q].coverage;
 				if (!(cov > 0))
 					continue;
 				memset(mean, 0, sizeof(mean));
@@ -977,8 +983,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 						double sum = 0;
 
 						for (int q = 0; q < d2; q++)
-							sum += f->fine_sub[k * d2 + q].coverage *
-							       f->fine_shade[k * d2 + q][j][c];
+							sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
 						mean[j][c] = (float)(sum / cov);
 					}
 				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
