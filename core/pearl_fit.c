@@ -34,6 +34,15 @@
  * average of its full-resolution pixels, sampled as the renderer samples them (coverage and
  * all). Without it a lustrous pearl's roughness came out 14 % high.
  *
+ * What an evaluation renders: the components that do not depend on the roughness or the blur
+ * (diffuse, interference, mirror: render_static) once per geometry and tilt; per (ln m,
+ * growth, body) the highlight and blur alone, from each sample's light terms
+ * (render_specular_terms: light direction, distance, disc size, half vector), which are kept
+ * while the samples are, in a context whose lobes alone are remade
+ * (render_context_respecular); and nothing where the images are already the state's (a
+ * search's start, its best point kept by swapping image buffers). All of it gives the
+ * renderer's values bit for bit, so the fit is the same as rendering each state afresh.
+ *
  * The steps (fit_run, fit_smooth): the outline from the frames (the station's measurement
  * seeds it); a coarse scan of the luster range; the geometry (centre in the seat plane and
  * diameter) on a band of pixels about the outline; the bank; BOBYQA on (ln m, ln of the
