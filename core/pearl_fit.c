@@ -864,6 +864,12 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 		return err;
 	f->chi2_bg = 0;
 	f->nval_bg = 0;
+	if (only) {
+		/* a chi-square over `only` (band_chi2) has no background term: none until the
+		 * geometry is sampled whole again */
+		f->chi2_bg = NAN;
+		return 0;
+	}
 	for (int px = 0; px < f->npx; px++) {
 		if (!f->region[px] || f->pix_smp[px] >= 0)
 			continue;
