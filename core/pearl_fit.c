@@ -34,6 +34,15 @@
  * average of its full-resolution pixels, sampled as the renderer samples them (coverage and
  * all). Without it a lustrous pearl's roughness came out 14 % high.
  *
+ * What an evaluation renders: the components that do not depend on the roughness or the blur
+ * (diffuse, interference, mirror: render_static) once per geometry and tilt; per (ln m,
+ * growth, body) the highlight and blur alone, from each sample's light terms
+ * (render_specular_terms: light direction, distance, disc size, half vector), which are kept
+ * while the samples are, in a context whose lobes alone are remade
+ * (render_context_respecular); and nothing where the images are already the state's (a
+ * search's start, its best point kept by swapping image buffers). All of it gives the
+ * renderer's values bit for bit, so the fit is the same as rendering each state afresh.
+ *
  * The steps (fit_run, fit_smooth): the outline from the frames (the station's measurement
  * seeds it); a coarse scan of the luster range; the geometry (centre in the seat plane and
  * diameter) on a band of pixels about the outline; the bank; BOBYQA on (ln m, ln of the
@@ -316,6 +325,8 @@ struct fit {
 	int nfine;
 	int *fine_smp;                      /* [npx] the flagged samples */
 	struct render_sample *fine_sub;     /* [nfine * ds²] */
+	float *fine_cov;                    /* [nfine * ds²] their coverages */
+	double *fine_covsum;                /* [nfine] the sum of a pixel's (0: shaded plain) */
 	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
 	double chi2_bg;                     /* region pixels with no sample: y vs background */
 	long nval_bg;
@@ -334,10 +345,51 @@ struct fit {
 	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
+	int *clipped;                       /* solve_linear's clipped values: (p ns + i) 3 + c */
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
 	int plain_cap;
+	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
+	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
+	 * by the first specular render after the samples change, freed where they change
+	 * (sample_geometry_in, fine_build) and by render_static, which follows every change of
+	 * their normals (tilt_samples, texture_directions) */
+	struct render_specular_terms *terms[PEARL_FIT_MAX_LEDS][2];
+	int terms_ok;
+	/* the specular renders' context, for the geometry and the entry spec_entry: a new
+	 * roughness, blur or body makes its lobes again (render_context_respecular) */
+	struct render_context *spec_ctx;
+	int spec_entry;
+	/* the state the specular images (chl, cb, phl, pb) were rendered at: ln m, growth, the
+	 * body tint and the entry; spec_ok while the samples are those they were made of
+	 * (cleared with the terms) and no other render wrote them */
+	int spec_ok, spec_at_entry;
+	double spec_at[5];
+	/* search_specular: the images of the best point so far (swapped with the current ones,
+	 * not copied) and that point */
+	float *best_img[4];
+	int best_on, best_ok;
+	double best_chi, best_x[3], best_at[5];
 };
+
+static void terms_free(struct fit *f)
+{
+	for (int g = 0; g < PEARL_FIT_MAX_LEDS; g++)
+		for (int k = 0; k < 2; k++) {
+			render_specular_terms_free(f->terms[g][k]);
+			f->terms[g][k] = NULL;
+		}
+	f->terms_ok = 0;
+	f->spec_ok = 0;
+}
+
+/* The terms and the specular context (a new geometry). */
+static void terms_drop(struct fit *f)
+{
+	terms_free(f);
+	render_context_free(f->spec_ctx);
+	f->spec_ctx = NULL;
+}
 
 /* Free the arrays sized by the window (not smp, which sample_geometry owns). */
 static void fit_free_arrays(struct fit *f)
@@ -361,11 +413,19 @@ static void fit_free_arrays(struct fit *f)
 	free(f->fine_px);
 	free(f->fine_smp);
 	free(f->fine_sub);
+	free(f->fine_cov);
+	free(f->fine_covsum);
 	free(f->fine_shade);
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
+	for (int k = 0; k < 4; k++) {
+		free(f->best_img[k]);
+		f->best_img[k] = NULL;
+	}
 	free(f->rows);
+	free(f->clipped);
+	f->clipped = NULL;
 	free(f->plain_idx);
 	free(f->plain_smp);
 	f->plain_idx = NULL;
@@ -378,6 +438,8 @@ static void fit_free_arrays(struct fit *f)
 	f->cd = f->ci = f->chl = f->cb = f->cm = NULL;
 	f->pd = f->pi = f->phl = f->pb = NULL;
 	f->fine_sub = NULL;
+	f->fine_cov = NULL;
+	f->fine_covsum = NULL;
 	f->fine_shade = NULL;
 	f->tilt = f->tex_dir = f->ngeo = NULL;
 	f->rows = NULL;
@@ -387,6 +449,7 @@ static void fit_free_arrays(struct fit *f)
 
 static void fit_free(struct fit *f)
 {
+	terms_drop(f);
 	fit_free_arrays(f);
 	free(f->smp);
 	memset(f, 0, sizeof(*f));
@@ -669,17 +732,22 @@ static int fine_build(struct fit *f)
 	struct render_context *ctx;
 
 	f->nfine = 0;
+	terms_free(f);
 	if (f->ds < 2)
 		return 0;
 	for (int i = 0; i < f->ns; i++)
 		if (f->fine_px[f->spx[i]])
 			f->fine_smp[n++] = i;
 	free(f->fine_sub);
+	free(f->fine_cov);
+	free(f->fine_covsum);
 	free(f->fine_shade);
 	f->fine_sub = malloc(sizeof(*f->fine_sub) * (size_t)(n ? n : 1) * d2);
+	f->fine_cov = malloc(sizeof(float) * (size_t)(n ? n : 1) * d2);
+	f->fine_covsum = malloc(sizeof(double) * (size_t)(n ? n : 1));
 	f->fine_shade = malloc(sizeof(*f->fine_shade) * (size_t)(n ? n : 1) * d2);
 	px = malloc(sizeof(*px) * (size_t)(n ? n : 1) * d2);
-	if (!f->fine_sub || !f->fine_shade || !px) {
+	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !px) {
 		free(px);
 		return -ENOMEM;
 	}
@@ -713,9 +781,11 @@ static int fine_build(struct fit *f)
 
 		for (int q = 0; q < d2; q++) {
 			cov += f->fine_sub[k * d2 + q].coverage;
+			f->fine_cov[k * d2 + q] = f->fine_sub[k * d2 + q].coverage;
 			if (f->fine_sub[k * d2 + q].coverage > 0)
 				apply_tilt(f, f->spx[f->fine_smp[k]], &f->fine_sub[k * d2 + q]);
 		}
+		f->fine_covsum[k] = cov;
 		f->smp[f->fine_smp[k]].coverage = (float)(cov / d2);
 	}
 	return 0;
@@ -773,6 +843,7 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	err = render_prepare(&s, &ctx);
 	if (err)
 		return err;
+	terms_drop(f);
 	free(f->smp);
 	f->smp = NULL;
 	f->ns = 0;
@@ -802,6 +873,12 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 		return err;
 	f->chi2_bg = 0;
 	f->nval_bg = 0;
+	if (only) {
+		/* a chi-square over `only` (band_chi2) has no background term: none until the
+		 * geometry is sampled whole again */
+		f->chi2_bg = NAN;
+		return 0;
+	}
 	for (int px = 0; px < f->npx; px++) {
 		if (!f->region[px] || f->pix_smp[px] >= 0)
 			continue;
@@ -847,12 +924,14 @@ static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], f
 
 /* Shade the samples with each LED group alone; copy the asked components per group. A
  * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
- * (unless none of its sub-samples is covered). */
+ * (unless none of its sub-samples is covered). The highlight and blur alone (a new
+ * roughness, blur or nacre entry) from the samples' terms (the same values). */
 static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
 		      float *hl, float *bl, float *mirror)
 {
 	struct render_context *ctx;
 	int err, d2 = f->ds * f->ds, np = 0;
+	int specular = !(s->mask & ~(RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR)));
 
 	if (f->ns > f->plain_cap) {
 		free(f->plain_idx);
@@ -866,24 +945,44 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 	/* the samples shaded at their centre: mark the box-filtered ones */
 	for (int i = 0; i < f->ns; i++)
 		f->plain_idx[i] = 1;
-	for (int k = 0; k < f->nfine; k++) {
-		double cov = 0;
-
-		for (int q = 0; q < d2; q++)
-			cov += f->fine_sub[k * d2 + q].coverage;
-		if (cov > 0)
+	for (int k = 0; k < f->nfine; k++)
+		if (f->fine_covsum[k] > 0)
 			f->plain_idx[f->fine_smp[k]] = 0;
-	}
 	for (int i = 0; i < f->ns; i++)
 		if (f->plain_idx[i]) {
 			f->plain_idx[np] = i;
 			f->plain_smp[np++] = f->smp[i];
 		}
-	err = render_prepare(s, &ctx);
-	if (err)
+	if (specular && f->spec_ctx && f->spec_entry == f->entry) {
+		err = render_context_respecular(f->spec_ctx, s);
+	} else if (specular) {
+		render_context_free(f->spec_ctx);
+		f->spec_ctx = NULL;
+		err = render_prepare(s, &f->spec_ctx);
+		f->spec_entry = f->entry;
+	} else {
+		err = render_prepare(s, &ctx);
+	}
+	if (err) {
+		terms_drop(f);
 		return err;
+	}
+	if (specular)
+		ctx = f->spec_ctx;
+	if (specular && !f->terms_ok) {
+		terms_free(f);
+		for (int g = 0; g < f->G && !err; g++) {
+			err = render_specular_terms(ctx, f->plain_smp, np, f->gmask[g],
+						    &f->terms[g][0]);
+			if (!err)
+				err = render_specular_terms(ctx, f->fine_sub, f->nfine * d2,
+							    f->gmask[g], &f->terms[g][1]);
+		}
+		f->terms_ok = !err;
+	}
 	for (int g = 0; g < f->G && !err; g++) {
-		err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+		err = specular ? render_shade_specular(ctx, f->terms[g][0], f->shade) :
+				 render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
 		if (err)
 			break;
 		for (int k = 0; k < np; k++)
@@ -891,15 +990,15 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 				  bl, mirror);
 		if (f->nfine > 0) {
 			/* the flagged pixels: the mean over their sub-samples */
-			err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g],
-						   f->fine_shade);
+			err = specular ? render_shade_specular(ctx, f->terms[g][1], f->fine_shade) :
+					 render_shade_samples(ctx, f->fine_sub, f->nfine * d2,
+							      f->gmask[g], f->fine_shade);
 			for (int k = 0; k < f->nfine && !err; k++) {
 				float mean[RENDER_COMPONENT_COUNT][3];
-				double cov = 0;
+				const float *cv = f->fine_cov + (size_t)k * d2;
+				double cov = f->fine_covsum[k];
 
 				/* the coverage-weighted mean (fine_build) */
-				for (int q = 0; q < d2; q++)
-					cov += f->fine_sub[k * d2 + q].coverage;
 				if (!(cov > 0))
 					continue;
 				memset(mean, 0, sizeof(mean));
@@ -908,8 +1007,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 						double sum = 0;
 
 						for (int q = 0; q < d2; q++)
-							sum += f->fine_sub[k * d2 + q].coverage *
-							       f->fine_shade[k * d2 + q][j][c];
+							sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
 						mean[j][c] = (float)(sum / cov);
 					}
 				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
@@ -917,7 +1015,8 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 			}
 		}
 	}
-	render_context_free(ctx);
+	if (!specular)
+		render_context_free(ctx);
 	return err;
 }
 
@@ -1011,6 +1110,7 @@ static int render_static(struct fit *f)
 	struct render_scene s;
 	int err;
 
+	terms_free(f);
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_INTERFERENCE) |
 			    RENDER_MASK(RENDER_MIRROR), &s);
 	for (int c = 0; c < 3; c++)
@@ -1046,10 +1146,29 @@ static int render_highlight(struct fit *f)
 	int err;
 
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT), &s);
+	f->spec_ok = 0;
 	err = shade_leds(f, &s, NULL, NULL, f->chl, NULL, NULL);
 	if (!err)
 		combine(f, f->chl, f->phl);
 	return err;
+}
+
+/* The state the specular images depend on besides the samples and the entry. */
+static void spec_state(const struct fit *f, double at[5])
+{
+	at[0] = f->ln_m;
+	at[1] = f->growth;
+	for (int c = 0; c < 3; c++)
+		at[2 + c] = f->body[c];
+}
+
+/* Whether the specular images are those of the current state. */
+static int spec_current(const struct fit *f)
+{
+	double at[5];
+
+	spec_state(f, at);
+	return f->spec_ok && f->spec_at_entry == f->entry && !memcmp(at, f->spec_at, sizeof(at));
 }
 
 /* Highlight and blur at the current roughness, growth and body tint (unit blur strength). */
@@ -1061,11 +1180,15 @@ static int render_specular(struct fit *f)
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR), &s);
 	for (int c = 0; c < 3; c++)
 		s.pearl.body_rgb[c] = f->body[c];
+	f->spec_ok = 0;
 	err = shade_leds(f, &s, NULL, NULL, f->chl, f->cb, NULL);
 	if (err)
 		return err;
 	combine(f, f->chl, f->phl);
 	combine(f, f->cb, f->pb);
+	spec_state(f, f->spec_at);
+	f->spec_at_entry = f->entry;
+	f->spec_ok = 1;
 	return 0;
 }
 
@@ -1250,15 +1373,17 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 static void solve_linear(struct fit *f)
 {
 	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv;
+	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv, ncl = 0;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
 	float *rr[3][ROW_FIELDS];
 
 	if (need > f->rows_cap) {
 		free(f->rows);
+		free(f->clipped);
 		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
-		f->rows_cap = f->rows ? need : 0;
-		if (!f->rows) {
+		f->clipped = malloc(sizeof(int) * 3 * need);
+		f->rows_cap = f->rows && f->clipped ? need : 0;
+		if (!f->rows_cap) {
 			f->err = -ENOMEM;
 			f->chi2 = HUGE_VAL;
 			return;
@@ -1267,27 +1392,38 @@ static void solve_linear(struct fit *f)
 	for (int c = 0; c < 3; c++)
 		for (int k = 0; k < ROW_FIELDS; k++)
 			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
-	/* the rows: the columns, the target (frame less the known part), the weight */
+	/* the rows: the columns, the target (frame less the known part), the weight (as
+	 * value_row); the clipped values listed for their own term */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
+		size_t op = (size_t)p * f->npx * 3; /* component arrays: [pattern][sample][channel] */
+		const float *pd = f->pd + op, *pi = f->pi + op, *pb = f->pb + op, *ph = f->phl + op;
 
 		for (int i = 0; i < f->ns; i++) {
 			int px = f->spx[i];
+			double a = f->smp[i].coverage, fa = f->F[p] * a;
 
 			if (!f->region[px] || f->excl[px])
 				continue;
 			for (int c = 0; c < 3; c++) {
-				double cols[NLIN_MAX], off, wt = w[(size_t)px * 3 + c];
-				size_t v;
+				size_t o = (size_t)i * 3 + c, v;
+				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c], off;
 
-				if (!(wt > 0))
+				if (!(wt > 0)) {
+					f->clipped[ncl++] = (int)(((size_t)p * f->ns + i) * 3 + c);
 					continue;
-				value_row(f, p, i, c, cols, &off);
+				}
+				off = a * f->cm[o] * bg + (1 - a) * bg;
 				v = nc[c]++;
-				rr[c][ROW_A][v] = (float)cols[c];
-				rr[c][ROW_I][v] = (float)cols[3];
-				rr[c][ROW_B][v] = (float)cols[4];
-				rr[c][ROW_H][v] = hl ? (float)cols[5] : 0.0f;
+				rr[c][ROW_A][v] = (float)(fa * pd[o]);
+				rr[c][ROW_I][v] = (float)(fa * pi[o]);
+				rr[c][ROW_B][v] = (float)(fa * pb[o]);
+				if (hl) {
+					rr[c][ROW_H][v] = (float)(fa * ph[o]);
+				} else {
+					rr[c][ROW_H][v] = 0.0f;
+					off += fa * ph[o];
+				}
 				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
 				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
 			}
@@ -1393,40 +1529,40 @@ static void solve_linear(struct fit *f)
 		const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_W];
 		double xa = f->x[c], xi = f->x[3], xb = f->x[4], xh = hl ? f->x[5] : 0;
 
-		for (size_t v = 0; v < nc[c]; v++) {
-			double e = rt[v] - ra[v] * xa - ri[v] * xi - rb[v] * xb - rh[v] * xh;
-			double z2 = e * e * rw[v];
+		/* a block's terms apart (they vectorise), then summed in order */
+		for (size_t v0 = 0; v0 < nc[c]; v0 += ROW_BLOCK) {
+			size_t m = nc[c] - v0 < ROW_BLOCK ? nc[c] - v0 : ROW_BLOCK;
+			double z2[ROW_BLOCK];
 
-			if (f->robust && z2 > HUBER_K * HUBER_K)
-				chi2 += 2 * HUBER_K * sqrt(z2) - HUBER_K * HUBER_K;
-			else
-				chi2 += z2;
+			for (size_t v = 0; v < m; v++) {
+				size_t q = v0 + v;
+				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb - rh[q] * xh;
+
+				z2[v] = e * e * rw[q];
+			}
+			if (f->robust)
+				for (size_t v = 0; v < m; v++) {
+					double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
+
+					z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
+				}
+			for (size_t v = 0; v < m; v++)
+				chi2 += z2[v];
 		}
 	}
 	/* clipped values: the model must reach their lower bound */
-	for (int p = 0; p < f->P; p++) {
-		const float *w = f->w + (size_t)p * f->npx * 3, *y = f->y + (size_t)p * f->npx * 3;
+	for (size_t k = 0; k < ncl; k++) {
+		int q = f->clipped[k], c = q % 3, i = q / 3 % f->ns, p = q / 3 / f->ns;
+		double cols[NLIN_MAX], off, m, lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
 
-		for (int i = 0; i < f->ns; i++) {
-			int px = f->spx[i];
-
-			if (!f->region[px] || f->excl[px])
-				continue;
-			for (int c = 0; c < 3; c++) {
-				double cols[NLIN_MAX], off, m, lb = y[(size_t)px * 3 + c];
-
-				if (w[(size_t)px * 3 + c] > 0)
-					continue;
-				value_row(f, p, i, c, cols, &off);
-				m = off;
-				for (int j = 0; j < n; j++)
-					m += cols[j] * f->x[j];
-				/* the mean of the readings, clipped ones at their clip, is a lower
-				 * bound of the true value */
-				if (m < lb)
-					chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
-			}
-		}
+		value_row(f, p, i, c, cols, &off);
+		m = off;
+		for (int j = 0; j < n; j++)
+			m += cols[j] * f->x[j];
+		/* the mean of the readings, clipped ones at their clip, is a lower bound of the
+		 * true value */
+		if (m < lb)
+			chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
 	}
 	f->chi2 = chi2 + f->chi2_bg;
 	f->nval = (long)nv + f->nval_bg;
@@ -1462,14 +1598,15 @@ static void body_from_albedo(struct fit *f, int guess_brightness)
 	set_body(f);
 }
 
-/* chi² at (ln m, growth), geometry and entry as they are. */
+/* chi² at (ln m, growth), geometry and entry as they are (the images rendered unless they are
+ * this state's already). */
 static double eval_specular(struct fit *f, double ln_m, double growth)
 {
 	int err;
 
 	f->ln_m = ln_m;
 	f->growth = growth;
-	err = render_specular(f);
+	err = spec_current(f) ? 0 : render_specular(f);
 	if (err) {
 		f->err = err;
 		return HUGE_VAL;
@@ -1490,16 +1627,41 @@ static double growth_of_uv(double u, double v)
 	return g < GROWTH_MIN ? GROWTH_MIN : g > GROWTH_MAX ? GROWTH_MAX : g;
 }
 
+/* The specular images and search_specular's best ones trade places. */
+static void swap_best(struct fit *f)
+{
+	float **cur[4] = { &f->chl, &f->cb, &f->phl, &f->pb };
+
+	for (int k = 0; k < 4; k++) {
+		float *t = *cur[k];
+
+		*cur[k] = f->best_img[k];
+		f->best_img[k] = t;
+	}
+}
+
 static double nlopt_specular(unsigned n, const double *x, double *grad, void *data)
 {
 	struct fit *f = data;
+
+	double chi;
 
 	(void)grad;
 	if (n > 2) {
 		f->body_max = exp(x[2]);
 		set_body(f);
 	}
-	return eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	chi = eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	if (f->best_on && f->spec_ok && chi < f->best_chi) {
+		/* keep this point's images (the current ones are then free to overwrite) */
+		swap_best(f);
+		f->best_ok = 1;
+		f->best_chi = chi;
+		memcpy(f->best_x, x, sizeof(double) * n);
+		memcpy(f->best_at, f->spec_at, sizeof(f->best_at));
+		f->spec_ok = 0;
+	}
+	return chi;
 }
 
 /* BOBYQA on (u, v) from (ln m0, growth0); leaves the state at the best point. */
@@ -1531,12 +1693,30 @@ static int search_specular(struct fit *f, double ln_m0, double growth0, int budg
 	nlopt_set_xtol_abs1(o, 4e-3);
 	nlopt_set_ftol_abs(o, 0.5);
 	nlopt_set_maxeval(o, budget);
+	if (!f->best_img[0]) {
+		size_t g = (size_t)f->L * f->npx * 3, p = (size_t)f->P * f->npx * 3;
+		size_t sz[4] = { g, g, p, p };
+
+		for (int k = 0; k < 4; k++)
+			f->best_img[k] = malloc(sizeof(float) * sz[k]);
+	}
+	f->best_on = f->best_img[0] && f->best_img[1] && f->best_img[2] && f->best_img[3];
+	f->best_ok = 0;
+	f->best_chi = HUGE_VAL;
 	ret = nlopt_optimize(o, x, &minf);
 	nlopt_destroy(o);
+	f->best_on = 0;
 	if (f->err)
 		return f->err;
 	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED)
 		return -EIO;
+	if (f->best_ok && !memcmp(x, f->best_x, sizeof(double) * n)) {
+		/* the optimum's images are the kept ones */
+		swap_best(f);
+		memcpy(f->spec_at, f->best_at, sizeof(f->spec_at));
+		f->spec_at_entry = f->entry;
+		f->spec_ok = 1;
+	}
 	/* leave the images at the optimum */
 	if (with_body) {
 		f->body_max = exp(x[2]);
@@ -1562,6 +1742,8 @@ static void bank_images(struct fit *f, float *buf, int save)
 	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
 	size_t n[4] = { g, g, p, p };
 
+	if (!save)
+		f->spec_ok = 0;
 	for (int k = 0; k < 4; k++) {
 		if (save)
 			memcpy(buf, a[k], sizeof(float) * n[k]);
