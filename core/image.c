@@ -310,6 +310,27 @@ static unsigned char encode_u8(double encoded)
 	return (unsigned char)(encoded * 255.0 + 0.5);
 }
 
+/* Colour channels to 8-bit sRGB codes (colour_srgb_encode), packed `out_channels` (1, 3 or 4,
+ * as img's or 3 for an RGBA img) bytes a pixel; alpha, when kept, linear and straight. */
+static void image_to_u8(const struct image *img, unsigned char *bytes, int out_channels)
+{
+	const int colour_channels = img->channels == 1 ? 1 : 3;
+
+#pragma omp parallel for schedule(static)
+	for (int y = 0; y < img->height; y++) {
+		for (int x = 0; x < img->width; x++) {
+			const float *px = image_at(img, x, y);
+			const size_t at = (size_t)y * (size_t)img->width + (size_t)x;
+			unsigned char *out = bytes + at * (size_t)out_channels;
+
+			for (int c = 0; c < colour_channels; c++)
+				out[c] = encode_u8(colour_srgb_encode(px[c]));
+			if (out_channels == 4)
+				out[3] = encode_u8(px[3]); /* alpha stays linear and straight */
+		}
+	}
+}
+
 enum image_file_kind { IMAGE_FILE_UNKNOWN, IMAGE_FILE_PNG, IMAGE_FILE_JPEG };
 
 static enum image_file_kind image_file_kind(const char *path)
@@ -350,24 +371,54 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
 		image_err(err, err_len, "write", path, "out of memory");
 		return -ENOMEM;
 	}
-	const int colour_channels = img->channels == 1 ? 1 : 3;
-#pragma omp parallel for schedule(static)
-	for (int y = 0; y < img->height; y++) {
-		for (int x = 0; x < img->width; x++) {
-			const float *px = image_at(img, x, y);
-			const size_t at = (size_t)y * (size_t)img->width + (size_t)x;
-			unsigned char *out = bytes + at * (size_t)out_channels;
-
-			for (int c = 0; c < colour_channels; c++)
-				out[c] = encode_u8(colour_srgb_encode(px[c]));
-			if (out_channels == 4)
-				out[3] = encode_u8(px[3]); /* alpha stays linear and straight */
-		}
-	}
+	image_to_u8(img, bytes, out_channels);
 	ret = image_cv_write_u8(bytes, img->width, img->height, out_channels, path, why,
 				sizeof(why));
 	if (ret)
 		image_err(err, err_len, "write", path, "%s", why);
+	free(bytes);
+	return ret;
+}
+
+int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_len)
+{
+	char why[256] = "";
+	unsigned char *bytes;
+	int ret;
+
+	if (!image_valid(img) || img->channels == 1 || quality < 1 || quality > 100) {
+		if (err && err_len)
+			snprintf(err, err_len, "JPEG round trip: %s", !image_valid(img) ?
+				 "empty or malformed buffer" : img->channels == 1 ?
+				 "a grey image (RGB or RGBA only)" : "quality not in 1..100");
+		return -EINVAL;
+	}
+	bytes = malloc((size_t)img->width * (size_t)img->height * 3);
+	if (!bytes) {
+		if (err && err_len)
+			snprintf(err, err_len, "JPEG round trip: out of memory");
+		return -ENOMEM;
+	}
+	image_to_u8(img, bytes, 3);
+	ret = image_cv_jpeg_roundtrip_u8(bytes, img->width, img->height, quality, why,
+					 sizeof(why));
+	if (ret) {
+		if (err && err_len)
+			snprintf(err, err_len, "JPEG round trip: %s", why);
+		goto out_free;
+	}
+	/* decoded as image_read_8bit does: code / 255, sRGB to linear; alpha untouched */
+#pragma omp parallel for schedule(static)
+	for (int y = 0; y < img->height; y++) {
+		for (int x = 0; x < img->width; x++) {
+			const size_t at = (size_t)y * (size_t)img->width + (size_t)x;
+			float *px = image_at(img, x, y);
+
+			for (int c = 0; c < 3; c++)
+				px[c] = (float)colour_srgb_decode(bytes[3 * at + c] / 255.0);
+		}
+	}
+out_free:
 	free(bytes);
 	return ret;
 }

@@ -47,6 +47,14 @@ int image_read_pfm(struct image *img, const char *path, char *err, size_t err_le
  * -EINVAL (unknown extension, bad image), -EIO (the encoder or the file failed), -ENOMEM. */
 int image_write_8bit(const struct image *img, const char *path, char *err, size_t err_len);
 
+/* Put an RGB or RGBA image through JPEG at `quality` (1..100; libjpeg's scaling of the IJG
+ * tables, 4:2:0 chroma) and back, in memory, in place: colour to 8-bit sRGB codes as
+ * image_write_8bit does, OpenCV's encoder and decoder, back to linear as image_read_8bit
+ * does. Alpha is left as it was. At quality 95 the result is what image_write_8bit's .jpg
+ * gives read back with image_read_8bit. Returns 0, -EINVAL (bad image, grey, quality out of
+ * range), -EIO (the encoder or decoder failed), -ENOMEM; err (may be NULL) says why. */
+int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_len);
+
 /* Read an 8-bit (or 16-bit) image in any format OpenCV decodes (PNG, JPEG, ...) and decode
  * sRGB to linear RGB: always 3 channels (grey is expanded, alpha dropped). Returns 0, -EINVAL
  * for a missing, unreadable or corrupt file or a floating-point one (use image_read_hdr),

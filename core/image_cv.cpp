@@ -140,8 +140,38 @@ int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *
 	return bgr_to_float_rgb(bgr, -1, pixels_out, w, h, channels, err, err_len);
 }
 
+// JPEG at `quality` and back, in memory, over the caller's RGB bytes.
+int jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, char *err, size_t err_len)
+{
+	if (!rgb || w <= 0 || h <= 0 || quality < 1 || quality > 100) {
+		set_err(err, err_len, "bad image or quality (1..100) for the JPEG round trip");
+		return -EINVAL;
+	}
+	cv::Mat pixels(h, w, CV_8UC3, rgb);
+	cv::Mat bgr;
+	cv::cvtColor(pixels, bgr, cv::COLOR_RGB2BGR);
+	std::vector<uchar> jpeg;
+	const std::vector<int> params = { cv::IMWRITE_JPEG_QUALITY, quality };
+	if (!cv::imencode(".jpg", bgr, jpeg, params)) {
+		set_err(err, err_len, "the JPEG encoder failed");
+		return -EIO;
+	}
+	bgr = cv::imdecode(jpeg, cv::IMREAD_COLOR);
+	if (bgr.rows != h || bgr.cols != w || bgr.type() != CV_8UC3) {
+		set_err(err, err_len, "the JPEG decoder failed or changed the image's size");
+		return -EIO;
+	}
+	// BGR to RGB straight into the caller's buffer: sizes and type match, no reallocation.
+	cv::cvtColor(bgr, pixels, cv::COLOR_BGR2RGB);
+	if (pixels.data != rgb) { // cannot happen
+		set_err(err, err_len, "internal error: OpenCV reallocated the output");
+		return -EIO;
+	}
+	return 0;
+}
+
 // Run body, turning every exception into an error return: -ENOMEM for bad_alloc, else
-// failure (-EIO for the encoder, -EINVAL for the decoders) with a message naming the stage.
+// failure (-EIO for the encoders, -EINVAL for the decoders) with a message naming the stage.
 template <typename Body>
 int without_exceptions(Body body, int failure, const char *stage, char *err, size_t err_len)
 {
@@ -193,4 +223,12 @@ extern "C" int image_cv_decode(const void *data, size_t len, float **pixels_out,
 	return without_exceptions(
 		[&] { return decode_image(data, len, pixels_out, w, h, channels, err, err_len); },
 		-EINVAL, "unknown exception in the decoder", err, err_len);
+}
+
+extern "C" int image_cv_jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality,
+					  char *err, size_t err_len)
+{
+	return without_exceptions(
+		[&] { return jpeg_roundtrip_u8(rgb, w, h, quality, err, err_len); }, -EIO,
+		"unknown exception in the JPEG round trip", err, err_len);
 }

@@ -30,6 +30,13 @@ int image_cv_read(const char *path, int want_float, float **pixels_out, int *w, 
 int image_cv_decode(const void *data, size_t len, float **pixels_out, int *w, int *h,
 		    int *channels, char *err, size_t err_len);
 
+/* Encode w x h RGB pixels (3 bytes each) to JPEG at `quality` (1..100, libjpeg's scaling of
+ * the IJG tables, 4:2:0 chroma, as OpenCV's imencode sets it) in memory and decode them back
+ * over `rgb` (imdecode), in place. Returns 0, -EINVAL (bad arguments), -EIO (the encoder or
+ * the decoder failed), -ENOMEM; messages go to err. */
+int image_cv_jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, char *err,
+			       size_t err_len);
+
 #ifdef __cplusplus
 }
 #endif

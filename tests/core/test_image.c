@@ -426,6 +426,42 @@ static void test_jpeg_flat_colour(void **state)
 	test_remove_temp_dir(dir);
 }
 
+/* In memory at quality 95, JPEG gives what a .jpg file (written at 95) read back gives: the
+ * same 8-bit codes, encoder and decoder. Grey images and qualities outside 1..100 are
+ * refused, saying so. */
+static void test_jpeg_roundtrip_matches_file(void **state)
+{
+	char *dir = test_make_temp_dir();
+	char path[512], err[256] = "";
+	struct image a, file, grey;
+
+	(void)state;
+	path_in(path, sizeof(path), dir, "ramp.jpg");
+	assert_int_equal(image_init(&a, 45, 30, 3), 0);
+	for (int y = 0; y < 30; y++)
+		for (int x = 0; x < 45; x++) {
+			float *p = image_at(&a, x, y);
+
+			p[0] = (float)x / 44;
+			p[1] = (float)y / 29;
+			p[2] = (float)((x * 7 + y * 13) % 11) / 10; /* detail the DCT must drop */
+		}
+	assert_int_equal(image_write_8bit(&a, path, err, sizeof(err)), 0);
+	assert_int_equal(image_read_8bit(&file, path, err, sizeof(err)), 0);
+	assert_int_equal(image_jpeg_roundtrip(&a, 95, err, sizeof(err)), 0);
+	for (size_t i = 0; i < (size_t)45 * 30 * 3; i++)
+		assert_double_equal(a.pixels[i], file.pixels[i], 1e-6);
+	assert_int_equal(image_jpeg_roundtrip(&a, 0, err, sizeof(err)), -EINVAL);
+	assert_non_null(strstr(err, "quality"));
+	assert_int_equal(image_init(&grey, 8, 8, 1), 0);
+	assert_int_equal(image_jpeg_roundtrip(&grey, 90, err, sizeof(err)), -EINVAL);
+	assert_non_null(strstr(err, "grey"));
+	image_free(&a);
+	image_free(&file);
+	image_free(&grey);
+	test_remove_temp_dir(dir);
+}
+
 static void test_missing_file_rejected(void **state)
 {
 	char *dir = test_make_temp_dir();
@@ -559,6 +595,7 @@ int main(void)
 		cmocka_unit_test(test_png_grey_expanded),
 		cmocka_unit_test(test_png_alpha_is_straight),
 		cmocka_unit_test(test_jpeg_flat_colour),
+		cmocka_unit_test(test_jpeg_roundtrip_matches_file),
 		cmocka_unit_test(test_missing_file_rejected),
 		cmocka_unit_test(test_text_file_rejected),
 		cmocka_unit_test(test_unknown_extension_rejected),
