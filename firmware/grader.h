@@ -262,12 +262,11 @@ int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
 			 struct image *const *frames, int frame_count, uint64_t seed,
 			 uint64_t pearl_index);
 
-/* Baseline JPEG's lossy steps on a linear RGB image, in place: sRGB 8-bit codes, JFIF
- * YCbCr, 4:2:0 chroma (2 × 2 means, libjpeg's "fancy" triangle upsampling back), 8 × 8 DCT
- * quantised with the IJG tables scaled to quality (1..100, libjpeg's jpeg_quality_scaling),
- * inverse DCT, rounding and clamping to 8 bits, sRGB decoded. The entropy coding JPEG adds
- * is lossless, so the image is what a decoder would show, up to the DCT's rounding. Returns
- * 0, -EINVAL, -ENOMEM. */
+/* A linear RGB(A) frame through baseline JPEG at quality (1..100) and back, in place, as a
+ * camera's JPEG output would show it: 8-bit sRGB codes, libjpeg's encoder and decoder through
+ * OpenCV (image_jpeg_roundtrip: the IJG tables scaled to quality, 4:2:0 chroma), sRGB decoded
+ * to linear; alpha untouched. Returns 0, -EINVAL (no pixels, grey, quality out of range),
+ * -ENOMEM, -EIO (the codec failed). */
 int grader_jpeg_roundtrip(struct image *img, int quality);
 
 #endif

@@ -2,7 +2,7 @@
  * drives, frame value per radiance, the backlight left out), the noise model against the
  * sensor model's own frames, the bank and the truth's grade inputs, a pearl graded end to end
  * and the station's row, the references file and the cross-check, and the perturbations
- * (JPEG's lossy steps against the real encoder, noise, defocus). */
+ * (JPEG through OpenCV's codec, noise, defocus). */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -607,59 +607,115 @@ static void test_picture(struct image *img, int w, int h)
 		}
 }
 
-/* RMS difference in 8-bit sRGB code values. */
-static double rms_codes(const struct image *a, const struct image *b)
+/* RMS and largest difference in 8-bit sRGB code values over the colour channels. */
+static double rms_codes(const struct image *a, const struct image *b, double *max)
 {
-	size_t n = (size_t)a->width * a->height * 3;
+	size_t n = (size_t)a->width * a->height;
 	double s = 0;
 
-	for (size_t i = 0; i < n; i++) {
-		double d = 255 * (colour_srgb_encode(a->pixels[i]) - colour_srgb_encode(b->pixels[i]));
+	*max = 0;
+	for (size_t i = 0; i < n; i++)
+		for (int c = 0; c < 3; c++) {
+			size_t k = i * (size_t)a->channels + (size_t)c;
+			double d = 255 * (colour_srgb_encode(a->pixels[k]) -
+					  colour_srgb_encode(b->pixels[k]));
 
-		s += d * d;
-	}
-	return sqrt(s / n);
+			s += d * d;
+			*max = fmax(*max, fabs(d));
+		}
+	return sqrt(s / (3 * n));
 }
 
-static void test_jpeg_model_matches_encoder(void **state)
+/* JPEG's loss, against the 8-bit codes it was given (an 8-bit PNG's), grows as the quality
+ * falls. At 100 (every quantiser 1) only the rounding of Y, Cb, Cr and the DCT terms is left,
+ * and 4:2:0's loss of the chroma that changes from pixel to pixel: under a code rms, and on a
+ * grey copy of the picture (no chroma to lose) every code within a couple of its own. Bad
+ * arguments are refused and leave the image as it was. */
+static void test_jpeg_roundtrip_loss(void **state)
 {
-	struct image orig, model = { 0 }, real = { 0 }, q8 = { 0 };
+	static const int quality[] = { 100, 95, 75, 50, 20, 5 };
+	const int nq = (int)(sizeof(quality) / sizeof(quality[0]));
+	struct image orig, img = { 0 }, q8 = { 0 }, grey = { 0 }, empty = { 0 };
 	char path[128];
-	double e_real, e_model, e_between, e50, e100;
+	double e[6], emax[6];
 	size_t bytes;
 
 	(void)state;
 	test_picture(&orig, 160, 120);
 	bytes = sizeof(float) * 160 * 120 * 3;
-	/* what an 8-bit PNG keeps: the reference both JPEGs are measured against */
 	snprintf(path, sizeof(path), "%s/q.png", dir);
 	assert_int_equal(image_write_8bit(&orig, path, err, sizeof(err)), 0);
 	assert_int_equal(image_read_8bit(&q8, path, err, sizeof(err)), 0);
-	snprintf(path, sizeof(path), "%s/q.jpg", dir); /* OpenCV's libjpeg at quality 95 */
-	assert_int_equal(image_write_8bit(&orig, path, err, sizeof(err)), 0);
-	assert_int_equal(image_read_8bit(&real, path, err, sizeof(err)), 0);
-	assert_int_equal(image_init(&model, 160, 120, 3), 0);
-	memcpy(model.pixels, orig.pixels, bytes);
-	assert_int_equal(grader_jpeg_roundtrip(&model, 95), 0);
-	e_real = rms_codes(&real, &q8);
-	e_model = rms_codes(&model, &q8);
-	e_between = rms_codes(&model, &real);
-	if (!(e_model > 0.6 * e_real && e_model < 1.6 * e_real && e_between < e_real))
-		fail_msg("quality 95: libjpeg %.3f, model %.3f, model vs libjpeg %.3f codes rms",
-			 e_real, e_model, e_between);
-	memcpy(model.pixels, orig.pixels, bytes);
-	assert_int_equal(grader_jpeg_roundtrip(&model, 50), 0);
-	e50 = rms_codes(&model, &q8);
-	memcpy(model.pixels, orig.pixels, bytes);
-	assert_int_equal(grader_jpeg_roundtrip(&model, 100), 0);
-	e100 = rms_codes(&model, &q8);
-	assert_true(e50 > e_model);
-	assert_true(e100 < e_model);
-	assert_int_equal(grader_jpeg_roundtrip(&model, 0), -EINVAL);
-	image_free(&orig);
-	image_free(&model);
-	image_free(&real);
+	assert_int_equal(image_init(&img, 160, 120, 3), 0);
+	for (int i = 0; i < nq; i++) {
+		memcpy(img.pixels, orig.pixels, bytes);
+		assert_int_equal(grader_jpeg_roundtrip(&img, quality[i]), 0);
+		e[i] = rms_codes(&img, &q8, &emax[i]);
+		if (i > 0 && !(e[i] > e[i - 1]))
+			fail_msg("quality %d: %.3f codes rms, not more than quality %d's %.3f",
+				 quality[i], e[i], quality[i - 1], e[i - 1]);
+	}
+	if (!(e[0] < 1))
+		fail_msg("quality 100: %.3f codes rms: not near-lossless", e[0]);
+	for (size_t i = 0; i < bytes / sizeof(float); i += 3)
+		img.pixels[i] = img.pixels[i + 1] = img.pixels[i + 2] =
+			(orig.pixels[i] + orig.pixels[i + 1] + orig.pixels[i + 2]) / 3;
 	image_free(&q8);
+	snprintf(path, sizeof(path), "%s/grey.png", dir);
+	assert_int_equal(image_write_8bit(&img, path, err, sizeof(err)), 0);
+	assert_int_equal(image_read_8bit(&q8, path, err, sizeof(err)), 0);
+	assert_int_equal(grader_jpeg_roundtrip(&img, 100), 0);
+	e[0] = rms_codes(&img, &q8, &emax[0]);
+	if (!(emax[0] <= 2))
+		fail_msg("quality 100, grey: %.3f codes rms, %.2f at most: not near-lossless",
+			 e[0], emax[0]);
+	memcpy(img.pixels, orig.pixels, bytes);
+	assert_int_equal(grader_jpeg_roundtrip(&img, 0), -EINVAL);
+	assert_int_equal(grader_jpeg_roundtrip(&img, 101), -EINVAL);
+	assert_memory_equal(img.pixels, orig.pixels, bytes);
+	assert_int_equal(image_init(&grey, 16, 16, 1), 0);
+	assert_int_equal(grader_jpeg_roundtrip(&grey, 90), -EINVAL);
+	assert_int_equal(grader_jpeg_roundtrip(&empty, 90), -EINVAL);
+	image_free(&orig);
+	image_free(&img);
+	image_free(&q8);
+	image_free(&grey);
+}
+
+/* A flat colour stays flat through JPEG, whatever the quality, on a frame that is no whole
+ * number of 8 x 8 (or 16 x 16) blocks: each block is its DC term alone. The DC quantisers
+ * at quality 50 (16 luma, 17 chroma, over the DCT's 8) move Y by up to a code and Cb, Cr by
+ * up to 17/16, so each of R, G, B by up to 1 + 1.772 x 17/16 < 3.5 codes. Alpha is kept. */
+static void test_jpeg_roundtrip_flat(void **state)
+{
+	static const float linear[3] = { 0.2f, 0.5f, 0.05f };
+	static const int quality[] = { 95, 50, 5 };
+	struct image img = { 0 };
+	const float *first;
+
+	(void)state;
+	assert_int_equal(image_init(&img, 37, 21, 4), 0);
+	for (int q = 0; q < 3; q++) {
+		for (int y = 0; y < 21; y++)
+			for (int x = 0; x < 37; x++) {
+				memcpy(image_at(&img, x, y), linear, sizeof(linear));
+				image_at(&img, x, y)[3] = 0.3f;
+			}
+		assert_int_equal(grader_jpeg_roundtrip(&img, quality[q]), 0);
+		first = image_at(&img, 0, 0);
+		for (int y = 0; y < 21; y++)
+			for (int x = 0; x < 37; x++) {
+				const float *p = image_at(&img, x, y);
+
+				assert_memory_equal(p, first, 3 * sizeof(float));
+				assert_true(p[3] == 0.3f);
+			}
+		if (quality[q] == 50)
+			for (int c = 0; c < 3; c++)
+				assert_double_equal(255 * colour_srgb_encode(first[c]),
+						    255 * colour_srgb_encode(linear[c]), 3.5);
+	}
+	image_free(&img);
 }
 
 static void test_perturb_noise_and_defocus(void **state)
@@ -716,7 +772,8 @@ int main(void)
 		cmocka_unit_test(test_references_file),
 		cmocka_unit_test(test_open_errors),
 		cmocka_unit_test(test_perturb_parse),
-		cmocka_unit_test(test_jpeg_model_matches_encoder),
+		cmocka_unit_test(test_jpeg_roundtrip_loss),
+		cmocka_unit_test(test_jpeg_roundtrip_flat),
 		cmocka_unit_test(test_perturb_noise_and_defocus),
 	};
 
