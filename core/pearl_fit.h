@@ -109,7 +109,7 @@ struct pearl_fit_options {
 	 * property of the plan (how well its lights pin down the per-pixel tilt); its spread
 	 * counts as a standard error of ln m. Default 0.9 ± 0.3, measured on the sim's spheres
 	 * under config/sim.ini's plan; `pearlrig evaluate` reports the κ its graded pearls
-	 * imply, to set for another plan ([grading] grain_kappa, grain_kappa_sd). */
+	 * imply, to set for another plan ([plan] grain_kappa, grain_kappa_sd). */
 	double grain_kappa;
 	double grain_kappa_sd;
 };

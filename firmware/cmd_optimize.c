@@ -922,6 +922,10 @@ static int write_plan(const struct ctx *c, const struct plan *pl, char names[][R
 	if (rig_config_measures_silhouette(cfg))
 		fprintf(f, "measure = %s\n",
 			cfg->patterns[cfg->steps[cfg->measure_step].pattern].name);
+	/* the grader's grain correction belongs to the plan, and is not measured here */
+	fprintf(f, "# the grader's grain kappa under this plan: run pearlrig evaluate on a rig that "
+		   "includes it and\n# set grain_kappa (and grain_kappa_sd) here to the 'grain "
+		   "kappa implied' it prints\n");
 	if (fclose(f) || rename(tmp, c->a.out_path)) {
 		int e = errno;
 

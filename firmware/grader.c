@@ -410,10 +410,10 @@ int grader_open(struct grader **out, const struct rig_config *cfg, const char *c
 		g->fit_options.starts = gr->starts;
 	if (gr->residual_limit > 0)
 		g->fit_options.residual_limit = gr->residual_limit;
-	if (gr->grain_kappa > 0)
-		g->fit_options.grain_kappa = gr->grain_kappa;
-	if (gr->grain_kappa_sd > 0)
-		g->fit_options.grain_kappa_sd = gr->grain_kappa_sd;
+	if (cfg->grain_kappa > 0)
+		g->fit_options.grain_kappa = cfg->grain_kappa;
+	if (cfg->grain_kappa_sd > 0)
+		g->fit_options.grain_kappa_sd = cfg->grain_kappa_sd;
 
 	vision_params_default(&g->vision);
 	g->mm_per_px_calibrated = cfg->mm_per_px > 0 ? cfg->mm_per_px : 0;

@@ -148,6 +148,8 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_PLAN, "settle_ms", K_INT, F(settle_ms), 0, 60000, NULL },
 	{ SEC_PLAN, "include", K_INCLUDE, NOF, 0, 0, NULL },
 	{ SEC_PLAN, "measure", K_MEASURE, NOF, 0, 0, NULL },
+	{ SEC_PLAN, "grain_kappa", K_DOUBLE, F(grain_kappa), 0.01, 2, NULL },
+	{ SEC_PLAN, "grain_kappa_sd", K_DOUBLE, F(grain_kappa_sd), 0.001, 2, NULL },
 	{ SEC_STORAGE, "db", K_PATH, F(db_path), 0, 0, NULL },
 	{ SEC_STORAGE, "frames_dir", K_PATH, F(frames_dir), 0, 0, NULL },
 	{ SEC_CALIBRATION, "file", K_CAL_FILE, F(calibration_path), 0, 0, NULL },
@@ -168,8 +170,6 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_GRADING, "max_evaluations", K_INT, F(grading.max_evaluations), 1, 100000, NULL },
 	{ SEC_GRADING, "starts", K_INT, F(grading.starts), 1, 64, NULL },
 	{ SEC_GRADING, "residual_limit", K_DOUBLE, F(grading.residual_limit), 0.01, 1e9, NULL },
-	{ SEC_GRADING, "grain_kappa", K_DOUBLE, F(grading.grain_kappa), 0.01, 2, NULL },
-	{ SEC_GRADING, "grain_kappa_sd", K_DOUBLE, F(grading.grain_kappa_sd), 0.001, 2, NULL },
 };
 
 #define KEY_COUNT (sizeof(rig_keys) / sizeof(rig_keys[0]))

@@ -29,7 +29,10 @@
  *                 first step). A silhouette step is measured dark on bright and takes the
  *                 colour and highlights from the first front-lit step (an LED on, the
  *                 backlight off), which the plan must then have; any other measuring step
- *                 gives the colour too.
+ *                 gives the colour too. grain_kappa, grain_kappa_sd: κ of the fitter's
+ *                 grain correction under this plan (pearl_fit_options; 0 = the fitter's
+ *                 default, measured under config/sim.ini's plan; `pearlrig evaluate`
+ *                 prints what its fitted pearls imply), so an included plan carries it.
  *   [storage]     db = FILE, frames_dir = DIR
  *   [calibration] file = FILE (written by pearlrig calibrate: mm_per_px and flat_field),
  *                 mm_per_px, flat_field = FILE.pfm, outline = NAME (the pattern whose frame
@@ -42,9 +45,7 @@
  *                 SIM_NACRE_PERIODS), responsivity_per_us (frame value per unit radiance per
  *                 µs at unity gain; required for a real camera, the sim's is
  *                 SENSOR_E_PER_RADIANCE_US / full_well_e), downsample, max_evaluations,
- *                 starts, residual_limit, grain_kappa, grain_kappa_sd (pearl_fit_options;
- *                 0 = the fitter's defaults; κ is the plan's: `pearlrig evaluate` reports
- *                 what its graded pearls imply)
+ *                 starts, residual_limit (pearl_fit_options; 0 = the fitter's defaults)
  *
  * Relative paths are relative to the directory of the file they are written in. Unknown
  * sections and keys, repeated keys, values out of range are errors. */
@@ -81,7 +82,6 @@ struct rig_grading {
 	double responsivity_per_us;
 	int downsample, max_evaluations, starts;
 	double residual_limit;
-	double grain_kappa, grain_kappa_sd;
 };
 
 struct rig_config {
@@ -97,6 +97,7 @@ struct rig_config {
 	int step_count;
 	struct rig_step steps[RIG_MAX_STEPS];
 	int settle_ms;
+	double grain_kappa, grain_kappa_sd; /* [plan]: the fitter's grain κ; 0 = its default */
 	char plan_path[RIG_PATH_LEN];     /* the included plan file, "" when none */
 	char db_path[RIG_PATH_LEN];       /* "" = pearlrig.db in the working directory */
 	char frames_dir[RIG_PATH_LEN];    /* "" = frames are not saved unless asked */

@@ -554,7 +554,8 @@ static void test_open_errors(void **state)
 	free(c);
 }
 
-/* The plan's grain kappa from [grading] reaches the fitter; unset, the fitter's default. */
+/* The plan's grain kappa ([plan] grain_kappa) reaches the fitter; unset, the fitter's
+ * default. */
 static void test_grain_kappa_option(void **state)
 {
 	struct rig_config *c = malloc(sizeof(*c));
@@ -567,8 +568,8 @@ static void test_grain_kappa_option(void **state)
 	assert_double_equal(grader->fit_options.grain_kappa, def.grain_kappa, 0);
 	assert_double_equal(grader->fit_options.grain_kappa_sd, def.grain_kappa_sd, 0);
 	*c = cfg;
-	c->grading.grain_kappa = 0.6;
-	c->grading.grain_kappa_sd = 0.1;
+	c->grain_kappa = 0.6;
+	c->grain_kappa_sd = 0.1;
 	assert_int_equal(grader_open(&g, c, NULL, err, sizeof(err)), 0);
 	assert_double_equal(g->fit_options.grain_kappa, 0.6, 0);
 	assert_double_equal(g->fit_options.grain_kappa_sd, 0.1, 0);

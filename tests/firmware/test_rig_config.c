@@ -76,18 +76,23 @@ static void expect_error_at(const char *text, int line, const char *what)
 		fail_msg("expected '%s...%s', got '%s'", want, what, err);
 }
 
-/* The grain correction's kappa per plan ([grading] grain_kappa, grain_kappa_sd): read when
- * given, 0 (the fitter's default) when not, refused out of range. */
+/* The grain correction's kappa per plan ([plan] grain_kappa, grain_kappa_sd, so an included
+ * plan file carries it): read when given, 0 (the fitter's default) when not, refused out of
+ * range. */
 static void test_grain_kappa_keys(void **state)
 {
 	(void)state;
-	assert_int_equal(load("[grading]\ngrain_kappa = 0.62\ngrain_kappa_sd = 0.15\n"), 0);
-	assert_double_equal(cfg.grading.grain_kappa, 0.62, 0);
-	assert_double_equal(cfg.grading.grain_kappa_sd, 0.15, 0);
+	assert_int_equal(load("[plan]\ngrain_kappa = 0.62\ngrain_kappa_sd = 0.15\n"), 0);
+	assert_double_equal(cfg.grain_kappa, 0.62, 0);
+	assert_double_equal(cfg.grain_kappa_sd, 0.15, 0);
+	assert_int_equal(mkdir_p_plans(), 0);
+	write_file("plans/k.ini", "[pattern a]\non = 0\n[plan]\nsteps = a:1000\ngrain_kappa = 0.5\n");
+	assert_int_equal(load("[plan]\ninclude = plans/k.ini\n"), 0);
+	assert_double_equal(cfg.grain_kappa, 0.5, 0);
 	assert_int_equal(load("# defaults\n"), 0);
-	assert_double_equal(cfg.grading.grain_kappa, 0, 0);
-	expect_error_at("[grading]\ngrain_kappa = 3\n", 2, "grain_kappa");
-	expect_error_at("[grading]\ngrain_kappa_sd = -1\n", 2, "grain_kappa_sd");
+	assert_double_equal(cfg.grain_kappa, 0, 0);
+	expect_error_at("[plan]\ngrain_kappa = 3\n", 2, "grain_kappa");
+	expect_error_at("[plan]\ngrain_kappa_sd = -1\n", 2, "grain_kappa_sd");
 }
 
 static void test_defaults(void **state)
