@@ -166,7 +166,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->residual_limit = 4;
 	opt->identifiable_rel = 0.25;
 	opt->saturated_limit = 0.6;
-	opt->focus_limit = 0.7;
+	opt->focus_limit = 0.85;
 	opt->shape_tilt_limit_rad = 0.02;
 	opt->model_error_rel = 0.02;
 	opt->grain_kappa = GRAIN_KAPPA;
@@ -3854,9 +3854,15 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	 * on the visible half of an 8 mm pearl: 0.14) */
 	shape_limit = opt->shape_tilt_limit_rad + SHAPE_GRAIN_SHARE * sigma_t;
 	if (r->sharpness_ratio < opt->focus_limit) {
+		/* a blur bends the tilt field too, and a shape the model lacks softens the
+		 * fitted outline: when both checks fail the message says so */
+		bool shape_too = !(r->shape_tilt_rad <= shape_limit);
+
 		set_status(r, FIT_OUT_OF_FOCUS,
-			   "the outline is %.0f %% as sharp as the model's (limit %.0f %%)",
-			   100 * r->sharpness_ratio, 100 * opt->focus_limit);
+			   "the outline is %.0f %% as sharp as the model's (limit %.0f %%)%s",
+			   100 * r->sharpness_ratio, 100 * opt->focus_limit,
+			   shape_too ? "; the normals also need a smooth tilt beyond the shape's "
+				       "limit, so it may be the shape" : "");
 	} else if (!(r->shape_tilt_rad <= shape_limit)) {
 		set_status(r, FIT_HIGH_RESIDUAL,
 			   "the frames need the normals tilted smoothly by %.3f rad rms (limit %.3f "

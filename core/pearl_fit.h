@@ -81,7 +81,9 @@ struct pearl_fit_options {
 				    * which it is FIT_SATURATED; default 0.6 (highlights clip in
 				    * most frames of a lustrous pearl: the fit uses what is left) */
 	double focus_limit;        /* measured / model edge sharpness below this: out of focus;
-				    * default 0.7 */
+				    * default 0.85 (evaluate 40 seed 77: in focus 0.93-1.10 on
+				    * every pearl the shape does not refuse, 0.80-0.83 on two it
+				    * does; a 1.5 px blur 0.58-0.84, a 0.7 px one 0.73-1.06) */
 	bool free_highlight;       /* fit a highlight scale too (default false: the highlight is
 				    * physical, strength 1) */
 	bool refine_geometry;      /* refine centre and diameter from the images; default true */

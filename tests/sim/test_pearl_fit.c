@@ -841,7 +841,8 @@ static void test_status_saturated_and_blur(void **state)
 	make_frames(&t, &tab, NULL, NULL, BLUR, 8, fr);
 	make_input(fr, &in);
 	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
-	if (r.status != FIT_OUT_OF_FOCUS && r.status != FIT_HIGH_RESIDUAL)
+	/* out of focus, the reason named (not a misfit's high residual) */
+	if (r.status != FIT_OUT_OF_FOCUS)
 		fail_msg("a 3 px defocus fitted as %s (sharpness %.2f, chi2 %.2f)",
 			 pearl_fit_status_name(r.status), r.sharpness_ratio, r.reduced_chi2);
 	assert_true(r.sharpness_ratio < 0.7);
