@@ -3777,6 +3777,11 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		double m_hi = roughness_less_grain(m, sigma_t, fmax(0, k - k_sd));
 		double sys = 0.5 * log(m_hi / m_lo);
 
+		/* the grain's broadening the whole of the highlight's width (the floor): no
+		 * roughness is left to tell, so none is identifiable (κ's spread, floored at
+		 * both ends, would otherwise read as no error at all) */
+		if (!(m * m - 2 * (k * sigma_t) * (k * sigma_t) > m * m / 16))
+			sys = INFINITY;
 		m = roughness_less_grain(m, sigma_t, k);
 		r->param[FIT_DIAMETER_MM].value = f->g.diameter;
 		r->param[FIT_DIAMETER_MM].stderr_ = scale * sqrt(cov[(nl + 4) * npar + nl + 4]);

@@ -977,6 +977,61 @@ static void test_grain_sheen_golden(void **state)
 	nacre_tables_free(&tab);
 }
 
+/* A lustrous pearl under heavy grain: the grain's broadening can take up the whole of the
+ * highlight's width, and then no roughness is left to tell. Never a confident luster far
+ * from the truth: either not identifiable, or within 4 standard errors. The pearl it
+ * happened to in bench_grade (1 none 2024 127: luster 0.80, grain 0.96, read "excellent" at
+ * confidence 0.74 when the floored correction left κ's spread no error; here, on this
+ * rig's bank, it ends high residual either way), and one of the test population under the
+ * same grain. A property check, not a reproduction: both pass without the floor's fix. */
+static void test_grain_hides_roughness(void **state)
+{
+	struct sim_population p2024;
+	struct nacre_table_spec spec;
+	enum nacre_tables_source src;
+	int store_err;
+
+	(void)state;
+	sim_table_spec(&spec);
+	sim_population_default(&p2024);
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
+		struct pearl_fit_result r;
+		double l_err, l_sd;
+
+		if (k == 0) {
+			sim_population_draw(&p2024, 2024, 127, &t);
+			assert_int_equal(t.pearl.shape, RENDER_SHAPE_SPHERE);
+			t.nacre.aragonite_nm = 360; /* in the test's bank */
+			assert_int_equal(nacre_tables_get(&t.nacre, &spec, cache_dir, &tab, &src,
+							  &store_err), 0);
+		} else {
+			pearl_truth(0, 0.8, 0.96, 0, &t, &tab);
+		}
+		make_frames(&t, &tab, NULL, NULL, NONE, 80 + k, fr);
+		make_input(fr, &in);
+		if (k == 0)
+			measure_silhouette(&t, &tab, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		l_err = luster_of(r.param[FIT_ROUGHNESS_M].value) - t.luster;
+		l_sd = r.ln_roughness_stderr / log(7.0);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "grain hides: %s l %+.3f +- %.3f (m %.4f, fit %.4f, tilt "
+				"%.3f)\n", pearl_fit_status_name(r.status), l_err, l_sd,
+				r.param[FIT_ROUGHNESS_M].value, r.roughness_fit_m, r.grain_tilt_rad);
+		if (r.status == FIT_OK && !(fabs(l_err) <= 4 * l_sd))
+			fail_msg("luster off by %.3f with stderr %.3f: a confident wrong luster",
+				 l_err, l_sd);
+		if (r.status == FIT_NOT_IDENTIFIABLE)
+			assert_false(r.param[FIT_ROUGHNESS_M].identifiable);
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+}
+
 /* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
  * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
  * nacre. */
@@ -1168,6 +1223,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_grain_sheen_golden),
+		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_baroque_not_fitted),
