@@ -17,6 +17,7 @@
 #include "image.h"
 #include "rng.h"
 #include "sensor_model.h"
+#include "sim_radiance.h"
 #include "station.h"
 
 #define SATURATION_LEVEL 0.999
@@ -213,27 +214,6 @@ void grader_bank_nacre(const struct rig_config *cfg, struct nacre *nacre)
 							      SIM_NACRE_PERIODS;
 }
 
-/* The share of the seat's full-drive irradiance a pattern switches on (camera_sim.c's
- * enclosure model). */
-static double lit_share(const struct rig_config *cfg, const double *power)
-{
-	const struct sim_geometry *g = &cfg->geometry;
-	double on = 0, all = 0;
-
-	for (int c = 0; c < g->led_count; c++) {
-		const double *p = g->leds[c].position_mm;
-
-		if (!fit_led(cfg, c))
-			continue;
-		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-		double e = g->leds[c].power / (d2 > 1 ? d2 : 1);
-
-		all += e;
-		on += e * power[c];
-	}
-	return all > 0 ? on / all : 0;
-}
-
 /* mm per pixel of the pinhole at the seat (station.c's nominal scale). */
 static double nominal_mm_per_px(const struct rig_config *cfg, int width)
 {
@@ -423,7 +403,8 @@ int grader_open(struct grader **out, const struct rig_config *cfg, const char *c
 
 	for (int k = 0; k < g->rig.pattern_count; k++) {
 		const double *power = cfg->patterns[cfg->steps[g->fit_step[k]].pattern].power;
-		double share = lit_share(cfg, power);
+		/* the enclosure as the sim camera lights it */
+		double share = sim_radiance_enclosure_share(&cfg->geometry, power);
 
 		for (int c = 0; c < 3; c++)
 			g->background_rgb[k][c] = cfg->geometry.enclosure_rgb[c] * share *

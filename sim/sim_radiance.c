@@ -35,9 +35,7 @@ void sim_radiance_camera(const struct sim_geometry *g, int width, int height,
 	memcpy(camera->up, g->camera_up, sizeof(camera->up));
 }
 
-/* The enclosure's share of its full-drive radiance: the on share of the seat's irradiance
- * from the LEDs (the backlight's channel is not one). */
-static double lit_share(const struct sim_geometry *g, const double *power)
+double sim_radiance_enclosure_share(const struct sim_geometry *g, const double *power)
 {
 	double on = 0, all = 0;
 
@@ -55,17 +53,20 @@ static double lit_share(const struct sim_geometry *g, const double *power)
 }
 
 /* What the pearl mirrors (the lit enclosure) and what is seen behind it (that and the
- * backlight; behind may be NULL). */
-static void backgrounds(const struct sim_geometry *g, const double *power, double mirrored[3],
+ * backlight; behind may be NULL). Returns whether any light is on (the enclosure's LEDs or
+ * the backlight). */
+static bool backgrounds(const struct sim_geometry *g, const double *power, double mirrored[3],
 			float behind[3])
 {
-	double share = lit_share(g, power), backlight = sim_geometry_backlight_drive(g, power);
+	double share = sim_radiance_enclosure_share(g, power);
+	double backlight = sim_geometry_backlight_drive(g, power);
 
 	for (int c = 0; c < 3; c++) {
 		mirrored[c] = g->enclosure_rgb[c] * share;
 		if (behind)
 			behind[c] = (float)(mirrored[c] + g->backlight_rgb[c] * backlight);
 	}
+	return share > 0 || backlight > 0;
 }
 
 int sim_radiance_over(struct sim_radiance *r, const struct sim_geometry *g,
@@ -154,6 +155,7 @@ int sim_radiance_render(struct sim_radiance *r, const struct sim_geometry *g,
 	double bg[3];
 	float behind[3];
 	size_t n;
+	bool lit;
 
 	if (!rad->pixels && image_init(rad, width, height, 3)) {
 		snprintf(err, err_len, "sim radiance: out of memory for %d x %d", width, height);
@@ -164,13 +166,13 @@ int sim_radiance_render(struct sim_radiance *r, const struct sim_geometry *g,
 			 rad->width, rad->height, rad->channels, width, height);
 		return -EINVAL;
 	}
-	backgrounds(g, power, bg, behind);
+	lit = backgrounds(g, power, bg, behind);
 	n = (size_t)width * height;
 	for (size_t i = 0; i < n; i++)
 		memcpy(rad->pixels + 3 * i, behind, sizeof(behind));
 	/* nothing to render: the empty seat, or every light off (only the enclosure, which is
 	 * then dark, could light the pearl) */
-	if (!truth || (lit_share(g, power) <= 0 && sim_geometry_backlight_drive(g, power) <= 0))
+	if (!truth || !lit)
 		return 0;
 	return sim_radiance_over(r, g, truth, tables, power, rad, err, err_len);
 }

@@ -27,6 +27,11 @@ void sim_radiance_free(struct sim_radiance *r);
 void sim_radiance_camera(const struct sim_geometry *g, int width, int height,
 			 struct render_camera *camera);
 
+/* The enclosure's share of its full-drive radiance under power[channel]: the share of the
+ * seat's irradiance from the LEDs (the backlight's channel is not one) that the drive
+ * switches on. The fitter's background model takes it too (firmware/grader.c). */
+double sim_radiance_enclosure_share(const struct sim_geometry *g, const double *power);
+
 /* The radiance into rad (3 channels, allocated at width × height when empty; else it must be
  * that size): the pearl (NULL truth: the empty seat) composited over the enclosure, lit by
  * power[channel] (HAL_MAX_CHANNELS entries, drives in [0, 1]), and the backlight behind it.
