@@ -143,22 +143,6 @@ static int group_teardown(void **state)
 
 /* ---- frames as the sim camera makes them ------------------------------------------------ */
 
-/* sim/camera_sim.c: the enclosure's share of its full-drive radiance. */
-static double lit_share(const double *drive)
-{
-	double on = 0, all = 0;
-
-	for (int c = 0; c < geom.led_count; c++) {
-		const double *p = geom.leds[c].position_mm;
-		double d2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-		double e = geom.leds[c].power / (d2 > 1 ? d2 : 1);
-
-		all += e;
-		on += e * drive[c];
-	}
-	return all > 0 ? on / all : 0;
-}
-
 /* The radiance of up to two pearls (the second may be NULL) under pattern p, added over
  * the enclosure as the sim camera composites one. */
 static void radiance(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
@@ -304,32 +288,45 @@ static void make_input(struct image frames[NPAT], struct pearl_fit_input *in)
 static void measure_silhouette(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
 			       struct pearl_fit_input *in)
 {
-	struct render_scene s;
-	struct render_context *ctx;
-	struct render_output out;
+	struct sim_geometry backlit = geom;
+	double power[HAL_MAX_CHANNELS] = { 0 };
+	struct sim_radiance scratch;
 	struct vision_params vp;
-	struct image sil;
+	struct image sil = { 0 };
+	char err[256];
 
-	sim_pearl_scene(t, &s);
-	s.pearl.tables = tab;
-	s.camera = rig.camera;
-	s.light_count = 0;
-	s.mask = RENDER_MASK_ALL;
-	assert_int_equal(render_prepare(&s, &ctx), 0);
-	assert_int_equal(render_output_init_composite(&out, &s), 0);
-	assert_int_equal(render_components(ctx, &out), 0);
-	assert_int_equal(image_init(&sil, W, H, 3), 0);
-	for (size_t i = 0; i < (size_t)W * H; i++)
-		for (int c = 0; c < 3; c++)
-			sil.pixels[3 * i + c] = 0.9f * (1 - out.composite.pixels[4 * i + 3]);
+	/* the panel on a channel of its own, alone: the pearl's coverage, dark on 1 */
+	backlit.backlight = true;
+	backlit.backlight_channel = geom.led_count;
+	backlit.led_count = geom.led_count + 1;
+	power[backlit.backlight_channel] = 1;
+	sim_radiance_init(&scratch);
+	if (sim_radiance_render(&scratch, &backlit, t, tab, power, W, H, &sil, err, sizeof(err)))
+		fail_msg("%s", err);
+	sim_radiance_free(&scratch);
 	vision_params_default(&vp);
 	vp.polarity = VISION_DARK_ON_BRIGHT;
-	vp.background_level = 0.45;
+	vp.background_level = 0.5; /* half the panel's radiance */
 	vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] / geom.focal_length_mm;
 	assert_int_equal(vision_measure(&sil, &vp, &in->measurement), 0);
 	image_free(&sil);
-	render_output_free(&out);
-	render_context_free(ctx);
+}
+
+/* The frames of t (and t2, NULL for none) under perturb, the station's measurement (from the
+ * backlit silhouette when silhouette, else the first frame) and the fit, which must run. */
+static void fit_truth(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+		      const struct sim_pearl_truth *t2, const struct nacre_tables *tab2,
+		      unsigned perturb, uint64_t seq, bool silhouette, struct pearl_fit_result *r)
+{
+	struct image fr[NPAT];
+	struct pearl_fit_input in;
+
+	make_frames(t, tab, t2, tab2, perturb, seq, fr);
+	make_input(fr, &in);
+	if (silhouette)
+		measure_silhouette(t, tab, &in);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, r), 0);
+	free_frames(fr);
 }
 
 /* Pearl `index` of the population as a sphere with the given luster and grain (the other
@@ -693,16 +690,11 @@ static void test_fit_noiseless(void **state)
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 
 		pearl_truth(3 + k, lusters[k], 0.0, 0, &t, &tab);
-		make_frames(&t, &tab, NULL, NULL, NOISELESS, 0, fr);
-		make_input(fr, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, NOISELESS, 0, false, &r);
 		check_fit(&t, &r);
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 }
@@ -747,20 +739,15 @@ static void test_stderr_scaling(void **state)
 	t.pearl.body_rgb[2] = 0.87;
 	vision_level = 0.01; /* the dim frames' pearl against the enclosure */
 	for (int k = 0; k < 2; k++) {
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 
 		setup_rig(k ? 0.25 : 1.0 / 16);
 		/* the plan's frames at 1/16 and 1/4 of their exposures */
-		make_frames(&t, &tab, NULL, NULL, NONE, 2 + k, fr);
-		make_input(fr, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 2 + k, false, &r);
 		assert_true(r.saturated_share == 0);
 		sd[k][0] = r.ln_roughness_stderr;
 		sd[k][1] = r.param[FIT_DIAMETER_MM].stderr_;
 		sd[k][2] = r.param[FIT_ALBEDO_G].stderr_;
-		free_frames(fr);
 	}
 	setup_rig(1);
 	vision_level = 0.05;
@@ -778,8 +765,6 @@ static void test_status_from_the_frames(void **state)
 {
 	struct sim_pearl_truth t, t2;
 	struct nacre_tables tab, tab2;
-	struct image fr[NPAT];
-	struct pearl_fit_input in;
 	struct pearl_fit_result r;
 
 	(void)state;
@@ -787,29 +772,20 @@ static void test_status_from_the_frames(void **state)
 	/* the empty seat: the second pearl slot carries nothing, the first is pushed away */
 	t2 = t;
 	t2.pearl.position_mm[0] = 60; /* far outside the field of view */
-	make_frames(&t2, &tab, NULL, NULL, NONE, 4, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t2, &tab, NULL, NULL, NONE, 4, false, &r);
 	assert_int_equal(r.status, FIT_NO_PEARL);
 	assert_true(r.reason[0]);
-	free_frames(fr);
 	/* two pearls side by side */
 	pearl_truth(8, 0.5, 0.2, 0, &t2, &tab2);
 	t.pearl.position_mm[0] = -6;
 	t2.pearl.position_mm[0] = 6;
 	t2.pearl.position_mm[1] = 0;
-	make_frames(&t, &tab, &t2, &tab2, NONE, 5, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, &t2, &tab2, NONE, 5, false, &r);
 	assert_int_equal(r.status, FIT_MANY_PEARLS);
-	free_frames(fr);
 	/* at the frame's right edge */
 	t.pearl.position_mm[0] = 12.5;
-	make_frames(&t, &tab, NULL, NULL, NONE, 6, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, NULL, NULL, NONE, 6, false, &r);
 	assert_int_equal(r.status, FIT_CUT_BY_EDGE);
-	free_frames(fr);
 	nacre_tables_free(&tab);
 	nacre_tables_free(&tab2);
 }
@@ -819,8 +795,6 @@ static void test_status_saturated_and_blur(void **state)
 {
 	struct sim_pearl_truth t;
 	struct nacre_tables tab;
-	struct image fr[NPAT];
-	struct pearl_fit_input in;
 	struct pearl_fit_result r;
 
 	(void)state;
@@ -830,23 +804,17 @@ static void test_status_saturated_and_blur(void **state)
 	t.pearl.body_rgb[2] = 0.87;
 	setup_rig(8);
 	vision_level = 0.4; /* the enclosure is brighter too */
-	make_frames(&t, &tab, NULL, NULL, NONE, 7, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, NULL, NULL, NONE, 7, false, &r);
 	setup_rig(1);
 	vision_level = 0.05;
 	assert_int_equal(r.status, FIT_SATURATED);
 	assert_true(r.saturated_share > 0.6);
-	free_frames(fr);
-	make_frames(&t, &tab, NULL, NULL, BLUR, 8, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, NULL, NULL, BLUR, 8, false, &r);
 	/* out of focus, the reason named (not a misfit's high residual) */
 	if (r.status != FIT_OUT_OF_FOCUS)
 		fail_msg("a 3 px defocus fitted as %s (sharpness %.2f, chi2 %.2f)",
 			 pearl_fit_status_name(r.status), r.sharpness_ratio, r.reduced_chi2);
 	assert_true(r.sharpness_ratio < 0.7);
-	free_frames(fr);
 	nacre_tables_free(&tab);
 }
 
@@ -855,8 +823,6 @@ static void test_blemish_count(void **state)
 {
 	struct sim_pearl_truth t;
 	struct nacre_tables tab;
-	struct image fr[NPAT];
-	struct pearl_fit_input in;
 	struct pearl_fit_result r;
 	double truth;
 	int n_true;
@@ -864,9 +830,7 @@ static void test_blemish_count(void **state)
 	(void)state;
 	pearl_truth(10, 0.4, 0.0, 0.12, &t, &tab);
 	assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
-	make_frames(&t, &tab, NULL, NULL, NONE, 9, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, NULL, NULL, NONE, 9, false, &r);
 	assert_true(r.blemish_zone_mm2 > 10);
 	n_true = (int)lround(truth * r.blemish_zone_mm2);
 	assert_true(n_true >= 3);
@@ -875,7 +839,6 @@ static void test_blemish_count(void **state)
 		fail_msg("%d spots found, about %d in the zone (density %.4f vs %.4f)",
 			 r.blemish_count, n_true, r.param[FIT_BLEMISH_DENSITY_PER_MM2].value, truth);
 	assert_true(r.param[FIT_BLEMISH_DENSITY_PER_MM2].identifiable);
-	free_frames(fr);
 	nacre_tables_free(&tab);
 }
 
@@ -896,40 +859,31 @@ static void test_blemish_grain(void **state)
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 		double truth;
 
 		pearl_truth(40 + k, 0.5, clean_grain[k], 0, &t, &tab);
 		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
 		assert_true(truth == 0);
-		make_frames(&t, &tab, NULL, NULL, NONE, 20 + k, fr);
-		make_input(fr, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 20 + k, false, &r);
 		assert_true(r.grain_tilt_rad > 0); /* the grain is there, and seen */
 		assert_true(r.blemish_zone_mm2 > 10);
 		if (r.blemish_count != 0)
 			fail_msg("clean pearl, grain %.2f: %d spots found in %.1f mm² (%s)",
 				 clean_grain[k], r.blemish_count, r.blemish_zone_mm2,
 				 pearl_fit_status_name(r.status));
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 		double truth, n;
 
 		pearl_truth(50 + k, 0.5, spotted_grain[k], 0.1, &t, &tab);
 		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
-		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
-		make_input(fr, &in);
-		measure_silhouette(&t, &tab, &in); /* a spot at the limb would notch a lit outline */
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		/* measured in the silhouette: a spot at the limb would notch a lit outline */
+		fit_truth(&t, &tab, NULL, NULL, NONE, 30 + k, true, &r);
 		assert_true(r.blemish_zone_mm2 > 10);
 		n = truth * r.blemish_zone_mm2; /* the truth's spots expected in the usable zone */
 		assert_true(n >= 2);
@@ -939,7 +893,6 @@ static void test_blemish_grain(void **state)
 				 pearl_fit_status_name(r.status));
 		expect += n;
 		found += r.blemish_count;
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 	if (!(fabs(found - expect) <= 2 * sqrt(expect)))
@@ -956,8 +909,6 @@ static void test_grain_sheen_golden(void **state)
 {
 	struct sim_pearl_truth t;
 	struct nacre_tables tab;
-	struct image fr[NPAT];
-	struct pearl_fit_input in;
 	struct pearl_fit_result r;
 	uint64_t index = 0;
 
@@ -969,11 +920,8 @@ static void test_grain_sheen_golden(void **state)
 	}
 	pearl_truth(index, 0.05, 0.95, 0, &t, &tab); /* rough and grainy: the sheen near its largest */
 	assert_true(t.pearl.grain_sheen > 0);
-	make_frames(&t, &tab, NULL, NULL, NONE, 60, fr);
-	make_input(fr, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+	fit_truth(&t, &tab, NULL, NULL, NONE, 60, false, &r);
 	check_fit_tol(&t, &r, 0.2);
-	free_frames(fr);
 	nacre_tables_free(&tab);
 }
 
@@ -997,8 +945,6 @@ static void test_grain_hides_roughness(void **state)
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 		double l_err, l_sd;
 
@@ -1011,11 +957,7 @@ static void test_grain_hides_roughness(void **state)
 		} else {
 			pearl_truth(0, 0.8, 0.96, 0, &t, &tab);
 		}
-		make_frames(&t, &tab, NULL, NULL, NONE, 80 + k, fr);
-		make_input(fr, &in);
-		if (k == 0)
-			measure_silhouette(&t, &tab, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 80 + k, k == 0, &r);
 		l_err = luster_of(r.param[FIT_ROUGHNESS_M].value) - t.luster;
 		l_sd = r.ln_roughness_stderr / log(7.0);
 		if (getenv("FIT_DEBUG"))
@@ -1027,7 +969,6 @@ static void test_grain_hides_roughness(void **state)
 				 l_err, l_sd);
 		if (r.status == FIT_NOT_IDENTIFIABLE)
 			assert_false(r.param[FIT_ROUGHNESS_M].identifiable);
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 }
@@ -1043,14 +984,10 @@ static void test_perturbed_frames(void **state)
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 
 		pearl_truth(12 + k, 0.7, 0.2, 0, &t, &tab);
-		make_frames(&t, &tab, NULL, NULL, kinds[k], 10 + k, fr);
-		make_input(fr, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, kinds[k], 10 + k, false, &r);
 		/* a cast is a redder pearl to any fit (the albedo takes the red the cast added to
 		 * every component, so more than the cast's 8 %: the white calibration is what
 		 * catches it); the luster, the size and the nacre must hold */
@@ -1058,7 +995,6 @@ static void test_perturbed_frames(void **state)
 			check_fit_tol(&t, &r, kinds[k] == CAST ? INFINITY : 0.1);
 		else
 			assert_true(r.reason[0]);
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 }
@@ -1076,8 +1012,6 @@ static void test_shape_not_the_models(void **state)
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct image fr[NPAT];
-		struct pearl_fit_input in;
 		struct pearl_fit_result r;
 
 		pearl_truth(20 + k, 0.4, k ? 0.3 : 0.8, 0, &t, &tab);
@@ -1086,9 +1020,7 @@ static void test_shape_not_the_models(void **state)
 			t.pearl.axis_ratio = 1.3;
 			render_rotation_axis_angle(axis, 45, t.pearl.orientation);
 		}
-		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
-		make_input(fr, &in);
-		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 30 + k, false, &r);
 		if (getenv("FIT_DEBUG"))
 			fprintf(stderr, "shape: %s %s tilt %.3f grain %.3f\n",
 				pearl_fit_status_name(r.status), r.reason, r.shape_tilt_rad,
@@ -1104,7 +1036,6 @@ static void test_shape_not_the_models(void **state)
 			assert_non_null(strstr(r.reason, "shape"));
 			assert_true(r.shape_tilt_rad > 3 * sphere_tilt);
 		}
-		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
 }
@@ -1190,7 +1121,7 @@ static void test_render_frame(void **state)
 	sim_pearl_scene(&t, &s);
 	s.pearl.tables = &tab;
 	for (int c = 0; c < 3; c++)
-		bg[c] = geom.enclosure_rgb[c] * lit_share(pat_drive[1]) * rig.frame_per_radiance[1];
+		bg[c] = geom.enclosure_rgb[c] * sim_radiance_enclosure_share(&geom, pat_drive[1]) * rig.frame_per_radiance[1];
 	assert_int_equal(pearl_fit_render_frame(&rig, &s.pearl, &s.blur, 1, bg, &model), 0);
 	for (size_t i = 0; i < (size_t)W * H * 3; i++) {
 		double a = fr[1].pixels[i], b = fmin(1, model.pixels[i]);
