@@ -79,6 +79,7 @@
 #include <errno.h>
 #include <math.h>
 #include <nlopt.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -2833,7 +2834,14 @@ static double sharpness_ratio(const struct fit *f)
  * estimate at 1/downsample resolution averages the tilt over a pixel (and is smoothed over
  * 3 × 3): measured on the sim's pearls it recovers the true rms tilt to about 10 % (see
  * tests/core/test_pearl_fit.c), so grain_strength = σ_t / c. */
-static void noise_rms(double *value_rms, double *gradient_rms)
+static struct {
+	pthread_once_t once;
+	double value_rms, gradient_rms;
+} noise_stats = { PTHREAD_ONCE_INIT, 0, 0 };
+
+/* The noise's rms value and rms gradient per axis: properties of the noise alone, sampled
+ * once (every fit takes them). */
+static void noise_stats_init(void)
 {
 	struct render_noise nz;
 	struct rng r;
@@ -2850,18 +2858,20 @@ static void noise_rms(double *value_rms, double *gradient_rms)
 		v += (double)n * n;
 		s += (double)g[0] * g[0] + (double)g[1] * g[1] + (double)g[2] * g[2];
 	}
-	if (value_rms)
-		*value_rms = sqrt(v / 4096);
-	if (gradient_rms)
-		*gradient_rms = sqrt(s / 4096 / 3);
+	noise_stats.value_rms = sqrt(v / 4096);
+	noise_stats.gradient_rms = sqrt(s / 4096 / 3);
 }
 
 static double noise_gradient_rms(void)
 {
-	double c;
+	pthread_once(&noise_stats.once, noise_stats_init);
+	return noise_stats.gradient_rms;
+}
 
-	noise_rms(NULL, &c);
-	return c;
+static double noise_value_rms(void)
+{
+	pthread_once(&noise_stats.once, noise_stats_init);
+	return noise_stats.value_rms;
 }
 
 /* The model's response to the grain's tilt the estimate leaves unknown: of rms k σ_t per
@@ -2883,16 +2893,15 @@ static double noise_gradient_rms(void)
 
 /* The grain's sheen (render.c: albedo grain_sheen (1 + n) / 2 added, n the grain's value
  * noise) varies the albedo by σ_a = grain_sheen × rms(n) / 2 about its mean, which the
- * fitted albedo takes; grain_sheen from the grain strength σ_t / c (noise_rms) as the grain
+ * fitted albedo takes; grain_sheen from the grain strength σ_t / c (noise_gradient_rms) as the grain
  * control sets them. A fifth direction per value, grey albedo times the diffuse shading:
  * d₅ = σ_a F α D. The noise's value and gradient at a point are uncorrelated, so it is
  * independent of the tilt's four. */
 static void sheen_direction(struct fit *f, double sigma_t)
 {
-	double n_rms, c, sigma_a;
+	double sigma_a = SHEEN_PER_GRAIN_STRENGTH * (sigma_t / noise_gradient_rms()) *
+			 noise_value_rms() / 2;
 
-	noise_rms(&n_rms, &c);
-	sigma_a = SHEEN_PER_GRAIN_STRENGTH * (sigma_t / c) * n_rms / 2;
 	for (int i = 0; i < f->ns; i++)
 		for (int p = 0; p < f->P; p++)
 			for (int ch = 0; ch < 3; ch++) {
