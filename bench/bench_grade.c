@@ -70,6 +70,13 @@ static double thread_cpu_s(void)
 	return t.tv_sec + 1e-9 * t.tv_nsec;
 }
 
+/* Frame value per unit radiance of an exposure (the sensor's responsivity over its full
+ * well). */
+static double frame_per_radiance_of(double exposure_us)
+{
+	return exposure_us * sensor.e_per_radiance_us / sensor.full_well_e;
+}
+
 static void setup_rig(void)
 {
 	double max_dn = sensor_model_max_dn(&sensor) - sensor.black_level_dn;
@@ -98,8 +105,7 @@ static void setup_rig(void)
 	for (int p = 0; p < NPAT; p++) {
 		snprintf(rig.pattern_name[p], sizeof(rig.pattern_name[p]), "%s", pat_name[p]);
 		memcpy(rig.drive[p], pat_drive[p], sizeof(pat_drive[p]));
-		rig.frame_per_radiance[p] =
-			pat_exposure_us[p] * sensor.e_per_radiance_us / sensor.full_well_e;
+		rig.frame_per_radiance[p] = frame_per_radiance_of(pat_exposure_us[p]);
 	}
 	rig.noise_gain = 1.0 / sensor.full_well_e;
 	rig.noise_floor = pow(sensor.read_noise_e / sensor.full_well_e, 2) +
@@ -167,7 +173,7 @@ static int make_frames(struct sim_radiance *scratch, const struct sim_pearl_trut
 	for (int p = 0; p <= NPAT; p++) {
 		struct image rad = { 0 }, raw = { 0 };
 		double frame_per_radiance = p < NPAT ? rig.frame_per_radiance[p] :
-				SILHOUETTE_EXPOSURE_US * sensor.e_per_radiance_us / sensor.full_well_e;
+						frame_per_radiance_of(SILHOUETTE_EXPOSURE_US);
 		int err = radiance(scratch, t, tab, p, &rad);
 
 		if (err)
@@ -438,8 +444,7 @@ int main(int argc, char **argv)
 		vp.mm_per_px = geom.sensor_width_mm / W * geom.camera_position_mm[2] /
 			       geom.focal_length_mm;
 		vp.polarity = VISION_DARK_ON_BRIGHT;
-		vp.background_level = 0.5 * fmin(1, SILHOUETTE_EXPOSURE_US * sensor.e_per_radiance_us /
-							     sensor.full_well_e);
+		vp.background_level = 0.5 * fmin(1, frame_per_radiance_of(SILHOUETTE_EXPOSURE_US));
 		vision_measure(&fr[NPAT], &vp, &in->measurement);
 
 		omp_set_num_threads(1);
