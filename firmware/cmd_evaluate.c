@@ -1,7 +1,5 @@
-/* pearlrig evaluate: grade a fresh simulated population through the whole rig and score the
- * grades against the sim's truth graded by the same table. The rig captures one pearl at a
- * time (rig_capture is sequential, as on a real rig); a pool of threads grades the captured
- * pearls meanwhile, one pearl per thread (pearl_fit is single-threaded). */
+/* pearlrig evaluate: grade a fresh simulated population through the whole rig (evaluation.h)
+ * and score the grades against the sim's truth graded by the same table. */
 #include <errno.h>
 #include <math.h>
 #include <omp.h>
@@ -14,6 +12,7 @@
 
 #include "cli.h"
 #include "commands.h"
+#include "evaluation.h"
 #include "grader.h"
 #include "signals.h"
 #include "station.h"
@@ -49,47 +48,7 @@ static const char evaluate_usage[] =
 	"Exit: 0 done (also after SIGINT: the pearls so far are scored), 2 bad options/config,\n"
 	"3 the rig failed, 4 internal error.\n";
 
-#define MAX_THREADS 64
 #define LABELS_MAX (GRADE_MAX_COLOURS + 2)
-
-struct eval_row {
-	bool done;              /* this pearl went through (captured, or failed capture) */
-	bool captured, graded;
-	char status[32];        /* fit status, "capture" for a capture failure */
-	char reason[320];
-	uint64_t pearl_id;
-	int grade[2], luster[2], surface[2], shape[2], body[2], overtone[2]; /* truth, graded */
-	double size_mm[2];
-	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
-	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
-	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
-	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
-	double seconds, confidence;
-};
-
-struct eval_slot {
-	struct camera_frame frames[RIG_MAX_STEPS];
-	int index;
-	struct sim_pearl_truth truth;
-};
-
-struct eval {
-	const struct grader *g;
-	const struct grader_perturb *perturb;
-	uint64_t seed;
-	int count;
-	bool quiet;
-	struct eval_slot *slots;
-	int slot_count;
-	int *queue, q_head, q_len;  /* slots captured, waiting to be graded */
-	int *free_slots, free_len;
-	bool producer_done;
-	int worker_error;           /* a negative errno from a worker (out of memory) */
-	int graded_so_far, done_so_far;
-	pthread_mutex_t lock;
-	pthread_cond_t ready, freed;
-	struct eval_row *rows;
-};
 
 static double now_s(void)
 {
@@ -97,172 +56,6 @@ static double now_s(void)
 
 	clock_gettime(CLOCK_MONOTONIC, &ts);
 	return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
-/* Index of a colour name in the table's list; count = "other"/"none" and the rest after. */
-static int colour_index(const struct grade_colour *list, int count, const char *name)
-{
-	for (int i = 0; i < count; i++)
-		if (!strcmp(list[i].name, name))
-			return i;
-	if (!strcmp(name, GRADE_OVERTONE_NONE))
-		return count + 1;
-	return count; /* GRADE_COLOUR_OTHER */
-}
-
-
-/* The κ of the fitter's grain correction (pearl_fit_options.grain_kappa) this pearl's truth
- * implies: m_fit² = m² + 2 (κ σ_t)², from the fit's raw roughness and grain tilt, for a fit
- * that explains the frames (graded or not identifiable) with grain enough to tell (σ_t ≥
- * 0.02 rad); NAN otherwise. */
-#define KAPPA_MIN_TILT_RAD 0.02
-
-static double implied_kappa(const struct pearl_fit_result *fit, double m_true)
-{
-	double mf = fit->roughness_fit_m, st = fit->grain_tilt_rad;
-
-	if ((fit->status != FIT_OK && fit->status != FIT_NOT_IDENTIFIABLE) || !(mf > 0) ||
-	    !(st >= KAPPA_MIN_TILT_RAD) || !(m_true > 0))
-		return NAN;
-	return sqrt(fmax(0, mf * mf - m_true * m_true) / 2) / st;
-}
-
-static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_result *res)
-{
-	const struct grader *g = ev->g;
-	const struct grade_table *t = &g->table;
-	struct eval_row *row = &ev->rows[slot->index];
-	struct image *imgs[RIG_MAX_STEPS];
-	const struct image *cimgs[RIG_MAX_STEPS];
-	struct grade_inputs truth_in;
-	struct grade_result truth_grade;
-	int n = g->cfg->step_count, ret;
-
-	row->kappa = NAN; /* until the fit says otherwise */
-	for (int i = 0; i < n; i++) {
-		imgs[i] = &slot->frames[i].rgb;
-		cimgs[i] = imgs[i];
-	}
-	ret = grader_perturb_apply(g, ev->perturb, imgs, n, ev->seed, (uint64_t)slot->index);
-	if (!ret)
-		ret = grader_truth_inputs(g, &slot->truth, &truth_in);
-	if (!ret) {
-		ret = grader_grade_frames(g, cimgs, n,
-					  ev->perturb->jpeg_quality > 0 ? GRADER_SOURCE_8BIT :
-									   GRADER_SOURCE_SENSOR,
-					  NULL, NULL, res);
-		if (ret && ret != -ENOMEM) {
-			/* the fitter refused frames the grader checked: a bug to report, not a
-			 * reason to stop scoring the others */
-			snprintf(res->status_name, sizeof(res->status_name), "fit-error");
-			res->graded = false;
-			ret = 0;
-		}
-	}
-	if (ret) {
-		pthread_mutex_lock(&ev->lock);
-		ev->worker_error = ret;
-		pthread_mutex_unlock(&ev->lock);
-		return;
-	}
-	grade_classify(t, &truth_in, &truth_grade);
-	row->captured = true;
-	row->graded = res->graded;
-	row->seconds = res->seconds;
-	snprintf(row->status, sizeof(row->status), "%s", res->status_name);
-	snprintf(row->reason, sizeof(row->reason), "%s", res->reason);
-	row->grade[0] = truth_grade.grade;
-	row->luster[0] = truth_grade.luster;
-	row->surface[0] = truth_grade.surface;
-	row->shape[0] = truth_grade.shape;
-	row->body[0] = colour_index(t->body_colour, t->body_colour_count, truth_grade.body_colour);
-	row->overtone[0] = colour_index(t->overtone, t->overtone_count, truth_grade.overtone);
-	row->size_mm[0] = truth_grade.size_mm;
-	row->roughness_m[0] = truth_in.roughness_m;
-	row->grain = slot->truth.grain;
-	if (strcmp(res->status_name, "fit-error"))
-		row->kappa = implied_kappa(&res->fit, truth_in.roughness_m);
-	if (!res->graded)
-		return;
-	row->grade[1] = res->grade.grade;
-	row->luster[1] = res->grade.luster;
-	row->surface[1] = res->grade.surface;
-	row->shape[1] = res->grade.shape;
-	row->body[1] = colour_index(t->body_colour, t->body_colour_count, res->grade.body_colour);
-	row->overtone[1] = colour_index(t->overtone, t->overtone_count, res->grade.overtone);
-	row->size_mm[1] = res->grade.size_mm;
-	row->confidence = res->confidence;
-	row->err_diameter_mm = res->inputs.diameter_mm - truth_in.diameter_mm;
-	row->err_aragonite_nm = res->fit.param[FIT_ARAGONITE_NM].value -
-				slot->truth.nacre.aragonite_nm;
-	row->err_ln_m = log(res->inputs.roughness_m) - log(truth_in.roughness_m);
-	row->roughness_m[1] = res->inputs.roughness_m;
-	row->ln_m_stderr = res->fit.ln_roughness_stderr;
-	row->grain_tilt_rad = res->fit.grain_tilt_rad;
-	row->shape_tilt_rad = res->fit.shape_tilt_rad;
-	row->err_blemish = res->inputs.blemish_density_per_mm2 - truth_in.blemish_density_per_mm2;
-}
-
-static void *worker(void *arg)
-{
-	struct eval *ev = arg;
-	struct grader_result *res = malloc(sizeof(*res));
-
-	omp_set_num_threads(1); /* one pearl per thread; the threads fill the cores */
-	for (;;) {
-		struct eval_slot *slot;
-		struct eval_row *row;
-		int s;
-
-		pthread_mutex_lock(&ev->lock);
-		while (!ev->q_len && !ev->producer_done)
-			pthread_cond_wait(&ev->ready, &ev->lock);
-		if (!ev->q_len) {
-			pthread_mutex_unlock(&ev->lock);
-			break;
-		}
-		s = ev->queue[ev->q_head];
-		ev->q_head = (ev->q_head + 1) % ev->slot_count;
-		ev->q_len--;
-		pthread_mutex_unlock(&ev->lock);
-
-		slot = &ev->slots[s];
-		row = &ev->rows[slot->index];
-		if (res)
-			grade_one(ev, slot, res);
-
-		pthread_mutex_lock(&ev->lock);
-		if (!res)
-			ev->worker_error = -ENOMEM;
-		row->done = true;
-		ev->done_so_far++;
-		ev->graded_so_far += row->graded;
-		if (!ev->quiet) {
-			const struct grade_table *t = &ev->g->table;
-
-			if (row->graded)
-				fprintf(stderr, "pearl %d/%d (id %llu): %s, truth %s, luster %s/%s "
-					"(m %.4f / %.4f, stderr of ln m %.3f; grain %.2f, tilt %.3f rad, "
-					"smooth part %.3f rad), "
-					"confidence %.2f, %.2f s\n", slot->index + 1, ev->count,
-					(unsigned long long)row->pearl_id,
-					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
-					t->luster[row->luster[1]].name, t->luster[row->luster[0]].name,
-					row->roughness_m[1], row->roughness_m[0], row->ln_m_stderr,
-					row->grain, row->grain_tilt_rad, row->shape_tilt_rad,
-					row->confidence, row->seconds);
-			else if (row->captured)
-				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s, "
-					"%.2f s\n", slot->index + 1, ev->count,
-					(unsigned long long)row->pearl_id, row->reason,
-					t->grade[row->grade[0]].name, row->seconds);
-		}
-		ev->free_slots[ev->free_len++] = s;
-		pthread_cond_signal(&ev->freed);
-		pthread_mutex_unlock(&ev->lock);
-	}
-	free(res);
-	return NULL;
 }
 
 /* ---- statistics ----------------------------------------------------------------------------- */
@@ -279,7 +72,7 @@ struct err_stats {
 	double mean_abs, p95_abs, bias;
 };
 
-static struct err_stats error_stats(const struct eval_row *rows, int count, size_t offset)
+static struct err_stats error_stats(const struct evaluation_row *rows, int count, size_t offset)
 {
 	struct err_stats st = { 0 };
 	double *v = malloc(sizeof(double) * (size_t)(count > 0 ? count : 1)), sum = 0, sum_abs = 0;
@@ -316,12 +109,12 @@ struct factor {
 	const char *label[LABELS_MAX];
 };
 
-static int factor_value(const struct eval_row *r, const struct factor *f, int which)
+static int factor_value(const struct evaluation_row *r, const struct factor *f, int which)
 {
 	return ((const int *)(const void *)((const char *)r + f->offset))[which];
 }
 
-static void factor_counts(const struct eval_row *rows, int count, const struct factor *f,
+static void factor_counts(const struct evaluation_row *rows, int count, const struct factor *f,
 			  int *exact, int *n, int matrix[LABELS_MAX][LABELS_MAX])
 {
 	*exact = *n = 0;
@@ -345,31 +138,6 @@ static double share(int a, int b)
 	return b ? (double)a / b : NAN;
 }
 
-/* κ over the pearls: its rms (the correction takes κ², so the rms is the κ that leaves ln m
- * unbiased on average) and its standard deviation (the spread one pearl's has). */
-struct kappa_stats {
-	int n;
-	double rms, sd;
-};
-
-static struct kappa_stats kappa_stats(const struct eval_row *rows, int n)
-{
-	struct kappa_stats ks = { 0, NAN, NAN };
-	double sum = 0, sum2 = 0;
-
-	for (int i = 0; i < n; i++)
-		if (rows[i].done && rows[i].captured && isfinite(rows[i].kappa)) {
-			sum += rows[i].kappa;
-			sum2 += rows[i].kappa * rows[i].kappa;
-			ks.n++;
-		}
-	if (ks.n > 0)
-		ks.rms = sqrt(sum2 / ks.n);
-	if (ks.n > 1)
-		ks.sd = sqrt(fmax(0, (sum2 - sum * sum / ks.n) / (ks.n - 1)));
-	return ks;
-}
-
 static void print_number_json(double v)
 {
 	if (isfinite(v))
@@ -378,12 +146,12 @@ static void print_number_json(double v)
 		fputs("null", stdout);
 }
 
-static void report(const struct eval *ev, const struct grader_perturb *p, int threads,
+static void report(const struct grader *g, const struct evaluation_row *rows, int n,
+		   uint64_t seed, const struct grader_perturb *p, int threads,
 		   double seconds, bool json, const char *perturb_text)
 {
-	const struct grade_table *t = &ev->g->table;
-	const struct eval_row *rows = ev->rows;
-	int n = ev->count, done = 0, captured = 0, graded = 0, off_by_more = 0, size_exact = 0;
+	const struct grade_table *t = &g->table;
+	int done = 0, captured = 0, graded = 0, off_by_more = 0, size_exact = 0;
 	int matrix[LABELS_MAX][LABELS_MAX], exact, fn;
 	char reasons[16][32];
 	int reason_count[16], reasons_n = 0, capture_failed = 0;
@@ -392,18 +160,18 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 		const char *name;
 		size_t offset;
 	} errs[] = {
-		{ "diameter_mm", offsetof(struct eval_row, err_diameter_mm) },
-		{ "aragonite_nm", offsetof(struct eval_row, err_aragonite_nm) },
-		{ "ln_m", offsetof(struct eval_row, err_ln_m) },
-		{ "blemish_density_per_mm2", offsetof(struct eval_row, err_blemish) },
+		{ "diameter_mm", offsetof(struct evaluation_row, err_diameter_mm) },
+		{ "aragonite_nm", offsetof(struct evaluation_row, err_aragonite_nm) },
+		{ "ln_m", offsetof(struct evaluation_row, err_ln_m) },
+		{ "blemish_density_per_mm2", offsetof(struct evaluation_row, err_blemish) },
 	};
 	struct factor factors[6] = {
-		{ "grade", offsetof(struct eval_row, grade), t->grade_count, { 0 } },
-		{ "luster", offsetof(struct eval_row, luster), t->luster_count, { 0 } },
-		{ "surface", offsetof(struct eval_row, surface), t->surface_count, { 0 } },
-		{ "shape", offsetof(struct eval_row, shape), (int)SHAPE_BAROQUE + 1, { 0 } },
-		{ "body_colour", offsetof(struct eval_row, body), t->body_colour_count + 1, { 0 } },
-		{ "overtone", offsetof(struct eval_row, overtone), t->overtone_count + 2, { 0 } },
+		{ "grade", offsetof(struct evaluation_row, grade), t->grade_count, { 0 } },
+		{ "luster", offsetof(struct evaluation_row, luster), t->luster_count, { 0 } },
+		{ "surface", offsetof(struct evaluation_row, surface), t->surface_count, { 0 } },
+		{ "shape", offsetof(struct evaluation_row, shape), (int)SHAPE_BAROQUE + 1, { 0 } },
+		{ "body_colour", offsetof(struct evaluation_row, body), t->body_colour_count + 1, { 0 } },
+		{ "overtone", offsetof(struct evaluation_row, overtone), t->overtone_count + 2, { 0 } },
 	};
 
 	for (int k = 0; k < t->grade_count; k++)
@@ -423,7 +191,7 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 	factors[5].label[t->overtone_count + 1] = GRADE_OVERTONE_NONE;
 
 	for (int i = 0; i < n; i++) {
-		const struct eval_row *r = &rows[i];
+		const struct evaluation_row *r = &rows[i];
 
 		if (!r->done)
 			continue;
@@ -458,7 +226,7 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 	if (!json) {
 		printf("pearls %d (captured %d, graded %d, ungradable %d, capture failed %d), seed "
 		       "%llu, perturb %s\n", done, captured, graded, captured - graded,
-		       capture_failed, (unsigned long long)ev->seed, perturb_text);
+		       capture_failed, (unsigned long long)seed, perturb_text);
 		factor_counts(rows, n, &factors[0], &exact, &fn, matrix);
 		printf("grade exact %.4f (%d/%d)\n", share(exact, fn), exact, fn);
 		printf("more than one grade off %.4f (%d/%d)\n", share(off_by_more, graded),
@@ -475,11 +243,11 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 			       st.mean_abs, st.p95_abs, st.bias, st.n);
 		}
 		{
-			struct kappa_stats ks = kappa_stats(rows, n);
+			struct evaluation_kappa ks = evaluation_kappa(rows, n);
 
 			printf("grain kappa implied %.3f rms, sd %.3f (n %d fitted pearls with grain; "
 			       "the fitter's %.2f +- %.2f)\n", ks.rms, ks.sd, ks.n,
-			       ev->g->fit_options.grain_kappa, ev->g->fit_options.grain_kappa_sd);
+			       g->fit_options.grain_kappa, g->fit_options.grain_kappa_sd);
 		}
 		printf("ungradable %d", captured - graded);
 		for (int k = 0; k < reasons_n; k++)
@@ -507,7 +275,7 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 	printf("{\"pearls\":%d,\"captured\":%d,\"graded\":%d,\"capture_failed\":%d,\"seed\":%llu,"
 	       "\"perturb\":{\"jpeg_quality\":%d,\"defocus_px\":%.6g,\"noise_factor\":%.6g,"
 	       "\"cast\":[%.6g,%.6g,%.6g],\"offset_mm\":%.6g},", done, captured, graded,
-	       capture_failed, (unsigned long long)ev->seed, p->jpeg_quality, p->defocus_px,
+	       capture_failed, (unsigned long long)seed, p->jpeg_quality, p->defocus_px,
 	       p->noise_factor, p->cast[0], p->cast[1], p->cast[2], p->offset_mm);
 	printf("\"ungradable\":{\"total\":%d,\"reasons\":{", captured - graded);
 	for (int k = 0; k < reasons_n; k++)
@@ -535,14 +303,14 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 		putchar('}');
 	}
 	{
-		struct kappa_stats ks = kappa_stats(rows, n);
+		struct evaluation_kappa ks = evaluation_kappa(rows, n);
 
 		printf("},\"grain_kappa\":{\"n\":%d,\"rms\":", ks.n);
 		print_number_json(ks.rms);
 		printf(",\"sd\":");
 		print_number_json(ks.sd);
-		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", ev->g->fit_options.grain_kappa,
-		       ev->g->fit_options.grain_kappa_sd);
+		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", g->fit_options.grain_kappa,
+		       g->fit_options.grain_kappa_sd);
 	}
 	printf("},\"confusion\":{");
 	for (int f = 0; f < 6; f++) {
@@ -566,122 +334,6 @@ static void report(const struct eval *ev, const struct grader_perturb *p, int th
 	printf("}}\n");
 }
 
-/* ---- the run -------------------------------------------------------------------------------- */
-
-static int run(struct eval *ev, struct rig *rig, int threads, bool *hardware, char *err,
-	       size_t err_len)
-{
-	const struct rig_config *cfg = ev->g->cfg;
-	pthread_t tid[MAX_THREADS];
-	int started = 0, ret = 0;
-
-	for (int i = 0; i < threads; i++) {
-		if (pthread_create(&tid[i], NULL, worker, ev))
-			break;
-		started++;
-	}
-	if (!started) {
-		snprintf(err, err_len, "cannot start a grading thread");
-		return -EAGAIN;
-	}
-	for (int i = 0; i < ev->count && !signals_stop_requested; i++) {
-		struct eval_row *row = &ev->rows[i];
-		struct eval_slot *slot;
-		uint64_t id = 0;
-		int s, attempts = 0, cap = 0;
-		char why[512] = "", off[256];
-
-		pthread_mutex_lock(&ev->lock);
-		while (!ev->free_len)
-			pthread_cond_wait(&ev->freed, &ev->lock);
-		s = ev->free_slots[--ev->free_len];
-		ret = ev->worker_error;
-		pthread_mutex_unlock(&ev->lock);
-		if (ret)
-			break;
-		slot = &ev->slots[s];
-		ret = rig->feeder.ops->next(&rig->feeder, &id, cfg->feeder_timeout_ms);
-		if (ret) {
-			snprintf(err, err_len, "feeder: %s", rig->feeder.error);
-			*hardware = ret != -ENODATA;
-			goto out_give_back;
-		}
-		row->pearl_id = id;
-		for (int k = 0; k < cfg->step_count; k++) {
-			cap = rig_capture(rig, &cfg->steps[k], &slot->frames[k], &attempts, why,
-					  sizeof(why));
-			if (cap)
-				break;
-		}
-		if (rig_set_pattern(rig, -1, off, sizeof(off))) {
-			snprintf(err, err_len, "%s", off);
-			*hardware = true;
-			ret = -EIO;
-			goto out_give_back;
-		}
-		ret = rig->feeder.ops->eject(&rig->feeder, 0);
-		if (ret) {
-			snprintf(err, err_len, "feeder: cannot eject: %s", rig->feeder.error);
-			*hardware = true;
-			goto out_give_back;
-		}
-		if (cap == -EINTR) {
-			ret = 0;
-			goto out_give_back;
-		}
-		if (cap) {
-			row->done = true;
-			snprintf(row->status, sizeof(row->status), "capture");
-			snprintf(row->reason, sizeof(row->reason), "%s", why);
-			if (!ev->quiet)
-				fprintf(stderr, "pearl %d/%d (id %llu): capture failed: %s\n", i + 1,
-					ev->count, (unsigned long long)id, why);
-			if (cap != -ETIMEDOUT && cap != -EIO && cap != -EAGAIN) {
-				snprintf(err, err_len, "%s", why);
-				*hardware = true;
-				ret = cap;
-				goto out_give_back;
-			}
-			pthread_mutex_lock(&ev->lock);
-			ev->free_slots[ev->free_len++] = s;
-			pthread_mutex_unlock(&ev->lock);
-			continue;
-		}
-		ret = sim_world_truth(rig->world, id, &slot->truth);
-		if (ret) {
-			snprintf(err, err_len, "sim: no truth for pearl %llu", (unsigned long long)id);
-			goto out_give_back;
-		}
-		/* as the station: the calibration's flat field before anything looks at them */
-		if (rig->flat_field.pixels)
-			for (int k = 0; k < cfg->step_count; k++)
-				vision_apply_flat_field(&slot->frames[k].rgb, &rig->flat_field);
-		slot->index = i;
-		pthread_mutex_lock(&ev->lock);
-		ev->queue[(ev->q_head + ev->q_len) % ev->slot_count] = s;
-		ev->q_len++;
-		pthread_cond_signal(&ev->ready);
-		pthread_mutex_unlock(&ev->lock);
-		continue;
-out_give_back:
-		pthread_mutex_lock(&ev->lock);
-		ev->free_slots[ev->free_len++] = s;
-		pthread_mutex_unlock(&ev->lock);
-		break;
-	}
-	pthread_mutex_lock(&ev->lock);
-	ev->producer_done = true;
-	pthread_cond_broadcast(&ev->ready);
-	pthread_mutex_unlock(&ev->lock);
-	for (int i = 0; i < started; i++)
-		pthread_join(tid[i], NULL);
-	if (ev->worker_error && (!ret || ret == ev->worker_error)) {
-		ret = ev->worker_error;
-		snprintf(err, err_len, "grading: %s", strerror(-ret));
-	}
-	return ret == -ENODATA ? 0 : ret;
-}
-
 int cmd_evaluate(int argc, char **argv)
 {
 	enum { O_RIG = 256, O_COUNT, O_SEED, O_THREADS, O_PERTURB, O_FORMAT, O_QUIET };
@@ -700,18 +352,18 @@ int cmd_evaluate(int argc, char **argv)
 	struct grader_perturb perturb;
 	struct rig_config *cfg = NULL;
 	struct grader *g = NULL;
-	struct eval ev;
+	struct evaluation_row *rows = NULL;
+	bool quiet = false;
 	struct rig rig;
 	bool have_seed = false, json = false, hardware = false, rig_opened = false;
 	char err[2048], cache_buf[4096], perturb_text[512] = "";
 	const char *cache;
 	uint64_t seed = 0;
 	long cpus = sysconf(_SC_NPROCESSORS_ONLN);
-	int c, ret, count = 0, threads = cpus > 0 ? (int)(cpus < MAX_THREADS ? cpus : MAX_THREADS) : 1;
+	int c, ret, count = 0, threads = cpus > 0 ? (int)(cpus < EVALUATION_MAX_THREADS ? cpus : EVALUATION_MAX_THREADS) : 1;
 	int exit_code = PEARLRIG_EXIT_OK;
 	double t0;
 
-	memset(&ev, 0, sizeof(ev));
 	grader_perturb_default(&perturb);
 	optind = 1;
 	while ((c = cli_getopt("evaluate", argc, argv, ":h", longopts)) != -1) {
@@ -732,7 +384,7 @@ int cmd_evaluate(int argc, char **argv)
 			have_seed = true;
 			break;
 		case O_THREADS:
-			if (cli_parse_int("evaluate", "--threads", optarg, 1, MAX_THREADS, &threads))
+			if (cli_parse_int("evaluate", "--threads", optarg, 1, EVALUATION_MAX_THREADS, &threads))
 				return PEARLRIG_EXIT_BAD_INPUT;
 			break;
 		case O_PERTURB:
@@ -752,7 +404,7 @@ int cmd_evaluate(int argc, char **argv)
 			json = !strcmp(optarg, "json");
 			break;
 		case O_QUIET:
-			ev.quiet = true;
+			quiet = true;
 			break;
 		default:
 			return PEARLRIG_EXIT_BAD_INPUT;
@@ -803,31 +455,19 @@ int cmd_evaluate(int argc, char **argv)
 	}
 	rig_opened = true;
 
-	ev.g = g;
-	ev.perturb = &perturb;
-	ev.seed = seed;
-	ev.count = count;
-	ev.slot_count = threads + 1; /* every thread busy and one pearl being captured */
-	ev.slots = calloc((size_t)ev.slot_count, sizeof(*ev.slots));
-	ev.queue = calloc((size_t)ev.slot_count, sizeof(int));
-	ev.free_slots = calloc((size_t)ev.slot_count, sizeof(int));
-	ev.rows = calloc((size_t)count, sizeof(*ev.rows));
-	if (!ev.slots || !ev.queue || !ev.free_slots || !ev.rows) {
+	rows = calloc((size_t)count, sizeof(*rows));
+	if (!rows) {
 		cli_error("evaluate", "out of memory for %d pearls", count);
 		exit_code = PEARLRIG_EXIT_INTERNAL;
 		goto out_free;
 	}
-	for (int i = 0; i < ev.slot_count; i++)
-		ev.free_slots[ev.free_len++] = i;
-	pthread_mutex_init(&ev.lock, NULL);
-	pthread_cond_init(&ev.ready, NULL);
-	pthread_cond_init(&ev.freed, NULL);
 	fprintf(stderr, "pearlrig evaluate: %s: %d pearls, seed %llu, %d grading threads, bank "
 		"%d tables (%d built), grade table %s\n", cfg->path, count,
 		(unsigned long long)seed, threads, g->bank.count, g->tables_built, g->table_path);
 
 	t0 = now_s();
-	ret = run(&ev, &rig, threads, &hardware, err, sizeof(err));
+	ret = evaluation_run(g, &rig, &perturb, seed, count, threads, quiet, rows, &hardware, err,
+			     sizeof(err));
 	rig_close(&rig); /* lights off */
 	rig_opened = false;
 	if (ret) {
@@ -836,21 +476,12 @@ int cmd_evaluate(int argc, char **argv)
 	}
 	if (signals_stop_requested)
 		fprintf(stderr, "pearlrig evaluate: stopped by a signal; scoring the pearls so far\n");
-	report(&ev, &perturb, threads, now_s() - t0, json, perturb_text[0] ? perturb_text : "none");
-	pthread_cond_destroy(&ev.freed);
-	pthread_cond_destroy(&ev.ready);
-	pthread_mutex_destroy(&ev.lock);
+	report(g, rows, count, seed, &perturb, threads, now_s() - t0, json,
+	       perturb_text[0] ? perturb_text : "none");
 out_free:
 	if (rig_opened)
 		rig_close(&rig);
-	if (ev.slots)
-		for (int i = 0; i < ev.slot_count; i++)
-			for (int k = 0; k < RIG_MAX_STEPS; k++)
-				image_free(&ev.slots[i].frames[k].rgb);
-	free(ev.slots);
-	free(ev.queue);
-	free(ev.free_slots);
-	free(ev.rows);
+	free(rows);
 	grader_close(g);
 	free(cfg);
 	return exit_code;
