@@ -22,6 +22,7 @@
 
 #include "cli.h"
 #include "commands.h"
+#include "evaluation.h"
 #include "grade_table.h"
 #include "grader.h"
 #include "image.h"
@@ -43,12 +44,18 @@
  * optimised one at 0.49 right; 0.35 lies between and admits the shipped plan. */
 #define DEFAULT_DIRECTION_SHARE 0.35
 
+/* Pearls graded under the new plan to measure the grader's grain κ (about 60 % of the sim's
+ * population fit with grain enough to tell, κ's per-pearl sd ≈ 0.3: its rms to ≈ ±0.07), and
+ * the fewest such pearls a κ is written from. */
+#define DEFAULT_CALIBRATION_PEARLS 32
+#define CALIBRATION_MIN_KAPPA_PEARLS 5
+
 static const char optimize_usage[] =
 	"Usage: pearlrig optimize --rig FILE --out PLAN.ini [--population N] [--patterns K]\n"
 	"                         [--budget-ms T] [--seed S] [--candidates ring:EL:AZSTEP,...]\n"
 	"                         [--downsample N] [--restarts N] [--evals N] [--exact-check N]\n"
 	"                         [--saturation LEVEL] [--highlight-share F] [--grades FILE]\n"
-	"                         [--min-direction-share S]\n"
+	"                         [--min-direction-share S] [--calibrate N]\n"
 	"\n"
 	"Chooses the rig's lighting by simulation: renders one image per LED (and its\n"
 	"derivatives) for N synthetic pearls of the rig's population, then searches which LEDs\n"
@@ -63,7 +70,9 @@ static const char optimize_usage[] =
 	"pattern: the rig's plan on top, the optimised one below), PLAN.objective.dat and\n"
 	"PLAN.objective.png (the objective over the search). Prints the report on stdout:\n"
 	"objective, bounds and expected grade accuracy before (the rig's plan) and after, and\n"
-	"the chosen LEDs, powers and exposures. Progress on stderr.\n"
+	"the chosen LEDs, powers and exposures, and the grader's grain kappa under the plan\n"
+	"(measured by grading --calibrate pearls through the simulated rig; written with the\n"
+	"plan). Progress on stderr.\n"
 	"\n"
 	"  --rig FILE          the rig configuration (its geometry, camera, population, plan)\n"
 	"  --out PLAN.ini      the plan file to write\n"
@@ -89,6 +98,10 @@ static const char optimize_usage[] =
 	"                      irradiance vectors' exposure-weighted scatter: 0 for one LED mix\n"
 	"                      repeated, 0.75 for each LED of a 45-degree ring alone (default\n"
 	"                      0.35; 0 = no constraint; above 0 needs K >= 3)\n"
+	"  --calibrate N       grade N pearls of the population drawn with seed S + 1 under\n"
+	"                      the plan through the simulated rig and write the grain kappa\n"
+	"                      their truth implies as the plan's [plan] grain_kappa and\n"
+	"                      grain_kappa_sd (default 32; 0 = none; needs the sim drivers)\n"
 	"Exit: 0 done, 1 no feasible plan or a file could not be written, 2 bad options/config,\n"
 	"4 internal error.\n";
 
@@ -98,7 +111,7 @@ struct ring {
 
 struct opt_args {
 	const char *rig_path, *out_path, *grades_path;
-	int population, patterns, downsample, restarts, evals, exact_check;
+	int population, patterns, downsample, restarts, evals, exact_check, calibrate;
 	double budget_ms, saturation, highlight_share, min_direction_share;
 	uint64_t seed;
 	int ring_count;
@@ -240,7 +253,7 @@ bad:
 static int parse_args(int argc, char **argv, struct opt_args *a)
 {
 	enum { O_RIG = 256, O_OUT, O_POP, O_PAT, O_BUDGET, O_SEED, O_CAND, O_DS, O_RESTARTS,
-	       O_EVALS, O_EXACT, O_SAT, O_GRADES, O_HL, O_DIRS };
+	       O_EVALS, O_EXACT, O_SAT, O_GRADES, O_HL, O_DIRS, O_CAL };
 	static const struct option longopts[] = {
 		{ "rig", required_argument, NULL, O_RIG },
 		{ "out", required_argument, NULL, O_OUT },
@@ -257,6 +270,7 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 		{ "grades", required_argument, NULL, O_GRADES },
 		{ "highlight-share", required_argument, NULL, O_HL },
 		{ "min-direction-share", required_argument, NULL, O_DIRS },
+		{ "calibrate", required_argument, NULL, O_CAL },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
@@ -269,6 +283,7 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 	a->restarts = 3;
 	a->evals = 400;
 	a->exact_check = 4;
+	a->calibrate = DEFAULT_CALIBRATION_PEARLS;
 	a->budget_ms = -1;
 	a->saturation = 0.9;
 	a->highlight_share = 0.02;
@@ -333,6 +348,9 @@ static int parse_args(int argc, char **argv, struct opt_args *a)
 		case O_DIRS:
 			bad = cli_parse_double(CMD, "--min-direction-share", optarg, 0, 1,
 					       &a->min_direction_share);
+			break;
+		case O_CAL:
+			bad = cli_parse_int(CMD, "--calibrate", optarg, 0, 100000, &a->calibrate);
 			break;
 		default:
 			return -EINVAL;
@@ -688,6 +706,15 @@ struct summary {
 	double check_approx, check_exact;
 };
 
+/* What the calibration measured: κ over its pearls, how many it graded, why none was. */
+struct calibration {
+	bool measured;                /* kappa holds enough pearls to write */
+	struct evaluation_kappa kappa;
+	int pearls, graded;
+	uint64_t seed;
+	char note[256];               /* why κ was not measured, "" when it was */
+};
+
 static int summarise(struct ctx *c, const struct plan *pl, bool before, struct summary *s)
 {
 	int n = c->a.population;
@@ -866,7 +893,8 @@ static bool plan_fits(const struct ctx *c, const struct plan *pl, char names[][R
 }
 
 static int write_plan(const struct ctx *c, const struct plan *pl, char names[][RIG_NAME_LEN],
-		      const int *first, const struct summary *b, const struct summary *a)
+		      const int *first, const struct summary *b, const struct summary *a,
+		      const struct calibration *cal)
 {
 	const struct rig_config *cfg = c->cfg;
 	char tmp[RIG_PATH_LEN + 16];
@@ -922,10 +950,22 @@ static int write_plan(const struct ctx *c, const struct plan *pl, char names[][R
 	if (rig_config_measures_silhouette(cfg))
 		fprintf(f, "measure = %s\n",
 			cfg->patterns[cfg->steps[cfg->measure_step].pattern].name);
-	/* the grader's grain correction belongs to the plan, and is not measured here */
-	fprintf(f, "# the grader's grain kappa under this plan: run pearlrig evaluate on a rig that "
-		   "includes it and\n# set grain_kappa (and grain_kappa_sd) here to the 'grain "
-		   "kappa implied' it prints\n");
+	/* the grader's grain correction belongs to the plan (docs/model.md, the grain's tilt) */
+	if (cal->measured) {
+		fprintf(f, "# the grader's grain kappa under this plan, as pearlrig evaluate --count %d "
+			   "--seed %llu\n# on a rig including it measures it ('grain kappa implied'; "
+			   "%d pearls fitted with grain)\n", cal->pearls,
+			(unsigned long long)cal->seed, cal->kappa.n);
+		/* within what rig_config accepts */
+		fprintf(f, "grain_kappa = %.3f\n", fmin(2, fmax(0.01, cal->kappa.rms)));
+		if (isfinite(cal->kappa.sd))
+			fprintf(f, "grain_kappa_sd = %.3f\n", fmin(2, fmax(0.001, cal->kappa.sd)));
+	} else {
+		fprintf(f, "# the grader's grain kappa under this plan is not measured (%s): run "
+			   "pearlrig evaluate\n# on a rig that includes it and set grain_kappa (and "
+			   "grain_kappa_sd) here to the\n# 'grain kappa implied' it prints\n",
+			cal->note[0] ? cal->note : "--calibrate 0");
+	}
 	if (fclose(f) || rename(tmp, c->a.out_path)) {
 		int e = errno;
 
@@ -979,6 +1019,158 @@ static void pattern_names(const struct ctx *c, const struct plan *pl, bool brief
 			suffix++;
 		} while (rig_config_find_pattern(c->cfg, names[k]) >= 0);
 	}
+}
+
+/* ---- the grader's grain κ under the plan ------------------------------------------------------ */
+
+/* The rig with this plan in place of its own, as a rig including the plan file reads: the
+ * rig's patterns and the plan's distinct ones, the plan's steps then the rig's silhouette
+ * steps, measuring where the rig measures (its silhouette step, else the first silhouette
+ * step, else the first step) and taking the colour from the first front-lit step when the
+ * outline is a silhouette's. -ENOTSUP: the plan uses candidate LEDs the rig has not. */
+static int rig_with_plan(const struct ctx *c, const struct plan *pl, const int *first,
+			 char names[][RIG_NAME_LEN], struct rig_config *out)
+{
+	const struct rig_config *cfg = c->cfg;
+	int pattern_of[PLAN_MAX_PATTERNS], measure_pattern = -1;
+
+	if (channel_count(c) > cfg->lights.channel_count)
+		return -ENOTSUP;
+	*out = *cfg;
+	out->step_count = 0;
+	if (rig_config_measures_silhouette(cfg))
+		measure_pattern = cfg->steps[cfg->measure_step].pattern;
+	for (int k = 0; k < pl->pattern_count; k++) {
+		struct rig_pattern *rp;
+
+		if (first[k] != k) {
+			pattern_of[k] = pattern_of[first[k]];
+			continue;
+		}
+		if (out->pattern_count >= RIG_MAX_PATTERNS)
+			return -E2BIG;
+		rp = &out->patterns[out->pattern_count];
+		memset(rp, 0, sizeof(*rp));
+		snprintf(rp->name, sizeof(rp->name), "%s", names[k]);
+		for (int l = 0; l < c->led_count; l++)
+			rp->power[c->leds[l].channel] = pl->drive[k][l];
+		pattern_of[k] = out->pattern_count++;
+	}
+	for (int k = 0; k < pl->pattern_count; k++)
+		out->steps[out->step_count++] = (struct rig_step){ pattern_of[k], pl->exposure_us[k], 1 };
+	out->measure_step = -1;
+	for (int st = 0; st < cfg->step_count; st++) {
+		if (!rig_config_pattern_is_silhouette(cfg, cfg->steps[st].pattern))
+			continue;
+		if (out->step_count >= RIG_MAX_STEPS)
+			return -E2BIG;
+		if (out->measure_step < 0 &&
+		    (measure_pattern < 0 || cfg->steps[st].pattern == measure_pattern))
+			out->measure_step = out->step_count;
+		out->steps[out->step_count++] = cfg->steps[st];
+	}
+	if (out->measure_step < 0)
+		out->measure_step = 0;
+	out->colour_step = rig_config_measures_silhouette(out) ? 0 : out->measure_step;
+	return 0;
+}
+
+/* Grade --calibrate pearls (population seed S + 1) under the plan through the simulated rig
+ * and take the grain κ their truth implies (evaluation_kappa: m_fit² = m² + 2 (κ σ_t)²), the
+ * κ the grader should use with this plan. κ does not depend on the κ the grader is run with:
+ * it reads the raw roughness of the fit, before the correction. */
+static int calibrate_kappa(const struct ctx *c, const struct plan *pl, const int *first,
+			   char names[][RIG_NAME_LEN], struct calibration *cal)
+{
+	struct rig_config *rc = malloc(sizeof(*rc));
+	struct evaluation_row *rows = calloc((size_t)c->a.calibrate, sizeof(*rows));
+	struct grader *g = NULL;
+	struct grader_perturb none;
+	struct rig rig;
+	bool hardware = false;
+	char err[2048], cache_buf[4096];
+	const char *cache = cli_cache_dir(cache_buf, sizeof(cache_buf));
+	long cpus = sysconf(_SC_NPROCESSORS_ONLN);
+	int threads = cpus < 1 ? 1 : cpus > EVALUATION_MAX_THREADS ? EVALUATION_MAX_THREADS :
+								      (int)cpus;
+	int ret;
+	double t0 = now_s();
+
+	memset(cal, 0, sizeof(*cal));
+	cal->pearls = c->a.calibrate;
+	cal->seed = c->a.seed + 1;
+	if (!rc || !rows) {
+		free(rc);
+		free(rows);
+		return -ENOMEM;
+	}
+	ret = rig_with_plan(c, pl, first, names, rc);
+	if (ret) {
+		snprintf(cal->note, sizeof(cal->note), ret == -ENOTSUP ?
+			 "the plan uses candidate LEDs this rig has not" :
+			 "the plan and the rig's silhouette steps are more than a rig holds");
+		ret = 0;
+		goto out;
+	}
+	if (!rig_config_uses_sim(rc) || strcmp(rc->lights.driver, "sim") ||
+	    strcmp(rc->camera.driver, "sim") || strcmp(rc->feeder.driver, "sim")) {
+		snprintf(cal->note, sizeof(cal->note), "the rig's lights, camera and feeder are "
+			 "not all simulated");
+		goto out;
+	}
+	rc->population.seed = rc->feeder.seed = cal->seed;
+	rc->population.count = rc->feeder.population = c->a.calibrate;
+	ret = grader_open(&g, rc, cache, err, sizeof(err));
+	if (ret) {
+		cli_error(CMD, "calibration: %s", err);
+		goto out;
+	}
+	ret = rig_open(&rig, rc, RIG_ALL, cache, err, sizeof(err));
+	if (ret) {
+		cli_error(CMD, "calibration: %s", err);
+		goto out;
+	}
+	grader_perturb_default(&none);
+	fprintf(stderr, "optimize: grading %d pearls (seed %llu) under the plan for its grain "
+		"kappa\n", c->a.calibrate, (unsigned long long)cal->seed);
+	ret = evaluation_run(g, &rig, &none, cal->seed, c->a.calibrate, threads, true, rows,
+			     &hardware, err, sizeof(err));
+	rig_close(&rig); /* lights off */
+	if (ret) {
+		cli_error(CMD, "calibration: %s", err);
+		goto out;
+	}
+	for (int i = 0; i < c->a.calibrate; i++)
+		cal->graded += rows[i].graded;
+	cal->kappa = evaluation_kappa(rows, c->a.calibrate);
+	cal->measured = cal->kappa.n >= CALIBRATION_MIN_KAPPA_PEARLS;
+	if (!cal->measured)
+		snprintf(cal->note, sizeof(cal->note), "%d of %d pearls fitted with grain enough "
+			 "to tell (at least %d wanted)", cal->kappa.n, c->a.calibrate,
+			 CALIBRATION_MIN_KAPPA_PEARLS);
+	fprintf(stderr, "optimize: grain kappa %.3f rms, sd %.3f (n %d) in %.1f s\n",
+		cal->kappa.rms, cal->kappa.sd, cal->kappa.n, now_s() - t0);
+out:
+	grader_close(g);
+	free(rows);
+	free(rc);
+	return ret;
+}
+
+static void print_calibration(const struct calibration *cal)
+{
+	if (!cal->pearls) {
+		printf("grain kappa: not measured (--calibrate 0)\n");
+		return;
+	}
+	if (!cal->kappa.n && cal->note[0]) {
+		printf("grain kappa under this plan: not measured: %s\n", cal->note);
+		return;
+	}
+	printf("grain kappa under this plan: %.3f rms, sd %.3f, from %d of %d pearls (seed %llu; "
+	       "%d graded with the rig's kappa)%s%s\n", cal->kappa.rms, cal->kappa.sd,
+	       cal->kappa.n, cal->pearls, (unsigned long long)cal->seed, cal->graded,
+	       cal->measured ? "" : ": not written, ", cal->note);
 }
 
 /* ---- the contact sheet and the plot ------------------------------------------------------------- */
@@ -1096,6 +1288,7 @@ static int run(struct ctx *c)
 	struct plan best;
 	struct plan_eval best_eval;
 	struct summary sb, sa;
+	struct calibration cal;
 	char names[PLAN_MAX_PATTERNS][RIG_NAME_LEN], path[RIG_PATH_LEN + 64], png[RIG_PATH_LEN + 64];
 	const char *name_ptr[PLAN_MAX_PATTERNS];
 	int first[PLAN_MAX_PATTERNS];
@@ -1215,7 +1408,14 @@ static int run(struct ctx *c)
 	}
 	if (c->rank == 0) {
 		print_report(c, &sb, &sa, &best, name_ptr, trace.count, t_search);
-		ret = write_plan(c, &best, names, first, &sb, &sa);
+		if (c->a.calibrate > 0)
+			ret = calibrate_kappa(c, &best, first, names, &cal);
+		else
+			memset(&cal, 0, sizeof(cal));
+		if (!ret)
+			print_calibration(&cal);
+		if (!ret)
+			ret = write_plan(c, &best, names, first, &sb, &sa, &cal);
 		if (!ret) {
 			snprintf(path, sizeof(path), "%s.sheet.png", c->a.out_path);
 			ret = contact_sheet(c, &best, path);

@@ -8,16 +8,20 @@
 repo=$(pwd)
 rig=$tmp/rig.ini
 
-# A small, fast simulated rig: 160 x 120, few nacre periods, four LEDs at 45 degrees.
+# A small, fast simulated rig: 160 x 120, few nacre periods, four LEDs at 45 degrees; from the
+# environment CHANNELS (default 4), BACKLIGHT (its channel, default none) and OFF_ROUND (the
+# off-round share, default 0.3).
 write_rig() { # FILE [PLAN LINES...]
 	_f=$1
 	shift
 	write_lines "$_f" \
-		"[lights]" "driver = sim" "channels = 4" \
+		"[lights]" "driver = sim" "channels = ${CHANNELS:-4}" \
+		"${BACKLIGHT:+backlight = $BACKLIGHT}" \
 		"[camera]" "driver = sim" "width = 160" "height = 120" "seed = 3" \
 		"[feeder]" "driver = sim" "count = 10" "seed = 5" \
 		"diameter_mm_min = 6" "diameter_mm_max = 8" "aragonite_nm_min = 340" \
-		"aragonite_nm_max = 360" "aragonite_nm_step = 20" "off_round_fraction = 0.3" \
+		"aragonite_nm_max = 360" "aragonite_nm_step = 20" \
+		"off_round_fraction = ${OFF_ROUND:-0.3}" \
 		"nacre_periods = 20" "position_jitter_mm = 0.3" \
 		"[geometry]" "focal_length_mm = 50" "camera_position_mm = 0, 0, 100" \
 		"led.0 = 40, 0, 40" "led.1 = 0, 40, 40" "led.2 = -40, 0, 40" "led.3 = 0, -40, 40" \
@@ -28,7 +32,7 @@ write_rig() { # FILE [PLAN LINES...]
 write_rig "$rig" "[plan]" "steps = ring:3000, right:6000" "settle_ms = 0"
 cp "$repo/config/grades.ini" "$tmp/grades.ini"
 
-small="--population 3 --patterns 3 --restarts 1 --evals 60 --seed 4 --exact-check 2"
+small="--population 3 --patterns 3 --restarts 1 --evals 60 --seed 4 --exact-check 2 --calibrate 0"
 
 # --- help and bad input -------------------------------------------------------------------
 
@@ -37,7 +41,7 @@ pr optimize --help
 result "optimize --help exits 0 with usage on stdout" $?
 missing=
 for o in --rig --out --population --patterns --budget-ms --seed --candidates --highlight-share \
-	--min-direction-share; do
+	--min-direction-share --calibrate; do
 	grep -qe "$o" "$tmp/out" || missing="$missing $o"
 done
 [ -z "$missing" ]
@@ -124,10 +128,15 @@ pr optimize --rig "$rig" --population 2 --patterns 3 --restarts 0 --evals 20 \
 	awk '/^power/ { sub(/^power = /, ""); if (split($0, v, /, */) != 8) exit 1 }' \
 		"$tmp/cand.ini"
 result "candidate LEDs are searched and written as extra channels" $? "$(head -n 3 "$tmp/err")"
+grep -q '^grain kappa under this plan: not measured: the plan uses candidate LEDs' \
+	"$tmp/out" && ! grep -q '^grain_kappa' "$tmp/cand.ini" &&
+	grep -q '^# the grader.s grain kappa under this plan is not measured' "$tmp/cand.ini"
+result "a plan with candidate LEDs the rig lacks is not calibrated, and says so" $? \
+	"$(grep kappa "$tmp/out")"
 
 # a long plan still fits a rig config's lines (libinih: 198 characters) and loads
 pr optimize --rig "$rig" --population 1 --patterns 15 --restarts 0 --evals 0 \
-	--out "$tmp/long.ini"
+	--calibrate 0 --out "$tmp/long.ini"
 long_status=$status
 write_rig "$tmp/rig3.ini" "[plan]" "include = long.ini" "settle_ms = 0"
 name=$(sed -n 's/^\[pattern \(.*\)\]$/\1/p' "$tmp/long.ini" | head -n 1)
@@ -139,6 +148,54 @@ result "a 15-pattern plan fits the config's lines and loads" $? "$(head -n 3 "$t
 # a budget the silhouette-free plan cannot hold at the shortest exposure
 expect_error 1 "no feasible plan" "an impossible budget exits 1" \
 	optimize --rig "$rig" --population 1 --patterns 3 --budget-ms 0.001 --out "$tmp/x.ini"
+
+# --- the grader's grain kappa under the plan ------------------------------------------------
+
+# A rig that grades (a backlit silhouette for the outline, as config/sim.ini): optimize grades
+# 8 pearls of seed 4 + 1 under its plan and writes the kappa their truth implies; evaluate on a
+# rig including the plan, the same pearls, must measure the same kappa (the plan optimize
+# graded in memory is the one the file holds) and its fitter must take the plan's.
+write_grading_rig() { # FILE PLAN LINES...
+	_g=$1
+	shift
+	CHANNELS=5 BACKLIGHT=4 OFF_ROUND=0 write_rig "$_g" \
+		"[pattern top]" "on = 1" \
+		"[pattern silhouette]" "on = 4" \
+		"$@" \
+		"[grading]" "aragonite_nm_min = 340" "aragonite_nm_max = 360" \
+		"aragonite_nm_step = 20" "starts = 1" "max_evaluations = 40"
+}
+write_grading_rig "$tmp/grig.ini" "[plan]" \
+	"steps = ring:3000, right:10000, top:10000, silhouette:1500" "measure = silhouette" \
+	"settle_ms = 0"
+pr optimize --rig "$tmp/grig.ini" --population 3 --patterns 4 --restarts 1 --evals 60 \
+	--seed 4 --exact-check 2 --calibrate 8 --out "$tmp/gplan.ini"
+cp "$tmp/out" "$tmp/greport.txt"
+line=$(grep '^grain kappa under this plan: ' "$tmp/greport.txt")
+k_opt=$(echo "$line" | sed -n 's/.*plan: \([0-9.na]*\) rms, sd \([0-9.na]*\), from \([0-9]*\) of 8 .*/\1 \2 \3/p')
+[ "$status" -eq 0 ] && [ -n "$k_opt" ] && grep -q '(seed 5;' "$tmp/greport.txt"
+result "optimize measures the plan's grain kappa on 8 pearls of seed 5" $? \
+	"exit $status: $line" "$(head -n 3 "$tmp/err")"
+write_grading_rig "$tmp/grig2.ini" "[plan]" "include = gplan.ini" "settle_ms = 0"
+pr evaluate --rig "$tmp/grig2.ini" --count 8 --seed 5 --quiet
+k_eval=$(sed -n 's/^grain kappa implied \([0-9.na]*\) rms, sd \([0-9.na]*\) (n \([0-9]*\) .*/\1 \2 \3/p' \
+	"$tmp/out")
+[ "$status" -eq 0 ] && [ -n "$k_eval" ] && [ "$k_opt" = "$k_eval" ]
+result "evaluate on a rig including the plan measures the same kappa" $? \
+	"optimize: $k_opt, evaluate: $k_eval" "$(head -n 3 "$tmp/err")"
+n_opt=$(echo "$k_opt" | awk '{ print $3 }')
+if [ "${n_opt:-0}" -ge 5 ]; then
+	want=$(echo "$k_opt" | awk '{ printf "%.3f %.3f", $1, $2 }')
+	got=$(awk '/^grain_kappa =/ { k = $3 } /^grain_kappa_sd =/ { s = $3 } END { print k, s }' \
+		"$tmp/gplan.ini")
+	fitter=$(sed -n "s/.*the fitter's \([0-9.]*\) +- \([0-9.]*\)).*/\1 \2/p" "$tmp/out")
+	[ "$want" = "$got" ] && [ "$fitter" = "$(echo "$got" | awk '{ printf "%.2f %.2f", $1, $2 }')" ]
+	result "the plan file carries the kappa and the grader takes it" $? \
+		"report $want, plan file $got, fitter $fitter"
+else
+	fail "the plan file carries the kappa and the grader takes it" \
+		"only ${n_opt:-0} pearls with grain fitted: the test's rig should give 5 or more"
+fi
 
 # --- MPI: two ranks, the one-process plan ---------------------------------------------------
 
