@@ -1167,10 +1167,12 @@ static void print_calibration(const struct calibration *cal)
 		printf("grain kappa under this plan: not measured: %s\n", cal->note);
 		return;
 	}
+	/* the rms's standard error: sd / sqrt(n) */
 	printf("grain kappa under this plan: %.3f rms, sd %.3f, from %d of %d pearls (seed %llu; "
-	       "%d graded with the rig's kappa)%s%s\n", cal->kappa.rms, cal->kappa.sd,
-	       cal->kappa.n, cal->pearls, (unsigned long long)cal->seed, cal->graded,
-	       cal->measured ? "" : ": not written, ", cal->note);
+	       "%d graded with the rig's kappa; the rms to +- %.3f)%s%s\n", cal->kappa.rms,
+	       cal->kappa.sd, cal->kappa.n, cal->pearls, (unsigned long long)cal->seed,
+	       cal->graded, cal->kappa.sd / sqrt(cal->kappa.n), cal->measured ? "" :
+	       ": not written, ", cal->note);
 }
 
 /* ---- the contact sheet and the plot ------------------------------------------------------------- */
