@@ -478,13 +478,14 @@ static void report(const struct plan_problem *pb, const char *what, const char *
 	free(eb);
 }
 
-static double run_optimize(const char *pearlrig, const char *cache_dir, const char *out)
+static double run_optimize(const char *pearlrig, const char *cache_dir, const char *out,
+			   const char *options)
 {
 	char cmd[8192];
 	double t0;
 
 	snprintf(cmd, sizeof(cmd), "PEARLRIG_CACHE_DIR='%s' '%s' optimize --rig config/sim.ini "
-		 "--out '%s' > /dev/null 2>&1", cache_dir, pearlrig, out);
+		 "--out '%s' %s > /dev/null 2>&1", cache_dir, pearlrig, out, options);
 	t0 = bench_now_s();
 	if (system(cmd))
 		return NAN;
@@ -498,7 +499,7 @@ int main(int argc, char **argv)
 	struct plan_problem pb;
 	char cache_buf[4096], pearlrig[4096], cold[] = "/tmp/pearlrig-bench-optimize-XXXXXX";
 	const char *cache_dir = cli_cache_dir(cache_buf, sizeof(cache_buf));
-	double t0 = bench_now_s(), cold_s, warm_s;
+	double t0 = bench_now_s(), cold_s, warm_s, search_s;
 	char *slash;
 	int n;
 	double load[3];
@@ -542,10 +543,13 @@ int main(int argc, char **argv)
 		strcpy(slash, "/pearlrig");
 	if (!mkdtemp(cold))
 		return 1;
-	cold_s = run_optimize(pearlrig, cold, "/tmp/pearlrig-bench-optimize.ini");
-	warm_s = run_optimize(pearlrig, cold, "/tmp/pearlrig-bench-optimize.ini");
-	printf("  pearlrig optimize --rig config/sim.ini (defaults: 50 pearls, 4 LEDs, 4 patterns): "
-	       "%.1f s with a cold table cache, %.1f s warm\n", cold_s, warm_s);
+	cold_s = run_optimize(pearlrig, cold, "/tmp/pearlrig-bench-optimize.ini", "");
+	warm_s = run_optimize(pearlrig, cold, "/tmp/pearlrig-bench-optimize.ini", "");
+	search_s = run_optimize(pearlrig, cold, "/tmp/pearlrig-bench-optimize.ini",
+				"--calibrate 0");
+	printf("  pearlrig optimize --rig config/sim.ini (defaults: 50 pearls, 4 LEDs, 4 patterns, "
+	       "kappa from 32 graded pearls): %.1f s with a cold table cache, %.1f s warm; "
+	       "%.1f s warm without the kappa (--calibrate 0)\n", cold_s, warm_s, search_s);
 	snprintf(cache_buf, sizeof(cache_buf), "rm -rf '%s' /tmp/pearlrig-bench-optimize.ini*",
 		 cold);
 	if (system(cache_buf))
