@@ -27,6 +27,7 @@ struct evaluation_row {
 	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
 	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
 	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
+	double roughness_fit_m; /* the fit's m before the grain's broadening is taken out */
 	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
 	double seconds, confidence;
 };
