@@ -63,6 +63,7 @@ struct eval_row {
 	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
 	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
 	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
+	double roughness_fit_m; /* the fit's m before the grain's broadening is taken out */
 	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
 	double seconds, confidence;
 };
@@ -180,6 +181,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->size_mm[0] = truth_grade.size_mm;
 	row->roughness_m[0] = truth_in.roughness_m;
 	row->grain = slot->truth.grain;
+	row->roughness_fit_m = res->fit.roughness_fit_m;
+	row->grain_tilt_rad = res->fit.grain_tilt_rad;
 	if (strcmp(res->status_name, "fit-error"))
 		row->kappa = implied_kappa(&res->fit, truth_in.roughness_m);
 	if (!res->graded)
@@ -198,7 +201,6 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->err_ln_m = log(res->inputs.roughness_m) - log(truth_in.roughness_m);
 	row->roughness_m[1] = res->inputs.roughness_m;
 	row->ln_m_stderr = res->fit.ln_roughness_stderr;
-	row->grain_tilt_rad = res->fit.grain_tilt_rad;
 	row->shape_tilt_rad = res->fit.shape_tilt_rad;
 	row->err_blemish = res->inputs.blemish_density_per_mm2 - truth_in.blemish_density_per_mm2;
 }
@@ -243,19 +245,22 @@ static void *worker(void *arg)
 			if (row->graded)
 				fprintf(stderr, "pearl %d/%d (id %llu): %s, truth %s, luster %s/%s "
 					"(m %.4f / %.4f, stderr of ln m %.3f; grain %.2f, tilt %.3f rad, "
-					"smooth part %.3f rad), "
-					"confidence %.2f, %.2f s\n", slot->index + 1, ev->count,
-					(unsigned long long)row->pearl_id,
+					"smooth part %.3f rad; m before the grain's part %.4f, "
+					"kappa implied %.2f), confidence %.2f, %.2f s\n",
+					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
 					t->luster[row->luster[1]].name, t->luster[row->luster[0]].name,
 					row->roughness_m[1], row->roughness_m[0], row->ln_m_stderr,
 					row->grain, row->grain_tilt_rad, row->shape_tilt_rad,
-					row->confidence, row->seconds);
+					row->roughness_fit_m, row->kappa, row->confidence, row->seconds);
 			else if (row->captured)
-				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s, "
-					"%.2f s\n", slot->index + 1, ev->count,
-					(unsigned long long)row->pearl_id, row->reason,
-					t->grade[row->grade[0]].name, row->seconds);
+				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s "
+					"(m %.4f, grain %.2f; fit: m before the grain's part %.4f, "
+					"tilt %.3f rad, kappa implied %.2f), %.2f s\n",
+					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
+					row->reason, t->grade[row->grade[0]].name, row->roughness_m[0],
+					row->grain, row->roughness_fit_m, row->grain_tilt_rad, row->kappa,
+					row->seconds);
 		}
 		ev->free_slots[ev->free_len++] = s;
 		pthread_cond_signal(&ev->freed);
