@@ -94,10 +94,11 @@
 #include "render_noise.h"
 #include "rng.h"
 
-/* κ of the grain's broadening under config/sim.ini's plan (56 sim spheres, seeds 11 and 21:
- * the smooth fit's m_fit against the truth; the theory's 1 were the highlight's whole tilt
- * unexplained, the tilt estimate explains a little of it near the highlight) */
-#define GRAIN_KAPPA 0.9
+/* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies over
+ * 100 fitted grainy pearls (evaluate, seeds 77, 1001, 3003: 0.50, sd 0.29), the tilt
+ * estimated on the highlight's own pixels too (tilt_step; 0.9 ± 0.3 when they were left out:
+ * the theory's 1 were the highlight's whole tilt unexplained) */
+#define GRAIN_KAPPA 0.5
 #define GRAIN_KAPPA_SD 0.3
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
@@ -2071,14 +2072,31 @@ static void tilt_samples(struct fit *f, int a, double eps)
  * best explains the residual of the frames through the model's response to a tilt of the
  * normal, J = ∂model/∂t by a forward difference of eps — linearised photometric stereo about
  * the fitted pearl, every light and component included — with a Gaussian prior of
- * TILT_PRIOR_RAD per axis. Values the highlight or blur dominate (more than half the model)
- * are left out: a tilt of the lobe's width is far from linear there, and the other frames'
- * diffuse and interference pin the pixel down. The tilt goes into f->tilt; *var_mean is the
- * mean over the pixels of the step's variance per axis (the noise in the estimate). */
+ * TILT_PRIOR_RAD per axis. A tilt of the lobe's width is far from linear where the highlight
+ * or blur is more than TILT_SPEC_SHARE of the model, so there a value's variance gains the
+ * linearisation's error, taken as TILT_HIGHLIGHT_REL of its highlight and blur s:
+ * σ² → σ² + (TILT_HIGHLIGHT_REL s)². Kept so, the highlight's own values pin down the tilt of
+ * the highlight's pixels, where the other frames' diffuse shading sees it poorly (under the
+ * shipped plan two of its three independent lights), and the steps converge to a highlight
+ * the grain's tilt explains rather than broadens (docs/model.md: the κ the truth implies
+ * 0.9 → 0.5 with TILT_STEPS 5; left out, the rest of the grain broadened the lobe). The tilt
+ * goes into f->tilt; *var_mean is the mean over the pixels of the step's variance per axis
+ * (the noise in the estimate). */
 #define TILT_PRIOR_RAD 0.15
 #define TILT_EPS_RAD 0.01
 #define TILT_MAX_RAD 0.35
-#define TILT_SPEC_SHARE 0.15  /* values whose highlight and blur exceed this share: left out */
+#define TILT_SPEC_SHARE 0.15    /* values whose highlight and blur exceed this share: */
+#define TILT_HIGHLIGHT_REL 0.3  /* their model error, relative to the highlight and blur */
+#define TILT_STEPS 5            /* tilt steps, each followed by the roughness search */
+
+/* A value's weight in the tilt step: 1 / σ², σ² raised by the linearisation's error where the
+ * highlight and blur s are more than TILT_SPEC_SHARE of the model m (tilt_step). */
+static double tilt_value_weight(double w, double spec, double m)
+{
+	if (!(spec > TILT_SPEC_SHARE * m))
+		return w;
+	return 1 / (1 / w + (TILT_HIGHLIGHT_REL * spec) * (TILT_HIGHLIGHT_REL * spec));
+}
 
 static int tilt_step(struct fit *f, double *var_mean, long *npix)
 {
@@ -2127,8 +2145,7 @@ static int tilt_step(struct fit *f, double *var_mean, long *npix)
 					continue;
 				spec = f->F[p] * f->smp[i].coverage *
 				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
-				if (spec > TILT_SPEC_SHARE * m0[v])
-					continue;
+				w = tilt_value_weight(w, spec, m0[v]);
 				r = f->y[o] - m0[v];
 				for (int a = 0; a < 2; a++) {
 					b[a] += w * j[a] * r;
@@ -3722,7 +3739,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it */
 	f->robust = opt->grain_normals;
 	err = fit_smooth(f, &g0, &t_nm, &t_sd);
-	for (int it = 0; !err && opt->grain_normals && it < 3; it++) {
+	for (int it = 0; !err && opt->grain_normals && it < TILT_STEPS; it++) {
 		double chi0 = f->chi2, chi;
 		long npx = 0;
 

@@ -973,6 +973,46 @@ static void test_grain_hides_roughness(void **state)
 	}
 }
 
+/* The grain's tilt over a highlight it resolves. A grain whose features (2 mm) are several
+ * times the highlight's width (≈ 0.6 mm on this 8 mm pearl at m ≈ 0.08) tilts a highlight's
+ * pixels nearly alike: it moves and bends the lobe but hardly broadens it, so in that limit
+ * a fit that sees the tilt on the highlight's own pixels renders the frames' highlight, and
+ * its smooth roughness (before the grain's part is taken out) is the truth's. The bound: less
+ * than a third of the broadening the whole tilt would give a fast grain, m_fit² = m² + 2 σ_t²
+ * (slopes add in quadrature). A tilt estimated from the diffuse shading alone, the highlight's
+ * values left out, sees the tilt poorly there (two lights of four under this plan). No
+ * sheen: a tilt's signature only. */
+static void test_grain_tilt_on_highlight(void **state)
+{
+	double luster[2] = { 0.75, 0.7 };
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r;
+		double m, st, full, got;
+
+		pearl_truth(60 + k, luster[k], 0.8, 0, &t, &tab);
+		t.pearl.grain_size_mm = 2.0;
+		t.pearl.grain_sheen = 0;
+		fit_truth(&t, &tab, NULL, NULL, NONE, 90 + k, false, &r);
+		m = t.pearl.roughness_m;
+		st = r.grain_tilt_rad;
+		full = 0.5 * log1p(2 * st * st / (m * m));
+		got = log(r.roughness_fit_m / m);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "tilt on highlight: %s m %.4f fit %.4f tilt %.3f: ln %+.3f "
+				"(whole tilt %.3f)\n", pearl_fit_status_name(r.status), m,
+				r.roughness_fit_m, st, got, full);
+		assert_true(st > 0.02); /* the grain is there, and seen */
+		if (!(fabs(got) < full / 3))
+			fail_msg("smooth fit's ln m off by %+.3f; the whole tilt would broaden it by "
+				 "%.3f", got, full);
+		nacre_tables_free(&tab);
+	}
+}
+
 /* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
  * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
  * nacre. */
@@ -1155,6 +1195,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
+		cmocka_unit_test(test_grain_tilt_on_highlight),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_baroque_not_fitted),
