@@ -246,13 +246,15 @@ static void *worker(void *arg)
 				fprintf(stderr, "pearl %d/%d (id %llu): %s, truth %s, luster %s/%s "
 					"(m %.4f / %.4f, stderr of ln m %.3f; grain %.2f, tilt %.3f rad, "
 					"smooth part %.3f rad; m before the grain's part %.4f, "
-					"kappa implied %.2f), confidence %.2f, %.2f s\n",
+					"kappa implied %.2f), surface %s/%s, confidence %.2f, %.2f s\n",
 					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
 					t->luster[row->luster[1]].name, t->luster[row->luster[0]].name,
 					row->roughness_m[1], row->roughness_m[0], row->ln_m_stderr,
 					row->grain, row->grain_tilt_rad, row->shape_tilt_rad,
-					row->roughness_fit_m, row->kappa, row->confidence, row->seconds);
+					row->roughness_fit_m, row->kappa,
+					t->surface[row->surface[1]].name, t->surface[row->surface[0]].name,
+					row->confidence, row->seconds);
 			else if (row->captured)
 				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s "
 					"(m %.4f, grain %.2f; fit: m before the grain's part %.4f, "
