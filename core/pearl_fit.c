@@ -2075,13 +2075,16 @@ static void tilt_samples(struct fit *f, int a, double eps)
  * TILT_PRIOR_RAD per axis. A tilt of the lobe's width is far from linear where the highlight
  * or blur is more than TILT_SPEC_SHARE of the model, so there a value's variance gains the
  * linearisation's error, taken as TILT_HIGHLIGHT_REL of its highlight and blur s:
- * σ² → σ² + (TILT_HIGHLIGHT_REL s)². Kept so, the highlight's own values pin down the tilt of
- * the highlight's pixels, where the other frames' diffuse shading sees it poorly (under the
- * shipped plan two of its three independent lights), and the steps converge to a highlight
- * the grain's tilt explains rather than broadens (docs/model.md: the κ the truth implies
- * 0.9 → 0.5 with TILT_STEPS 5; left out, the rest of the grain broadened the lobe). The tilt
- * goes into f->tilt; *var_mean is the mean over the pixels of the step's variance per axis
- * (the noise in the estimate). */
+ * σ² → σ² + (TILT_HIGHLIGHT_REL s)². Kept so (with_highlight), the highlight's own values pin
+ * down the tilt of the highlight's pixels, where the other frames' diffuse shading sees it
+ * poorly (under the shipped plan two of its three independent lights), and the steps converge
+ * to a highlight the grain's tilt explains rather than broadens (docs/model.md: the κ the
+ * truth implies 0.9 → 0.5 with TILT_STEPS 5; left out, the rest of the grain broadened the
+ * lobe). Without with_highlight those values are left out: the first step's, which decides
+ * whether the pearl has grain at all (fit_run) — a smooth pearl's highlight misfit would pass
+ * for a tilt, and the later steps would take up its spots. The tilt goes into f->tilt;
+ * *var_mean is the mean over the pixels of the step's variance per axis (the noise in the
+ * estimate). */
 #define TILT_PRIOR_RAD 0.15
 #define TILT_EPS_RAD 0.01
 #define TILT_MAX_RAD 0.35
@@ -2098,7 +2101,7 @@ static double tilt_value_weight(double w, double spec, double m)
 	return 1 / (1 / w + (TILT_HIGHLIGHT_REL * spec) * (TILT_HIGHLIGHT_REL * spec));
 }
 
-static int tilt_step(struct fit *f, double *var_mean, long *npix)
+static int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 {
 	size_t nv = (size_t)f->P * f->ns * 3;
 	float *m0 = malloc(sizeof(float) * nv), *m1 = malloc(sizeof(float) * nv);
@@ -2145,6 +2148,8 @@ static int tilt_step(struct fit *f, double *var_mean, long *npix)
 					continue;
 				spec = f->F[p] * f->smp[i].coverage *
 				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
+				if (!with_highlight && spec > TILT_SPEC_SHARE * m0[v])
+					continue;
 				w = tilt_value_weight(w, spec, m0[v]);
 				r = f->y[o] - m0[v];
 				for (int a = 0; a < 2; a++) {
@@ -3736,14 +3741,16 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		return 0;
 	}
 	/* the smooth fit is robust (Huber) while the grain is unknown: its glints are outliers
-	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it */
+	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it, the
+	 * first tilt step from the diffuse shading alone (is there grain?), the rest with the
+	 * highlight's own values too (tilt_step) */
 	f->robust = opt->grain_normals;
 	err = fit_smooth(f, &g0, &t_nm, &t_sd);
 	for (int it = 0; !err && opt->grain_normals && it < TILT_STEPS; it++) {
 		double chi0 = f->chi2, chi;
 		long npx = 0;
 
-		err = tilt_step(f, &tilt_var, &npx);
+		err = tilt_step(f, it > 0, &tilt_var, &npx);
 		if (err)
 			break;
 		if (it == 0 && !(f->chi2 < 0.97 * chi0) &&
