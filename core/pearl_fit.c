@@ -95,9 +95,11 @@
 #include "rng.h"
 
 /* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies over
- * 100 fitted grainy pearls (evaluate, seeds 77, 1001, 3003: 0.50, sd 0.29), the tilt
- * estimated on the highlight's own pixels too (tilt_step; 0.9 ± 0.3 when they were left out:
- * the theory's 1 were the highlight's whole tilt unexplained) */
+ * 100 fitted grainy pearls (evaluate, seeds 77, 1001, 3003: 0.50, sd 0.29) with the tilt
+ * estimated on the highlight's own pixels in every step; 0.55, sd 0.31 (99 pearls) with the
+ * first step from the diffuse shading alone as now (tilt_step, fit_run), about 0.01 in ln m
+ * apart; 0.9 ± 0.3 when the highlight's values were left out (the theory's 1 were the
+ * highlight's whole tilt unexplained) */
 #define GRAIN_KAPPA 0.5
 #define GRAIN_KAPPA_SD 0.3
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
