@@ -23,7 +23,8 @@
  * BENCH_GRADE_VERBOSE=1 adds a line per pearl (true visible density and spots, found spots
  * and zone); BENCH_GRADE_SPOTS=1 also a line per true spot near the zone ("truthspot PEARL
  * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera).
- * BENCH_GRADE_NO_BATCH set: no two-core batch. */
+ * BENCH_GRADE_NO_BATCH set: no two-core batch. BENCH_GRADE_DIGEST=1: a line per pearl with
+ * the result's numbers in hexadecimal floating point (to check a speed change is bit for bit). */
 #include <math.h>
 #include <omp.h>
 #include <stdio.h>
@@ -75,6 +76,18 @@ static double thread_cpu_s(void)
 static double frame_per_radiance_of(double exposure_us)
 {
 	return exposure_us * sensor.e_per_radiance_us / sensor.full_well_e;
+}
+
+/* BENCH_GRADE_DIGEST: every number of the result that grading reads, in hexadecimal
+ * floating point, so that runs before and after a speed change can be compared bit for bit */
+static void print_digest(int pearl, const struct pearl_fit_result *r)
+{
+	printf("  digest %3d %d %d %d %a %a %a %a %a", pearl, (int)r->status, r->blemish_count,
+	       r->pixels, r->reduced_chi2, r->reduced_chi2_texture, r->rms_residual,
+	       r->ln_roughness_stderr, r->blemish_zone_mm2);
+	for (int k = 0; k < FIT_PARAM_COUNT; k++)
+		printf(" %a %a", r->param[k].value, r->param[k].stderr_);
+	printf("\n");
 }
 
 static void setup_rig(void)
@@ -490,6 +503,8 @@ int main(int argc, char **argv)
 			       (int)(first + i), o->b_true, o->b_seen, o->b_est, o->b_found, o->b_zone,
 			       o->b_est - o->b_true, have_gt ? surface_class(&gt, o->b_true) : -1,
 			       have_gt ? surface_class(&gt, o->b_est) : -1);
+		if (getenv("BENCH_GRADE_DIGEST"))
+			print_digest((int)(first + i), &r);
 		if (i >= BATCH)
 			for (int p = 0; p <= NPAT; p++)
 				image_free(&fr[p]);
