@@ -89,6 +89,9 @@
 #if defined(__SSE__)
 #include <xmmintrin.h>
 #endif
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "render_geometry.h"
 #include "render_noise.h"
@@ -1368,6 +1371,30 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 	}
 }
 
+/* Huber's ρ in place over m squared normalised residuals z² (m even): z² within k, and
+ * 2k|z| − k² beyond (Huber 1964). SSE2's square root is IEEE's, as sqrt() is: the same
+ * values, two at a time and without sqrt()'s errno branch. */
+static void huber_rho(double *z2, size_t m)
+{
+#if defined(__SSE2__)
+	const __m128d k2 = _mm_set1_pd(HUBER_K * HUBER_K), k2x = _mm_set1_pd(2 * HUBER_K);
+
+	for (size_t v = 0; v < m; v += 2) {
+		__m128d z = _mm_loadu_pd(z2 + v);
+		__m128d lin = _mm_sub_pd(_mm_mul_pd(k2x, _mm_sqrt_pd(z)), k2);
+		__m128d beyond = _mm_cmpgt_pd(z, k2);
+
+		_mm_storeu_pd(z2 + v, _mm_or_pd(_mm_and_pd(beyond, lin), _mm_andnot_pd(beyond, z)));
+	}
+#else
+	for (size_t v = 0; v < m; v++) {
+		double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
+
+		z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
+	}
+#endif
+}
+
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
@@ -1542,11 +1569,7 @@ static void solve_linear(struct fit *f)
 				z2[v] = e * e * rw[q];
 			}
 			if (f->robust)
-				for (size_t v = 0; v < m; v++) {
-					double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
-
-					z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
-				}
+				huber_rho(z2, m);
 			for (size_t v = 0; v < m; v++)
 				chi2 += z2[v];
 		}
