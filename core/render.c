@@ -500,16 +500,33 @@ half_vector_terms(const float n[3], const float l[3], const float v[3], int lit,
  * the view for the surface and the widest blur lobe, and the lobes' widening by the disc,
  * ikh and ikb), added to hl[c] and blur[c]; nothing where !ok. */
 static inline __attribute__((always_inline)) void
+specular_lobes_at(const struct render_context *ctx, int k, float e, float nl, int ic, float fr,
+		  float sn, float s2c, int it, float ft, const float g1v[2], float ikh, float ikb,
+		  int ok, int do_hl, int do_blur, float *hl, float *blur, size_t stride);
+
+/* As specular_lobes_at, the cos LUT indices of n·l (ic, fr) and of lh (it, ft) found here. */
+static inline __attribute__((always_inline)) void
 specular_lobes(const struct render_context *ctx, int k, float e, float nl, float sn, float s2c,
 	       float lh, const float g1v[2], float ikh, float ikb, int ok, int do_hl, int do_blur,
 	       float *hl, float *blur, size_t stride)
 {
+	int ic, it;
+	float fr = cos_index(nl, &ic), ft = cos_index(lh, &it);
+
+	specular_lobes_at(ctx, k, e, nl, ic, fr, sn, s2c, it, ft, g1v, ikh, ikb, ok, do_hl, do_blur,
+			  hl, blur, stride);
+}
+
+static inline __attribute__((always_inline)) void
+specular_lobes_at(const struct render_context *ctx, int k, float e, float nl, int ic, float fr,
+		  float sn, float s2c, int it, float ft, const float g1v[2], float ikh, float ikb,
+		  int ok, int do_hl, int do_blur, float *hl, float *blur, size_t stride)
+{
 	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
 	const float *dh = ctx->d_hl.v, *db = ctx->d_blur.v;
-	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step, fr, g1h, g1b;
-	int ic, i, in;
+	float ish = ctx->d_hl.inv_step, isb = ctx->d_blur.inv_step, g1h, g1b;
+	int i, in;
 
-	fr = cos_index(nl, &ic);
 	g1h = g1c[ic][0] + fr * (g1c[ic + 1][0] - g1c[ic][0]);
 	g1b = g1c[ic][1] + fr * (g1c[ic + 1][1] - g1c[ic][1]);
 	if (do_hl) {
@@ -517,15 +534,13 @@ specular_lobes(const struct render_context *ctx, int k, float e, float nl, float
 		 * partially coherent reflectance at θ_d = ∠(l, h) */
 		const float (*lut)[3] =
 			(const float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3);
-		float d, common, ft;
-		int it;
+		float d, common;
 
 		i = lobe_at(&ctx->d_hl, sn * ikh * ish, &fr, &in);
 		d = dh[i] + fr * (dh[i + 1] - dh[i]);
 		d *= ikh * ikh * s2c;
 		common = ctx->hl_strength * e * ctx->power[k] * 0.25f * d * g1h * nl * g1v[0];
 		common = ok && in ? common : 0.0f;
-		ft = cos_index(lh, &it);
 		for (int c = 0; c < 3; c++)
 			hl[c * stride] += common * (lut[it][c] + ft * (lut[it + 1][c] - lut[it][c]));
 	}
@@ -2151,7 +2166,9 @@ struct render_specular_terms {
 	float *fv;
 	int *pairs;                       /* [light_count + 1]: light j's pairs from pairs[j] */
 	int *smp;                         /* [pair] the sample */
-	float *e, *t2, *nl, *sn, *s2c, *lh;
+	float *e, *t2, *nl, *sn, *s2c;
+	int *inl, *ilh;                   /* [pair] cos_index of n·l and of lh = cos θ_d */
+	float *fnl, *flh;                 /* [pair] and their fractions */
 };
 
 void render_specular_terms_free(struct render_specular_terms *t)
@@ -2167,7 +2184,10 @@ void render_specular_terms_free(struct render_specular_terms *t)
 	free(t->nl);
 	free(t->sn);
 	free(t->s2c);
-	free(t->lh);
+	free(t->inl);
+	free(t->ilh);
+	free(t->fnl);
+	free(t->flh);
 	free(t);
 }
 
@@ -2208,9 +2228,12 @@ int render_specular_terms(const struct render_context *ctx, const struct render_
 	t->nl = malloc(sizeof(float) * cap);
 	t->sn = malloc(sizeof(float) * cap);
 	t->s2c = malloc(sizeof(float) * cap);
-	t->lh = malloc(sizeof(float) * cap);
+	t->inl = malloc(sizeof(int) * cap);
+	t->ilh = malloc(sizeof(int) * cap);
+	t->fnl = malloc(sizeof(float) * cap);
+	t->flh = malloc(sizeof(float) * cap);
 	if (!t->iv || !t->fv || !t->pairs || !t->smp || !t->e || !t->t2 || !t->nl || !t->sn ||
-	    !t->s2c || !t->lh) {
+	    !t->s2c || !t->inl || !t->ilh || !t->fnl || !t->flh) {
 		render_specular_terms_free(t);
 		return -ENOMEM;
 	}
@@ -2247,13 +2270,32 @@ int render_specular_terms(const struct render_context *ctx, const struct render_
 			t->nl[np] = nl;
 			t->sn[np] = sn;
 			t->s2c[np] = s2c;
-			t->lh[np] = lh;
+			t->fnl[np] = cos_index(nl, &t->inl[np]);
+			t->flh[np] = cos_index(lh, &t->ilh[np]);
 			np++;
 		}
 	}
 	t->pairs[t->light_count] = np;
 	*out = t;
 	return 0;
+}
+
+/* A disc's narrowing of the lobes, 1/k = 1/√(1 + tan²α w) (light_general), for n values of
+ * tan²α: four at a time (SSE's square root and division are IEEE's, as sqrtf's). */
+static void lobe_narrowing(const float *t2, int n, float w, float *ik)
+{
+	int q = 0;
+#if defined(__SSE__)
+	const __m128 one = _mm_set1_ps(1), wv = _mm_set1_ps(w);
+
+	for (; q + 4 <= n; q += 4) {
+		__m128 x = _mm_add_ps(one, _mm_mul_ps(_mm_loadu_ps(t2 + q), wv));
+
+		_mm_storeu_ps(ik + q, _mm_div_ps(one, _mm_sqrt_ps(x)));
+	}
+#endif
+	for (; q < n; q++)
+		ik[q] = 1 / sqrtf(1 + t2[q] * w);
 }
 
 int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
@@ -2276,17 +2318,25 @@ int render_shade_specular(const struct render_context *ctx, const struct render_
 	for (int j = 0; j < t->light_count; j++) {
 		int k = t->light[j];
 
-		for (int q = t->pairs[j]; q < t->pairs[j + 1]; q++) {
-			int i = t->smp[q], iv = t->iv[i];
-			float fv = t->fv[i], t2 = t->t2[q];
-			/* as shade_block and light_general */
-			float g1v[2] = { g1c[iv][0] + fv * (g1c[iv + 1][0] - g1c[iv][0]),
-					 g1c[iv][1] + fv * (g1c[iv + 1][1] - g1c[iv][1]) };
-			float ikh = 1 / sqrtf(1 + t2 * wh), ikb = 1 / sqrtf(1 + t2 * wb);
+		for (int q0 = t->pairs[j]; q0 < t->pairs[j + 1]; q0 += BLK) {
+			int nq = t->pairs[j + 1] - q0 < BLK ? t->pairs[j + 1] - q0 : BLK;
+			float ikh[BLK], ikb[BLK];
 
-			specular_lobes(ctx, k, t->e[q], t->nl[q], t->sn[q], t->s2c[q], t->lh[q], g1v,
-				       ikh, ikb, 1, do_hl, do_blur, out[i][RENDER_HIGHLIGHT],
-				       out[i][RENDER_BLUR], 1);
+			/* as light_general */
+			lobe_narrowing(t->t2 + q0, nq, wh, ikh);
+			lobe_narrowing(t->t2 + q0, nq, wb, ikb);
+			for (int u = 0; u < nq; u++) {
+				int q = q0 + u, i = t->smp[q], iv = t->iv[i];
+				float fv = t->fv[i];
+				/* as shade_block */
+				float g1v[2] = { g1c[iv][0] + fv * (g1c[iv + 1][0] - g1c[iv][0]),
+						 g1c[iv][1] + fv * (g1c[iv + 1][1] - g1c[iv][1]) };
+
+				specular_lobes_at(ctx, k, t->e[q], t->nl[q], t->inl[q], t->fnl[q],
+						  t->sn[q], t->s2c[q], t->ilh[q], t->flh[q], g1v,
+						  ikh[u], ikb[u], 1, do_hl, do_blur,
+						  out[i][RENDER_HIGHLIGHT], out[i][RENDER_BLUR], 1);
+			}
 		}
 	}
 	return 0;
