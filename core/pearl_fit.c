@@ -282,6 +282,11 @@ struct geom {
 	double orient[3][3];
 };
 
+/* A clipped value of solve_linear's: pattern, sample, channel. */
+struct clipped_value {
+	int p, i, c;
+};
+
 struct fit {
 	const struct pearl_fit_rig *rig;
 	const struct nacre_bank *bank;
@@ -349,7 +354,16 @@ struct fit {
 	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
-	int *clipped;                       /* solve_linear's clipped values: (p ns + i) 3 + c */
+	struct clipped_value *clipped;      /* solve_linear's clipped values */
+	/* what solve_linear's rows take that the roughness, blur and body leave alone (the
+	 * samples, the static images, the frames, the spots' pixels), per channel and row
+	 * (rows_static): kept while static_gen, bumped by every change of those, is rows_gen */
+	unsigned static_gen, rows_gen;
+	int rows_ok, rows_nlin;
+	size_t rows_nc[3], rows_nreal[3], rows_ncl, rows_nv; /* padded and real rows a channel */
+	int *row_o;                         /* [3][cap] index into the pattern images */
+	double *row_fa, *row_off;           /* [3][cap] F_p α, the known part without highlight */
+	float *row_y;                       /* [3][cap] the frame's value */
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
 	int plain_cap;
@@ -375,6 +389,18 @@ struct fit {
 	int best_on, best_ok;
 	double best_chi, best_x[3], best_at[5];
 };
+
+static void rows_static_free(struct fit *f)
+{
+	free(f->row_o);
+	free(f->row_fa);
+	free(f->row_off);
+	free(f->row_y);
+	f->row_o = NULL;
+	f->row_fa = f->row_off = NULL;
+	f->row_y = NULL;
+	f->rows_ok = 0;
+}
 
 static void terms_free(struct fit *f)
 {
@@ -430,6 +456,7 @@ static void fit_free_arrays(struct fit *f)
 	free(f->rows);
 	free(f->clipped);
 	f->clipped = NULL;
+	rows_static_free(f);
 	free(f->plain_idx);
 	free(f->plain_smp);
 	f->plain_idx = NULL;
@@ -736,6 +763,7 @@ static int fine_build(struct fit *f)
 	struct render_context *ctx;
 
 	f->nfine = 0;
+	f->static_gen++; /* the flagged samples' coverage */
 	terms_free(f);
 	if (f->ds < 2)
 		return 0;
@@ -848,6 +876,7 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	if (err)
 		return err;
 	terms_drop(f);
+	f->static_gen++; /* new samples */
 	free(f->smp);
 	f->smp = NULL;
 	f->ns = 0;
@@ -965,6 +994,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		err = render_prepare(s, &f->spec_ctx);
 		f->spec_entry = f->entry;
 	} else {
+		f->static_gen++; /* the static images */
 		err = render_prepare(s, &ctx);
 	}
 	if (err) {
@@ -1398,34 +1428,20 @@ static void huber_rho(double *z2, size_t m)
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
-static void solve_linear(struct fit *f)
+/* The rows' parts that the roughness, blur and body leave alone: the albedo and
+ * interference columns, the weight, the target when the highlight is fitted (else the frame's
+ * value and the known part, which the highlight joins: rows_specular), each row's index into
+ * the pattern images and F_p α (as value_row); the clipped values listed for their own term.
+ * Every channel's rows padded to a multiple of 4 with rows of weight 0. */
+static void rows_static(struct fit *f, float *const rr[3][ROW_FIELDS])
 {
-	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv, ncl = 0;
-	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
-	float *rr[3][ROW_FIELDS];
+	int hl = f->nlin > 5;
+	size_t cap = f->rows_cap, nc[3] = { 0, 0, 0 }, ncl = 0;
 
-	if (need > f->rows_cap) {
-		free(f->rows);
-		free(f->clipped);
-		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
-		f->clipped = malloc(sizeof(int) * 3 * need);
-		f->rows_cap = f->rows && f->clipped ? need : 0;
-		if (!f->rows_cap) {
-			f->err = -ENOMEM;
-			f->chi2 = HUGE_VAL;
-			return;
-		}
-	}
-	for (int c = 0; c < 3; c++)
-		for (int k = 0; k < ROW_FIELDS; k++)
-			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
-	/* the rows: the columns, the target (frame less the known part), the weight (as
-	 * value_row); the clipped values listed for their own term */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
 		size_t op = (size_t)p * f->npx * 3; /* component arrays: [pattern][sample][channel] */
-		const float *pd = f->pd + op, *pi = f->pi + op, *pb = f->pb + op, *ph = f->phl + op;
+		const float *pd = f->pd + op, *pi = f->pi + op;
 
 		for (int i = 0; i < f->ns; i++) {
 			int px = f->spx[i];
@@ -1434,34 +1450,107 @@ static void solve_linear(struct fit *f)
 			if (!f->region[px] || f->excl[px])
 				continue;
 			for (int c = 0; c < 3; c++) {
-				size_t o = (size_t)i * 3 + c, v;
-				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c], off;
+				size_t o = (size_t)i * 3 + c, v, r;
+				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c];
 
 				if (!(wt > 0)) {
-					f->clipped[ncl++] = (int)(((size_t)p * f->ns + i) * 3 + c);
+					f->clipped[ncl++] = (struct clipped_value){ p, i, c };
 					continue;
 				}
-				off = a * f->cm[o] * bg + (1 - a) * bg;
 				v = nc[c]++;
+				r = (size_t)c * cap + v;
 				rr[c][ROW_A][v] = (float)(fa * pd[o]);
 				rr[c][ROW_I][v] = (float)(fa * pi[o]);
-				rr[c][ROW_B][v] = (float)(fa * pb[o]);
-				if (hl) {
-					rr[c][ROW_H][v] = (float)(fa * ph[o]);
-				} else {
-					rr[c][ROW_H][v] = 0.0f;
-					off += fa * ph[o];
-				}
-				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
-				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
+				rr[c][ROW_H][v] = 0.0f;
+				rr[c][ROW_W][v] = (float)wt;
+				f->row_o[r] = (int)(op + o);
+				f->row_fa[r] = fa;
+				f->row_off[r] = a * f->cm[o] * bg + (1 - a) * bg;
+				f->row_y[r] = y[(size_t)px * 3 + c];
+				if (hl)
+					rr[c][ROW_T][v] = (float)(f->row_y[r] - f->row_off[r]);
 			}
 		}
 	}
-	nv = nc[0] + nc[1] + nc[2];
-	for (int c = 0; c < 3; c++)
+	f->rows_nv = nc[0] + nc[1] + nc[2];
+	for (int c = 0; c < 3; c++) {
+		f->rows_nreal[c] = nc[c];
 		for (; nc[c] % 4; nc[c]++)
 			for (int k = 0; k < ROW_FIELDS; k++)
 				rr[c][k][nc[c]] = 0;
+		f->rows_nc[c] = nc[c];
+	}
+	f->rows_ncl = ncl;
+	f->rows_ok = 1;
+	f->rows_gen = f->static_gen;
+	f->rows_nlin = f->nlin;
+}
+
+/* The rows' parts that change with the roughness, blur and body: the blur column, and the
+ * highlight's column (fitted) or the target (the highlight in the known part). */
+static void rows_specular(struct fit *f, float *const rr[3][ROW_FIELDS])
+{
+	int hl = f->nlin > 5;
+
+	for (int c = 0; c < 3; c++) {
+		size_t o0 = (size_t)c * f->rows_cap;
+		const int *ro = f->row_o + o0;
+		const double *fa = f->row_fa + o0, *off = f->row_off + o0;
+		const float *y = f->row_y + o0;
+		float *rb = rr[c][ROW_B], *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
+
+		for (size_t v = 0; v < f->rows_nreal[c]; v++) {
+			rb[v] = (float)(fa[v] * f->pb[ro[v]]);
+			if (hl)
+				rh[v] = (float)(fa[v] * f->phl[ro[v]]);
+			else
+				rt[v] = (float)(y[v] - (off[v] + fa[v] * f->phl[ro[v]]));
+		}
+	}
+}
+
+/* The rows' arrays for `need` rows a channel (solve_linear's, and rows_static's). */
+static int rows_alloc(struct fit *f, size_t need)
+{
+	if (need <= f->rows_cap)
+		return 0;
+	free(f->rows);
+	free(f->clipped);
+	rows_static_free(f);
+	f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
+	f->clipped = malloc(sizeof(*f->clipped) * 3 * need);
+	f->row_o = malloc(sizeof(int) * 3 * need);
+	f->row_fa = malloc(sizeof(double) * 3 * need);
+	f->row_off = malloc(sizeof(double) * 3 * need);
+	f->row_y = malloc(sizeof(float) * 3 * need);
+	f->rows_cap = f->rows && f->clipped && f->row_o && f->row_fa && f->row_off && f->row_y ?
+		      need : 0;
+	return f->rows_cap ? 0 : -ENOMEM;
+}
+
+static void solve_linear(struct fit *f)
+{
+	int n = f->nlin, hl = n > 5;
+	size_t need = (size_t)f->P * f->ns + 4, *nc = f->rows_nc, nv, ncl;
+	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
+	float *rr[3][ROW_FIELDS];
+
+	if (rows_alloc(f, need)) {
+		f->err = -ENOMEM;
+		f->chi2 = HUGE_VAL;
+		return;
+	}
+	for (int c = 0; c < 3; c++)
+		for (int k = 0; k < ROW_FIELDS; k++)
+			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * f->rows_cap;
+	/* the rows: the columns, the target (frame less the known part), the weight (as
+	 * value_row); what the roughness, blur and body leave alone kept from the last solve
+	 * unless it changed */
+	if (!f->rows_ok || f->rows_gen != f->static_gen || f->rows_nlin != f->nlin)
+		rows_static(f, rr);
+	rows_specular(f, rr);
+	nv = f->rows_nv;
+	ncl = f->rows_ncl;
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
 	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
 	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
@@ -1472,7 +1561,8 @@ static void solve_linear(struct fit *f)
 
 		for (int c = 0; c < 3; c++) {
 			const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
-			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_WE];
+			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
+			const float *rw = rr[c][iter > 0 ? ROW_WE : ROW_W];
 
 			if (iter > 0)
 				rows_huber(f, rr[c], nc[c], c);
@@ -1576,7 +1666,7 @@ static void solve_linear(struct fit *f)
 	}
 	/* clipped values: the model must reach their lower bound */
 	for (size_t k = 0; k < ncl; k++) {
-		int q = f->clipped[k], c = q % 3, i = q / 3 % f->ns, p = q / 3 / f->ns;
+		int p = f->clipped[k].p, i = f->clipped[k].i, c = f->clipped[k].c;
 		double cols[NLIN_MAX], off, m, lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
 
 		value_row(f, p, i, c, cols, &off);
@@ -1766,8 +1856,10 @@ static void bank_images(struct fit *f, float *buf, int save)
 	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
 	size_t n[4] = { g, g, p, p };
 
-	if (!save)
+	if (!save) {
 		f->spec_ok = 0;
+		f->static_gen++; /* the interference images */
+	}
 	for (int k = 0; k < 4; k++) {
 		if (save)
 			memcpy(buf, a[k], sizeof(float) * n[k]);
@@ -3431,6 +3523,7 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 					    dx * dx + dy * dy <= 5)
 						f->excl[yy * f->cw + xx] = 1;
 				}
+			f->static_gen++; /* solve_linear's rows leave them out */
 		}
 	*count = n;
 	*area_mm2 = area;
