@@ -101,6 +101,12 @@ $(BUILD)/%.o: %.c
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CMOCKA_CFLAGS) $(CFLAGS) -c $< -o $@
 
+# The fitter's and the renderer's inner loops at -O3: vectorised where -O2 leaves them scalar,
+# and without -ffast-math nothing is reassociated, so the values are -O2's (bench_grade's
+# BENCH_GRADE_DIGEST lines are the same); `make HOT_OPTFLAGS=` leaves them at OPTFLAGS.
+HOT_OPTFLAGS ?= -O3
+$(BUILD)/core/pearl_fit.o $(BUILD)/core/render.o: CFLAGS += $(HOT_OPTFLAGS)
+
 # C++ only in the shims for libraries with no C API (see docs/architecture.md).
 $(BUILD)/core/%.o: core/%.cpp
 	@mkdir -p $(@D)
