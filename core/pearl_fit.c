@@ -337,6 +337,8 @@ struct fit {
 	float *fine_cov;                    /* [nfine * ds²] their coverages */
 	double *fine_covsum;                /* [nfine] the sum of a pixel's (0: shaded plain) */
 	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
+	float (*spec_shade)[2][3];          /* [npx] the highlight and blur alone (scratch) */
+	float (*fine_spec)[2][3];           /* [nfine * ds²] the same of the sub-samples */
 	double chi2_bg;                     /* region pixels with no sample: y vs background */
 	long nval_bg;
 	/* the nonlinear state */
@@ -446,6 +448,8 @@ static void fit_free_arrays(struct fit *f)
 	free(f->fine_cov);
 	free(f->fine_covsum);
 	free(f->fine_shade);
+	free(f->spec_shade);
+	free(f->fine_spec);
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
@@ -472,6 +476,7 @@ static void fit_free_arrays(struct fit *f)
 	f->fine_cov = NULL;
 	f->fine_covsum = NULL;
 	f->fine_shade = NULL;
+	f->spec_shade = f->fine_spec = NULL;
 	f->tilt = f->tex_dir = f->ngeo = NULL;
 	f->rows = NULL;
 	f->rows_cap = 0;
@@ -572,6 +577,9 @@ static int alloc_arrays(struct fit *f)
 	f->spx = calloc((size_t)f->npx, sizeof(int));
 	f->pix_smp = calloc((size_t)f->npx, sizeof(int));
 	f->shade = calloc((size_t)f->npx, sizeof(*f->shade));
+	f->spec_shade = calloc((size_t)f->npx, sizeof(*f->spec_shade));
+	if (!f->spec_shade)
+		return -ENOMEM;
 	f->cd = calloc((size_t)f->L * n3, sizeof(float));
 	f->ci = calloc((size_t)f->L * n3, sizeof(float));
 	f->chl = calloc((size_t)f->L * n3, sizeof(float));
@@ -774,12 +782,15 @@ static int fine_build(struct fit *f)
 	free(f->fine_cov);
 	free(f->fine_covsum);
 	free(f->fine_shade);
+	free(f->fine_spec);
 	f->fine_sub = malloc(sizeof(*f->fine_sub) * (size_t)(n ? n : 1) * d2);
 	f->fine_cov = malloc(sizeof(float) * (size_t)(n ? n : 1) * d2);
 	f->fine_covsum = malloc(sizeof(double) * (size_t)(n ? n : 1));
 	f->fine_shade = malloc(sizeof(*f->fine_shade) * (size_t)(n ? n : 1) * d2);
+	f->fine_spec = malloc(sizeof(*f->fine_spec) * (size_t)(n ? n : 1) * d2);
 	px = malloc(sizeof(*px) * (size_t)(n ? n : 1) * d2);
-	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !px) {
+	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !f->fine_spec ||
+	    !px) {
 		free(px);
 		return -ENOMEM;
 	}
@@ -955,6 +966,92 @@ static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], f
 	}
 }
 
+/* The static components of LED group g: the np plain samples shaded, and the flagged pixels'
+ * coverage-weighted mean over their sub-samples (fine_build); copied to the asked arrays. */
+static int shade_group(struct fit *f, const struct render_context *ctx, unsigned mask, int g,
+		       int np, float *d, float *it, float *mirror)
+{
+	int d2 = f->ds * f->ds, err;
+
+	err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+	if (err)
+		return err;
+	for (int k = 0; k < np; k++)
+		shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, NULL, NULL,
+			  mirror);
+	if (f->nfine <= 0)
+		return 0;
+	err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g], f->fine_shade);
+	for (int k = 0; k < f->nfine && !err; k++) {
+		float mean[RENDER_COMPONENT_COUNT][3];
+		const float *cv = f->fine_cov + (size_t)k * d2;
+		double cov = f->fine_covsum[k];
+
+		if (!(cov > 0))
+			continue;
+		memset(mean, 0, sizeof(mean));
+		for (int j = 0; j < RENDER_TEXTURE; j++)
+			for (int c = 0; c < 3 && (mask & RENDER_MASK(j)); c++) {
+				double sum = 0;
+
+				for (int q = 0; q < d2; q++)
+					sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
+				mean[j][c] = (float)(sum / cov);
+			}
+		shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, NULL, NULL, mirror);
+	}
+	return err;
+}
+
+/* Sample i's highlight and blur (sh[0], sh[1]) into group g's arrays (those asked). */
+static void specular_put(const struct fit *f, int g, int i, const float sh[2][3], float *hl,
+			 float *bl)
+{
+	size_t o = (size_t)g * f->npx * 3 + (size_t)i * 3;
+
+	for (int c = 0; c < 3; c++) {
+		if (hl)
+			hl[o + c] = sh[0][c];
+		if (bl)
+			bl[o + c] = sh[1][c];
+	}
+}
+
+/* As shade_group for the highlight and blur alone, from the samples' terms. */
+static int shade_group_specular(struct fit *f, const struct render_context *ctx, int g, int np,
+				float *hl, float *bl)
+{
+	int d2 = f->ds * f->ds, err;
+
+	err = render_shade_specular_pair(ctx, f->terms[g][0], f->spec_shade);
+	if (err)
+		return err;
+	for (int k = 0; k < np; k++)
+		specular_put(f, g, f->plain_idx[k], (const float(*)[3])f->spec_shade[k], hl, bl);
+	if (f->nfine <= 0)
+		return 0;
+	err = render_shade_specular_pair(ctx, f->terms[g][1], f->fine_spec);
+	for (int k = 0; k < f->nfine && !err; k++) {
+		float mean[2][3];
+		const float *cv = f->fine_cov + (size_t)k * d2;
+		const float(*sh)[2][3] = f->fine_spec + (size_t)k * d2;
+		double cov = f->fine_covsum[k];
+
+		if (!(cov > 0))
+			continue;
+		for (int j = 0; j < 2; j++)
+			for (int c = 0; c < 3; c++) {
+				double sum = 0;
+
+				for (int q = 0; q < d2; q++)
+					sum += cv[q] * sh[q][j][c];
+				mean[j][c] = (float)(sum / cov);
+			}
+		specular_put(f, g, f->fine_smp[k], (const float(*)[3])mean, hl, bl);
+	}
+	return err;
+}
+
 /* Shade the samples with each LED group alone; copy the asked components per group. A
  * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
  * (unless none of its sub-samples is covered). The highlight and blur alone (a new
@@ -981,10 +1078,13 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 	for (int k = 0; k < f->nfine; k++)
 		if (f->fine_covsum[k] > 0)
 			f->plain_idx[f->fine_smp[k]] = 0;
+	/* (the samples themselves only for a render of their own or new terms) */
 	for (int i = 0; i < f->ns; i++)
 		if (f->plain_idx[i]) {
 			f->plain_idx[np] = i;
-			f->plain_smp[np++] = f->smp[i];
+			if (!specular || !f->terms_ok)
+				f->plain_smp[np] = f->smp[i];
+			np++;
 		}
 	if (specular && f->spec_ctx && f->spec_entry == f->entry) {
 		err = render_context_respecular(f->spec_ctx, s);
@@ -1014,41 +1114,9 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		}
 		f->terms_ok = !err;
 	}
-	for (int g = 0; g < f->G && !err; g++) {
-		err = specular ? render_shade_specular(ctx, f->terms[g][0], f->shade) :
-				 render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
-		if (err)
-			break;
-		for (int k = 0; k < np; k++)
-			shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, hl,
-				  bl, mirror);
-		if (f->nfine > 0) {
-			/* the flagged pixels: the mean over their sub-samples */
-			err = specular ? render_shade_specular(ctx, f->terms[g][1], f->fine_shade) :
-					 render_shade_samples(ctx, f->fine_sub, f->nfine * d2,
-							      f->gmask[g], f->fine_shade);
-			for (int k = 0; k < f->nfine && !err; k++) {
-				float mean[RENDER_COMPONENT_COUNT][3];
-				const float *cv = f->fine_cov + (size_t)k * d2;
-				double cov = f->fine_covsum[k];
-
-				/* the coverage-weighted mean (fine_build) */
-				if (!(cov > 0))
-					continue;
-				memset(mean, 0, sizeof(mean));
-				for (int j = 0; j < RENDER_TEXTURE; j++)
-					for (int c = 0; c < 3 && (s->mask & RENDER_MASK(j)); c++) {
-						double sum = 0;
-
-						for (int q = 0; q < d2; q++)
-							sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
-						mean[j][c] = (float)(sum / cov);
-					}
-				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
-					  mirror);
-			}
-		}
-	}
+	for (int g = 0; g < f->G && !err; g++)
+		err = specular ? shade_group_specular(f, ctx, g, np, hl, bl) :
+				 shade_group(f, ctx, s->mask, g, np, d, it, mirror);
 	if (!specular)
 		render_context_free(ctx);
 	return err;

@@ -2298,8 +2298,11 @@ static void lobe_narrowing(const float *t2, int n, float w, float *ik)
 		ik[q] = 1 / sqrtf(1 + t2[q] * w);
 }
 
-int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
-			  float (*out)[RENDER_COMPONENT_COUNT][3])
+/* render_shade_specular's work into sample i's highlight at out + i stride + hl_at (its
+ * three channels in a row) and its blur at out + i stride + blur_at. */
+static inline __attribute__((always_inline)) int
+shade_specular_into(const struct render_context *ctx, const struct render_specular_terms *t,
+		    float *out, size_t stride, size_t hl_at, size_t blur_at)
 {
 	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
 	int do_hl = (ctx->mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
@@ -2310,8 +2313,8 @@ int render_shade_specular(const struct render_context *ctx, const struct render_
 		return -EOPNOTSUPP;
 	for (int i = 0; i < t->count; i++)
 		for (int c = 0; c < 3; c++) {
-			out[i][RENDER_HIGHLIGHT][c] = 0;
-			out[i][RENDER_BLUR][c] = 0;
+			out[(size_t)i * stride + hl_at + c] = 0;
+			out[(size_t)i * stride + blur_at + c] = 0;
 		}
 	if (!do_hl && !do_blur)
 		return 0;
@@ -2327,17 +2330,30 @@ int render_shade_specular(const struct render_context *ctx, const struct render_
 			lobe_narrowing(t->t2 + q0, nq, wb, ikb);
 			for (int u = 0; u < nq; u++) {
 				int q = q0 + u, i = t->smp[q], iv = t->iv[i];
-				float fv = t->fv[i];
+				float fv = t->fv[i], *o = out + (size_t)i * stride;
 				/* as shade_block */
 				float g1v[2] = { g1c[iv][0] + fv * (g1c[iv + 1][0] - g1c[iv][0]),
 						 g1c[iv][1] + fv * (g1c[iv + 1][1] - g1c[iv][1]) };
 
 				specular_lobes_at(ctx, k, t->e[q], t->nl[q], t->inl[q], t->fnl[q],
 						  t->sn[q], t->s2c[q], t->ilh[q], t->flh[q], g1v,
-						  ikh[u], ikb[u], 1, do_hl, do_blur,
-						  out[i][RENDER_HIGHLIGHT], out[i][RENDER_BLUR], 1);
+						  ikh[u], ikb[u], 1, do_hl, do_blur, o + hl_at,
+						  o + blur_at, 1);
 			}
 		}
 	}
 	return 0;
+}
+
+int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
+			  float (*out)[RENDER_COMPONENT_COUNT][3])
+{
+	return shade_specular_into(ctx, t, (float *)out, RENDER_COMPONENT_COUNT * 3,
+				   RENDER_HIGHLIGHT * 3, RENDER_BLUR * 3);
+}
+
+int render_shade_specular_pair(const struct render_context *ctx,
+			       const struct render_specular_terms *t, float (*out)[2][3])
+{
+	return shade_specular_into(ctx, t, (float *)out, 6, 0, 3);
 }

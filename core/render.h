@@ -319,6 +319,10 @@ int render_specular_terms(const struct render_context *ctx, const struct render_
 			  int count, unsigned light_mask, struct render_specular_terms **out);
 int render_shade_specular(const struct render_context *ctx, const struct render_specular_terms *t,
 			  float (*out)[RENDER_COMPONENT_COUNT][3]);
+/* As render_shade_specular, into out[i][0] (the highlight) and out[i][1] (the blur) alone:
+ * the same values in a sixth of the memory, for a caller that takes nothing else. */
+int render_shade_specular_pair(const struct render_context *ctx,
+			       const struct render_specular_terms *t, float (*out)[2][3]);
 void render_specular_terms_free(struct render_specular_terms *t);
 /* ctx made over for a scene that differs from the one it was prepared for in
  * pearl.roughness_m, pearl.body_rgb, blur (layered) and mask alone: only the lobes' tables
