@@ -1017,6 +1017,20 @@ static void specular_put(const struct fit *f, int g, int i, const float sh[2][3]
 	}
 }
 
+/* The coverage-weighted mean (fine_build) of d2 sub-samples' highlight and blur. */
+static inline __attribute__((always_inline)) void
+specular_mean(const float *cv, const float (*sh)[2][3], int d2, double cov, float mean[2][3])
+{
+	for (int j = 0; j < 2; j++)
+		for (int c = 0; c < 3; c++) {
+			double sum = 0;
+
+			for (int q = 0; q < d2; q++)
+				sum += cv[q] * sh[q][j][c];
+			mean[j][c] = (float)(sum / cov);
+		}
+}
+
 /* As shade_group for the highlight and blur alone, from the samples' terms. */
 static int shade_group_specular(struct fit *f, const struct render_context *ctx, int g, int np,
 				float *hl, float *bl)
@@ -1039,14 +1053,11 @@ static int shade_group_specular(struct fit *f, const struct render_context *ctx,
 
 		if (!(cov > 0))
 			continue;
-		for (int j = 0; j < 2; j++)
-			for (int c = 0; c < 3; c++) {
-				double sum = 0;
-
-				for (int q = 0; q < d2; q++)
-					sum += cv[q] * sh[q][j][c];
-				mean[j][c] = (float)(sum / cov);
-			}
+		/* the fit's downsample 2 with its 4 sub-samples unrolled */
+		if (d2 == 4)
+			specular_mean(cv, sh, 4, cov, mean);
+		else
+			specular_mean(cv, sh, d2, cov, mean);
 		specular_put(f, g, f->fine_smp[k], (const float(*)[3])mean, hl, bl);
 	}
 	return err;
