@@ -1461,13 +1461,15 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 {
 	v4f xa = v4f_set1(f->x[c]), xi = v4f_set1(f->x[3]), xb = v4f_set1(f->x[4]);
 	v4f xh = v4f_set1(f->nlin > 5 ? f->x[5] : 0), k = v4f_set1(HUBER_K);
+	int hl = f->nlin > 5;
 
 	for (size_t v = 0; v < nr; v += 4) {
 		v4f w = v4f_load(r[ROW_W] + v), z, e;
 
 		e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * xa -
-		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb -
-		    v4f_load(r[ROW_H] + v) * xh;
+		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb;
+		if (hl) /* else the column is 0, and e − 0 is e */
+			e -= v4f_load(r[ROW_H] + v) * xh;
 		z = e * e * w;
 #if defined(__SSE__)
 		z = (v4f)_mm_max_ps(_mm_sqrt_ps((__m128)z), (__m128)k);
@@ -1731,9 +1733,16 @@ static void solve_linear(struct fit *f)
 			size_t m = nc[c] - v0 < ROW_BLOCK ? nc[c] - v0 : ROW_BLOCK;
 			double z2[ROW_BLOCK];
 
-			for (size_t v = 0; v < m; v++) {
+			/* (the highlight's column is 0 unless fitted, and e − 0 is e) */
+			for (size_t v = 0; v < m && hl; v++) {
 				size_t q = v0 + v;
 				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb - rh[q] * xh;
+
+				z2[v] = e * e * rw[q];
+			}
+			for (size_t v = 0; v < m && !hl; v++) {
+				size_t q = v0 + v;
+				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb;
 
 				z2[v] = e * e * rw[q];
 			}
@@ -2751,6 +2760,21 @@ static double model_value(const struct fit *f, int p, int px, int c, double *col
 	if (i < 0) {
 		memset(cols, 0, sizeof(double) * NLIN_MAX);
 		return f->bg[p][c];
+	}
+	if (!cols_out) {
+		/* the same sum without the other channels' albedo terms: 0 × x ≥ 0 adds +0 */
+		size_t o = ((size_t)p * f->npx + i) * 3 + c;
+		double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
+
+		m = a * f->cm[(size_t)i * 3 + c] * bg + (1 - a) * bg;
+		if (f->nlin <= 5)
+			m += fa * f->phl[o];
+		m += fa * f->pd[o] * f->x[c];
+		m += fa * f->pi[o] * f->x[3];
+		m += fa * f->pb[o] * f->x[4];
+		if (f->nlin > 5)
+			m += fa * f->phl[o] * f->x[5];
+		return m;
 	}
 	value_row(f, p, i, c, cols, &off);
 	m = off;
