@@ -1140,17 +1140,23 @@ static void combine(const struct fit *f, const float *comp, float *out)
 
 	for (int p = 0; p < f->P; p++) {
 		float *o = out + (size_t)p * n3;
+		int first = 1;
 
-		memset(o, 0, sizeof(float) * m);
 		for (int l = 0; l < f->G; l++) {
 			const float *a = comp + (size_t)l * n3;
 			float dr = (float)f->gdrive[p][l];
 
 			if (dr == 0)
 				continue;
-			for (size_t i = 0; i < m; i++)
+			/* the first term onto 0 in the same pass (0 + d a, as after a memset) */
+			for (size_t i = 0; i < m && first; i++)
+				o[i] = 0.0f + dr * a[i];
+			for (size_t i = 0; i < m && !first; i++)
 				o[i] += dr * a[i];
+			first = 0;
 		}
+		if (first)
+			memset(o, 0, sizeof(float) * m);
 	}
 }
 
