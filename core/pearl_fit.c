@@ -803,8 +803,9 @@ static int fine_build(struct fit *f)
 				px[k * d2 + b * f->ds + a][1] = sm->y * f->ds + b;
 			}
 	}
-	/* the crop at full resolution */
+	/* the crop at full resolution (the samples do not depend on the lights: none prepared) */
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	s.light_count = 0;
 	s.camera.width = f->cw * f->ds;
 	s.camera.height = f->ch * f->ds;
 	s.camera.sensor_width_mm = f->cam.pitch_mm * s.camera.width;
@@ -883,6 +884,7 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	int err;
 
 	fit_scene(f, g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	s.light_count = 0; /* the samples do not depend on the lights: none prepared */
 	err = render_prepare(&s, &ctx);
 	if (err)
 		return err;
