@@ -968,6 +968,22 @@ static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], f
 	}
 }
 
+/* The coverage-weighted mean (fine_build) of d2 sub-samples' components in mask (0 else). */
+static inline __attribute__((always_inline)) void
+component_mean(const float *cv, const float (*sh)[RENDER_COMPONENT_COUNT][3], int d2,
+	       double cov, unsigned mask, float mean[RENDER_COMPONENT_COUNT][3])
+{
+	memset(mean, 0, sizeof(float) * RENDER_COMPONENT_COUNT * 3);
+	for (int j = 0; j < RENDER_TEXTURE; j++)
+		for (int c = 0; c < 3 && (mask & RENDER_MASK(j)); c++) {
+			double sum = 0;
+
+			for (int q = 0; q < d2; q++)
+				sum += cv[q] * sh[q][j][c];
+			mean[j][c] = (float)(sum / cov);
+		}
+}
+
 /* The static components of LED group g: the np plain samples shaded, and the flagged pixels'
  * coverage-weighted mean over their sub-samples (fine_build); copied to the asked arrays. */
 static int shade_group(struct fit *f, const struct render_context *ctx, unsigned mask, int g,
@@ -991,15 +1007,11 @@ static int shade_group(struct fit *f, const struct render_context *ctx, unsigned
 
 		if (!(cov > 0))
 			continue;
-		memset(mean, 0, sizeof(mean));
-		for (int j = 0; j < RENDER_TEXTURE; j++)
-			for (int c = 0; c < 3 && (mask & RENDER_MASK(j)); c++) {
-				double sum = 0;
-
-				for (int q = 0; q < d2; q++)
-					sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
-				mean[j][c] = (float)(sum / cov);
-			}
+		/* the fit's downsample 2 with its 4 sub-samples unrolled */
+		if (d2 == 4)
+			component_mean(cv, f->fine_shade + (size_t)k * d2, 4, cov, mask, mean);
+		else
+			component_mean(cv, f->fine_shade + (size_t)k * d2, d2, cov, mask, mean);
 		shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, NULL, NULL, mirror);
 	}
 	return err;

@@ -2299,10 +2299,11 @@ static void lobe_narrowing(const float *t2, int n, float w, float *ik)
 }
 
 /* render_shade_specular's work into sample i's highlight at out + i stride + hl_at (its
- * three channels in a row) and its blur at out + i stride + blur_at. */
+ * three channels in a row) and its blur at out + i stride + blur_at. out aliases nothing
+ * else here (restrict: the context's values need not be read again after each store). */
 static inline __attribute__((always_inline)) int
 shade_specular_into(const struct render_context *ctx, const struct render_specular_terms *t,
-		    float *out, size_t stride, size_t hl_at, size_t blur_at)
+		    float *restrict out, size_t stride, size_t hl_at, size_t blur_at)
 {
 	const float(*g1c)[2] = (const float(*)[2])ctx->g1c;
 	int do_hl = (ctx->mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
