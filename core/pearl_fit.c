@@ -89,6 +89,9 @@
 #if defined(__SSE__)
 #include <xmmintrin.h>
 #endif
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "render_geometry.h"
 #include "render_noise.h"
@@ -282,6 +285,11 @@ struct geom {
 	double orient[3][3];
 };
 
+/* A clipped value of solve_linear's: pattern, sample, channel. */
+struct clipped_value {
+	int p, i, c;
+};
+
 struct fit {
 	const struct pearl_fit_rig *rig;
 	const struct nacre_bank *bank;
@@ -332,6 +340,8 @@ struct fit {
 	float *fine_cov;                    /* [nfine * ds²] their coverages */
 	double *fine_covsum;                /* [nfine] the sum of a pixel's (0: shaded plain) */
 	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
+	float (*spec_shade)[2][3];          /* [npx] the highlight and blur alone (scratch) */
+	float (*fine_spec)[2][3];           /* [nfine * ds²] the same of the sub-samples */
 	double chi2_bg;                     /* region pixels with no sample: y vs background */
 	long nval_bg;
 	/* the nonlinear state */
@@ -349,7 +359,16 @@ struct fit {
 	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
-	int *clipped;                       /* solve_linear's clipped values: (p ns + i) 3 + c */
+	struct clipped_value *clipped;      /* solve_linear's clipped values */
+	/* what solve_linear's rows take that the roughness, blur and body leave alone (the
+	 * samples, the static images, the frames, the spots' pixels), per channel and row
+	 * (rows_static): kept while static_gen, bumped by every change of those, is rows_gen */
+	unsigned static_gen, rows_gen;
+	int rows_ok, rows_nlin;
+	size_t rows_nc[3], rows_nreal[3], rows_ncl, rows_nv; /* padded and real rows a channel */
+	int *row_o;                         /* [3][cap] index into the pattern images */
+	double *row_fa, *row_off;           /* [3][cap] F_p α, the known part without highlight */
+	float *row_y;                       /* [3][cap] the frame's value */
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
 	int plain_cap;
@@ -375,6 +394,18 @@ struct fit {
 	int best_on, best_ok;
 	double best_chi, best_x[3], best_at[5];
 };
+
+static void rows_static_free(struct fit *f)
+{
+	free(f->row_o);
+	free(f->row_fa);
+	free(f->row_off);
+	free(f->row_y);
+	f->row_o = NULL;
+	f->row_fa = f->row_off = NULL;
+	f->row_y = NULL;
+	f->rows_ok = 0;
+}
 
 static void terms_free(struct fit *f)
 {
@@ -420,6 +451,8 @@ static void fit_free_arrays(struct fit *f)
 	free(f->fine_cov);
 	free(f->fine_covsum);
 	free(f->fine_shade);
+	free(f->spec_shade);
+	free(f->fine_spec);
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
@@ -430,6 +463,7 @@ static void fit_free_arrays(struct fit *f)
 	free(f->rows);
 	free(f->clipped);
 	f->clipped = NULL;
+	rows_static_free(f);
 	free(f->plain_idx);
 	free(f->plain_smp);
 	f->plain_idx = NULL;
@@ -445,6 +479,7 @@ static void fit_free_arrays(struct fit *f)
 	f->fine_cov = NULL;
 	f->fine_covsum = NULL;
 	f->fine_shade = NULL;
+	f->spec_shade = f->fine_spec = NULL;
 	f->tilt = f->tex_dir = f->ngeo = NULL;
 	f->rows = NULL;
 	f->rows_cap = 0;
@@ -545,6 +580,9 @@ static int alloc_arrays(struct fit *f)
 	f->spx = calloc((size_t)f->npx, sizeof(int));
 	f->pix_smp = calloc((size_t)f->npx, sizeof(int));
 	f->shade = calloc((size_t)f->npx, sizeof(*f->shade));
+	f->spec_shade = calloc((size_t)f->npx, sizeof(*f->spec_shade));
+	if (!f->spec_shade)
+		return -ENOMEM;
 	f->cd = calloc((size_t)f->L * n3, sizeof(float));
 	f->ci = calloc((size_t)f->L * n3, sizeof(float));
 	f->chl = calloc((size_t)f->L * n3, sizeof(float));
@@ -736,6 +774,7 @@ static int fine_build(struct fit *f)
 	struct render_context *ctx;
 
 	f->nfine = 0;
+	f->static_gen++; /* the flagged samples' coverage */
 	terms_free(f);
 	if (f->ds < 2)
 		return 0;
@@ -746,12 +785,15 @@ static int fine_build(struct fit *f)
 	free(f->fine_cov);
 	free(f->fine_covsum);
 	free(f->fine_shade);
+	free(f->fine_spec);
 	f->fine_sub = malloc(sizeof(*f->fine_sub) * (size_t)(n ? n : 1) * d2);
 	f->fine_cov = malloc(sizeof(float) * (size_t)(n ? n : 1) * d2);
 	f->fine_covsum = malloc(sizeof(double) * (size_t)(n ? n : 1));
 	f->fine_shade = malloc(sizeof(*f->fine_shade) * (size_t)(n ? n : 1) * d2);
+	f->fine_spec = malloc(sizeof(*f->fine_spec) * (size_t)(n ? n : 1) * d2);
 	px = malloc(sizeof(*px) * (size_t)(n ? n : 1) * d2);
-	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !px) {
+	if (!f->fine_sub || !f->fine_cov || !f->fine_covsum || !f->fine_shade || !f->fine_spec ||
+	    !px) {
 		free(px);
 		return -ENOMEM;
 	}
@@ -764,8 +806,9 @@ static int fine_build(struct fit *f)
 				px[k * d2 + b * f->ds + a][1] = sm->y * f->ds + b;
 			}
 	}
-	/* the crop at full resolution */
+	/* the crop at full resolution (the samples do not depend on the lights: none prepared) */
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	s.light_count = 0;
 	s.camera.width = f->cw * f->ds;
 	s.camera.height = f->ch * f->ds;
 	s.camera.sensor_width_mm = f->cam.pitch_mm * s.camera.width;
@@ -844,10 +887,12 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	int err;
 
 	fit_scene(f, g, RENDER_MASK(RENDER_DIFFUSE), &s);
+	s.light_count = 0; /* the samples do not depend on the lights: none prepared */
 	err = render_prepare(&s, &ctx);
 	if (err)
 		return err;
 	terms_drop(f);
+	f->static_gen++; /* new samples */
 	free(f->smp);
 	f->smp = NULL;
 	f->ns = 0;
@@ -926,6 +971,115 @@ static void shade_put(const struct fit *f, int g, int i, const float (*sh)[3], f
 	}
 }
 
+/* The coverage-weighted mean (fine_build) of d2 sub-samples' components in mask (0 else). */
+static inline __attribute__((always_inline)) void
+component_mean(const float *cv, const float (*sh)[RENDER_COMPONENT_COUNT][3], int d2,
+	       double cov, unsigned mask, float mean[RENDER_COMPONENT_COUNT][3])
+{
+	memset(mean, 0, sizeof(float) * RENDER_COMPONENT_COUNT * 3);
+	for (int j = 0; j < RENDER_TEXTURE; j++)
+		for (int c = 0; c < 3 && (mask & RENDER_MASK(j)); c++) {
+			double sum = 0;
+
+			for (int q = 0; q < d2; q++)
+				sum += cv[q] * sh[q][j][c];
+			mean[j][c] = (float)(sum / cov);
+		}
+}
+
+/* The static components of LED group g: the np plain samples shaded, and the flagged pixels'
+ * coverage-weighted mean over their sub-samples (fine_build); copied to the asked arrays. */
+static int shade_group(struct fit *f, const struct render_context *ctx, unsigned mask, int g,
+		       int np, float *d, float *it, float *mirror)
+{
+	int d2 = f->ds * f->ds, err;
+
+	err = render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
+	if (err)
+		return err;
+	for (int k = 0; k < np; k++)
+		shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, NULL, NULL,
+			  mirror);
+	if (f->nfine <= 0)
+		return 0;
+	err = render_shade_samples(ctx, f->fine_sub, f->nfine * d2, f->gmask[g], f->fine_shade);
+	for (int k = 0; k < f->nfine && !err; k++) {
+		float mean[RENDER_COMPONENT_COUNT][3];
+		const float *cv = f->fine_cov + (size_t)k * d2;
+		double cov = f->fine_covsum[k];
+
+		if (!(cov > 0))
+			continue;
+		/* the fit's downsample 2 with its 4 sub-samples unrolled */
+		if (d2 == 4)
+			component_mean(cv, f->fine_shade + (size_t)k * d2, 4, cov, mask, mean);
+		else
+			component_mean(cv, f->fine_shade + (size_t)k * d2, d2, cov, mask, mean);
+		shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, NULL, NULL, mirror);
+	}
+	return err;
+}
+
+/* Sample i's highlight and blur (sh[0], sh[1]) into group g's arrays (those asked). */
+static void specular_put(const struct fit *f, int g, int i, const float sh[2][3], float *hl,
+			 float *bl)
+{
+	size_t o = (size_t)g * f->npx * 3 + (size_t)i * 3;
+
+	for (int c = 0; c < 3; c++) {
+		if (hl)
+			hl[o + c] = sh[0][c];
+		if (bl)
+			bl[o + c] = sh[1][c];
+	}
+}
+
+/* The coverage-weighted mean (fine_build) of d2 sub-samples' highlight and blur. */
+static inline __attribute__((always_inline)) void
+specular_mean(const float *cv, const float (*sh)[2][3], int d2, double cov, float mean[2][3])
+{
+	for (int j = 0; j < 2; j++)
+		for (int c = 0; c < 3; c++) {
+			double sum = 0;
+
+			for (int q = 0; q < d2; q++)
+				sum += cv[q] * sh[q][j][c];
+			mean[j][c] = (float)(sum / cov);
+		}
+}
+
+/* As shade_group for the highlight and blur alone, from the samples' terms. */
+static int shade_group_specular(struct fit *f, const struct render_context *ctx, int g, int np,
+				float *hl, float *bl)
+{
+	int d2 = f->ds * f->ds, err;
+
+	err = render_shade_specular_pair(ctx, f->terms[g][0], f->spec_shade);
+	if (err)
+		return err;
+	for (int k = 0; k < np; k++)
+		specular_put(f, g, f->plain_idx[k], (const float(*)[3])f->spec_shade[k], hl, bl);
+	if (f->nfine <= 0)
+		return 0;
+	err = render_shade_specular_pair(ctx, f->terms[g][1], f->fine_spec);
+	for (int k = 0; k < f->nfine && !err; k++) {
+		float mean[2][3];
+		const float *cv = f->fine_cov + (size_t)k * d2;
+		const float(*sh)[2][3] = f->fine_spec + (size_t)k * d2;
+		double cov = f->fine_covsum[k];
+
+		if (!(cov > 0))
+			continue;
+		/* the fit's downsample 2 with its 4 sub-samples unrolled */
+		if (d2 == 4)
+			specular_mean(cv, sh, 4, cov, mean);
+		else
+			specular_mean(cv, sh, d2, cov, mean);
+		specular_put(f, g, f->fine_smp[k], (const float(*)[3])mean, hl, bl);
+	}
+	return err;
+}
+
 /* Shade the samples with each LED group alone; copy the asked components per group. A
  * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
  * (unless none of its sub-samples is covered). The highlight and blur alone (a new
@@ -952,10 +1106,13 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 	for (int k = 0; k < f->nfine; k++)
 		if (f->fine_covsum[k] > 0)
 			f->plain_idx[f->fine_smp[k]] = 0;
+	/* (the samples themselves only for a render of their own or new terms) */
 	for (int i = 0; i < f->ns; i++)
 		if (f->plain_idx[i]) {
 			f->plain_idx[np] = i;
-			f->plain_smp[np++] = f->smp[i];
+			if (!specular || !f->terms_ok)
+				f->plain_smp[np] = f->smp[i];
+			np++;
 		}
 	if (specular && f->spec_ctx && f->spec_entry == f->entry) {
 		err = render_context_respecular(f->spec_ctx, s);
@@ -965,6 +1122,7 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		err = render_prepare(s, &f->spec_ctx);
 		f->spec_entry = f->entry;
 	} else {
+		f->static_gen++; /* the static images */
 		err = render_prepare(s, &ctx);
 	}
 	if (err) {
@@ -984,41 +1142,9 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		}
 		f->terms_ok = !err;
 	}
-	for (int g = 0; g < f->G && !err; g++) {
-		err = specular ? render_shade_specular(ctx, f->terms[g][0], f->shade) :
-				 render_shade_samples(ctx, f->plain_smp, np, f->gmask[g], f->shade);
-		if (err)
-			break;
-		for (int k = 0; k < np; k++)
-			shade_put(f, g, f->plain_idx[k], (const float(*)[3])f->shade[k], d, it, hl,
-				  bl, mirror);
-		if (f->nfine > 0) {
-			/* the flagged pixels: the mean over their sub-samples */
-			err = specular ? render_shade_specular(ctx, f->terms[g][1], f->fine_shade) :
-					 render_shade_samples(ctx, f->fine_sub, f->nfine * d2,
-							      f->gmask[g], f->fine_shade);
-			for (int k = 0; k < f->nfine && !err; k++) {
-				float mean[RENDER_COMPONENT_COUNT][3];
-				const float *cv = f->fine_cov + (size_t)k * d2;
-				double cov = f->fine_covsum[k];
-
-				/* the coverage-weighted mean (fine_build) */
-				if (!(cov > 0))
-					continue;
-				memset(mean, 0, sizeof(mean));
-				for (int j = 0; j < RENDER_TEXTURE; j++)
-					for (int c = 0; c < 3 && (s->mask & RENDER_MASK(j)); c++) {
-						double sum = 0;
-
-						for (int q = 0; q < d2; q++)
-							sum += cv[q] * f->fine_shade[k * d2 + q][j][c];
-						mean[j][c] = (float)(sum / cov);
-					}
-				shade_put(f, g, f->fine_smp[k], (const float(*)[3])mean, d, it, hl, bl,
-					  mirror);
-			}
-		}
-	}
+	for (int g = 0; g < f->G && !err; g++)
+		err = specular ? shade_group_specular(f, ctx, g, np, hl, bl) :
+				 shade_group(f, ctx, s->mask, g, np, d, it, mirror);
 	if (!specular)
 		render_context_free(ctx);
 	return err;
@@ -1031,17 +1157,23 @@ static void combine(const struct fit *f, const float *comp, float *out)
 
 	for (int p = 0; p < f->P; p++) {
 		float *o = out + (size_t)p * n3;
+		int first = 1;
 
-		memset(o, 0, sizeof(float) * m);
 		for (int l = 0; l < f->G; l++) {
 			const float *a = comp + (size_t)l * n3;
 			float dr = (float)f->gdrive[p][l];
 
 			if (dr == 0)
 				continue;
-			for (size_t i = 0; i < m; i++)
+			/* the first term onto 0 in the same pass (0 + d a, as after a memset) */
+			for (size_t i = 0; i < m && first; i++)
+				o[i] = 0.0f + dr * a[i];
+			for (size_t i = 0; i < m && !first; i++)
 				o[i] += dr * a[i];
+			first = 0;
 		}
+		if (first)
+			memset(o, 0, sizeof(float) * m);
 	}
 }
 
@@ -1352,13 +1484,15 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 {
 	v4f xa = v4f_set1(f->x[c]), xi = v4f_set1(f->x[3]), xb = v4f_set1(f->x[4]);
 	v4f xh = v4f_set1(f->nlin > 5 ? f->x[5] : 0), k = v4f_set1(HUBER_K);
+	int hl = f->nlin > 5;
 
 	for (size_t v = 0; v < nr; v += 4) {
 		v4f w = v4f_load(r[ROW_W] + v), z, e;
 
 		e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * xa -
-		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb -
-		    v4f_load(r[ROW_H] + v) * xh;
+		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb;
+		if (hl) /* else the column is 0, and e − 0 is e */
+			e -= v4f_load(r[ROW_H] + v) * xh;
 		z = e * e * w;
 #if defined(__SSE__)
 		z = (v4f)_mm_max_ps(_mm_sqrt_ps((__m128)z), (__m128)k);
@@ -1371,37 +1505,47 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 	}
 }
 
+/* Huber's ρ in place over m squared normalised residuals z² (m even): z² within k, and
+ * 2k|z| − k² beyond (Huber 1964). SSE2's square root is IEEE's, as sqrt() is: the same
+ * values, two at a time and without sqrt()'s errno branch. */
+static void huber_rho(double *z2, size_t m)
+{
+#if defined(__SSE2__)
+	const __m128d k2 = _mm_set1_pd(HUBER_K * HUBER_K), k2x = _mm_set1_pd(2 * HUBER_K);
+
+	for (size_t v = 0; v < m; v += 2) {
+		__m128d z = _mm_loadu_pd(z2 + v);
+		__m128d lin = _mm_sub_pd(_mm_mul_pd(k2x, _mm_sqrt_pd(z)), k2);
+		__m128d beyond = _mm_cmpgt_pd(z, k2);
+
+		_mm_storeu_pd(z2 + v, _mm_or_pd(_mm_and_pd(beyond, lin), _mm_andnot_pd(beyond, z)));
+	}
+#else
+	for (size_t v = 0; v < m; v++) {
+		double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
+
+		z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
+	}
+#endif
+}
+
 /* Solve the linear parameters for the current images and set chi2 (and nval): the weighted
  * squares over the region's unclipped values, plus, for clipped ones, the squared shortfall
  * of the model below saturation (censored data). */
-static void solve_linear(struct fit *f)
+/* The rows' parts that the roughness, blur and body leave alone: the albedo and
+ * interference columns, the weight, the target when the highlight is fitted (else the frame's
+ * value and the known part, which the highlight joins: rows_specular), each row's index into
+ * the pattern images and F_p α (as value_row); the clipped values listed for their own term.
+ * Every channel's rows padded to a multiple of 4 with rows of weight 0. */
+static void rows_static(struct fit *f, float *const rr[3][ROW_FIELDS])
 {
-	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns + 4, nc[3] = { 0, 0, 0 }, nv, ncl = 0;
-	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
-	float *rr[3][ROW_FIELDS];
+	int hl = f->nlin > 5;
+	size_t cap = f->rows_cap, nc[3] = { 0, 0, 0 }, ncl = 0;
 
-	if (need > f->rows_cap) {
-		free(f->rows);
-		free(f->clipped);
-		f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
-		f->clipped = malloc(sizeof(int) * 3 * need);
-		f->rows_cap = f->rows && f->clipped ? need : 0;
-		if (!f->rows_cap) {
-			f->err = -ENOMEM;
-			f->chi2 = HUGE_VAL;
-			return;
-		}
-	}
-	for (int c = 0; c < 3; c++)
-		for (int k = 0; k < ROW_FIELDS; k++)
-			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * need;
-	/* the rows: the columns, the target (frame less the known part), the weight (as
-	 * value_row); the clipped values listed for their own term */
 	for (int p = 0; p < f->P; p++) {
 		const float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
 		size_t op = (size_t)p * f->npx * 3; /* component arrays: [pattern][sample][channel] */
-		const float *pd = f->pd + op, *pi = f->pi + op, *pb = f->pb + op, *ph = f->phl + op;
+		const float *pd = f->pd + op, *pi = f->pi + op;
 
 		for (int i = 0; i < f->ns; i++) {
 			int px = f->spx[i];
@@ -1410,34 +1554,107 @@ static void solve_linear(struct fit *f)
 			if (!f->region[px] || f->excl[px])
 				continue;
 			for (int c = 0; c < 3; c++) {
-				size_t o = (size_t)i * 3 + c, v;
-				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c], off;
+				size_t o = (size_t)i * 3 + c, v, r;
+				double wt = w[(size_t)px * 3 + c], bg = f->bg[p][c];
 
 				if (!(wt > 0)) {
-					f->clipped[ncl++] = (int)(((size_t)p * f->ns + i) * 3 + c);
+					f->clipped[ncl++] = (struct clipped_value){ p, i, c };
 					continue;
 				}
-				off = a * f->cm[o] * bg + (1 - a) * bg;
 				v = nc[c]++;
+				r = (size_t)c * cap + v;
 				rr[c][ROW_A][v] = (float)(fa * pd[o]);
 				rr[c][ROW_I][v] = (float)(fa * pi[o]);
-				rr[c][ROW_B][v] = (float)(fa * pb[o]);
-				if (hl) {
-					rr[c][ROW_H][v] = (float)(fa * ph[o]);
-				} else {
-					rr[c][ROW_H][v] = 0.0f;
-					off += fa * ph[o];
-				}
-				rr[c][ROW_T][v] = (float)(y[(size_t)px * 3 + c] - off);
-				rr[c][ROW_W][v] = rr[c][ROW_WE][v] = (float)wt;
+				rr[c][ROW_H][v] = 0.0f;
+				rr[c][ROW_W][v] = (float)wt;
+				f->row_o[r] = (int)(op + o);
+				f->row_fa[r] = fa;
+				f->row_off[r] = a * f->cm[o] * bg + (1 - a) * bg;
+				f->row_y[r] = y[(size_t)px * 3 + c];
+				if (hl)
+					rr[c][ROW_T][v] = (float)(f->row_y[r] - f->row_off[r]);
 			}
 		}
 	}
-	nv = nc[0] + nc[1] + nc[2];
-	for (int c = 0; c < 3; c++)
+	f->rows_nv = nc[0] + nc[1] + nc[2];
+	for (int c = 0; c < 3; c++) {
+		f->rows_nreal[c] = nc[c];
 		for (; nc[c] % 4; nc[c]++)
 			for (int k = 0; k < ROW_FIELDS; k++)
 				rr[c][k][nc[c]] = 0;
+		f->rows_nc[c] = nc[c];
+	}
+	f->rows_ncl = ncl;
+	f->rows_ok = 1;
+	f->rows_gen = f->static_gen;
+	f->rows_nlin = f->nlin;
+}
+
+/* The rows' parts that change with the roughness, blur and body: the blur column, and the
+ * highlight's column (fitted) or the target (the highlight in the known part). */
+static void rows_specular(struct fit *f, float *const rr[3][ROW_FIELDS])
+{
+	int hl = f->nlin > 5;
+
+	for (int c = 0; c < 3; c++) {
+		size_t o0 = (size_t)c * f->rows_cap;
+		const int *ro = f->row_o + o0;
+		const double *fa = f->row_fa + o0, *off = f->row_off + o0;
+		const float *y = f->row_y + o0;
+		float *rb = rr[c][ROW_B], *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
+
+		for (size_t v = 0; v < f->rows_nreal[c]; v++) {
+			rb[v] = (float)(fa[v] * f->pb[ro[v]]);
+			if (hl)
+				rh[v] = (float)(fa[v] * f->phl[ro[v]]);
+			else
+				rt[v] = (float)(y[v] - (off[v] + fa[v] * f->phl[ro[v]]));
+		}
+	}
+}
+
+/* The rows' arrays for `need` rows a channel (solve_linear's, and rows_static's). */
+static int rows_alloc(struct fit *f, size_t need)
+{
+	if (need <= f->rows_cap)
+		return 0;
+	free(f->rows);
+	free(f->clipped);
+	rows_static_free(f);
+	f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
+	f->clipped = malloc(sizeof(*f->clipped) * 3 * need);
+	f->row_o = malloc(sizeof(int) * 3 * need);
+	f->row_fa = malloc(sizeof(double) * 3 * need);
+	f->row_off = malloc(sizeof(double) * 3 * need);
+	f->row_y = malloc(sizeof(float) * 3 * need);
+	f->rows_cap = f->rows && f->clipped && f->row_o && f->row_fa && f->row_off && f->row_y ?
+		      need : 0;
+	return f->rows_cap ? 0 : -ENOMEM;
+}
+
+static void solve_linear(struct fit *f)
+{
+	int n = f->nlin, hl = n > 5;
+	size_t need = (size_t)f->P * f->ns + 4, *nc = f->rows_nc, nv, ncl;
+	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
+	float *rr[3][ROW_FIELDS];
+
+	if (rows_alloc(f, need)) {
+		f->err = -ENOMEM;
+		f->chi2 = HUGE_VAL;
+		return;
+	}
+	for (int c = 0; c < 3; c++)
+		for (int k = 0; k < ROW_FIELDS; k++)
+			rr[c][k] = f->rows + ((size_t)c * ROW_FIELDS + k) * f->rows_cap;
+	/* the rows: the columns, the target (frame less the known part), the weight (as
+	 * value_row); what the roughness, blur and body leave alone kept from the last solve
+	 * unless it changed */
+	if (!f->rows_ok || f->rows_gen != f->static_gen || f->rows_nlin != f->nlin)
+		rows_static(f, rr);
+	rows_specular(f, rr);
+	nv = f->rows_nv;
+	ncl = f->rows_ncl;
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
 	 * min(1, k / |z|) for a normalised residual z (Huber 1964), k = HUBER_K */
 	for (int iter = 0; iter < (f->hold_x ? 0 : f->robust ? 3 : 1); iter++) {
@@ -1448,7 +1665,8 @@ static void solve_linear(struct fit *f)
 
 		for (int c = 0; c < 3; c++) {
 			const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
-			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T], *rw = rr[c][ROW_WE];
+			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
+			const float *rw = rr[c][iter > 0 ? ROW_WE : ROW_W];
 
 			if (iter > 0)
 				rows_huber(f, rr[c], nc[c], c);
@@ -1538,25 +1756,28 @@ static void solve_linear(struct fit *f)
 			size_t m = nc[c] - v0 < ROW_BLOCK ? nc[c] - v0 : ROW_BLOCK;
 			double z2[ROW_BLOCK];
 
-			for (size_t v = 0; v < m; v++) {
+			/* (the highlight's column is 0 unless fitted, and e − 0 is e) */
+			for (size_t v = 0; v < m && hl; v++) {
 				size_t q = v0 + v;
 				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb - rh[q] * xh;
 
 				z2[v] = e * e * rw[q];
 			}
-			if (f->robust)
-				for (size_t v = 0; v < m; v++) {
-					double lin = 2 * HUBER_K * sqrt(z2[v]) - HUBER_K * HUBER_K;
+			for (size_t v = 0; v < m && !hl; v++) {
+				size_t q = v0 + v;
+				double e = rt[q] - ra[q] * xa - ri[q] * xi - rb[q] * xb;
 
-					z2[v] = z2[v] > HUBER_K * HUBER_K ? lin : z2[v];
-				}
+				z2[v] = e * e * rw[q];
+			}
+			if (f->robust)
+				huber_rho(z2, m);
 			for (size_t v = 0; v < m; v++)
 				chi2 += z2[v];
 		}
 	}
 	/* clipped values: the model must reach their lower bound */
 	for (size_t k = 0; k < ncl; k++) {
-		int q = f->clipped[k], c = q % 3, i = q / 3 % f->ns, p = q / 3 / f->ns;
+		int p = f->clipped[k].p, i = f->clipped[k].i, c = f->clipped[k].c;
 		double cols[NLIN_MAX], off, m, lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
 
 		value_row(f, p, i, c, cols, &off);
@@ -1746,8 +1967,10 @@ static void bank_images(struct fit *f, float *buf, int save)
 	float *a[4] = { f->ci, f->chl, f->pi, f->phl };
 	size_t n[4] = { g, g, p, p };
 
-	if (!save)
+	if (!save) {
 		f->spec_ok = 0;
+		f->static_gen++; /* the interference images */
+	}
 	for (int k = 0; k < 4; k++) {
 		if (save)
 			memcpy(buf, a[k], sizeof(float) * n[k]);
@@ -2581,6 +2804,21 @@ static double model_value(const struct fit *f, int p, int px, int c, double *col
 	if (i < 0) {
 		memset(cols, 0, sizeof(double) * NLIN_MAX);
 		return f->bg[p][c];
+	}
+	if (!cols_out) {
+		/* the same sum without the other channels' albedo terms: 0 × x ≥ 0 adds +0 */
+		size_t o = ((size_t)p * f->npx + i) * 3 + c;
+		double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
+
+		m = a * f->cm[(size_t)i * 3 + c] * bg + (1 - a) * bg;
+		if (f->nlin <= 5)
+			m += fa * f->phl[o];
+		m += fa * f->pd[o] * f->x[c];
+		m += fa * f->pi[o] * f->x[3];
+		m += fa * f->pb[o] * f->x[4];
+		if (f->nlin > 5)
+			m += fa * f->phl[o] * f->x[5];
+		return m;
 	}
 	value_row(f, p, i, c, cols, &off);
 	m = off;
@@ -3432,6 +3670,7 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 					    dx * dx + dy * dy <= 5)
 						f->excl[yy * f->cw + xx] = 1;
 				}
+			f->static_gen++; /* solve_linear's rows leave them out */
 		}
 	*count = n;
 	*area_mm2 = area;
