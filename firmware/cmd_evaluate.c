@@ -359,8 +359,7 @@ int cmd_evaluate(int argc, char **argv)
 	char err[2048], cache_buf[4096], perturb_text[512] = "";
 	const char *cache;
 	uint64_t seed = 0;
-	long cpus = sysconf(_SC_NPROCESSORS_ONLN);
-	int c, ret, count = 0, threads = cpus > 0 ? (int)(cpus < EVALUATION_MAX_THREADS ? cpus : EVALUATION_MAX_THREADS) : 1;
+	int c, ret, count = 0, threads = evaluation_default_threads();
 	int exit_code = PEARLRIG_EXIT_OK;
 	double t0;
 
@@ -420,8 +419,7 @@ int cmd_evaluate(int argc, char **argv)
 	ret = station_load_config("evaluate", rig_path, &cfg);
 	if (ret)
 		return ret;
-	if (strcmp(cfg->lights.driver, "sim") || strcmp(cfg->camera.driver, "sim") ||
-	    strcmp(cfg->feeder.driver, "sim")) {
+	if (!rig_config_all_sim(cfg)) {
 		cli_error("evaluate", "%s: evaluate runs the simulated rig: [lights], [camera] and "
 			  "[feeder] need driver = sim", cfg->path);
 		exit_code = PEARLRIG_EXIT_BAD_INPUT;

@@ -1025,9 +1025,8 @@ static void pattern_names(const struct ctx *c, const struct plan *pl, bool brief
 
 /* The rig with this plan in place of its own, as a rig including the plan file reads: the
  * rig's patterns and the plan's distinct ones, the plan's steps then the rig's silhouette
- * steps, measuring where the rig measures (its silhouette step, else the first silhouette
- * step, else the first step) and taking the colour from the first front-lit step when the
- * outline is a silhouette's. -ENOTSUP: the plan uses candidate LEDs the rig has not. */
+ * steps, the measuring steps placed as the file's measure line (write_plan) places them.
+ * -ENOTSUP: the plan uses candidate LEDs the rig has not. */
 static int rig_with_plan(const struct ctx *c, const struct plan *pl, const int *first,
 			 char names[][RIG_NAME_LEN], struct rig_config *out)
 {
@@ -1058,21 +1057,14 @@ static int rig_with_plan(const struct ctx *c, const struct plan *pl, const int *
 	}
 	for (int k = 0; k < pl->pattern_count; k++)
 		out->steps[out->step_count++] = (struct rig_step){ pattern_of[k], pl->exposure_us[k], 1 };
-	out->measure_step = -1;
 	for (int st = 0; st < cfg->step_count; st++) {
 		if (!rig_config_pattern_is_silhouette(cfg, cfg->steps[st].pattern))
 			continue;
 		if (out->step_count >= RIG_MAX_STEPS)
 			return -E2BIG;
-		if (out->measure_step < 0 &&
-		    (measure_pattern < 0 || cfg->steps[st].pattern == measure_pattern))
-			out->measure_step = out->step_count;
 		out->steps[out->step_count++] = cfg->steps[st];
 	}
-	if (out->measure_step < 0)
-		out->measure_step = 0;
-	out->colour_step = rig_config_measures_silhouette(out) ? 0 : out->measure_step;
-	return 0;
+	return rig_config_place_measuring_steps(out, measure_pattern);
 }
 
 /* Grade --calibrate pearls (population seed S + 1) under the plan through the simulated rig
@@ -1090,10 +1082,7 @@ static int calibrate_kappa(const struct ctx *c, const struct plan *pl, const int
 	bool hardware = false;
 	char err[2048], cache_buf[4096];
 	const char *cache = cli_cache_dir(cache_buf, sizeof(cache_buf));
-	long cpus = sysconf(_SC_NPROCESSORS_ONLN);
-	int threads = cpus < 1 ? 1 : cpus > EVALUATION_MAX_THREADS ? EVALUATION_MAX_THREADS :
-								      (int)cpus;
-	int ret;
+	int threads = evaluation_default_threads(), ret;
 	double t0 = now_s();
 
 	memset(cal, 0, sizeof(*cal));
@@ -1107,13 +1096,13 @@ static int calibrate_kappa(const struct ctx *c, const struct plan *pl, const int
 	ret = rig_with_plan(c, pl, first, names, rc);
 	if (ret) {
 		snprintf(cal->note, sizeof(cal->note), ret == -ENOTSUP ?
-			 "the plan uses candidate LEDs this rig has not" :
-			 "the plan and the rig's silhouette steps are more than a rig holds");
+			 "the plan uses candidate LEDs this rig has not" : ret == -E2BIG ?
+			 "the plan and the rig's silhouette steps are more than a rig holds" :
+			 "no front-lit step for the colour");
 		ret = 0;
 		goto out;
 	}
-	if (!rig_config_uses_sim(rc) || strcmp(rc->lights.driver, "sim") ||
-	    strcmp(rc->camera.driver, "sim") || strcmp(rc->feeder.driver, "sim")) {
+	if (!rig_config_all_sim(rc)) {
 		snprintf(cal->note, sizeof(cal->note), "the rig's lights, camera and feeder are "
 			 "not all simulated");
 		goto out;

@@ -8,6 +8,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "signals.h"
 
@@ -388,3 +389,10 @@ struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int 
 	return ks;
 }
 
+
+int evaluation_default_threads(void)
+{
+	long cpus = sysconf(_SC_NPROCESSORS_ONLN);
+
+	return cpus < 1 ? 1 : cpus > EVALUATION_MAX_THREADS ? EVALUATION_MAX_THREADS : (int)cpus;
+}

@@ -51,4 +51,7 @@ int evaluation_run(const struct grader *g, struct rig *rig, const struct grader_
 
 struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int count);
 
+/* Grading threads by default: the online CPUs, 1..EVALUATION_MAX_THREADS. */
+int evaluation_default_threads(void);
+
 #endif

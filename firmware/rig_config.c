@@ -1053,25 +1053,17 @@ bool rig_config_measures_silhouette(const struct rig_config *cfg)
 	       rig_config_pattern_is_silhouette(cfg, cfg->steps[cfg->measure_step].pattern);
 }
 
-/* The measuring step ([plan] measure, else the first silhouette step, else the first) and
- * the step the colour comes from (the first front-lit one for a silhouette, else the
- * measuring step itself). */
-static int measuring_steps(struct parse_ctx *ctx)
+int rig_config_place_measuring_steps(struct rig_config *cfg, int measure_pattern)
 {
-	struct rig_config *cfg = ctx->cfg;
-	const char *name = ctx->measure_name;
-
 	cfg->measure_step = 0;
-	if (name[0]) {
-		int p = find_pattern(cfg, name), i;
+	if (measure_pattern >= 0) {
+		int i;
 
-		for (i = 0; p >= 0 && i < cfg->step_count; i++)
-			if (cfg->steps[i].pattern == p)
+		for (i = 0; i < cfg->step_count; i++)
+			if (cfg->steps[i].pattern == measure_pattern)
 				break;
-		if (p < 0 || i == cfg->step_count)
-			return fail_at(ctx, ctx->measure_loc.text, "measure = %s: no step of the "
-				       "plan uses pattern %s (steps = ... %s:EXPOSURE_US ...)", name,
-				       name, name), -EINVAL;
+		if (i == cfg->step_count)
+			return -ENOENT;
 		cfg->measure_step = i;
 	} else {
 		for (int i = 0; i < cfg->step_count; i++)
@@ -1088,10 +1080,32 @@ static int measuring_steps(struct parse_ctx *ctx)
 			cfg->colour_step = i;
 			return 0;
 		}
-	return fail_at(ctx, name[0] ? ctx->measure_loc.text : ctx->steps_loc.text, "the outline "
-		       "is measured in the silhouette step %s, but no step is front-lit (an LED "
-		       "on, the backlight off) to take the colour and highlights from",
-		       cfg->patterns[cfg->steps[cfg->measure_step].pattern].name), -EINVAL;
+	return -EINVAL;
+}
+
+/* [plan] measure, named or not, placed (rig_config_place_measuring_steps), its errors said
+ * against the line. */
+static int measuring_steps(struct parse_ctx *ctx)
+{
+	struct rig_config *cfg = ctx->cfg;
+	const char *name = ctx->measure_name;
+	int p = name[0] ? find_pattern(cfg, name) : -1, ret;
+
+	if (name[0] && p < 0)
+		ret = -ENOENT;
+	else
+		ret = rig_config_place_measuring_steps(cfg, p);
+	if (ret == -ENOENT)
+		return fail_at(ctx, ctx->measure_loc.text, "measure = %s: no step of the "
+			       "plan uses pattern %s (steps = ... %s:EXPOSURE_US ...)", name,
+			       name, name), -EINVAL;
+	if (ret)
+		return fail_at(ctx, name[0] ? ctx->measure_loc.text : ctx->steps_loc.text,
+			       "the outline is measured in the silhouette step %s, but no step "
+			       "is front-lit (an LED on, the backlight off) to take the colour "
+			       "and highlights from",
+			       cfg->patterns[cfg->steps[cfg->measure_step].pattern].name), -EINVAL;
+	return 0;
 }
 
 static int finish(struct parse_ctx *ctx)
@@ -1262,6 +1276,12 @@ out_free:
 bool rig_config_uses_sim(const struct rig_config *cfg)
 {
 	return !strcmp(cfg->lights.driver, "sim") || !strcmp(cfg->camera.driver, "sim") ||
+	       !strcmp(cfg->feeder.driver, "sim");
+}
+
+bool rig_config_all_sim(const struct rig_config *cfg)
+{
+	return !strcmp(cfg->lights.driver, "sim") && !strcmp(cfg->camera.driver, "sim") &&
 	       !strcmp(cfg->feeder.driver, "sim");
 }
 

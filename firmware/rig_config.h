@@ -137,6 +137,15 @@ bool rig_config_pattern_is_front_lit(const struct rig_config *cfg, int pattern);
  * backlight). */
 bool rig_config_measures_silhouette(const struct rig_config *cfg);
 
+/* Whether all three drivers are the simulator (the sim's truth is there for every pearl). */
+bool rig_config_all_sim(const struct rig_config *cfg);
+
+/* Set measure_step and colour_step from the steps as [plan] measure does: the first step of
+ * pattern measure_pattern (-1: the first silhouette step, else the first step); the colour
+ * from the first front-lit step when the outline is a silhouette's, else the measuring step.
+ * -ENOENT: no step uses measure_pattern; -EINVAL: a silhouette with no front-lit step. */
+int rig_config_place_measuring_steps(struct rig_config *cfg, int measure_pattern);
+
 /* Write the calibration file (an INI with [calibration] mm_per_px and flat_field, the flat
  * field's path written relative to the calibration file when it is in the same directory).
  * Atomic (a temporary file renamed over). Returns 0 or -errno with "file: reason" in err. */
