@@ -2,13 +2,10 @@
  * and score the grades against the sim's truth graded by the same table. */
 #include <errno.h>
 #include <math.h>
-#include <omp.h>
-#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
-#include <unistd.h>
 
 #include "cli.h"
 #include "commands.h"

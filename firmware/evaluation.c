@@ -30,7 +30,6 @@ struct eval {
 	int *free_slots, free_len;
 	bool producer_done;
 	int worker_error;           /* a negative errno from a worker (out of memory) */
-	int graded_so_far, done_so_far;
 	pthread_mutex_t lock;
 	pthread_cond_t ready, freed;
 	struct evaluation_row *rows;
@@ -173,8 +172,6 @@ static void *worker(void *arg)
 		if (!res)
 			ev->worker_error = -ENOMEM;
 		row->done = true;
-		ev->done_so_far++;
-		ev->graded_so_far += row->graded;
 		if (!ev->quiet) {
 			const struct grade_table *t = &ev->g->table;
 
