@@ -218,6 +218,14 @@ static double now_s(void)
 	return t.tv_sec + 1e-9 * t.tv_nsec;
 }
 
+static double thread_cpu_s(void)
+{
+	struct timespec t;
+
+	clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+	return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
 /* The pinhole camera's basis, as render.c builds it: back toward the camera, right, up. */
 struct cam_basis {
 	double pos[3], back[3], right[3], up[3];
@@ -288,6 +296,27 @@ struct geom {
 /* A clipped value of solve_linear's: pattern, sample, channel. */
 struct clipped_value {
 	int p, i, c;
+};
+
+/* The fit's stages, timed when PEARLRIG_FIT_STAGES is set (a line a pearl on stderr). */
+enum fit_stage {
+	FIT_STAGE_SETUP,      /* fit_setup, the first samples, the saturation check */
+	FIT_STAGE_START,      /* fit_smooth's static images and coarse roughness scan */
+	FIT_STAGE_GEOMETRY,   /* search_geometry */
+	FIT_STAGE_BANK,       /* scan_bank (bank_by_texture's included) */
+	FIT_STAGE_SPECULAR,   /* fit_smooth's roughness searches */
+	FIT_STAGE_TILT,       /* tilt_step */
+	FIT_STAGE_TILT_SPEC,  /* the roughness search after each tilt step */
+	FIT_STAGE_TEXTURE,    /* texture_directions (bank_by_texture's and the final one) */
+	FIT_STAGE_CURVATURE,  /* curvature */
+	FIT_STAGE_BLEMISHES,  /* estimate_blemishes */
+	FIT_STAGE_REST,       /* the rest: solves, the verdict */
+	FIT_STAGE_COUNT
+};
+
+static const char *const fit_stage_name[FIT_STAGE_COUNT] = {
+	"setup", "start", "geometry", "bank", "specular", "tilt", "tilt-spec", "texture",
+	"curvature", "blemishes", "rest"
 };
 
 struct fit {
@@ -393,7 +422,29 @@ struct fit {
 	float *best_img[4];
 	int best_on, best_ok;
 	double best_chi, best_x[3], best_at[5];
+	/* PEARLRIG_FIT_STAGES: thread CPU seconds and evaluations by stage (stage_to) */
+	int stages_on, stage;
+	double stage_t0, stage_s[FIT_STAGE_COUNT];
+	int stage_e0, stage_evals[FIT_STAGE_COUNT];
 };
+
+/* Charge the time and evaluations since the last call to the current stage; then stage s
+ * runs (PEARLRIG_FIT_STAGES; nothing when it is not set). Returns the stage left. */
+static int stage_to(struct fit *f, int s)
+{
+	int was = f->stage;
+
+	if (f->stages_on) {
+		double t = thread_cpu_s();
+
+		f->stage_s[was] += t - f->stage_t0;
+		f->stage_evals[was] += f->evals - f->stage_e0;
+		f->stage_t0 = t;
+		f->stage_e0 = f->evals;
+	}
+	f->stage = s;
+	return was;
+}
 
 static void rows_static_free(struct fit *f)
 {
@@ -3855,6 +3906,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		f->chroma[c] = 1;
 	f->body_max = 0.9;
 	set_body(f);
+	stage_to(f, FIT_STAGE_START);
 	err = sample_geometry(f, g0);
 	if (!err)
 		err = render_static(f);
@@ -3882,13 +3934,16 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	/* the outline before the roughness: the edge residual of a misplaced outline is what a
 	 * wide blur would bend to cover */
 	if (o->refine_geometry) {
+		stage_to(f, FIT_STAGE_GEOMETRY);
 		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
+	stage_to(f, FIT_STAGE_BANK);
 	err = scan_bank(f, -1, t_nm, t_sd);
 	if (err)
 		return err;
+	stage_to(f, FIT_STAGE_SPECULAR);
 	/* a search from the scan's best point, and from the best point of each other part of the
 	 * range (starts parts) whose scan came within 50 % of it: a narrow highlight over a wide
 	 * blur can mimic a broad highlight where the core is clipped, and the residual has a
@@ -3916,11 +3971,14 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	/* the outline again with this shading, the nacre again at this roughness, then the
 	 * body's brightness with the rest */
 	if (o->refine_geometry) {
+		stage_to(f, FIT_STAGE_GEOMETRY);
 		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
+	stage_to(f, FIT_STAGE_BANK);
 	err = scan_bank(f, f->entry, t_nm, t_sd);
+	stage_to(f, FIT_STAGE_SPECULAR);
 	if (!err)
 		err = search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
 	if (!err)
@@ -3941,10 +3999,12 @@ static int bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double 
 	tilt_split(f, tilt_var, &sigma_t, &broad_rad);
 	if (!(sigma_t > 0))
 		return 0;
+	stage_to(f, FIT_STAGE_TEXTURE);
 	err = texture_directions(f, sigma_t);
 	if (err)
 		return err;
 	f->bank_by_texture = 1;
+	stage_to(f, FIT_STAGE_BANK);
 	err = scan_bank(f, f->entry, t_nm, t_sd);
 	f->bank_by_texture = 0;
 	return err;
@@ -3991,6 +4051,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		double chi0 = f->chi2, chi;
 		long npx = 0;
 
+		stage_to(f, FIT_STAGE_TILT);
 		err = tilt_step(f, it > 0, &tilt_var, &npx);
 		if (err)
 			break;
@@ -4010,6 +4071,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 			break;
 		}
 		/* the roughness with this tilt (a better highlight gives a better tilt next) */
+		stage_to(f, FIT_STAGE_TILT_SPEC);
 		err = search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
 		if (!err && it == 0)
 			err = bank_by_texture(f, tilt_var, &t_nm, &t_sd);
@@ -4017,16 +4079,21 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	if (err)
 		return err;
 	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks */
+	stage_to(f, FIT_STAGE_REST);
 	tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
 	/* the misfit reported: plain least squares at the (robust) estimate */
 	f->robust = 0;
 	f->hold_x = 1;
 	solve_linear(f);
+	stage_to(f, FIT_STAGE_CURVATURE);
 	err = curvature(f, cov, &npar);
+	stage_to(f, FIT_STAGE_TEXTURE);
 	if (!err)
 		err = texture_directions(f, sigma_t);
+	stage_to(f, FIT_STAGE_BLEMISHES);
 	if (!err)
 		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), &spots, &zone_area);
+	stage_to(f, FIT_STAGE_REST);
 	if (err)
 		return err;
 	if (spots > 0)
@@ -4191,8 +4258,24 @@ int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 		f.rig = rig;
 		f.bank = bank;
 		f.opt = &opt;
+		f.stages_on = getenv("PEARLRIG_FIT_STAGES") != NULL;
+		f.stage = FIT_STAGE_SETUP;
+		if (f.stages_on)
+			f.stage_t0 = thread_cpu_s();
 		err = fit_run(&f, input, r);
 		r->evaluations = f.evals;
+		if (f.stages_on) {
+			char line[512];
+			int n = 0;
+
+			stage_to(&f, FIT_STAGE_REST);
+			for (int k = 0; k < FIT_STAGE_COUNT && n < (int)sizeof(line); k++)
+				n += snprintf(line + n, sizeof(line) - (size_t)n, " %s %.1f/%d",
+					      fit_stage_name[k], 1e3 * f.stage_s[k],
+					      f.stage_evals[k]);
+			fprintf(stderr, "fit stages (ms CPU/evaluations):%s (%d × %d px, %d samples, "
+				"%d box-filtered)\n", line, f.cw, f.ch, f.ns, f.nfine);
+		}
 		fit_free(&f);
 		if (err == -ENOMEM) {
 			result_init(r);
