@@ -1503,9 +1503,9 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 /* The least squares' rows are kept by channel (a value's albedo column is its channel's;
  * the other two channels' are 0), each field an array of its own, 4 floats at a time: the
  * albedo column, interference, blur, highlight (when fitted), the target (frame less the
- * known part), the weight, and the weight with Huber's factor. Every channel's rows are
- * padded to a multiple of 4 with rows of weight 0. */
-enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_WE, ROW_FIELDS };
+ * known part) and the weight (Huber's factor a block at a time: solve_linear). Every
+ * channel's rows are padded to a multiple of 4 with rows of weight 0. */
+enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_FIELDS };
 #define ROW_BLOCK 64 /* rows summed in single precision before the double sums */
 
 typedef float v4f __attribute__((vector_size(16)));
@@ -1530,14 +1530,16 @@ static inline double v4f_sum(v4f v)
 	return ((double)v[0] + v[1]) + ((double)v[2] + v[3]);
 }
 
-/* Huber's weights at x: w min(1, k / |z|), z the normalised residual (4 rows at a time). */
-static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t nr, int c)
+/* Huber's weights at x: w min(1, k / |z|), z the normalised residual (4 rows at a time),
+ * of rows v0 .. v1 − 1 into we[0 .. v1 − v0 − 1]. */
+static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t v0, size_t v1,
+		       int c, float *we)
 {
 	v4f xa = v4f_set1(f->x[c]), xi = v4f_set1(f->x[3]), xb = v4f_set1(f->x[4]);
 	v4f xh = v4f_set1(f->nlin > 5 ? f->x[5] : 0), k = v4f_set1(HUBER_K);
 	int hl = f->nlin > 5;
 
-	for (size_t v = 0; v < nr; v += 4) {
+	for (size_t v = v0; v < v1; v += 4) {
 		v4f w = v4f_load(r[ROW_W] + v), z, e;
 
 		e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * xa -
@@ -1552,7 +1554,7 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t n
 			z[q] = fmaxf(sqrtf(z[q]), HUBER_K);
 #endif
 		w = w * (k / z);
-		memcpy(r[ROW_WE] + v, &w, sizeof(w));
+		memcpy(we + (v - v0), &w, sizeof(w));
 	}
 }
 
@@ -1642,25 +1644,25 @@ static void rows_static(struct fit *f, float *const rr[3][ROW_FIELDS])
 }
 
 /* The rows' parts that change with the roughness, blur and body: the blur column, and the
- * highlight's column (fitted) or the target (the highlight in the known part). */
-static void rows_specular(struct fit *f, float *const rr[3][ROW_FIELDS])
+ * highlight's column (fitted) or the target (the highlight in the known part); of channel
+ * c's rows v0 .. v1 − 1 (the real ones among them). */
+static void rows_specular(struct fit *f, float *const rr[3][ROW_FIELDS], int c, size_t v0,
+			  size_t v1)
 {
 	int hl = f->nlin > 5;
+	size_t o0 = (size_t)c * f->rows_cap;
+	const int *ro = f->row_o + o0;
+	const double *fa = f->row_fa + o0, *off = f->row_off + o0;
+	const float *y = f->row_y + o0;
+	float *rb = rr[c][ROW_B], *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
 
-	for (int c = 0; c < 3; c++) {
-		size_t o0 = (size_t)c * f->rows_cap;
-		const int *ro = f->row_o + o0;
-		const double *fa = f->row_fa + o0, *off = f->row_off + o0;
-		const float *y = f->row_y + o0;
-		float *rb = rr[c][ROW_B], *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
-
-		for (size_t v = 0; v < f->rows_nreal[c]; v++) {
-			rb[v] = (float)(fa[v] * f->pb[ro[v]]);
-			if (hl)
-				rh[v] = (float)(fa[v] * f->phl[ro[v]]);
-			else
-				rt[v] = (float)(y[v] - (off[v] + fa[v] * f->phl[ro[v]]));
-		}
+	v1 = v1 < f->rows_nreal[c] ? v1 : f->rows_nreal[c];
+	for (size_t v = v0; v < v1; v++) {
+		rb[v] = (float)(fa[v] * f->pb[ro[v]]);
+		if (hl)
+			rh[v] = (float)(fa[v] * f->phl[ro[v]]);
+		else
+			rt[v] = (float)(y[v] - (off[v] + fa[v] * f->phl[ro[v]]));
 	}
 }
 
@@ -1703,7 +1705,10 @@ static void solve_linear(struct fit *f)
 	 * unless it changed */
 	if (!f->rows_ok || f->rows_gen != f->static_gen || f->rows_nlin != f->nlin)
 		rows_static(f, rr);
-	rows_specular(f, rr);
+	/* (with the solve, the first pass's blocks make their own, while they are in cache) */
+	if (f->hold_x)
+		for (int c = 0; c < 3; c++)
+			rows_specular(f, rr, c, 0, nc[c]);
 	nv = f->rows_nv;
 	ncl = f->rows_ncl;
 	/* weighted least squares; robust: iteratively reweighted with Huber's weights,
@@ -1717,19 +1722,29 @@ static void solve_linear(struct fit *f)
 		for (int c = 0; c < 3; c++) {
 			const float *ra = rr[c][ROW_A], *ri = rr[c][ROW_I], *rb = rr[c][ROW_B];
 			const float *rh = rr[c][ROW_H], *rt = rr[c][ROW_T];
-			const float *rw = rr[c][iter > 0 ? ROW_WE : ROW_W];
 
-			if (iter > 0)
-				rows_huber(f, rr[c], nc[c], c);
 			for (size_t v0 = 0; v0 < nc[c]; v0 += ROW_BLOCK) {
 				size_t v1 = v0 + ROW_BLOCK < nc[c] ? v0 + ROW_BLOCK : nc[c];
 				v4f caa = { 0 }, cai = { 0 }, cab = { 0 }, cat = { 0 }, cii = { 0 };
 				v4f cib = { 0 }, cit = { 0 }, cbb = { 0 }, cbt = { 0 };
+				float we[ROW_BLOCK];
+				const float *rw = rr[c][ROW_W];
+				size_t wo = 0; /* row v's weight at rw[v − wo] */
+
+				/* the block's specular parts (first pass), or its Huber weights */
+				if (iter == 0) {
+					rows_specular(f, rr, c, v0, v1);
+				} else {
+					rows_huber(f, rr[c], v0, v1, c, we);
+					rw = we;
+					wo = v0;
+				}
 
 				for (size_t v = v0; v < v1; v += 4) {
 					v4f a = v4f_load(ra + v), ii = v4f_load(ri + v);
 					v4f bb = v4f_load(rb + v), t = v4f_load(rt + v);
-					v4f wt = v4f_load(rw + v), wa = wt * a, wi = wt * ii, wb = wt * bb;
+					v4f wt = v4f_load(rw + (v - wo)), wa = wt * a, wi = wt * ii;
+					v4f wb = wt * bb;
 
 					caa += wa * a;
 					cai += wa * ii;
@@ -1756,7 +1771,8 @@ static void solve_linear(struct fit *f)
 					v4f cah = { 0 }, cih = { 0 }, cbh = { 0 }, chh = { 0 }, cht = { 0 };
 
 					for (size_t v = v0; v < v1; v += 4) {
-						v4f h = v4f_load(rh + v), wh = v4f_load(rw + v) * h;
+						v4f h = v4f_load(rh + v);
+						v4f wh = v4f_load(rw + (v - wo)) * h;
 
 						cah += wh * v4f_load(ra + v);
 						cih += wh * v4f_load(ri + v);
