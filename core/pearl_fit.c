@@ -422,6 +422,14 @@ struct fit {
 	float *best_img[4];
 	int best_on, best_ok;
 	double best_chi, best_x[3], best_at[5];
+	/* the untilted samples of the geometry smp_g (render_samples' over the crop), and the
+	 * sub-samples of the pixels sub_have marks ([npx × ds²], fine_build's): a geometry
+	 * sampled again (the tilt steps, each search's box-filter flags) takes them from here,
+	 * the same values as the renderer's */
+	struct geom smp_g;
+	int smp_g_ok, smp_g_n;
+	struct render_sample *smp_g_smp, *sub_cache;
+	unsigned char *sub_have;
 	/* PEARLRIG_FIT_STAGES: thread CPU seconds and evaluations by stage (stage_to) */
 	int stages_on, stage;
 	double stage_t0, stage_s[FIT_STAGE_COUNT];
@@ -507,6 +515,12 @@ static void fit_free_arrays(struct fit *f)
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
+	free(f->smp_g_smp);
+	free(f->sub_cache);
+	free(f->sub_have);
+	f->smp_g_smp = f->sub_cache = NULL;
+	f->sub_have = NULL;
+	f->smp_g_ok = 0;
 	for (int k = 0; k < 4; k++) {
 		free(f->best_img[k]);
 		f->best_img[k] = NULL;
@@ -813,13 +827,22 @@ static void apply_tilt(const struct fit *f, int px, struct render_sample *s)
 		s->normal[k] = n[k] / len;
 }
 
+/* Whether a and b are the same geometry, bit for bit. */
+static int geom_same(const struct geom *a, const struct geom *b)
+{
+	return !memcmp(a->pos, b->pos, sizeof(a->pos)) &&
+	       !memcmp(&a->diameter, &b->diameter, sizeof(a->diameter)) && a->shape == b->shape &&
+	       !memcmp(&a->axis_ratio, &b->axis_ratio, sizeof(a->axis_ratio)) &&
+	       !memcmp(a->orient, b->orient, sizeof(a->orient));
+}
+
 /* The sub-samples of the flagged pixels: their ds² full-resolution pixels as the renderer
  * samples them at full resolution (coverage and shading point), so that a flagged pixel's
  * model is the box average of what the frames' pixels saw: its coverage the mean of theirs,
  * its shading their coverage-weighted mean (shade_leds). */
 static int fine_build(struct fit *f)
 {
-	int d2 = f->ds * f->ds, n = 0, hits;
+	int d2 = f->ds * f->ds, n = 0, hits = 0, cached, nk = 0;
 	int (*px)[2];
 	struct render_scene s;
 	struct render_context *ctx;
@@ -848,31 +871,71 @@ static int fine_build(struct fit *f)
 		free(px);
 		return -ENOMEM;
 	}
+	/* the pixels of the cached geometry (sample_geometry_in's) from the cache, sampled the
+	 * first time they are flagged; others sampled here */
+	cached = f->smp_g_ok && geom_same(&f->smp_g, &f->g);
+	if (cached && !f->sub_cache) {
+		f->sub_cache = malloc(sizeof(*f->sub_cache) * (size_t)f->npx * d2);
+		f->sub_have = calloc((size_t)f->npx, 1);
+		if (!f->sub_cache || !f->sub_have) {
+			free(px);
+			return -ENOMEM;
+		}
+	}
 	for (int k = 0; k < n; k++) {
 		const struct render_sample *sm = &f->smp[f->fine_smp[k]];
 
+		if (cached && f->sub_have[f->spx[f->fine_smp[k]]])
+			continue;
 		for (int b = 0; b < f->ds; b++)
 			for (int a = 0; a < f->ds; a++) {
-				px[k * d2 + b * f->ds + a][0] = sm->x * f->ds + a;
-				px[k * d2 + b * f->ds + a][1] = sm->y * f->ds + b;
+				px[nk * d2 + b * f->ds + a][0] = sm->x * f->ds + a;
+				px[nk * d2 + b * f->ds + a][1] = sm->y * f->ds + b;
 			}
+		nk++;
 	}
-	/* the crop at full resolution (the samples do not depend on the lights: none prepared) */
-	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE), &s);
-	s.light_count = 0;
-	s.camera.width = f->cw * f->ds;
-	s.camera.height = f->ch * f->ds;
-	s.camera.sensor_width_mm = f->cam.pitch_mm * s.camera.width;
-	s.camera.principal_offset_px[0] = f->cam.pp[0] - f->x0 * f->ds - 0.5 * s.camera.width;
-	s.camera.principal_offset_px[1] = f->cam.pp[1] - f->y0 * f->ds - 0.5 * s.camera.height;
-	hits = render_prepare(&s, &ctx);
-	if (!hits) {
-		hits = render_samples_pixels(ctx, n * d2, (const int (*)[2])px, f->fine_sub);
-		render_context_free(ctx);
+	if (nk > 0) {
+		/* the crop at full resolution (the samples do not depend on the lights: none
+		 * prepared) */
+		fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE), &s);
+		s.light_count = 0;
+		s.camera.width = f->cw * f->ds;
+		s.camera.height = f->ch * f->ds;
+		s.camera.sensor_width_mm = f->cam.pitch_mm * s.camera.width;
+		s.camera.principal_offset_px[0] =
+			f->cam.pp[0] - f->x0 * f->ds - 0.5 * s.camera.width;
+		s.camera.principal_offset_px[1] =
+			f->cam.pp[1] - f->y0 * f->ds - 0.5 * s.camera.height;
+		hits = render_prepare(&s, &ctx);
+		if (!hits) {
+			hits = render_samples_pixels(ctx, nk * d2, (const int (*)[2])px,
+						     f->fine_sub);
+			render_context_free(ctx);
+		}
 	}
 	free(px);
 	if (hits < 0)
 		return hits;
+	if (cached) {
+		/* the new ones (at the front of fine_sub, in order) into the cache, then every
+		 * flagged pixel's from it */
+		int j = 0;
+
+		for (int k = 0; k < n; k++) {
+			int p = f->spx[f->fine_smp[k]];
+
+			if (f->sub_have[p])
+				continue;
+			memcpy(f->sub_cache + (size_t)p * d2, f->fine_sub + (size_t)j++ * d2,
+			       sizeof(*f->sub_cache) * d2);
+			f->sub_have[p] = 1;
+		}
+		for (int k = 0; k < n; k++)
+			memcpy(f->fine_sub + (size_t)k * d2,
+			       f->sub_cache + (size_t)f->spx[f->fine_smp[k]] * d2,
+			       sizeof(*f->sub_cache) * d2);
+
+	}
 	f->nfine = n;
 	for (int k = 0; k < n; k++) {
 		double cov = 0;
@@ -937,6 +1000,21 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 	struct render_context *ctx;
 	int err;
 
+	if (!only && f->smp_g_ok && geom_same(&f->smp_g, g)) {
+		/* the geometry sampled last: its samples again */
+		terms_drop(f);
+		f->static_gen++; /* new samples (the tilt may have changed) */
+		free(f->smp);
+		f->ns = f->smp_g_n;
+		f->smp = malloc(sizeof(*f->smp) * (size_t)(f->ns ? f->ns : 1));
+		if (!f->smp) {
+			f->ns = 0;
+			return -ENOMEM;
+		}
+		memcpy(f->smp, f->smp_g_smp, sizeof(*f->smp) * (size_t)f->ns);
+		ctx = NULL;
+		goto sampled;
+	}
 	fit_scene(f, g, RENDER_MASK(RENDER_DIFFUSE), &s);
 	s.light_count = 0; /* the samples do not depend on the lights: none prepared */
 	err = render_prepare(&s, &ctx);
@@ -952,6 +1030,25 @@ static int sample_geometry_in(struct fit *f, const struct geom *g, const unsigne
 		render_context_free(ctx);
 		return err;
 	}
+	if (!only) {
+		/* kept for this geometry's next sampling; its sub-samples made anew */
+		struct render_sample *c = realloc(f->smp_g_smp,
+						  sizeof(*c) * (size_t)(f->ns ? f->ns : 1));
+
+		f->smp_g_ok = 0;
+		if (!c) {
+			render_context_free(ctx);
+			return -ENOMEM;
+		}
+		f->smp_g_smp = c;
+		memcpy(c, f->smp, sizeof(*c) * (size_t)f->ns);
+		f->smp_g_n = f->ns;
+		f->smp_g = *g;
+		f->smp_g_ok = 1;
+		if (f->sub_have)
+			memset(f->sub_have, 0, (size_t)f->npx);
+	}
+sampled:
 	for (int i = 0; i < f->npx; i++)
 		f->pix_smp[i] = -1;
 	for (int i = 0; i < f->ns; i++) {
