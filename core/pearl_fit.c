@@ -123,6 +123,21 @@
  * of the outline are the frames' steepest values, a 0.005 mm error in the diameter leaves
  * them 3σ off, and 12 evaluations (BOBYQA's start-up and little more) left such errors */
 #define GEOMETRY_EVALUATIONS 48
+/* the spheroid's lean out of the image plane (search_lean): a grid of 10° steps to ±70°, its
+ * best refined to 0.2°; a spheroid's ratio between 0.4 and 2.5 (the sim's 0.65–1.35) */
+#define LEAN_STEP_RAD (10 * M_PI / 180)
+#define LEAN_MAX_RAD (70 * M_PI / 180)
+#define LEAN_XTOL_RAD (0.2 * M_PI / 180)
+#define LEAN_REFINE_EVALUATIONS 10
+#define LEAN_RATIO_MIN 0.4
+#define LEAN_RATIO_MAX 2.5
+/* a round silhouette's spheroid seen along its axis (search_end_on): probed at these ratios,
+ * then ratio and the axis's tilt (up to 0.5, 27°) refined with this budget */
+#define END_ON_PROBE_OBLATE 0.8
+#define END_ON_PROBE_PROLATE 1.25
+#define END_ON_TILT_MAX 0.5
+#define END_ON_XTOL 0.002
+#define END_ON_EVALUATIONS 30
 
 /* ---- names and options ------------------------------------------------------------------ */
 
@@ -180,6 +195,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
+	opt->fit_lean = true;
 	opt->grain_normals = true;
 	opt->zone_deg = 60;
 	opt->blemish_min_area_mm2 = 10;
@@ -275,14 +291,23 @@ static void cam_unproject_seat(const struct cam_basis *b, const struct render_ca
 
 /* ---- the fit's state -------------------------------------------------------------------- */
 
-/* The model's shape: a sphere, or a spheroid whose axis lies in the image plane along the
- * outline's major (OVAL, prolate) or minor (BUTTON, oblate) axis. */
+/* The model's shape: a sphere, or a spheroid whose axis lies along the outline's major
+ * (OVAL, prolate) or minor (BUTTON, oblate) axis, leaning lean_rad out of the image plane
+ * towards the camera; its own ratio follows the lean so that its silhouette keeps the
+ * outline's (geom_lean). */
 struct geom {
 	double pos[3];          /* centre, rig frame, mm */
 	double diameter;        /* the equator's diameter, mm */
 	enum render_shape shape;
-	double axis_ratio;
+	double axis_ratio;      /* the spheroid's: polar over equatorial radius */
 	double orient[3][3];
+	double outline_axis[3]; /* the axis's direction in the image plane, rig frame */
+	double outline_ratio;   /* the silhouette's extent along that direction over across it */
+	double lean_rad;
+	/* a round silhouette's spheroid: its axis near the view (geom_end_on), tilted off it
+	 * by end_on_tilt[0] along the image's right and [1] along its up */
+	bool end_on;
+	double end_on_tilt[2];
 };
 
 /* A clipped value of solve_linear's: pattern, sample, channel. */
@@ -357,6 +382,10 @@ struct fit {
 	int robust;                         /* Huber weights in the linear solve (solve_linear) */
 	int hold_x;                         /* solve_linear: keep x, only the chi-square */
 	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
+	bool try_end_on;                    /* a round outline's spheroid seen along its axis is
+					     * searched (search_end_on) */
+	bool shape_refused;                 /* the verdict: the tilt field's smooth part beyond
+					     * the shape's limit */
 	float *rows;                        /* solve_linear's rows */
 	size_t rows_cap;
 	struct clipped_value *clipped;      /* solve_linear's clipped values */
@@ -2228,6 +2257,275 @@ out:
 	return ret;
 }
 
+/* COBYLA from x within [lb, ub] (first steps `step`, to xtol, at most budget evaluations of
+ * fn); *minf its best. 0, -ENOMEM, -EIO (NLopt failed), or the fit's render error. */
+static int cobyla(struct fit *f, unsigned n, double *x, const double *lb, const double *ub,
+		  const double *step, double xtol, int budget, nlopt_func fn, void *data,
+		  double *minf)
+{
+	nlopt_opt o = nlopt_create(NLOPT_LN_COBYLA, n);
+	int ret;
+
+	*minf = HUGE_VAL;
+	if (!o)
+		return -ENOMEM;
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, step);
+	nlopt_set_min_objective(o, fn, data);
+	nlopt_set_xtol_abs1(o, xtol);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, minf);
+	nlopt_destroy(o);
+	if (f->err)
+		return f->err;
+	return ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED ? -EIO : 0;
+}
+
+/* The spheroid leaning lean_rad out of the image plane towards the camera, with the outline's
+ * silhouette. Seen along v, a spheroid of equatorial radius r and ratio a whose axis makes θ
+ * with the image plane has the half-extents r √(a² cos²θ + sin²θ) along the axis's projection
+ * and r across it (orthographic), so the silhouette's ratio ρ holds at
+ * a = √(ρ² − sin²θ) / cos θ and the equator's diameter is the outline's either way. False
+ * where no spheroid with a in [LEAN_RATIO_MIN, LEAN_RATIO_MAX] has this silhouette. */
+static bool geom_lean(const struct fit *f, const struct geom *base, double lean_rad,
+		      struct geom *g)
+{
+	double s = sin(lean_rad), c = cos(lean_rad), rho = base->outline_ratio;
+	double a2 = (rho * rho - s * s) / (c * c), view[3], u[3], d;
+
+	if (!(a2 >= LEAN_RATIO_MIN * LEAN_RATIO_MIN && a2 <= LEAN_RATIO_MAX * LEAN_RATIO_MAX))
+		return false;
+	*g = *base;
+	for (int k = 0; k < 3; k++)
+		view[k] = f->cam.pos[k] - base->pos[k];
+	normalize3(view);
+	d = dot3(base->outline_axis, view);
+	for (int k = 0; k < 3; k++)
+		u[k] = base->outline_axis[k] - d * view[k];
+	normalize3(u);
+	for (int k = 0; k < 3; k++)
+		u[k] = c * u[k] + s * view[k];
+	g->axis_ratio = sqrt(a2);
+	g->lean_rad = lean_rad;
+	frame_from_axis(u, g->orient);
+	return true;
+}
+
+/* The other spheroid of an elliptical silhouette: a prolate spheroid along the outline's major
+ * axis and an oblate one whose axis is along its minor axis both draw it, the equator the
+ * outline's minor or major extent (so the diameter scales by the outline's ratio). */
+static void geom_other_spheroid(const struct fit *f, const struct geom *base, struct geom *g)
+{
+	double view[3], across[3], rho = base->outline_ratio;
+
+	*g = *base;
+	for (int k = 0; k < 3; k++)
+		view[k] = f->cam.pos[k] - base->pos[k];
+	normalize3(view);
+	cross3(view, base->outline_axis, across);
+	normalize3(across);
+	memcpy(g->outline_axis, across, sizeof(across));
+	g->outline_ratio = 1 / rho;
+	g->shape = base->shape == RENDER_SHAPE_OVAL ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_OVAL;
+	/* oval → button: the equator was the minor extent d, now the major d·ρ (ρ > 1); button →
+	 * oval: the major extent d, now the minor d·ρ (ρ < 1) */
+	g->diameter = base->diameter * rho;
+	g->lean_rad = 0;
+	g->axis_ratio = g->outline_ratio;
+	frame_from_axis(g->outline_axis, g->orient);
+}
+
+/* what the lean and end-on searches' objectives take */
+struct shape_search {
+	struct fit *f;
+	struct geom base;
+};
+
+static double nlopt_lean(unsigned n, const double *x, double *grad, void *data)
+{
+	struct shape_search *ls = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	if (!geom_lean(ls->f, &ls->base, x[0], &g))
+		return HUGE_VAL;
+	return eval_geometry(ls->f, &g);
+}
+
+static int refine_lean(struct fit *f, double chi_now, double *best);
+
+/* A spheroid of ratio a (polar over equatorial) whose axis points at the camera, tilted off the
+ * view by (tx, ty) along the image's right and up: its silhouette is the equator's circle
+ * (exactly so end-on, ρ = √(a² sin²θ + cos²θ) at a tilt θ), so a round outline may hide an
+ * oval or a button seen along its axis. a = 1 is the sphere. */
+static void geom_end_on(const struct fit *f, const struct geom *base, double a, double tx,
+			double ty, struct geom *g)
+{
+	double view[3], u[3], right[3], up[3], d;
+
+	*g = *base;
+	g->end_on = true;
+	g->end_on_tilt[0] = tx;
+	g->end_on_tilt[1] = ty;
+	g->lean_rad = 0;
+	g->axis_ratio = a;
+	g->shape = a > 1 ? RENDER_SHAPE_OVAL : a < 1 ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_SPHERE;
+	for (int k = 0; k < 3; k++)
+		view[k] = f->cam.pos[k] - base->pos[k];
+	normalize3(view);
+	d = dot3(f->cam.right, view);
+	for (int k = 0; k < 3; k++)
+		right[k] = f->cam.right[k] - d * view[k];
+	normalize3(right);
+	cross3(view, right, up);
+	for (int k = 0; k < 3; k++)
+		u[k] = view[k] + tx * right[k] + ty * up[k];
+	normalize3(u);
+	frame_from_axis(u, g->orient);
+}
+
+static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data)
+{
+	struct shape_search *es = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	geom_end_on(es->f, &es->base, exp(x[0]), x[1], x[2], &g);
+	return eval_geometry(es->f, &g);
+}
+
+/* COBYLA on ln a and the axis's tilt off the view from x (budget evaluations, first steps
+ * `step`); f->g and the images end at the best of it and chi_now's state (*chi). */
+static int end_on_optimize(struct fit *f, const struct geom *base, double x[3],
+			   const double step[3], int budget, double chi_now, double *chi)
+{
+	struct shape_search es = { .f = f, .base = *base };
+	double lb[3] = { log(LEAN_RATIO_MIN), -END_ON_TILT_MAX, -END_ON_TILT_MAX };
+	double ub[3] = { log(LEAN_RATIO_MAX), END_ON_TILT_MAX, END_ON_TILT_MAX };
+	double x0[3] = { x[0], x[1], x[2] }, minf;
+	struct geom g;
+	int err = cobyla(f, 3, x, lb, ub, step, END_ON_XTOL, budget, nlopt_end_on, &es, &minf);
+
+	if (err)
+		return err;
+	if (!(minf < chi_now))
+		memcpy(x, x0, sizeof(x0));
+	geom_end_on(f, base, exp(x[0]), x[1], x[2], &g);
+	*chi = eval_geometry(f, &g);
+	return f->err;
+}
+
+/* A round silhouette's spheroid seen along its axis (geom_end_on): the sphere's chi-square
+ * against an oblate and a prolate one end-on; where either explains the frames better, COBYLA
+ * on the ratio and the axis's tilt from the better. A sphere's frames keep the sphere. */
+static int search_end_on(struct fit *f, double chi_sphere, double *best)
+{
+	const double probe[2] = { END_ON_PROBE_OBLATE, END_ON_PROBE_PROLATE };
+	double x[3] = { 0, 0, 0 }, step[3] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
+	struct geom base = f->g, g;
+	int err;
+
+	*best = chi_sphere;
+	if (f->g.shape != RENDER_SHAPE_SPHERE)
+		return 0;
+	for (int k = 0; k < 2; k++) {
+		double chi;
+
+		geom_end_on(f, &base, probe[k], 0, 0, &g);
+		chi = eval_geometry(f, &g);
+		if (f->err)
+			return f->err;
+		if (chi < chi_best) {
+			chi_best = chi;
+			x[0] = log(probe[k]);
+		}
+	}
+	if (x[0] == 0) {
+		/* the sphere it is: its images again */
+		*best = eval_geometry(f, &base);
+		return f->err;
+	}
+	err = end_on_optimize(f, &base, x, step, END_ON_EVALUATIONS, chi_best, best);
+	if (!err && !(*best < chi_sphere))
+		*best = eval_geometry(f, &base);
+	return err ? err : f->err;
+}
+
+/* The spheroid's lean out of the image plane, which the outline cannot tell (a silhouette of
+ * ratio ρ is a spheroid of ratio ρ in the plane or a longer one leaning; ±θ alike; and an
+ * oblate one as well as a prolate one, geom_other_spheroid) but the shading can: every image
+ * is rendered at each lean of a LEAN_STEP_RAD grid both ways for both spheroids (the linear
+ * parameters solved, the roughness held), then COBYLA refines the best within a step of it.
+ * f->g and the images end at the best. A sphere has none. */
+static int search_lean(struct fit *f, double *best)
+{
+	struct geom hyp[2], won, g;
+	double chi_best = HUGE_VAL, lean_best = 0;
+	int kmax = (int)floor(LEAN_MAX_RAD / LEAN_STEP_RAD + 1e-9);
+
+	if (f->g.shape != RENDER_SHAPE_OVAL && f->g.shape != RENDER_SHAPE_BUTTON)
+		return 0;
+	hyp[0] = f->g;
+	hyp[0].lean_rad = 0;
+	geom_other_spheroid(f, &hyp[0], &hyp[1]);
+	won = hyp[0];
+	for (int h = 0; h < 2; h++)
+		for (int k = -kmax; k <= kmax; k++) {
+			double chi;
+
+			if (!geom_lean(f, &hyp[h], k * LEAN_STEP_RAD, &g))
+				continue;
+			chi = eval_geometry(f, &g);
+			if (f->err)
+				return f->err;
+			if (chi < chi_best) {
+				chi_best = chi;
+				lean_best = k * LEAN_STEP_RAD;
+				won = hyp[h];
+			}
+		}
+	if (!geom_lean(f, &won, lean_best, &g))
+		return -EIO;
+	f->g = g;
+	return refine_lean(f, chi_best, best);
+}
+
+/* COBYLA on the lean within a grid step of the current one, the spheroid kept; f->g and the
+ * images end at the best (chi_now: the chi-square at the current lean). */
+static int refine_lean(struct fit *f, double chi_now, double *best)
+{
+	struct shape_search ls = { .f = f, .base = f->g };
+	double x[1], lb[1], ub[1], step[1] = { 0.5 * LEAN_STEP_RAD }, minf;
+	double lean_now = f->g.lean_rad;
+	struct geom g;
+	int err;
+
+	if (f->g.end_on) {
+		double xe[3] = { log(f->g.axis_ratio), f->g.end_on_tilt[0], f->g.end_on_tilt[1] };
+		double se[3] = { 0.03, 0.05, 0.05 };
+
+		return end_on_optimize(f, &f->g, xe, se, END_ON_EVALUATIONS / 2, chi_now, best);
+	}
+	if (f->g.shape != RENDER_SHAPE_OVAL && f->g.shape != RENDER_SHAPE_BUTTON)
+		return 0;
+	x[0] = lean_now;
+	lb[0] = lean_now - LEAN_STEP_RAD;
+	ub[0] = lean_now + LEAN_STEP_RAD;
+	err = cobyla(f, 1, x, lb, ub, step, LEAN_XTOL_RAD, LEAN_REFINE_EVALUATIONS, nlopt_lean, &ls,
+		     &minf);
+	if (err)
+		return err;
+	if (!(minf < chi_now))
+		x[0] = lean_now;
+	if (!geom_lean(f, &ls.base, x[0], &g))
+		return -EIO;
+	*best = eval_geometry(f, &g);
+	return f->err;
+}
+
 /* ---- the grain: the normal's tilt per pixel --------------------------------------------- */
 
 
@@ -2560,7 +2858,8 @@ static void geom_from_measurement(const struct fit *f, const struct pearl_measur
 		minor[k] = -sin(phi) * f->cam.right[k] - cos(phi) * f->cam.up[k];
 	}
 	if (m->minor_px > 0 && m->major_px > m->minor_px &&
-	    (m->shape == SHAPE_OVAL || m->shape == SHAPE_DROP || m->shape == SHAPE_BUTTON)) {
+	    (m->shape == SHAPE_OVAL || m->shape == SHAPE_DROP || m->shape == SHAPE_BUTTON ||
+	     m->shape == SHAPE_NEAR_ROUND)) {
 		double ratio = m->major_px / m->minor_px;
 
 		if (m->shape == SHAPE_BUTTON) {
@@ -2568,13 +2867,15 @@ static void geom_from_measurement(const struct fit *f, const struct pearl_measur
 			g->shape = RENDER_SHAPE_BUTTON;
 			g->axis_ratio = 1 / ratio;
 			g->diameter = m->major_px * mm_per_px;
-			frame_from_axis(minor, g->orient);
+			memcpy(g->outline_axis, minor, sizeof(minor));
 		} else {
 			g->shape = RENDER_SHAPE_OVAL;
 			g->axis_ratio = ratio;
 			g->diameter = m->minor_px * mm_per_px;
-			frame_from_axis(major, g->orient);
+			memcpy(g->outline_axis, major, sizeof(major));
 		}
+		g->outline_ratio = g->axis_ratio;
+		frame_from_axis(g->outline_axis, g->orient);
 	} else {
 		for (int k = 0; k < 3; k++)
 			g->orient[k][k] = 1;
@@ -3886,6 +4187,17 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (err)
 			return err;
 	}
+	/* the lean, which only the shading tells, once the outline sits */
+	if (o->fit_lean) {
+		if (!o->refine_geometry)
+			chi = eval_geometry(f, &f->g);
+		if (f->g.shape != RENDER_SHAPE_SPHERE)
+			err = search_lean(f, &chi);
+		else if (f->try_end_on)
+			err = search_end_on(f, chi, &chi);
+		if (err)
+			return err;
+	}
 	err = scan_bank(f, -1, t_nm, t_sd);
 	if (err)
 		return err;
@@ -3917,6 +4229,16 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	 * body's brightness with the rest */
 	if (o->refine_geometry) {
 		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
+		if (err)
+			return err;
+	}
+	/* the lean again, both spheroids: the first search's shading was far from the frames
+	 * (its χ² hundreds of times the noise's), enough to place the lean but not always to
+	 * tell an oval from a button */
+	if (o->fit_lean) {
+		if (!o->refine_geometry)
+			chi = eval_geometry(f, &f->g);
+		err = f->g.end_on ? refine_lean(f, chi, &chi) : search_lean(f, &chi);
 		if (err)
 			return err;
 	}
@@ -4110,6 +4432,14 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 
 	/* the fitted pearl */
 	model_pearl(f, &f->g, &r->pearl);
+	if (f->g.shape != RENDER_SHAPE_SPHERE) {
+		double view[3], axis[3] = { f->g.orient[0][2], f->g.orient[1][2], f->g.orient[2][2] };
+
+		for (int k = 0; k < 3; k++)
+			view[k] = f->cam.pos[k] - f->g.pos[k];
+		normalize3(view);
+		r->axis_out_of_plane_deg = asin(fmin(1, fabs(dot3(axis, view)))) * 180 / M_PI;
+	}
 	r->pearl.tables = NULL;
 	r->pearl.roughness_m = m; /* with the grain, which broadens it back */
 	{
@@ -4132,6 +4462,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	 * √(6 / N) of the rms of N independent features (N ≈ 300 grain features of 0.4 mm
 	 * on the visible half of an 8 mm pearl: 0.14) */
 	shape_limit = opt->shape_tilt_limit_rad + SHAPE_GRAIN_SHARE * sigma_t;
+	f->shape_refused = !(r->shape_tilt_rad <= shape_limit);
 	if (r->sharpness_ratio < opt->focus_limit) {
 		/* a blur bends the tilt field too, and a shape the model lacks softens the
 		 * fitted outline: when both checks fail the message says so */
@@ -4187,13 +4518,42 @@ int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 	    input->frame_count > PEARL_FIT_MAX_PATTERNS)
 		return -EINVAL;
 	if (input_usable(rig, bank, input, r)) {
+		bool again;
+
 		memset(&f, 0, sizeof(f));
 		f.rig = rig;
 		f.bank = bank;
 		f.opt = &opt;
 		err = fit_run(&f, input, r);
 		r->evaluations = f.evals;
+		/* a round outline the sphere does not explain in shape: it may be a spheroid
+		 * seen along its axis, searched only then (the search's extra freedom would
+		 * otherwise trade a sphere's shape against its roughness early in the fit);
+		 * its fit is taken when it is graded */
+		again = !err && opt.fit_lean && f.shape_refused && f.g.shape == RENDER_SHAPE_SPHERE &&
+			!f.g.end_on;
 		fit_free(&f);
+		if (again) {
+			struct pearl_fit_result *r2 = malloc(sizeof(*r2));
+
+			if (!r2)
+				return -ENOMEM;
+			result_init(r2);
+			memset(&f, 0, sizeof(f));
+			f.rig = rig;
+			f.bank = bank;
+			f.opt = &opt;
+			f.try_end_on = true;
+			err = fit_run(&f, input, r2);
+			r2->evaluations = r->evaluations + f.evals;
+			fit_free(&f);
+			if (!err && r2->status == FIT_OK)
+				*r = *r2;
+			else
+				r->evaluations = r2->evaluations;
+			free(r2);
+			err = err == -ENOMEM ? err : 0;
+		}
 		if (err == -ENOMEM) {
 			result_init(r);
 			return err;

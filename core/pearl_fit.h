@@ -87,6 +87,8 @@ struct pearl_fit_options {
 	bool free_highlight;       /* fit a highlight scale too (default false: the highlight is
 				    * physical, strength 1) */
 	bool refine_geometry;      /* refine centre and diameter from the images; default true */
+	bool fit_lean;             /* a spheroid's lean out of the image plane (and its own axis
+				    * ratio with it) from the shading; default true */
 	bool grain_normals;        /* estimate the grain's normal tilt per pixel from the
 				    * frames (photometric stereo about the smooth model) and refit
 				    * the roughness with it; default true */
@@ -190,6 +192,8 @@ struct pearl_fit_result {
 					   * tilt field's fine part (pearl_fit.c tilt_split) */
 	double shape_tilt_rad;            /* rms per axis of its smooth part (a quadratic over the
 					   * image): what the sphere or spheroid does not explain */
+	double axis_out_of_plane_deg;     /* the fitted spheroid's axis out of the image plane
+					   * (0 in it, 90 along the view; 0 for a sphere) */
 	double highlight_scale;           /* 1 unless free_highlight */
 	/* the reduced chi-square with the variance of each value raised by what the grain's
 	 * per-pixel tilt estimate leaves unexplained, counted robustly (Huber: values beyond 8σ

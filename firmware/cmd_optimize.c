@@ -687,7 +687,7 @@ static double expected_accuracy(struct ctx *c, const double *sigma, int count)
 		sim_population_draw(&c->cfg->population, c->a.seed, (uint64_t)i, &t);
 		memset(&in, 0, sizeof(in));
 		in.diameter_mm = t.pearl.diameter_mm;
-		in.shape = grader_truth_shape(&t.pearl);
+		in.shape = grader_pearl_shape(&t.pearl);
 		for (int k = 0; k < 3; k++)
 			in.albedo_rgb[k] = t.pearl.body_rgb[k] * t.pearl.diffuse_strength;
 		in.roughness_m = t.pearl.roughness_m;

@@ -484,10 +484,17 @@ void grader_inputs_from_fit(const struct grader *g, const struct pearl_fit_resul
 	in->blemish_density_per_mm2 = fit->param[FIT_BLEMISH_DENSITY_PER_MM2].value;
 }
 
-enum pearl_shape_class grader_truth_shape(const struct render_pearl *p)
+/* min(r, 1/r) of a spheroid's axis ratio r; 1 for a sphere */
+static double pearl_roundness(const struct render_pearl *p)
 {
-	double r = p->axis_ratio > 0 ? p->axis_ratio : 1.0;
-	double roundness = r < 1 ? r : 1 / r;
+	double r = p->shape != RENDER_SHAPE_SPHERE && p->axis_ratio > 0 ? p->axis_ratio : 1.0;
+
+	return r < 1 ? r : 1 / r;
+}
+
+enum pearl_shape_class grader_pearl_shape(const struct render_pearl *p)
+{
+	double roundness = pearl_roundness(p);
 
 	if (p->shape == RENDER_SHAPE_BAROQUE)
 		return p->relief_amplitude >= 0.2 ? SHAPE_BAROQUE : SHAPE_SEMI_BAROQUE;
@@ -505,6 +512,14 @@ enum pearl_shape_class grader_truth_shape(const struct render_pearl *p)
 	}
 }
 
+enum pearl_shape_class grader_graded_shape(enum pearl_shape_class measured,
+					   const struct render_pearl *fitted)
+{
+	if (measured == SHAPE_DROP || measured == SHAPE_SEMI_BAROQUE || measured == SHAPE_BAROQUE)
+		return measured;
+	return grader_pearl_shape(fitted);
+}
+
 int grader_truth_inputs(const struct grader *g, const struct sim_pearl_truth *truth,
 			struct grade_inputs *in)
 {
@@ -514,7 +529,7 @@ int grader_truth_inputs(const struct grader *g, const struct sim_pearl_truth *tr
 
 	memset(in, 0, sizeof(*in));
 	in->diameter_mm = p->diameter_mm;
-	in->shape = grader_truth_shape(p);
+	in->shape = grader_pearl_shape(p);
 	for (int c = 0; c < 3; c++)
 		in->albedo_rgb[c] = p->body_rgb[c] * p->diffuse_strength;
 	grader_body_rgb_normal(g, truth->nacre.aragonite_nm, body);
@@ -632,7 +647,9 @@ int grader_grade_frames(const struct grader *g, const struct image *const *frame
 	if (out->fitted) {
 		double m_rough = out->fit.param[FIT_ROUGHNESS_M].value;
 
-		grader_inputs_from_fit(g, &out->fit, out->measurement.shape, &out->inputs);
+		grader_inputs_from_fit(g, &out->fit,
+				       grader_graded_shape(out->measurement.shape, &out->fit.pearl),
+				       &out->inputs);
 		out->ln_m_stderr = m_rough > 0 ? out->fit.param[FIT_ROUGHNESS_M].stderr_ / m_rough :
 						 INFINITY;
 	}
@@ -993,7 +1010,12 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 		fputs("},\"shape\":{\"class\":", f);
 		cli_json_string(f, vision_shape_name(r->grade.shape));
 		fputs(",\"score\":", f);
-		cli_json_number(f, m->roundness);
+		cli_json_number(f, pearl_roundness(&r->fit.pearl));
+		fputs(",\"axis_ratio\":", f);
+		cli_json_number(f, r->fit.pearl.shape == RENDER_SHAPE_SPHERE ? 1 :
+								    r->fit.pearl.axis_ratio);
+		fputs(",\"axis_out_of_image_plane_deg\":", f);
+		cli_json_number(f, r->fit.axis_out_of_plane_deg);
 		fputs("},\"body_colour\":", f);
 		json_colour(f, r->grade.body_colour, r->grade.body_lch, r->inputs.albedo_rgb);
 		fputs(",\"overtone\":", f);

@@ -312,26 +312,52 @@ static void test_truth_shape_classes(void **state)
 	memset(&p, 0, sizeof(p));
 	p.axis_ratio = 1;
 	p.shape = RENDER_SHAPE_SPHERE;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_ROUND);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_ROUND);
 	p.shape = RENDER_SHAPE_OVAL;
 	p.axis_ratio = 1.2;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_OVAL);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_OVAL);
 	p.axis_ratio = 1.01;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_ROUND);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_ROUND);
 	p.axis_ratio = 1.05;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_NEAR_ROUND);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_NEAR_ROUND);
 	p.shape = RENDER_SHAPE_BUTTON;
 	p.axis_ratio = 0.8;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_BUTTON);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_BUTTON);
 	p.shape = RENDER_SHAPE_DROP;
 	p.axis_ratio = 1.2;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_DROP);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_DROP);
 	p.shape = RENDER_SHAPE_BAROQUE;
 	p.axis_ratio = 1;
 	p.relief_amplitude = 0.1;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_SEMI_BAROQUE);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_SEMI_BAROQUE);
 	p.relief_amplitude = 0.22;
-	assert_int_equal(grader_truth_shape(&p), SHAPE_BAROQUE);
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_BAROQUE);
+}
+
+/* The graded class is the fitted spheroid's, whatever its outline looked like (an oval leaning
+ * towards the camera outlines near-round, a button's ellipse passes for an oval's), but a
+ * drop's or a baroque outline stays the station's: the fit models a drop as an oval. */
+static void test_graded_shape(void **state)
+{
+	struct render_pearl p;
+
+	(void)state;
+	memset(&p, 0, sizeof(p));
+	p.shape = RENDER_SHAPE_OVAL;
+	p.axis_ratio = 1.3;
+	assert_int_equal(grader_graded_shape(SHAPE_NEAR_ROUND, &p), SHAPE_OVAL);
+	assert_int_equal(grader_graded_shape(SHAPE_ROUND, &p), SHAPE_OVAL);
+	p.shape = RENDER_SHAPE_BUTTON;
+	p.axis_ratio = 0.8;
+	assert_int_equal(grader_graded_shape(SHAPE_OVAL, &p), SHAPE_BUTTON);
+	p.shape = RENDER_SHAPE_SPHERE;
+	p.axis_ratio = 1;
+	assert_int_equal(grader_graded_shape(SHAPE_NEAR_ROUND, &p), SHAPE_ROUND);
+	p.shape = RENDER_SHAPE_OVAL;
+	p.axis_ratio = 1.2;
+	assert_int_equal(grader_graded_shape(SHAPE_DROP, &p), SHAPE_DROP);
+	assert_int_equal(grader_graded_shape(SHAPE_SEMI_BAROQUE, &p), SHAPE_SEMI_BAROQUE);
+	assert_int_equal(grader_graded_shape(SHAPE_BAROQUE, &p), SHAPE_BAROQUE);
 }
 
 static void test_truth_inputs(void **state)
@@ -789,6 +815,7 @@ int main(void)
 		cmocka_unit_test(test_noise_model_matches_sensor),
 		cmocka_unit_test(test_bank_and_body_colour),
 		cmocka_unit_test(test_truth_shape_classes),
+		cmocka_unit_test(test_graded_shape),
 		cmocka_unit_test(test_truth_inputs),
 		cmocka_unit_test(test_station_grades_a_pearl),
 		cmocka_unit_test(test_empty_seat_is_ungradable),

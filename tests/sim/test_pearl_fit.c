@@ -1039,20 +1039,39 @@ static void test_perturbed_frames(void **state)
 	}
 }
 
-/* A shape the model does not have: an oval pearl whose axis leans 45° out of the image plane
- * (its outline an ellipse of ratio ≈ 1.15; the fit's spheroid lies in the plane). The grain's
- * tilt field takes up the shading's misfit as a tilt smooth over the whole pearl, and the
- * fit says so instead of grading it; a grainy sphere's field has no such part. */
+/* The pearl's orientation: its axis (the renderer's local z) leaning lean_deg out of the image
+ * plane towards the camera (+z), its projection on the image plane at az_deg from x. */
+static void orient_axis(double lean_deg, double az_deg, double r[3][3])
+{
+	double l = lean_deg * M_PI / 180, a = az_deg * M_PI / 180;
+	double u[3] = { cos(l) * cos(a), cos(l) * sin(a), sin(l) };
+	double ax[3] = { -u[1], u[0], 0 }, n = hypot(ax[0], ax[1]); /* z × u */
+
+	for (int k = 0; k < 3; k++)
+		ax[k] /= n;
+	render_rotation_axis_angle(ax, acos(u[2]) * 180 / M_PI, r);
+}
+
+/* A shape the model does not have: the fit without the lean (fit_lean false) takes an oval
+ * pearl whose axis leans 45° out of the image plane (its outline an ellipse of ratio ≈ 1.15)
+ * for a spheroid in the plane. The grain's tilt field takes up the shading's misfit as a tilt
+ * smooth over the whole pearl, and the fit says so instead of grading it; a grainy sphere's
+ * field has no such part. */
 static void test_shape_not_the_models(void **state)
 {
 	const double axis[3] = { 1, 0, 0 };
 	double sphere_tilt = 0;
+	struct pearl_fit_options opt;
 
 	(void)state;
+	pearl_fit_options_default(&opt);
+	opt.fit_lean = false;
 	for (int k = 0; k < 2; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
 		struct pearl_fit_result r;
+		struct image fr[NPAT];
+		struct pearl_fit_input in;
 
 		pearl_truth(20 + k, 0.4, k ? 0.3 : 0.8, 0, &t, &tab);
 		if (k) {
@@ -1060,7 +1079,10 @@ static void test_shape_not_the_models(void **state)
 			t.pearl.axis_ratio = 1.3;
 			render_rotation_axis_angle(axis, 45, t.pearl.orientation);
 		}
-		fit_truth(&t, &tab, NULL, NULL, NONE, 30 + k, false, &r);
+		make_frames(&t, &tab, NULL, NULL, NONE, 30 + k, fr);
+		make_input(fr, &in);
+		assert_int_equal(pearl_fit(&rig, &bank, &in, &opt, &r), 0);
+		free_frames(fr);
 		if (getenv("FIT_DEBUG"))
 			fprintf(stderr, "shape: %s %s tilt %.3f grain %.3f\n",
 				pearl_fit_status_name(r.status), r.reason, r.shape_tilt_rad,
@@ -1076,6 +1098,58 @@ static void test_shape_not_the_models(void **state)
 			assert_non_null(strstr(r.reason, "shape"));
 			assert_true(r.shape_tilt_rad > 3 * sphere_tilt);
 		}
+		nacre_tables_free(&tab);
+	}
+}
+
+/* Spheroids leaning out of the image plane, which their outlines cannot tell (search_lean,
+ * search_end_on): an oval leaning 45° and 70° (its outline near-round, ratio 1.05), a button
+ * leaning away from the camera (its elliptical outline the station takes for an oval's), an
+ * oval and a button seen along their axes and one 65° off it (round outlines), and a sphere.
+ * Each is fitted with its own shape, ratio and axis (up to the axis's sign) and graded as a
+ * sphere would be (check_fit); the smooth part of the grain's tilt field stays within the
+ * limit that refuses the model without the lean (test_shape_not_the_models). End-on, only the
+ * shading's curvature tells the ratio, and less sharply. */
+static void test_spheroid_lean(void **state)
+{
+	const struct {
+		enum render_shape shape;
+		double ratio, lean_deg, az_deg, ratio_tol;
+	} c[] = {
+		{ RENDER_SHAPE_OVAL, 1.3, 45, 0, 0.03 },
+		{ RENDER_SHAPE_OVAL, 1.3, 70, 0, 0.03 },
+		{ RENDER_SHAPE_BUTTON, 0.7, -20, 110, 0.03 },
+		{ RENDER_SHAPE_OVAL, 1.3, 90, 0, 0.08 },
+		{ RENDER_SHAPE_BUTTON, 0.75, 90, 0, 0.05 },
+		{ RENDER_SHAPE_BUTTON, 0.85, 65, 200, 0.05 },
+		{ RENDER_SHAPE_SPHERE, 1, 0, 0, 0 },
+	};
+
+	(void)state;
+	for (size_t k = 0; k < sizeof(c) / sizeof(c[0]); k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r;
+		double dot = 0, axis_err_deg;
+
+		pearl_truth(40 + k, 0.4 + 0.05 * k, 0.3, 0, &t, &tab);
+		t.pearl.shape = c[k].shape;
+		t.pearl.axis_ratio = c[k].ratio;
+		orient_axis(c[k].lean_deg, c[k].az_deg, t.pearl.orientation);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 50 + k, false, &r);
+		for (int q = 0; q < 3; q++)
+			dot += r.pearl.orientation[q][2] * t.pearl.orientation[q][2];
+		axis_err_deg = acos(fmin(1, fabs(dot))) * 180 / M_PI;
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "lean %zu: shape %d ratio %.3f/%.3f axis off %.1f deg tilt %.3f\n",
+				k, (int)r.pearl.shape, r.pearl.axis_ratio, c[k].ratio, axis_err_deg,
+				r.shape_tilt_rad);
+		check_fit(&t, &r);
+		assert_int_equal(r.pearl.shape, c[k].shape);
+		assert_true(fabs(r.pearl.axis_ratio - c[k].ratio) <= c[k].ratio_tol);
+		if (c[k].shape != RENDER_SHAPE_SPHERE)
+			assert_true(axis_err_deg < 3);
+		assert_true(r.shape_tilt_rad < 0.02);
 		nacre_tables_free(&tab);
 	}
 }
@@ -1198,8 +1272,12 @@ int main(void)
 		cmocka_unit_test(test_grain_tilt_on_highlight),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
+		cmocka_unit_test(test_spheroid_lean),
 		cmocka_unit_test(test_baroque_not_fitted),
 	};
 
+	/* TEST_FILTER=name (cmocka's wildcards) runs only the tests it matches */
+	if (getenv("TEST_FILTER"))
+		cmocka_set_test_filter(getenv("TEST_FILTER"));
 	return cmocka_run_group_tests(tests, group_setup, group_teardown);
 }
