@@ -2326,6 +2326,20 @@ static double tilt_value_weight(double w, double spec, double m)
 	return 1 / (1 / w + (TILT_HIGHLIGHT_REL * spec) * (TILT_HIGHLIGHT_REL * spec));
 }
 
+/* The samples again with f->tilt (apply_tilt), their images, and the linear solve. */
+static int tilt_render(struct fit *f)
+{
+	int err = sample_geometry(f, &f->g);
+
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (!err)
+		solve_linear(f);
+	return err;
+}
+
 static int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 {
 	size_t nv = (size_t)f->P * f->ns * 3;
@@ -2438,14 +2452,7 @@ static int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long 
 		}
 	*var_mean = n ? vsum / n / 4.2 : 0;
 	*npix = n;
-	/* the images with the new tilt */
-	err = sample_geometry(f, &f->g);
-	if (!err)
-		err = render_static(f);
-	if (!err)
-		err = render_specular(f);
-	if (!err)
-		solve_linear(f);
+	err = tilt_render(f); /* the images with the new tilt */
 out:
 	free(m0);
 	free(m1);
@@ -3999,13 +4006,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 			/* the tilt explains nothing and is no more than its noise: a smooth
 			 * pearl, and the tilt only noise */
 			memset(f->tilt, 0, sizeof(float) * 3 * (size_t)f->npx);
-			err = sample_geometry(f, &f->g);
-			if (!err)
-				err = render_static(f);
-			if (!err)
-				err = render_specular(f);
-			if (!err)
-				solve_linear(f);
+			err = tilt_render(f);
 			tilt_var = 0;
 			break;
 		}
