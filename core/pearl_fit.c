@@ -3526,7 +3526,17 @@ static int compare_float(const void *a, const void *b)
 	return (x > y) - (x < y);
 }
 
-static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double *area_mm2)
+/* A spot blemish_scan found: its centre pixel and surface point (from the pearl's centre,
+ * mm). */
+struct blemish_spot {
+	int x, y;
+	double pos_mm[3];
+};
+
+/* The search (above): spots with β̂ ≥ beta_min, up to max of them into spots (NULL: none
+ * kept); with mark, their pixels leave the final chi-square. *count is every spot found. */
+static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double explained_min,
+			int mark, struct blemish_spot *spots, int max, int *count, double *area_mm2)
 {
 	struct blemish_data bd = { NULL, NULL, NULL, NULL, NULL, f->P * 3 };
 	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
@@ -3663,10 +3673,18 @@ static int estimate_blemishes(struct fit *f, double zone_cos, int *count, double
 						e = ee;
 					}
 				}
-			if (!(b >= BLEMISH_BETA_MIN && b <= BLEMISH_BETA_MAX &&
-			      e >= BLEMISH_EXPLAINED && b / s >= BLEMISH_Z * kappa))
+			if (!(b >= beta_min && b <= BLEMISH_BETA_MAX &&
+			      e >= explained_min && b / s >= BLEMISH_Z * kappa))
 				continue;
+			if (spots && n < max) {
+				spots[n].x = x;
+				spots[n].y = y;
+				for (int k = 0; k < 3; k++)
+					spots[n].pos_mm[k] = bd.p[3 * px + k];
+			}
 			n++;
+			if (!mark)
+				continue;
 			/* the spot's pixels leave the final chi-square: the smooth model has no
 			 * spots */
 			for (int dy = -2; dy <= 2; dy++)
@@ -3694,6 +3712,167 @@ out:
 	return err;
 }
 
+/* The per-pixel tilt (tilt_step) takes up part of a spot's dimming — the spot's pixels fit
+ * the tilt that best darkens their lights, smoothed onto the surround — so a spot on a grainy
+ * pearl came out at β̂ ≈ 0.2–0.4 (and a low share explained), below BLEMISH_BETA_MIN, where a
+ * heavy grain's blob of a spot's size comes out too (bench_grade 60 none 2024: 3 central
+ * spots on light grain missed; a floor of 0.2 read a clean pearl of grain 0.85 as spotted).
+ * So with a tilt estimate a first search takes candidates down to BLEMISH_CAND_BETA_MIN and
+ * BLEMISH_CAND_EXPLAINED; their pixels (those whose surface point lies within the spot's
+ * radius plus BLEMISH_MASK_MARGIN_PX of the candidate's: the smoothing's reach) get their
+ * surround's tilt instead of their own (inverse squared distance over the estimated pixels
+ * up to BLEMISH_FILL_PX beyond), and with the images rendered again the search that counts
+ * sees a spot's whole signature (β̂ ≈ 1, the spot left out of the tilt's fit) and a grain
+ * blob its own unexplained tilt, which a spot's term does not explain. The candidates the
+ * second search does not confirm (no spot within BLEMISH_SEP pixels) get their own tilt
+ * back, so the chi-square is the estimate's. */
+#define BLEMISH_CAND_BETA_MIN 0.15
+#define BLEMISH_CAND_EXPLAINED 0.1
+#define BLEMISH_MASK_MARGIN_PX 1.5
+#define BLEMISH_FILL_PX 3
+#define BLEMISH_CAND_MAX 64
+
+/* Set mask[px] = 1 for the pixels of spots sp[0..n) (their surface points within the
+ * spot's radius plus the margin of the spot's); returns how many it set. */
+static int blemish_mask(const struct fit *f, const struct blemish_spot *sp, int n,
+			unsigned char *mask)
+{
+	double reach = BLEMISH_RADIUS_MM + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r;
+	int win = (int)ceil(reach / f->mm_per_px_r) + 1, set = 0;
+
+	for (int k = 0; k < n; k++)
+		for (int dy = -win; dy <= win; dy++)
+			for (int dx = -win; dx <= win; dx++) {
+				int x = sp[k].x + dx, y = sp[k].y + dy, i;
+				double d2 = 0;
+
+				if (x < 0 || y < 0 || x >= f->cw || y >= f->ch)
+					continue;
+				i = f->pix_smp[y * f->cw + x];
+				if (i < 0 || mask[y * f->cw + x])
+					continue;
+				for (int c = 0; c < 3; c++) {
+					double e = f->smp[i].pos_mm[c] - sp[k].pos_mm[c];
+
+					d2 += e * e;
+				}
+				if (d2 <= reach * reach) {
+					mask[y * f->cw + x] = 1;
+					set++;
+				}
+			}
+	return set;
+}
+
+/* The masked pixels' tilt from the estimated pixels about them: inverse squared distance
+ * within the mask's reach plus BLEMISH_FILL_PX (zero where none). */
+static int blemish_fill(struct fit *f, const unsigned char *mask)
+{
+	int r = (int)ceil((BLEMISH_RADIUS_MM + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r) /
+			  f->mm_per_px_r) + 1 + BLEMISH_FILL_PX;
+	float *out = malloc(sizeof(float) * 3 * (size_t)f->npx);
+
+	if (!out)
+		return -ENOMEM;
+	for (int px = 0; px < f->npx; px++) {
+		int x = px % f->cw, y = px / f->cw;
+		double acc[3] = { 0, 0, 0 }, wsum = 0;
+
+		if (!mask[px])
+			continue;
+		for (int dy = -r; dy <= r; dy++)
+			for (int dx = -r; dx <= r; dx++) {
+				int xx = x + dx, yy = y + dy, q;
+				const float *t;
+				double wk;
+
+				if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch)
+					continue;
+				q = yy * f->cw + xx;
+				t = f->tilt + (size_t)q * 3;
+				if (mask[q] || (t[0] == 0 && t[1] == 0 && t[2] == 0))
+					continue;
+				wk = 1.0 / (dx * dx + dy * dy);
+				for (int c = 0; c < 3; c++)
+					acc[c] += wk * t[c];
+				wsum += wk;
+			}
+		for (int c = 0; c < 3; c++)
+			out[(size_t)px * 3 + c] = wsum > 0 ? (float)(acc[c] / wsum) : 0;
+	}
+	for (int px = 0; px < f->npx; px++)
+		if (mask[px])
+			memcpy(f->tilt + (size_t)px * 3, out + (size_t)px * 3, sizeof(float) * 3);
+	free(out);
+	return 0;
+}
+
+/* The spots (count) in the usable zone of area_mm2; untilt: with the candidates' tilt
+ * taken out first (above). */
+static int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
+			      double *area_mm2)
+{
+	struct blemish_spot cand[BLEMISH_CAND_MAX], found[BLEMISH_CAND_MAX];
+	unsigned char *mask = NULL, *spot = NULL;
+	float *keep = NULL;
+	int nc = 0, nf, restored = 0, err = 0;
+
+	if (untilt)
+		err = blemish_scan(f, zone_cos, BLEMISH_CAND_BETA_MIN, BLEMISH_CAND_EXPLAINED, 0,
+				   cand, BLEMISH_CAND_MAX, &nc, area_mm2);
+	if (err)
+		return err;
+	nc = nc < BLEMISH_CAND_MAX ? nc : BLEMISH_CAND_MAX;
+	if (nc) {
+		mask = calloc((size_t)f->npx, 1);
+		keep = malloc(sizeof(float) * 3 * (size_t)f->npx);
+		if (!mask || !keep) {
+			err = -ENOMEM;
+			goto out;
+		}
+		memcpy(keep, f->tilt, sizeof(float) * 3 * (size_t)f->npx);
+		blemish_mask(f, cand, nc, mask);
+		err = blemish_fill(f, mask);
+		if (!err)
+			err = tilt_render(f);
+		if (err)
+			goto out;
+	}
+	err = blemish_scan(f, zone_cos, BLEMISH_BETA_MIN, BLEMISH_EXPLAINED, 1, found,
+			   BLEMISH_CAND_MAX, count, area_mm2);
+	if (err || !nc)
+		goto out;
+	nf = *count < BLEMISH_CAND_MAX ? *count : BLEMISH_CAND_MAX;
+	/* the unconfirmed candidates' own tilt back (but not where a spot's mask reaches) */
+	spot = calloc((size_t)f->npx, 1);
+	if (!spot) {
+		err = -ENOMEM;
+		goto out;
+	}
+	blemish_mask(f, found, nf, spot);
+	memset(mask, 0, (size_t)f->npx);
+	for (int k = 0; k < nc; k++) {
+		int confirmed = 0;
+
+		for (int j = 0; j < nf && !confirmed; j++)
+			confirmed = abs(found[j].x - cand[k].x) <= BLEMISH_SEP &&
+				    abs(found[j].y - cand[k].y) <= BLEMISH_SEP;
+		if (!confirmed)
+			blemish_mask(f, &cand[k], 1, mask);
+	}
+	for (int px = 0; px < f->npx; px++)
+		if (mask[px] && !spot[px]) {
+			memcpy(f->tilt + (size_t)px * 3, keep + (size_t)px * 3, sizeof(float) * 3);
+			restored++;
+		}
+	if (restored)
+		err = tilt_render(f);
+out:
+	free(mask);
+	free(spot);
+	free(keep);
+	return err;
+}
 
 /* ---- the fit ---------------------------------------------------------------------------- */
 
@@ -4027,7 +4206,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	if (!err)
 		err = texture_directions(f, sigma_t);
 	if (!err)
-		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), &spots, &zone_area);
+		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), sigma_t > 0, &spots,
+					 &zone_area);
 	if (err)
 		return err;
 	if (spots > 0)

@@ -899,6 +899,81 @@ static void test_blemish_grain(void **state)
 		fail_msg("%d spots found on the spotted pearls, %.1f expected", found, expect);
 }
 
+/* The spots of sphere `pearl` (as the renderer places them) whose outward normal n has
+ * n·v ≥ cos_min, v the direction to the rig's camera. */
+static int spots_facing(const struct render_pearl *pearl, double cos_min)
+{
+	int n = render_blemish_count(pearl), seen = 0;
+	double (*c)[3];
+
+	assert_true(n >= 0);
+	if (!n)
+		return 0;
+	c = malloc(sizeof(*c) * (size_t)n);
+	assert_non_null(c);
+	assert_int_equal(render_blemish_centres(pearl, n, c), n);
+	for (int i = 0; i < n; i++) {
+		double nw[3] = { 0, 0, 0 }, v[3], vv = 0, nv = 0;
+
+		for (int k = 0; k < 3; k++)
+			for (int j = 0; j < 3; j++)
+				nw[k] += pearl->orientation[k][j] * c[i][j];
+		for (int k = 0; k < 3; k++) {
+			v[k] = rig.camera.position_mm[k] -
+			       (pearl->position_mm[k] + 0.5 * pearl->diameter_mm * nw[k]);
+			vv += v[k] * v[k];
+		}
+		for (int k = 0; k < 3; k++)
+			nv += nw[k] * v[k] / sqrt(vv);
+		seen += nv >= cos_min;
+	}
+	free(c);
+	return seen;
+}
+
+/* Central spots on light bodies under a light grain, against the renderer's truth. The
+ * per-pixel tilt, fitted first, takes up part of a spot's dimming (its pixels tilt to darken
+ * the lights), which left such spots at β̂ 0.15–0.4, below the coverage floor, and missed
+ * (bench_grade 60 none 2024: 3 of them; here two of the three pearls'). The first light-bodied (white, cream) pearls of the
+ * test population with a spot facing the camera (n·v ≥ 0.85, well inside the zone and away
+ * from its rim, where spots come out weak for other reasons), at a luster whose highlight
+ * does not hide them: each such spot found, and no more spots than the truth has in the zone
+ * with its rim (n·v ≥ cos 65°: the fitted zone's edge, at n·v = cos 60°, may fall a pixel
+ * either side of a spot there). */
+static void test_blemish_light_grain(void **state)
+{
+	int pearls = 0;
+
+	(void)state;
+	for (uint64_t index = 100; pearls < 3 && index < 200; index++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r;
+		int central, zone;
+
+		pearl_truth(index, 0.35, 0.25, 0.03, &t, &tab);
+		central = spots_facing(&t.pearl, 0.85);
+		/* the zone (60°) and its rim, which the fitted zone may place a pixel out */
+		zone = spots_facing(&t.pearl, cos(65 * M_PI / 180));
+		if ((t.family != SIM_BODY_WHITE && t.family != SIM_BODY_CREAM) || central < 1) {
+			nacre_tables_free(&tab);
+			continue;
+		}
+		fit_truth(&t, &tab, NULL, NULL, NONE, 100 + index, true, &r);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "light grain %d: %s, %d found, %d central, %d in the zone\n",
+				(int)index, pearl_fit_status_name(r.status), r.blemish_count, central,
+				zone);
+		assert_true(r.grain_tilt_rad > 0); /* the grain is there, and seen */
+		if (!(r.blemish_count >= central && r.blemish_count <= zone))
+			fail_msg("pearl %d, grain 0.25: %d spots found, %d facing the camera, %d in "
+				 "the zone", (int)index, r.blemish_count, central, zone);
+		pearls++;
+		nacre_tables_free(&tab);
+	}
+	assert_int_equal(pearls, 3);
+}
+
 /* The grain's sheen (a grey albedo that follows the grain's noise) on a golden body, whose
  * blue is low: a tilt cannot make its colour, so unless the residual test allows for it a
  * clean, fully graded grainy golden pearl would read as a misfit (here: reduced chi-square
@@ -1193,6 +1268,7 @@ int main(void)
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
+		cmocka_unit_test(test_blemish_light_grain),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
