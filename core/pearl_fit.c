@@ -3455,7 +3455,8 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both */
 	for (int o = 0; o < bd->nv; o++) {
 		double G[9] = { 0 }, gx[3] = { 0 }, gr[3] = { 0 }, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = 0, xr = 0;
+		double xx = 0, xr = 0, xx_raw;
+		int used = 0;
 
 		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
@@ -3479,9 +3480,13 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 				}
 				xx += w * X * X;
 				xr += w * X * r;
+				used++;
 			}
-		if (!(G[0] > 0) || spd_invert(G, 3))
+		/* a plane needs more than three pixels; values the highlight leaves on a few
+		 * pixels in a line make G singular */
+		if (used < 4 || !(G[0] > 0) || spd_invert(G, 3))
 			continue;
+		xx_raw = xx;
 		for (int i = 0; i < 3; i++)
 			for (int j = 0; j < 3; j++) {
 				cxp[i] += G[i * 3 + j] * gx[j];
@@ -3492,6 +3497,10 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			xx -= cxp[i] * gx[i];
 			xr -= cxp[i] * gr[i];
 		}
+		/* what is left of Σ w X X lies in [0, Σ w X X]: outside it G⁻¹ is rounding's (a
+		 * near-singular G that its Cholesky factor passed), and the value says nothing */
+		if (!(xx >= 0 && xx <= xx_raw))
+			continue;
 		sxx += xx;
 		sxr += xr;
 		/* under the profile: the residual less its plane */
