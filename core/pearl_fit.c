@@ -2421,6 +2421,14 @@ out:
 	return ret;
 }
 
+/* The unit vector from a point (rig frame, mm) to the camera. */
+static void view_dir(const struct fit *f, const double pos_mm[3], double v[3])
+{
+	for (int k = 0; k < 3; k++)
+		v[k] = f->cam.pos[k] - pos_mm[k];
+	normalize3(v);
+}
+
 /* COBYLA from x within [lb, ub] (first steps `step`, to xtol, at most budget evaluations of
  * fn); *minf its best. 0, -ENOMEM, -EIO (NLopt failed), or the fit's render error. */
 static int cobyla(struct fit *f, unsigned n, double *x, const double *lb, const double *ub,
@@ -2461,9 +2469,7 @@ static bool geom_lean(const struct fit *f, const struct geom *base, double lean_
 	if (!(a2 >= LEAN_RATIO_MIN * LEAN_RATIO_MIN && a2 <= LEAN_RATIO_MAX * LEAN_RATIO_MAX))
 		return false;
 	*g = *base;
-	for (int k = 0; k < 3; k++)
-		view[k] = f->cam.pos[k] - base->pos[k];
-	normalize3(view);
+	view_dir(f, base->pos, view);
 	d = dot3(base->outline_axis, view);
 	for (int k = 0; k < 3; k++)
 		u[k] = base->outline_axis[k] - d * view[k];
@@ -2484,9 +2490,7 @@ static void geom_other_spheroid(const struct fit *f, const struct geom *base, st
 	double view[3], across[3], rho = base->outline_ratio;
 
 	*g = *base;
-	for (int k = 0; k < 3; k++)
-		view[k] = f->cam.pos[k] - base->pos[k];
-	normalize3(view);
+	view_dir(f, base->pos, view);
 	cross3(view, base->outline_axis, across);
 	normalize3(across);
 	memcpy(g->outline_axis, across, sizeof(across));
@@ -2536,9 +2540,7 @@ static void geom_end_on(const struct fit *f, const struct geom *base, double a, 
 	g->lean_rad = 0;
 	g->axis_ratio = a;
 	g->shape = a > 1 ? RENDER_SHAPE_OVAL : a < 1 ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_SPHERE;
-	for (int k = 0; k < 3; k++)
-		view[k] = f->cam.pos[k] - base->pos[k];
-	normalize3(view);
+	view_dir(f, base->pos, view);
 	d = dot3(f->cam.right, view);
 	for (int k = 0; k < 3; k++)
 		right[k] = f->cam.right[k] - d * view[k];
@@ -2590,6 +2592,7 @@ static int search_end_on(struct fit *f, double chi_sphere, double *best)
 	const double probe[2] = { END_ON_PROBE_OBLATE, END_ON_PROBE_PROLATE };
 	double x[3] = { 0, 0, 0 }, step[3] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
 	struct geom base = f->g, g;
+	bool spheroid = false;
 	int err;
 
 	*best = chi_sphere;
@@ -2605,9 +2608,10 @@ static int search_end_on(struct fit *f, double chi_sphere, double *best)
 		if (chi < chi_best) {
 			chi_best = chi;
 			x[0] = log(probe[k]);
+			spheroid = true;
 		}
 	}
-	if (x[0] == 0) {
+	if (!spheroid) {
 		/* the sphere it is: its images again */
 		*best = eval_geometry(f, &base);
 		return f->err;
@@ -4805,9 +4809,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	if (f->g.shape != RENDER_SHAPE_SPHERE) {
 		double view[3], axis[3] = { f->g.orient[0][2], f->g.orient[1][2], f->g.orient[2][2] };
 
-		for (int k = 0; k < 3; k++)
-			view[k] = f->cam.pos[k] - f->g.pos[k];
-		normalize3(view);
+		view_dir(f, f->g.pos, view);
 		r->axis_out_of_plane_deg = asin(fmin(1, fabs(dot3(axis, view)))) * 180 / M_PI;
 	}
 	r->pearl.tables = NULL;
@@ -4867,12 +4869,48 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	return 0;
 }
 
+/* One whole fit into r (with PEARLRIG_FIT_STAGES its stage line on stderr); try_end_on: a
+ * round outline's spheroid seen along its axis is searched. *refused_sphere: the fit took a
+ * sphere and the verdict refused it for its shape. Returns fit_run's error. */
+static int fit_once(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
+		    const struct pearl_fit_options *opt, const struct pearl_fit_input *input,
+		    bool try_end_on, struct pearl_fit_result *r, bool *refused_sphere)
+{
+	struct fit f;
+	int err;
+
+	memset(&f, 0, sizeof(f));
+	f.rig = rig;
+	f.bank = bank;
+	f.opt = opt;
+	f.try_end_on = try_end_on;
+	f.stages_on = getenv("PEARLRIG_FIT_STAGES") != NULL;
+	f.stage = FIT_STAGE_SETUP;
+	if (f.stages_on)
+		f.stage_t0 = thread_cpu_s();
+	err = fit_run(&f, input, r);
+	r->evaluations = f.evals;
+	if (f.stages_on) {
+		char line[512];
+		int n = 0;
+
+		stage_to(&f, FIT_STAGE_REST);
+		for (int k = 0; k < FIT_STAGE_COUNT && n < (int)sizeof(line); k++)
+			n += snprintf(line + n, sizeof(line) - (size_t)n, " %s %.1f/%d",
+				      fit_stage_name[k], 1e3 * f.stage_s[k], f.stage_evals[k]);
+		fprintf(stderr, "fit stages (ms CPU/evaluations):%s (%d × %d px, %d samples, "
+			"%d box-filtered)\n", line, f.cw, f.ch, f.ns, f.nfine);
+	}
+	*refused_sphere = !err && f.shape_refused && f.g.shape == RENDER_SHAPE_SPHERE;
+	fit_free(&f);
+	return err;
+}
+
 int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 	      const struct pearl_fit_input *input, const struct pearl_fit_options *opt_in,
 	      struct pearl_fit_result *r)
 {
 	struct pearl_fit_options opt;
-	struct fit f;
 	double t0 = now_s();
 	int err;
 
@@ -4888,51 +4926,21 @@ int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 	    input->frame_count > PEARL_FIT_MAX_PATTERNS)
 		return -EINVAL;
 	if (input_usable(rig, bank, input, r)) {
-		bool again;
+		bool refused_sphere;
 
-		memset(&f, 0, sizeof(f));
-		f.rig = rig;
-		f.bank = bank;
-		f.opt = &opt;
-		f.stages_on = getenv("PEARLRIG_FIT_STAGES") != NULL;
-		f.stage = FIT_STAGE_SETUP;
-		if (f.stages_on)
-			f.stage_t0 = thread_cpu_s();
-		err = fit_run(&f, input, r);
-		r->evaluations = f.evals;
-		if (f.stages_on) {
-			char line[512];
-			int n = 0;
-
-			stage_to(&f, FIT_STAGE_REST);
-			for (int k = 0; k < FIT_STAGE_COUNT && n < (int)sizeof(line); k++)
-				n += snprintf(line + n, sizeof(line) - (size_t)n, " %s %.1f/%d",
-					      fit_stage_name[k], 1e3 * f.stage_s[k],
-					      f.stage_evals[k]);
-			fprintf(stderr, "fit stages (ms CPU/evaluations):%s (%d × %d px, %d samples, "
-				"%d box-filtered)\n", line, f.cw, f.ch, f.ns, f.nfine);
-		}
+		err = fit_once(rig, bank, &opt, input, false, r, &refused_sphere);
 		/* a round outline the sphere does not explain in shape: it may be a spheroid
 		 * seen along its axis, searched only then (the search's extra freedom would
 		 * otherwise trade a sphere's shape against its roughness early in the fit);
 		 * its fit is taken when it is graded */
-		again = !err && opt.fit_lean && f.shape_refused && f.g.shape == RENDER_SHAPE_SPHERE &&
-			!f.g.end_on;
-		fit_free(&f);
-		if (again) {
+		if (!err && opt.fit_lean && refused_sphere) {
 			struct pearl_fit_result *r2 = malloc(sizeof(*r2));
 
 			if (!r2)
 				return -ENOMEM;
 			result_init(r2);
-			memset(&f, 0, sizeof(f));
-			f.rig = rig;
-			f.bank = bank;
-			f.opt = &opt;
-			f.try_end_on = true;
-			err = fit_run(&f, input, r2);
-			r2->evaluations = r->evaluations + f.evals;
-			fit_free(&f);
+			err = fit_once(rig, bank, &opt, input, true, r2, &refused_sphere);
+			r2->evaluations += r->evaluations;
 			if (!err && r2->status == FIT_OK)
 				*r = *r2;
 			else
