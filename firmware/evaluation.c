@@ -47,7 +47,6 @@ static int colour_index(const struct grade_colour *list, int count, const char *
 	return count; /* GRADE_COLOUR_OTHER */
 }
 
-
 /* The κ of the fitter's grain correction (pearl_fit_options.grain_kappa) this pearl's truth
  * implies: m_fit² = m² + 2 (κ σ_t)², from the fit's raw roughness and grain tilt, for a fit
  * that explains the frames (graded or not identifiable) with grain enough to tell (σ_t ≥

@@ -484,10 +484,16 @@ void grader_inputs_from_fit(const struct grader *g, const struct pearl_fit_resul
 	in->blemish_density_per_mm2 = fit->param[FIT_BLEMISH_DENSITY_PER_MM2].value;
 }
 
-/* min(r, 1/r) of a spheroid's axis ratio r; 1 for a sphere */
+/* A spheroid's axis ratio r (polar over equatorial); 1 for a sphere */
+static double pearl_axis_ratio(const struct render_pearl *p)
+{
+	return p->shape != RENDER_SHAPE_SPHERE && p->axis_ratio > 0 ? p->axis_ratio : 1.0;
+}
+
+/* min(r, 1/r) of its axis ratio r */
 static double pearl_roundness(const struct render_pearl *p)
 {
-	double r = p->shape != RENDER_SHAPE_SPHERE && p->axis_ratio > 0 ? p->axis_ratio : 1.0;
+	double r = pearl_axis_ratio(p);
 
 	return r < 1 ? r : 1 / r;
 }
@@ -1012,8 +1018,7 @@ void grader_print_json(FILE *f, const struct grader *g, const struct grader_resu
 		fputs(",\"score\":", f);
 		cli_json_number(f, pearl_roundness(&r->fit.pearl));
 		fputs(",\"axis_ratio\":", f);
-		cli_json_number(f, r->fit.pearl.shape == RENDER_SHAPE_SPHERE ? 1 :
-								    r->fit.pearl.axis_ratio);
+		cli_json_number(f, pearl_axis_ratio(&r->fit.pearl));
 		fputs(",\"axis_out_of_image_plane_deg\":", f);
 		cli_json_number(f, r->fit.axis_out_of_plane_deg);
 		fputs("},\"body_colour\":", f);
