@@ -105,7 +105,7 @@ $(BUILD)/%.o: %.c
 # and without -ffast-math nothing is reassociated, so the values are -O2's (bench_grade's
 # BENCH_GRADE_DIGEST lines are the same); `make HOT_OPTFLAGS=` leaves them at OPTFLAGS.
 HOT_OPTFLAGS ?= -O3
-$(BUILD)/core/pearl_fit.o $(BUILD)/core/render.o: CFLAGS += $(HOT_OPTFLAGS)
+$(patsubst core/%.c,$(BUILD)/core/%.o,$(wildcard core/pearl_fit*.c)) $(BUILD)/core/render.o: CFLAGS += $(HOT_OPTFLAGS)
 
 # C++ only in the shims for libraries with no C API (see docs/architecture.md).
 $(BUILD)/core/%.o: core/%.cpp

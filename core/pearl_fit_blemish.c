@@ -1,0 +1,574 @@
+/* Blemishes: spots found as local maxima of a matched-profile fit to the residual, counted in
+ * the zone about the view's centre, their pixels kept out of the grain's tilt and the final
+ * chi-square. */
+#include "pearl_fit.h"
+#include "pearl_fit_private.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The blemish zone (the part of the surface the estimator searches and the truth is counted
+ * on): surface points whose outward normal is within zone_deg of the direction to the camera.
+ * A spot is counted where its centre lies.
+ *
+ * A spot of coverage β dims every surface component by (1 − β) and adds β × grey albedo ×
+ * irradiance/π (render.h), so with the model m of a value and D its white Lambert term the
+ * residual is β t, t = BLEMISH_GREY F α D − (pearl part of m): one β for every frame and
+ * channel. The grain leaves a residual far above the noise that no spot search may count:
+ * its sheen (a grey albedo field with features of 0.4 mm, about five pixels), the error of
+ * the per-pixel tilt estimate (largest where the shading is steep) and the highlight's
+ * misfit (glints, a roughness or shape the model has not quite). So each candidate centre is
+ * a weighted least squares over the (2 BLEMISH_WIN + 1)² pixels about it,
+ *
+ *   r_o(x) = β T(x) t_o(x) + c_o + c_o' dx + c_o'' dy + e,
+ *
+ * every value o (frame and channel) with a plane of its own (any smooth residual, whatever
+ * its colour or frame, is not a spot), and T the spot's coverage as the renderer draws it (1
+ * within 0.7 of the radius, a smoothstep to 0 at it, in the chord on the pearl's sphere),
+ * averaged over each pixel's four full-resolution sub-pixels, from the pixels' surface
+ * points: foreshortening and the sub-pixel position included, so a spot's β̂ is about 1. A
+ * value's variance is the noise model's, plus the grain texture's (the diagonal of
+ * chi2_texture's D Dᵀ: what the tilt the estimate leaves unknown does to it), plus (BLEMISH_SPEC_REL × its
+ * highlight and blur)²; values the highlight and blur dominate (above BLEMISH_SPEC_MAX of
+ * the model) are left out, as in tilt_step. A spot: the largest z = β̂ / σ(β̂) within
+ * BLEMISH_SEP pixels (one count per spot; pixels outside the zone compete too, so a spot
+ * centred just outside is not counted in the zone beside it), at a centre in the usable
+ * zone, refined over a third of a pixel, with z
+ * above BLEMISH_Z κ, β̂ within [BLEMISH_BETA_MIN, BLEMISH_BETA_MAX] (β is a coverage: grain
+ * that happens to match the profile does so at any scale) and the spot's term explaining at
+ * least BLEMISH_EXPLAINED of what is left under its profile once the planes are out (a spot
+ * dims every frame alike; a glint does not). κ ≥ 1 scales the threshold to the residual's
+ * real spread, what the variance model misses: 1.4826 × the median |z| over the zone's
+ * centres (spots are few). The usable zone: centres with coverage 1 and at least half
+ * their values, where a spot would clear the threshold (BLEMISH_Z κ σ(β̂) ≤ BLEMISH_SEEN);
+ * its area is Σ pixel footprint / (n·v). Spots are counted on that area only, so the parts
+ * of the zone where none could be seen (the highlight, a body whose albedo is the spot's
+ * grey) do not bias the density. Dark spots on a light pearl and light spots on a dark one
+ * alike. Measured (bench/bench_grade.c): a spot near the zone's rim (n·v ≈ 0.6) comes out
+ * at β̂ ≈ 0.2–0.4 and is missed, as is one under a dark pearl's highlight. */
+#define BLEMISH_GREY 0.35      /* render_scene_default's blemish_albedo, the sim's */
+#define BLEMISH_RADIUS_MM 0.15 /* and its blemish_radius_mm (model_pearl's) */
+#define BLEMISH_WIN 3
+#define BLEMISH_Z 5.0
+#define BLEMISH_BETA_MIN 0.5
+#define BLEMISH_BETA_MAX 1.6
+#define BLEMISH_SEEN 0.5
+#define BLEMISH_EXPLAINED 0.5
+#define BLEMISH_SPEC_MAX 0.5
+#define BLEMISH_SPEC_REL 0.2
+#define BLEMISH_SEP 3
+
+/* The pixels: each one's surface point (from the pearl's centre, mm) and whether it has data;
+ * per pixel and value t, r and the weight 1 / variance (0: no value). */
+struct blemish_data {
+	float *p;
+	unsigned char *ok;
+	float *tv, *rv, *wv;
+	int nv;
+};
+
+/* The spot's coverage at squared chord ratio t (render.c's blemish_coverage). */
+static double blemish_profile(double t)
+{
+	double u;
+
+	if (t >= 1)
+		return 0;
+	if (t <= 0.49)
+		return 1;
+	u = (1 - t) / 0.51;
+	return u * u * (3 - 2 * u);
+}
+
+/* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
+ * the residual's squares under the profile (the planes taken out) that the spot's term
+ * explains; 0, or -1 where the window does not determine β. */
+static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, int cx, int cy,
+			  double ox, double oy, double *beta, double *sigma, double *explained)
+{
+	enum { W = 2 * BLEMISH_WIN + 1 };
+	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0;
+	int c = cy * f->cw + cx;
+
+	/* the surface's Jacobian per pixel at the centre, by differences */
+	for (int d = 0; d < 2; d++) {
+		int lo = c, hi = c, span = 0;
+		int xl = cx - (d == 0), yl = cy - (d == 1), xh = cx + (d == 0), yh = cy + (d == 1);
+
+		if (xl >= 0 && yl >= 0 && bd->ok[yl * f->cw + xl]) {
+			lo = yl * f->cw + xl;
+			span++;
+		}
+		if (xh < f->cw && yh < f->ch && bd->ok[yh * f->cw + xh]) {
+			hi = yh * f->cw + xh;
+			span++;
+		}
+		if (!span)
+			return -1;
+		for (int k = 0; k < 3; k++)
+			J[d][k] = (bd->p[3 * hi + k] - bd->p[3 * lo + k]) / span;
+	}
+	for (int k = 0; k < 3; k++)
+		pc[k] = bd->p[3 * c + k] + ox * J[0][k] + oy * J[1][k];
+	/* the spot's chord on the model's sphere, in mm: (a · 2 sin(α/2))², α = radius / a */
+	{
+		double ra = f->g.diameter / 2, ch = ra * 2 * sin(BLEMISH_RADIUS_MM / ra / 2);
+
+		a2 = ch * ch;
+	}
+	/* the template: the coverage over each pixel's four sub-pixels (−1: no data) */
+	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+			int xx = cx + dx, yy = cy + dy, q = yy * f->cw + xx;
+			double T = 0;
+
+			if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch || !bd->ok[q]) {
+				Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = -1;
+				continue;
+			}
+			for (int sy = -1; sy <= 1; sy += 2)
+				for (int sx = -1; sx <= 1; sx += 2) {
+					double d2 = 0;
+
+					for (int k = 0; k < 3; k++) {
+						double e = bd->p[3 * q + k] +
+							   0.25 * (sx * J[0][k] + sy * J[1][k]) - pc[k];
+
+						d2 += e * e;
+					}
+					T += 0.25 * blemish_profile(d2 / a2);
+				}
+			Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = T;
+		}
+	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both */
+	for (int o = 0; o < bd->nv; o++) {
+		double G[9] = { 0 }, gx[3] = { 0 }, gr[3] = { 0 }, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = 0, xr = 0, xx_raw;
+		int used = 0;
+
+		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+				double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
+				double ph[3] = { 1, dx, dy }, w, X, r;
+				size_t q;
+
+				if (T < 0)
+					continue;
+				q = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv + o;
+				w = bd->wv[q];
+				if (!(w > 0))
+					continue;
+				X = T * bd->tv[q];
+				r = bd->rv[q];
+				for (int i = 0; i < 3; i++) {
+					gx[i] += w * ph[i] * X;
+					gr[i] += w * ph[i] * r;
+					for (int j = 0; j < 3; j++)
+						G[i * 3 + j] += w * ph[i] * ph[j];
+				}
+				xx += w * X * X;
+				xr += w * X * r;
+				used++;
+			}
+		/* a plane needs more than three pixels; values the highlight leaves on a few
+		 * pixels in a line make G singular */
+		if (used < 4 || !(G[0] > 0) || spd_invert(G, 3))
+			continue;
+		xx_raw = xx;
+		for (int i = 0; i < 3; i++)
+			for (int j = 0; j < 3; j++) {
+				cxp[i] += G[i * 3 + j] * gx[j];
+				crp[i] += G[i * 3 + j] * gr[j];
+			}
+		/* the projections' residuals: Σ w X̃ X̃ = Σ w X X − cxᵀ gx, Σ w X̃ r̃ likewise */
+		for (int i = 0; i < 3; i++) {
+			xx -= cxp[i] * gx[i];
+			xr -= cxp[i] * gr[i];
+		}
+		/* what is left of Σ w X X lies in [0, Σ w X X]: outside it G⁻¹ is rounding's (a
+		 * near-singular G that its Cholesky factor passed), and the value says nothing */
+		if (!(xx >= 0 && xx <= xx_raw))
+			continue;
+		sxx += xx;
+		sxr += xr;
+		/* under the profile: the residual less its plane */
+		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+				double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN], w, r;
+				size_t q;
+
+				if (!(T > 0))
+					continue;
+				q = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv + o;
+				w = bd->wv[q];
+				if (!(w > 0))
+					continue;
+				r = bd->rv[q] - crp[0] - crp[1] * dx - crp[2] * dy;
+				srr += w * r * r;
+			}
+	}
+	if (!(sxx > 0))
+		return -1;
+	*beta = sxr / sxx;
+	*sigma = 1 / sqrt(sxx);
+	/* the spot's own χ² drop, β̂² / σ², against what is left under its profile */
+	*explained = srr > 0 ? sxr * sxr / sxx / srr : 1;
+	return isfinite(*beta) ? 0 : -1;
+}
+
+static int compare_float(const void *a, const void *b)
+{
+	float x = *(const float *)a, y = *(const float *)b;
+
+	return (x > y) - (x < y);
+}
+
+/* A spot blemish_scan found: its centre pixel and surface point (from the pearl's centre,
+ * mm). */
+struct blemish_spot {
+	int x, y;
+	double pos_mm[3];
+};
+
+/* The search (above): spots with β̂ ≥ beta_min, up to max of them into spots (NULL: none
+ * kept); with mark, their pixels leave the final chi-square. *count is every spot found. */
+static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double explained_min,
+			int mark, struct blemish_spot *spots, int max, int *count, double *area_mm2)
+{
+	struct blemish_data bd = { NULL, NULL, NULL, NULL, NULL, f->P * 3 };
+	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
+	float *az = malloc(sizeof(float) * (size_t)f->npx);
+	unsigned char *zone = calloc((size_t)f->npx, 1);
+	double area = 0, kappa = 1;
+	int n = 0, nz = 0, err = 0;
+
+	bd.p = calloc((size_t)f->npx * 3, sizeof(float));
+	bd.ok = calloc((size_t)f->npx, 1);
+	bd.tv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	bd.rv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	bd.wv = calloc((size_t)f->npx * bd.nv, sizeof(float));
+	if (!z || !sg || !az || !zone || !bd.p || !bd.ok || !bd.tv || !bd.rv || !bd.wv) {
+		err = -ENOMEM;
+		goto out;
+	}
+	for (int i = 0; i < f->ns; i++) {
+		int px = f->spx[i], good = 0;
+		double d2 = 0, v[3], nv, stt = 0;
+		const float *ng = f->ngeo + (size_t)i * 3;
+
+		if (!f->region[px] || f->smp[i].coverage < 1)
+			continue;
+		for (int k = 0; k < 3; k++) {
+			v[k] = f->cam.pos[k] - (f->g.pos[k] + f->smp[i].pos_mm[k]);
+			d2 += v[k] * v[k];
+			bd.p[3 * px + k] = f->smp[i].pos_mm[k];
+		}
+		nv = (ng[0] * v[0] + ng[1] * v[1] + ng[2] * v[2]) / sqrt(d2);
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				size_t q = ((size_t)p * f->npx + i) * 3 + c;
+				size_t u = (size_t)px * bd.nv + p * 3 + c;
+				double m, t, spec, iv, bgpart = (1 - f->smp[i].coverage) * f->bg[p][c];
+
+				if (!(f->w[o] > 0))
+					continue;
+				m = model_value(f, p, px, c, NULL);
+				spec = f->F[p] * f->smp[i].coverage *
+				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
+				if (spec > BLEMISH_SPEC_MAX * m)
+					continue;
+				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
+				iv = 1 / (1 / f->w[o] + texture_variance(f, q) +
+					  BLEMISH_SPEC_REL * BLEMISH_SPEC_REL * spec * spec);
+				bd.tv[u] = (float)t;
+				bd.rv[u] = (float)(f->y[o] - m);
+				bd.wv[u] = (float)iv;
+				stt += iv * t * t;
+				good++;
+			}
+		bd.ok[px] = 2 * good >= 3 * f->P && stt > 0;
+		if (bd.ok[px] && nv >= zone_cos) {
+			double depth = sqrt(d2), side = f->pitch_r * depth / f->cam.focal_mm;
+
+			zone[px] = 1;
+			az[px] = (float)(side * side / nv); /* the pixel's footprint on the surface */
+		}
+	}
+	/* every centre with data: z and σ (outside the zone too: a spot centred outside is a
+	 * peak there, not in the zone next to it) */
+	for (int px = 0; px < f->npx; px++) {
+		double b, s, e;
+
+		z[px] = NAN;
+		if (!bd.ok[px])
+			continue;
+		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0, &b, &s, &e)) {
+			zone[px] = 0;
+			continue;
+		}
+		z[px] = (float)(b / s);
+		sg[px] = (float)s;
+		nz += zone[px];
+	}
+	/* κ: the spread of z over the zone, spots being few */
+	if (nz > 20) {
+		float *a = malloc(sizeof(float) * (size_t)nz);
+		int k = 0;
+
+		if (!a) {
+			err = -ENOMEM;
+			goto out;
+		}
+		for (int px = 0; px < f->npx; px++)
+			if (zone[px])
+				a[k++] = fabsf(z[px]);
+		qsort(a, (size_t)k, sizeof(float), compare_float);
+		kappa = fmax(1, 1.4826 * a[k / 2]);
+		free(a);
+	}
+	for (int px = 0; px < f->npx; px++) {
+		if (zone[px] && BLEMISH_Z * kappa * sg[px] <= BLEMISH_SEEN)
+			area += az[px];
+		else
+			zone[px] = 0;
+	}
+	/* the spots: local maxima of z (over every pixel with data) in the usable zone that pass
+	 * the tests */
+	for (int y = 0; y < f->ch; y++)
+		for (int x = 0; x < f->cw; x++) {
+			int px = y * f->cw + x, peak = 1;
+			double b = 0, s = 1, e = 0, best = -INFINITY;
+
+			if (!zone[px] || !(z[px] >= 0.5 * BLEMISH_Z * kappa))
+				continue;
+			for (int dy = -BLEMISH_SEP; dy <= BLEMISH_SEP && peak; dy++)
+				for (int dx = -BLEMISH_SEP; dx <= BLEMISH_SEP && peak; dx++) {
+					int xx = x + dx, yy = y + dy, q;
+
+					if ((!dx && !dy) || xx < 0 || yy < 0 || xx >= f->cw ||
+					    yy >= f->ch)
+						continue;
+					q = yy * f->cw + xx;
+					/* ties go to the first in raster order */
+					if (z[q] > z[px] || (z[q] == z[px] && q < px))
+						peak = 0;
+				}
+			if (!peak)
+				continue;
+			/* the centre within the pixel: the best of a 3 × 3 grid of shifts */
+			for (int oy = -1; oy <= 1; oy++)
+				for (int ox = -1; ox <= 1; ox++) {
+					double bb, ss, ee;
+
+					if (blemish_fit_at(f, &bd, x, y, ox / 3.0, oy / 3.0, &bb, &ss,
+							   &ee) == 0 &&
+					    bb / ss > best) {
+						best = bb / ss;
+						b = bb;
+						s = ss;
+						e = ee;
+					}
+				}
+			if (!(b >= beta_min && b <= BLEMISH_BETA_MAX &&
+			      e >= explained_min && b / s >= BLEMISH_Z * kappa))
+				continue;
+			if (spots && n < max) {
+				spots[n].x = x;
+				spots[n].y = y;
+				for (int k = 0; k < 3; k++)
+					spots[n].pos_mm[k] = bd.p[3 * px + k];
+			}
+			n++;
+			if (!mark)
+				continue;
+			/* the spot's pixels leave the final chi-square: the smooth model has no
+			 * spots */
+			for (int dy = -2; dy <= 2; dy++)
+				for (int dx = -2; dx <= 2; dx++) {
+					int xx = x + dx, yy = y + dy;
+
+					if (xx >= 0 && yy >= 0 && xx < f->cw && yy < f->ch &&
+					    dx * dx + dy * dy <= 5)
+						f->excl[yy * f->cw + xx] = 1;
+				}
+			f->static_gen++; /* solve_linear's rows leave them out */
+		}
+	*count = n;
+	*area_mm2 = area;
+out:
+	free(bd.p);
+	free(bd.ok);
+	free(bd.tv);
+	free(bd.rv);
+	free(bd.wv);
+	free(z);
+	free(sg);
+	free(az);
+	free(zone);
+	return err;
+}
+
+/* The per-pixel tilt (tilt_step) takes up part of a spot's dimming — the spot's pixels fit
+ * the tilt that best darkens their lights, smoothed onto the surround — so a spot on a grainy
+ * pearl came out at β̂ ≈ 0.2–0.4 (and a low share explained), below BLEMISH_BETA_MIN, where a
+ * heavy grain's blob of a spot's size comes out too (bench_grade 60 none 2024: 3 central
+ * spots on light grain missed; a floor of 0.2 read a clean pearl of grain 0.85 as spotted).
+ * So with a tilt estimate a first search takes candidates down to BLEMISH_CAND_BETA_MIN and
+ * BLEMISH_CAND_EXPLAINED; their pixels (those whose surface point lies within the spot's
+ * radius plus BLEMISH_MASK_MARGIN_PX of the candidate's: the smoothing's reach) get their
+ * surround's tilt instead of their own (inverse squared distance over the estimated pixels
+ * up to BLEMISH_FILL_PX beyond), and with the images rendered again the search that counts
+ * sees a spot's whole signature (β̂ ≈ 1, the spot left out of the tilt's fit) and a grain
+ * blob its own unexplained tilt, which a spot's term does not explain. The candidates the
+ * second search does not confirm (no spot within BLEMISH_SEP pixels) get their own tilt
+ * back, so the chi-square is the estimate's. */
+#define BLEMISH_CAND_BETA_MIN 0.15
+#define BLEMISH_CAND_EXPLAINED 0.1
+#define BLEMISH_MASK_MARGIN_PX 1.5
+#define BLEMISH_FILL_PX 3
+#define BLEMISH_CAND_MAX 64
+
+/* Set mask[px] = 1 for the pixels of spots sp[0..n) (their surface points within the
+ * spot's radius plus the margin of the spot's); returns how many it set. */
+static int blemish_mask(const struct fit *f, const struct blemish_spot *sp, int n,
+			unsigned char *mask)
+{
+	double reach = BLEMISH_RADIUS_MM + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r;
+	int win = (int)ceil(reach / f->mm_per_px_r) + 1, set = 0;
+
+	for (int k = 0; k < n; k++)
+		for (int dy = -win; dy <= win; dy++)
+			for (int dx = -win; dx <= win; dx++) {
+				int x = sp[k].x + dx, y = sp[k].y + dy, i;
+				double d2 = 0;
+
+				if (x < 0 || y < 0 || x >= f->cw || y >= f->ch)
+					continue;
+				i = f->pix_smp[y * f->cw + x];
+				if (i < 0 || mask[y * f->cw + x])
+					continue;
+				for (int c = 0; c < 3; c++) {
+					double e = f->smp[i].pos_mm[c] - sp[k].pos_mm[c];
+
+					d2 += e * e;
+				}
+				if (d2 <= reach * reach) {
+					mask[y * f->cw + x] = 1;
+					set++;
+				}
+			}
+	return set;
+}
+
+/* The masked pixels' tilt from the estimated pixels about them: inverse squared distance
+ * within the mask's reach plus BLEMISH_FILL_PX (zero where none). */
+static int blemish_fill(struct fit *f, const unsigned char *mask)
+{
+	int r = (int)ceil((BLEMISH_RADIUS_MM + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r) /
+			  f->mm_per_px_r) + 1 + BLEMISH_FILL_PX;
+	float *out = malloc(sizeof(float) * 3 * (size_t)f->npx);
+
+	if (!out)
+		return -ENOMEM;
+	for (int px = 0; px < f->npx; px++) {
+		int x = px % f->cw, y = px / f->cw;
+		double acc[3] = { 0, 0, 0 }, wsum = 0;
+
+		if (!mask[px])
+			continue;
+		for (int dy = -r; dy <= r; dy++)
+			for (int dx = -r; dx <= r; dx++) {
+				int xx = x + dx, yy = y + dy, q;
+				const float *t;
+				double wk;
+
+				if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch)
+					continue;
+				q = yy * f->cw + xx;
+				t = f->tilt + (size_t)q * 3;
+				if (mask[q] || (t[0] == 0 && t[1] == 0 && t[2] == 0))
+					continue;
+				wk = 1.0 / (dx * dx + dy * dy);
+				for (int c = 0; c < 3; c++)
+					acc[c] += wk * t[c];
+				wsum += wk;
+			}
+		for (int c = 0; c < 3; c++)
+			out[(size_t)px * 3 + c] = wsum > 0 ? (float)(acc[c] / wsum) : 0;
+	}
+	for (int px = 0; px < f->npx; px++)
+		if (mask[px])
+			memcpy(f->tilt + (size_t)px * 3, out + (size_t)px * 3, sizeof(float) * 3);
+	free(out);
+	return 0;
+}
+
+/* The spots (count) in the usable zone of area_mm2; untilt: with the candidates' tilt
+ * taken out first (above). */
+int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
+		       double *area_mm2)
+{
+	struct blemish_spot cand[BLEMISH_CAND_MAX], found[BLEMISH_CAND_MAX];
+	unsigned char *mask = NULL, *spot = NULL;
+	float *keep = NULL;
+	int nc = 0, nf, restored = 0, err = 0;
+
+	if (untilt)
+		err = blemish_scan(f, zone_cos, BLEMISH_CAND_BETA_MIN, BLEMISH_CAND_EXPLAINED, 0,
+				   cand, BLEMISH_CAND_MAX, &nc, area_mm2);
+	if (err)
+		return err;
+	nc = nc < BLEMISH_CAND_MAX ? nc : BLEMISH_CAND_MAX;
+	if (nc) {
+		mask = calloc((size_t)f->npx, 1);
+		keep = malloc(sizeof(float) * 3 * (size_t)f->npx);
+		if (!mask || !keep) {
+			err = -ENOMEM;
+			goto out;
+		}
+		memcpy(keep, f->tilt, sizeof(float) * 3 * (size_t)f->npx);
+		blemish_mask(f, cand, nc, mask);
+		err = blemish_fill(f, mask);
+		if (!err)
+			err = tilt_render(f);
+		if (err)
+			goto out;
+	}
+	err = blemish_scan(f, zone_cos, BLEMISH_BETA_MIN, BLEMISH_EXPLAINED, 1, found,
+			   BLEMISH_CAND_MAX, count, area_mm2);
+	if (err || !nc)
+		goto out;
+	nf = *count < BLEMISH_CAND_MAX ? *count : BLEMISH_CAND_MAX;
+	/* the unconfirmed candidates' own tilt back (but not where a spot's mask reaches) */
+	spot = calloc((size_t)f->npx, 1);
+	if (!spot) {
+		err = -ENOMEM;
+		goto out;
+	}
+	blemish_mask(f, found, nf, spot);
+	memset(mask, 0, (size_t)f->npx);
+	for (int k = 0; k < nc; k++) {
+		int confirmed = 0;
+
+		for (int j = 0; j < nf && !confirmed; j++)
+			confirmed = abs(found[j].x - cand[k].x) <= BLEMISH_SEP &&
+				    abs(found[j].y - cand[k].y) <= BLEMISH_SEP;
+		if (!confirmed)
+			blemish_mask(f, &cand[k], 1, mask);
+	}
+	for (int px = 0; px < f->npx; px++)
+		if (mask[px] && !spot[px]) {
+			memcpy(f->tilt + (size_t)px * 3, keep + (size_t)px * 3, sizeof(float) * 3);
+			restored++;
+		}
+	if (restored)
+		err = tilt_render(f);
+out:
+	free(mask);
+	free(spot);
+	free(keep);
+	return err;
+}

@@ -1,0 +1,337 @@
+/* The fit's private state and the functions its files share (core/pearl_fit*.c). Nothing
+ * outside the fit includes this: pearl_fit.h is the interface. */
+#ifndef PEARLRIG_PEARL_FIT_PRIVATE_H
+#define PEARLRIG_PEARL_FIT_PRIVATE_H
+
+#include <math.h>
+#include <stdbool.h>
+#include <stddef.h>
+
+#include "pearl_fit.h"
+#include "render.h"
+
+/* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies over
+ * 100 fitted grainy pearls (evaluate, seeds 77, 1001, 3003: 0.50, sd 0.29) with the tilt
+ * estimated on the highlight's own pixels in every step; 0.55, sd 0.31 (99 pearls) with the
+ * first step from the diffuse shading alone as now (tilt_step, fit_run), about 0.01 in ln m
+ * apart; 0.9 ± 0.3 when the highlight's values were left out (the theory's 1 were the
+ * highlight's whole tilt unexplained) */
+#define GRAIN_KAPPA 0.5
+#define GRAIN_KAPPA_SD 0.3
+#define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
+#define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
+#define NPAR_MAX (NLIN_MAX + NNL)
+#define TEX_DIRS 5            /* the grain's response per value: tilt (2 axes, linear and
+                               * quadratic) and sheen */
+#define LN_M_MIN (-4.0)       /* m in [0.018, 0.8] */
+#define LN_M_MAX (-0.22)
+#define GROWTH_MIN 0.0
+#define GROWTH_MAX 1.6
+#define BODY_DIFFUSE_GUESS 0.35 /* diffuse strength assumed to split albedo into body tint */
+#define REGION_MARGIN_PX 3.0  /* the fit region: the pearl's disc plus this (reduced px) */
+#define FINE_NOISE_SHARE 0.5  /* box-filter a pixel whose box correction exceeds this × σ */
+#define HUBER_K 3.0           /* robust stage: residuals beyond 3 sigma count linearly */
+#define RESIDUAL_HUBER_K 8.0  /* the residual test: beyond 8 sigma */
+/* BOBYQA's budget per outline search (centre x, y and diameter): the partly covered pixels
+ * of the outline are the frames' steepest values, a 0.005 mm error in the diameter leaves
+ * them 3σ off, and 12 evaluations (BOBYQA's start-up and little more) left such errors */
+#define GEOMETRY_EVALUATIONS 48
+/* the spheroid's lean out of the image plane (search_lean): a grid of 10° steps to ±70°, its
+ * best refined to 0.2°; a spheroid's ratio between 0.4 and 2.5 (the sim's 0.65–1.35) */
+#define LEAN_STEP_RAD (10 * M_PI / 180)
+#define LEAN_MAX_RAD (70 * M_PI / 180)
+#define LEAN_XTOL_RAD (0.2 * M_PI / 180)
+#define LEAN_REFINE_EVALUATIONS 10
+#define LEAN_RATIO_MIN 0.4
+#define LEAN_RATIO_MAX 2.5
+/* a round silhouette's spheroid seen along its axis (search_end_on): probed at these ratios,
+ * then ratio and the axis's tilt (up to 0.5, 27°) refined with this budget */
+#define END_ON_PROBE_OBLATE 0.8
+#define END_ON_PROBE_PROLATE 1.25
+#define END_ON_TILT_MAX 0.5
+#define END_ON_XTOL 0.002
+#define END_ON_EVALUATIONS 30
+#define TILT_STEPS 5            /* tilt steps, each followed by the roughness search */
+
+/* ---- small vector helpers --------------------------------------------------------------- */
+
+static inline double dot3(const double a[3], const double b[3])
+{
+	return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+static inline void cross3(const double a[3], const double b[3], double c[3])
+{
+	c[0] = a[1] * b[2] - a[2] * b[1];
+	c[1] = a[2] * b[0] - a[0] * b[2];
+	c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static inline int normalize3(double v[3])
+{
+	double n = sqrt(dot3(v, v));
+
+	if (!(n > 0))
+		return -1;
+	for (int k = 0; k < 3; k++)
+		v[k] /= n;
+	return 0;
+}
+/* The pinhole camera's basis, as render.c builds it: back toward the camera, right, up. */
+struct cam_basis {
+	double pos[3], back[3], right[3], up[3];
+	double focal_mm, pitch_mm; /* full-frame pitch */
+	double pp[2];              /* principal point, full-frame pixels */
+};
+/* ---- the fit's state -------------------------------------------------------------------- */
+
+/* The model's shape: a sphere, or a spheroid whose axis lies along the outline's major
+ * (OVAL, prolate) or minor (BUTTON, oblate) axis, leaning lean_rad out of the image plane
+ * towards the camera; its own ratio follows the lean so that its silhouette keeps the
+ * outline's (geom_lean). */
+struct geom {
+	double pos[3];          /* centre, rig frame, mm */
+	double diameter;        /* the equator's diameter, mm */
+	enum render_shape shape;
+	double axis_ratio;      /* the spheroid's: polar over equatorial radius */
+	double orient[3][3];
+	double outline_axis[3]; /* the axis's direction in the image plane, rig frame */
+	double outline_ratio;   /* the silhouette's extent along that direction over across it */
+	double lean_rad;
+	/* a round silhouette's spheroid: its axis near the view (geom_end_on), tilted off it
+	 * by end_on_tilt[0] along the image's right and [1] along its up */
+	bool end_on;
+	double end_on_tilt[2];
+};
+
+/* A clipped value of solve_linear's: pattern, sample, channel. */
+struct clipped_value {
+	int p, i, c;
+};
+
+/* The fit's stages, timed when PEARLRIG_FIT_STAGES is set (a line a pearl on stderr). */
+enum fit_stage {
+	FIT_STAGE_SETUP,      /* fit_setup, the first samples, the saturation check */
+	FIT_STAGE_START,      /* fit_smooth's static images and coarse roughness scan */
+	FIT_STAGE_GEOMETRY,   /* search_geometry */
+	FIT_STAGE_BANK,       /* scan_bank (bank_by_texture's included) */
+	FIT_STAGE_SPECULAR,   /* fit_smooth's roughness searches */
+	FIT_STAGE_TILT,       /* tilt_step */
+	FIT_STAGE_TILT_SPEC,  /* the roughness search after each tilt step */
+	FIT_STAGE_TEXTURE,    /* texture_directions (bank_by_texture's and the final one) */
+	FIT_STAGE_CURVATURE,  /* curvature */
+	FIT_STAGE_BLEMISHES,  /* estimate_blemishes */
+	FIT_STAGE_REST,       /* the rest: solves, the verdict */
+	FIT_STAGE_COUNT
+};
+
+
+struct fit {
+	const struct pearl_fit_rig *rig;
+	const struct nacre_bank *bank;
+	const struct pearl_fit_options *opt;
+	struct render_camera camera; /* the rig's, focal length matched to the calibration */
+	struct cam_basis cam;
+	int P, pat[PEARL_FIT_MAX_PATTERNS]; /* fitted patterns (some LED on): rig indices */
+	int L, led[PEARL_FIT_MAX_LEDS];     /* LEDs a fitted pattern drives: rig indices */
+	double drive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
+	/* LEDs with the same drive in every fitted pattern are rendered together (their sum is
+	 * all the model takes): G groups, each a mask of used LEDs, and the group's drive */
+	int G;
+	unsigned gmask[PEARL_FIT_MAX_LEDS];
+	double gdrive[PEARL_FIT_MAX_PATTERNS][PEARL_FIT_MAX_LEDS];
+	double F[PEARL_FIT_MAX_PATTERNS];
+	int ds, wr, hr;                     /* downsample, reduced frame size */
+	int x0, y0, cw, ch, npx;            /* the crop window, reduced pixels */
+	double pitch_r;                     /* reduced pitch, mm on the sensor */
+	double mm_per_px_r;                 /* reduced pixel at the seat, mm */
+	float *y;                           /* [p][npx][3] reduced frames */
+	float *w;                           /* [p][npx][3] weights; 0: clipped */
+	unsigned char *region;              /* [npx] in the fit region */
+	unsigned char *excl;                /* [npx] left out of the final chi-square (spots) */
+	double bg[PEARL_FIT_MAX_PATTERNS][3];
+	double vg, vf, sat;                 /* reduced noise model, saturation level */
+	double region_c[2], region_r;       /* region disc, crop pixel coordinates */
+	struct geom g;
+	/* samples of the current geometry */
+	struct render_sample *smp;
+	int ns;
+	int *spx;                           /* [ns] crop pixel of each sample */
+	int *pix_smp;                       /* [npx] sample of each crop pixel, or -1 */
+	float (*shade)[RENDER_COMPONENT_COUNT][3]; /* [npx] scratch */
+	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
+	float *tex_dir;                     /* [p][npx][3][TEX_DIRS] the model's response to the
+					     * grain still unknown (texture_directions; by sample) */
+	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
+	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
+	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
+	/* box-filtered specular: where the highlight curves within a pixel, the point-sampled
+	 * model differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f''
+	 * ≈ 13 % brighter averaged over a pixel of σ/2), so there the highlight and blur are
+	 * the mean of ds² sub-samples at the full-resolution pixel centres */
+	unsigned char *fine_px;             /* [npx] */
+	int nfine;
+	int *fine_smp;                      /* [npx] the flagged samples */
+	struct render_sample *fine_sub;     /* [nfine * ds²] */
+	float *fine_cov;                    /* [nfine * ds²] their coverages */
+	double *fine_covsum;                /* [nfine] the sum of a pixel's (0: shaded plain) */
+	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
+	float (*spec_shade)[2][3];          /* [npx] the highlight and blur alone (scratch) */
+	float (*fine_spec)[2][3];           /* [nfine * ds²] the same of the sub-samples */
+	double chi2_bg;                     /* region pixels with no sample: y vs background */
+	long nval_bg;
+	/* the nonlinear state */
+	double ln_m, growth, body[3], chroma[3], body_max;
+	int entry;
+	/* the linear solution */
+	int nlin;
+	double x[NLIN_MAX];
+	double chi2;
+	long nval;
+	int evals;
+	int err;                            /* a render error inside an NLopt callback */
+	int robust;                         /* Huber weights in the linear solve (solve_linear) */
+	int hold_x;                         /* solve_linear: keep x, only the chi-square */
+	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
+	bool try_end_on;                    /* a round outline's spheroid seen along its axis is
+					     * searched (search_end_on) */
+	bool shape_refused;                 /* the verdict: the tilt field's smooth part beyond
+					     * the shape's limit */
+	float *rows;                        /* solve_linear's rows */
+	size_t rows_cap;
+	struct clipped_value *clipped;      /* solve_linear's clipped values */
+	/* what solve_linear's rows take that the roughness, blur and body leave alone (the
+	 * samples, the static images, the frames, the spots' pixels), per channel and row
+	 * (rows_static): kept while static_gen, bumped by every change of those, is rows_gen */
+	unsigned static_gen, rows_gen;
+	int rows_ok, rows_nlin;
+	size_t rows_nc[3], rows_nreal[3], rows_ncl, rows_nv; /* padded and real rows a channel */
+	int *row_o;                         /* [3][cap] index into the pattern images */
+	double *row_fa, *row_off;           /* [3][cap] F_p α, the known part without highlight */
+	float *row_y;                       /* [3][cap] the frame's value */
+	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
+	struct render_sample *plain_smp;
+	int plain_cap;
+	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
+	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
+	 * by the first specular render after the samples change, freed where they change
+	 * (sample_geometry_in, fine_build) and by render_static, which follows every change of
+	 * their normals (tilt_samples, texture_directions) */
+	struct render_specular_terms *terms[PEARL_FIT_MAX_LEDS][2];
+	int terms_ok;
+	/* the specular renders' context, for the geometry and the entry spec_entry: a new
+	 * roughness, blur or body makes its lobes again (render_context_respecular) */
+	struct render_context *spec_ctx;
+	int spec_entry;
+	/* the state the specular images (chl, cb, phl, pb) were rendered at: ln m, growth, the
+	 * body tint and the entry; spec_ok while the samples are those they were made of
+	 * (cleared with the terms) and no other render wrote them */
+	int spec_ok, spec_at_entry;
+	double spec_at[5];
+	/* search_specular: the images of the best point so far (swapped with the current ones,
+	 * not copied) and that point */
+	float *best_img[4];
+	int best_on, best_ok;
+	double best_chi, best_x[3], best_at[5];
+	/* the untilted samples of the geometry smp_g (render_samples' over the crop), and the
+	 * sub-samples of the pixels sub_have marks ([npx × ds²], fine_build's): a geometry
+	 * sampled again (the tilt steps, each search's box-filter flags) takes them from here,
+	 * the same values as the renderer's */
+	struct geom smp_g;
+	int smp_g_ok, smp_g_n;
+	struct render_sample *smp_g_smp, *sub_cache;
+	unsigned char *sub_have;
+	/* PEARLRIG_FIT_STAGES: thread CPU seconds and evaluations by stage (stage_to) */
+	int stages_on, stage;
+	double stage_t0, stage_s[FIT_STAGE_COUNT];
+	int stage_e0, stage_evals[FIT_STAGE_COUNT];
+};
+
+/* The columns of value (pattern p, sample i, channel c) for the linear parameters, and the
+ * known part of (1): the mirror, the background, the highlight when it is not fitted. */
+static inline void value_row(const struct fit *f, int p, int i, int c, double *cols,
+			     double *offset)
+{
+	size_t o = ((size_t)p * f->npx + i) * 3 + c, oi = (size_t)i * 3 + c;
+	double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
+
+	cols[0] = cols[1] = cols[2] = 0;
+	cols[c] = fa * f->pd[o]; /* component arrays: [pattern][sample][channel] */
+	cols[3] = fa * f->pi[o];
+	cols[4] = fa * f->pb[o];
+	*offset = a * f->cm[oi] * bg + (1 - a) * bg;
+	if (f->nlin > 5)
+		cols[5] = fa * f->phl[o];
+	else
+		*offset += fa * f->phl[o];
+}
+
+/* ---- the fit's functions, by the file that defines them -------------------------------- */
+
+/* pearl_fit.c */
+void rows_static_free(struct fit *f);
+void terms_free(struct fit *f);
+void terms_drop(struct fit *f);
+void frame_from_axis(const double u[3], double r[3][3]);
+void fit_scene(const struct fit *f, const struct geom *g, unsigned mask,
+	       struct render_scene *s);
+int rig_ok(const struct pearl_fit_rig *rig);
+int bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd);
+
+/* pearl_fit_render.c */
+int sample_geometry(struct fit *f, const struct geom *g);
+int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
+int fine_flag(struct fit *f);
+int render_static(struct fit *f);
+int render_interference(struct fit *f);
+int render_highlight(struct fit *f);
+int spec_current(const struct fit *f);
+int render_specular(struct fit *f);
+
+/* pearl_fit_linear.c */
+int chol_solve_subset(const double *A, const double *b, int n, const int *free_,
+		      double *x);
+void solve_linear(struct fit *f);
+
+/* pearl_fit_search.c */
+void set_body(struct fit *f);
+void body_from_albedo(struct fit *f, int guess_brightness);
+double eval_specular(struct fit *f, double ln_m, double growth);
+int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
+		    int with_body, double *best);
+int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr);
+
+/* pearl_fit_shape.c */
+void geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
+	     struct geom *g);
+double eval_geometry(struct fit *f, const struct geom *g);
+int search_geometry(struct fit *f, int budget, double *best);
+void view_dir(const struct fit *f, const double pos_mm[3], double v[3]);
+int search_end_on(struct fit *f, double chi_sphere, double *best);
+int search_lean(struct fit *f, double *best);
+int refine_lean(struct fit *f, double chi_now, double *best);
+
+/* pearl_fit_tilt.c */
+void model_samples(const struct fit *f, float *m);
+void tilt_samples(struct fit *f, int a, double eps);
+int tilt_render(struct fit *f);
+int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix);
+double tilt_rms(const struct fit *f, double var_noise);
+void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad);
+
+/* pearl_fit_uncertainty.c */
+double model_value(const struct fit *f, int p, int px, int c, double *cols_out);
+int spd_invert(double *a, int n);
+int curvature(struct fit *f, double *cov, int *npar);
+
+/* pearl_fit_texture.c */
+double noise_gradient_rms(void);
+int texture_directions(struct fit *f, double sigma_t);
+double chi2_texture(const struct fit *f);
+double texture_variance(const struct fit *f, size_t q);
+
+/* pearl_fit_blemish.c */
+int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
+		       double *area_mm2);
+
+#endif

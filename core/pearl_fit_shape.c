@@ -1,0 +1,434 @@
+/* The fit's geometry: the outline (centre and diameter on a band of pixels about it) and the
+ * spheroid's lean out of the image plane, or a round outline's spheroid seen end-on. */
+#include "pearl_fit.h"
+#include "pearl_fit_private.h"
+
+#include <errno.h>
+#include <math.h>
+#include <nlopt.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The geometry at offset (u, v) mm along the camera's right and up from base, diameter d. */
+void geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
+	     struct geom *g)
+{
+	*g = *base;
+	for (int k = 0; k < 3; k++)
+		g->pos[k] = base->pos[k] + u * f->cam.right[k] + v * f->cam.up[k];
+	g->diameter = d;
+}
+
+/* chi² with every image rendered anew for geometry g (the linear parameters solved). */
+double eval_geometry(struct fit *f, const struct geom *g)
+{
+	int err = sample_geometry(f, g);
+
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (err) {
+		f->err = err;
+		return HUGE_VAL;
+	}
+	solve_linear(f);
+	return f->chi2;
+}
+
+/* The outline is fitted on a band of pixels about it with the linear parameters held: the
+ * edge carries the geometry, the interior the shading, so the roughness and the size cannot
+ * trade. */
+struct geom_search {
+	struct fit *f;
+	struct geom base;
+	unsigned char *band;        /* [npx] */
+};
+
+/* Mark the region's pixels within `reach` (Chebyshev) of the outline of the current samples. */
+static void band_mark(const struct fit *f, int reach, unsigned char *band)
+{
+	memset(band, 0, (size_t)f->npx);
+	for (int j = 0; j < f->ch; j++)
+		for (int i = 0; i < f->cw; i++) {
+			int px = j * f->cw + i, s = f->pix_smp[px], edge;
+
+			edge = s >= 0 && f->smp[s].coverage < 1;
+			if (!edge && i > 0 && i < f->cw - 1 && j > 0 && j < f->ch - 1) {
+				const int nb[4] = { px - 1, px + 1, px - f->cw, px + f->cw };
+
+				for (int k = 0; k < 4; k++)
+					edge |= (f->pix_smp[nb[k]] >= 0) != (s >= 0);
+			}
+			if (!edge)
+				continue;
+			for (int b = j - reach; b <= j + reach; b++)
+				for (int a = i - reach; a <= i + reach; a++)
+					if (a >= 0 && a < f->cw && b >= 0 && b < f->ch &&
+					    f->region[b * f->cw + a])
+						band[b * f->cw + a] = 1;
+		}
+}
+
+/* chi² over the band for geometry g, the linear parameters and (ln m, growth) as they are. */
+static double band_chi2(struct geom_search *gs, const struct geom *g)
+{
+	struct fit *f = gs->f;
+	int err = sample_geometry_in(f, g, gs->band);
+	double chi2 = 0;
+
+	if (!err)
+		err = render_static(f);
+	if (!err)
+		err = render_specular(f);
+	if (err) {
+		f->err = err;
+		return HUGE_VAL;
+	}
+	for (int px = 0; px < f->npx; px++) {
+		if (!gs->band[px])
+			continue;
+		for (int p = 0; p < f->P; p++)
+			for (int c = 0; c < 3; c++) {
+				size_t o = ((size_t)p * f->npx + px) * 3 + c;
+				double m = model_value(f, p, px, c, NULL), r = f->y[o] - m;
+
+				if (f->w[o] > 0)
+					chi2 += f->w[o] * r * r;
+				else if (m < f->y[o])
+					chi2 += r * r / (f->vg * f->y[o] + f->vf);
+			}
+	}
+	f->evals++;
+	return chi2;
+}
+
+static double nlopt_geometry(unsigned n, const double *x, double *grad, void *data)
+{
+	struct geom_search *gs = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	geom_at(gs->f, &gs->base, x[0], x[1], x[2], &g);
+	return band_chi2(gs, &g);
+}
+
+/* BOBYQA on the centre (in the seat plane) and the diameter over the outline's band; then
+ * every image is rendered at the result and the linear parameters solved again. */
+int search_geometry(struct fit *f, int budget, double *best)
+{
+	struct geom_search gs = { .f = f, .base = f->g };
+	double d0 = f->g.diameter, mpp = f->mm_per_px_r;
+	double lb[3] = { -3 * mpp, -3 * mpp, d0 - 6 * mpp };
+	double ub[3] = { 3 * mpp, 3 * mpp, d0 + 6 * mpp };
+	double x[3] = { 0, 0, d0 }, step[3] = { 0.5 * mpp, 0.5 * mpp, mpp }, minf = HUGE_VAL;
+	nlopt_opt o;
+	struct geom g;
+	int ret;
+
+	gs.band = malloc((size_t)f->npx);
+	o = nlopt_create(NLOPT_LN_BOBYQA, 3);
+	if (!gs.band || !o) {
+		ret = -ENOMEM;
+		goto out;
+	}
+	if (f->nlin == 5)
+		f->x[5] = 1;
+	band_mark(f, 3, gs.band);
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, step);
+	nlopt_set_min_objective(o, nlopt_geometry, &gs);
+	nlopt_set_xtol_abs1(o, 0.01 * mpp);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, &minf);
+	if (f->err) {
+		ret = f->err;
+		goto out;
+	}
+	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED) {
+		ret = -EIO;
+		goto out;
+	}
+	geom_at(f, &gs.base, x[0], x[1], x[2], &g);
+	*best = eval_geometry(f, &g);
+	ret = f->err;
+out:
+	if (o)
+		nlopt_destroy(o);
+	free(gs.band);
+	return ret;
+}
+
+/* The unit vector from a point (rig frame, mm) to the camera. */
+void view_dir(const struct fit *f, const double pos_mm[3], double v[3])
+{
+	for (int k = 0; k < 3; k++)
+		v[k] = f->cam.pos[k] - pos_mm[k];
+	normalize3(v);
+}
+
+/* COBYLA from x within [lb, ub] (first steps `step`, to xtol, at most budget evaluations of
+ * fn); *minf its best. 0, -ENOMEM, -EIO (NLopt failed), or the fit's render error. */
+static int cobyla(struct fit *f, unsigned n, double *x, const double *lb, const double *ub,
+		  const double *step, double xtol, int budget, nlopt_func fn, void *data,
+		  double *minf)
+{
+	nlopt_opt o = nlopt_create(NLOPT_LN_COBYLA, n);
+	int ret;
+
+	*minf = HUGE_VAL;
+	if (!o)
+		return -ENOMEM;
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, step);
+	nlopt_set_min_objective(o, fn, data);
+	nlopt_set_xtol_abs1(o, xtol);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, minf);
+	nlopt_destroy(o);
+	if (f->err)
+		return f->err;
+	return ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED ? -EIO : 0;
+}
+
+/* The spheroid leaning lean_rad out of the image plane towards the camera, with the outline's
+ * silhouette. Seen along v, a spheroid of equatorial radius r and ratio a whose axis makes θ
+ * with the image plane has the half-extents r √(a² cos²θ + sin²θ) along the axis's projection
+ * and r across it (orthographic), so the silhouette's ratio ρ holds at
+ * a = √(ρ² − sin²θ) / cos θ and the equator's diameter is the outline's either way. False
+ * where no spheroid with a in [LEAN_RATIO_MIN, LEAN_RATIO_MAX] has this silhouette. */
+static bool geom_lean(const struct fit *f, const struct geom *base, double lean_rad,
+		      struct geom *g)
+{
+	double s = sin(lean_rad), c = cos(lean_rad), rho = base->outline_ratio;
+	double a2 = (rho * rho - s * s) / (c * c), view[3], u[3], d;
+
+	if (!(a2 >= LEAN_RATIO_MIN * LEAN_RATIO_MIN && a2 <= LEAN_RATIO_MAX * LEAN_RATIO_MAX))
+		return false;
+	*g = *base;
+	view_dir(f, base->pos, view);
+	d = dot3(base->outline_axis, view);
+	for (int k = 0; k < 3; k++)
+		u[k] = base->outline_axis[k] - d * view[k];
+	normalize3(u);
+	for (int k = 0; k < 3; k++)
+		u[k] = c * u[k] + s * view[k];
+	g->axis_ratio = sqrt(a2);
+	g->lean_rad = lean_rad;
+	frame_from_axis(u, g->orient);
+	return true;
+}
+
+/* The other spheroid of an elliptical silhouette: a prolate spheroid along the outline's major
+ * axis and an oblate one whose axis is along its minor axis both draw it, the equator the
+ * outline's minor or major extent (so the diameter scales by the outline's ratio). */
+static void geom_other_spheroid(const struct fit *f, const struct geom *base, struct geom *g)
+{
+	double view[3], across[3], rho = base->outline_ratio;
+
+	*g = *base;
+	view_dir(f, base->pos, view);
+	cross3(view, base->outline_axis, across);
+	normalize3(across);
+	memcpy(g->outline_axis, across, sizeof(across));
+	g->outline_ratio = 1 / rho;
+	g->shape = base->shape == RENDER_SHAPE_OVAL ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_OVAL;
+	/* oval → button: the equator was the minor extent d, now the major d·ρ (ρ > 1); button →
+	 * oval: the major extent d, now the minor d·ρ (ρ < 1) */
+	g->diameter = base->diameter * rho;
+	g->lean_rad = 0;
+	g->axis_ratio = g->outline_ratio;
+	frame_from_axis(g->outline_axis, g->orient);
+}
+
+/* what the lean and end-on searches' objectives take */
+struct shape_search {
+	struct fit *f;
+	struct geom base;
+};
+
+static double nlopt_lean(unsigned n, const double *x, double *grad, void *data)
+{
+	struct shape_search *ls = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	if (!geom_lean(ls->f, &ls->base, x[0], &g))
+		return HUGE_VAL;
+	return eval_geometry(ls->f, &g);
+}
+
+
+/* A spheroid of ratio a (polar over equatorial) whose axis points at the camera, tilted off the
+ * view by (tx, ty) along the image's right and up: its silhouette is the equator's circle
+ * (exactly so end-on, ρ = √(a² sin²θ + cos²θ) at a tilt θ), so a round outline may hide an
+ * oval or a button seen along its axis. a = 1 is the sphere. */
+static void geom_end_on(const struct fit *f, const struct geom *base, double a, double tx,
+			double ty, struct geom *g)
+{
+	double view[3], u[3], right[3], up[3], d;
+
+	*g = *base;
+	g->end_on = true;
+	g->end_on_tilt[0] = tx;
+	g->end_on_tilt[1] = ty;
+	g->lean_rad = 0;
+	g->axis_ratio = a;
+	g->shape = a > 1 ? RENDER_SHAPE_OVAL : a < 1 ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_SPHERE;
+	view_dir(f, base->pos, view);
+	d = dot3(f->cam.right, view);
+	for (int k = 0; k < 3; k++)
+		right[k] = f->cam.right[k] - d * view[k];
+	normalize3(right);
+	cross3(view, right, up);
+	for (int k = 0; k < 3; k++)
+		u[k] = view[k] + tx * right[k] + ty * up[k];
+	normalize3(u);
+	frame_from_axis(u, g->orient);
+}
+
+static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data)
+{
+	struct shape_search *es = data;
+	struct geom g;
+
+	(void)n;
+	(void)grad;
+	geom_end_on(es->f, &es->base, exp(x[0]), x[1], x[2], &g);
+	return eval_geometry(es->f, &g);
+}
+
+/* COBYLA on ln a and the axis's tilt off the view from x (budget evaluations, first steps
+ * `step`); f->g and the images end at the best of it and chi_now's state (*chi). */
+static int end_on_optimize(struct fit *f, const struct geom *base, double x[3],
+			   const double step[3], int budget, double chi_now, double *chi)
+{
+	struct shape_search es = { .f = f, .base = *base };
+	double lb[3] = { log(LEAN_RATIO_MIN), -END_ON_TILT_MAX, -END_ON_TILT_MAX };
+	double ub[3] = { log(LEAN_RATIO_MAX), END_ON_TILT_MAX, END_ON_TILT_MAX };
+	double x0[3] = { x[0], x[1], x[2] }, minf;
+	struct geom g;
+	int err = cobyla(f, 3, x, lb, ub, step, END_ON_XTOL, budget, nlopt_end_on, &es, &minf);
+
+	if (err)
+		return err;
+	if (!(minf < chi_now))
+		memcpy(x, x0, sizeof(x0));
+	geom_end_on(f, base, exp(x[0]), x[1], x[2], &g);
+	*chi = eval_geometry(f, &g);
+	return f->err;
+}
+
+/* A round silhouette's spheroid seen along its axis (geom_end_on): the sphere's chi-square
+ * against an oblate and a prolate one end-on; where either explains the frames better, COBYLA
+ * on the ratio and the axis's tilt from the better. A sphere's frames keep the sphere. */
+int search_end_on(struct fit *f, double chi_sphere, double *best)
+{
+	const double probe[2] = { END_ON_PROBE_OBLATE, END_ON_PROBE_PROLATE };
+	double x[3] = { 0, 0, 0 }, step[3] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
+	struct geom base = f->g, g;
+	bool spheroid = false;
+	int err;
+
+	*best = chi_sphere;
+	if (f->g.shape != RENDER_SHAPE_SPHERE)
+		return 0;
+	for (int k = 0; k < 2; k++) {
+		double chi;
+
+		geom_end_on(f, &base, probe[k], 0, 0, &g);
+		chi = eval_geometry(f, &g);
+		if (f->err)
+			return f->err;
+		if (chi < chi_best) {
+			chi_best = chi;
+			x[0] = log(probe[k]);
+			spheroid = true;
+		}
+	}
+	if (!spheroid) {
+		/* the sphere it is: its images again */
+		*best = eval_geometry(f, &base);
+		return f->err;
+	}
+	err = end_on_optimize(f, &base, x, step, END_ON_EVALUATIONS, chi_best, best);
+	if (!err && !(*best < chi_sphere))
+		*best = eval_geometry(f, &base);
+	return err ? err : f->err;
+}
+
+/* The spheroid's lean out of the image plane, which the outline cannot tell (a silhouette of
+ * ratio ρ is a spheroid of ratio ρ in the plane or a longer one leaning; ±θ alike; and an
+ * oblate one as well as a prolate one, geom_other_spheroid) but the shading can: every image
+ * is rendered at each lean of a LEAN_STEP_RAD grid both ways for both spheroids (the linear
+ * parameters solved, the roughness held), then COBYLA refines the best within a step of it.
+ * f->g and the images end at the best. A sphere has none. */
+int search_lean(struct fit *f, double *best)
+{
+	struct geom hyp[2], won, g;
+	double chi_best = HUGE_VAL, lean_best = 0;
+	int kmax = (int)floor(LEAN_MAX_RAD / LEAN_STEP_RAD + 1e-9);
+
+	if (f->g.shape != RENDER_SHAPE_OVAL && f->g.shape != RENDER_SHAPE_BUTTON)
+		return 0;
+	hyp[0] = f->g;
+	hyp[0].lean_rad = 0;
+	geom_other_spheroid(f, &hyp[0], &hyp[1]);
+	won = hyp[0];
+	for (int h = 0; h < 2; h++)
+		for (int k = -kmax; k <= kmax; k++) {
+			double chi;
+
+			if (!geom_lean(f, &hyp[h], k * LEAN_STEP_RAD, &g))
+				continue;
+			chi = eval_geometry(f, &g);
+			if (f->err)
+				return f->err;
+			if (chi < chi_best) {
+				chi_best = chi;
+				lean_best = k * LEAN_STEP_RAD;
+				won = hyp[h];
+			}
+		}
+	if (!geom_lean(f, &won, lean_best, &g))
+		return -EIO;
+	f->g = g;
+	return refine_lean(f, chi_best, best);
+}
+
+/* COBYLA on the lean within a grid step of the current one, the spheroid kept; f->g and the
+ * images end at the best (chi_now: the chi-square at the current lean). */
+int refine_lean(struct fit *f, double chi_now, double *best)
+{
+	struct shape_search ls = { .f = f, .base = f->g };
+	double x[1], lb[1], ub[1], step[1] = { 0.5 * LEAN_STEP_RAD }, minf;
+	double lean_now = f->g.lean_rad;
+	struct geom g;
+	int err;
+
+	if (f->g.end_on) {
+		double xe[3] = { log(f->g.axis_ratio), f->g.end_on_tilt[0], f->g.end_on_tilt[1] };
+		double se[3] = { 0.03, 0.05, 0.05 };
+
+		return end_on_optimize(f, &f->g, xe, se, END_ON_EVALUATIONS / 2, chi_now, best);
+	}
+	if (f->g.shape != RENDER_SHAPE_OVAL && f->g.shape != RENDER_SHAPE_BUTTON)
+		return 0;
+	x[0] = lean_now;
+	lb[0] = lean_now - LEAN_STEP_RAD;
+	ub[0] = lean_now + LEAN_STEP_RAD;
+	err = cobyla(f, 1, x, lb, ub, step, LEAN_XTOL_RAD, LEAN_REFINE_EVALUATIONS, nlopt_lean, &ls,
+		     &minf);
+	if (err)
+		return err;
+	if (!(minf < chi_now))
+		x[0] = lean_now;
+	if (!geom_lean(f, &ls.base, x[0], &g))
+		return -EIO;
+	*best = eval_geometry(f, &g);
+	return f->err;
+}

@@ -1,0 +1,232 @@
+/* The fit's uncertainties: the model's value at a pixel and the Gauss–Newton curvature JᵀWJ
+ * at the optimum, inverted for the parameters' covariance. */
+#include "pearl_fit.h"
+#include "pearl_fit_private.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The model at every region value (index list vi: p, px, c packed), with the current images
+ * and linear parameters. */
+struct value_index {
+	int n;
+	int *p, *px, *c;
+};
+
+static int value_index_build(const struct fit *f, struct value_index *vi)
+{
+	int n = 0;
+
+	for (int p = 0; p < f->P; p++)
+		for (int px = 0; px < f->npx; px++)
+			if (f->region[px])
+				for (int c = 0; c < 3; c++)
+					n += f->w[((size_t)p * f->npx + px) * 3 + c] > 0;
+	vi->p = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	vi->px = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	vi->c = malloc(sizeof(int) * (size_t)(n ? n : 1));
+	if (!vi->p || !vi->px || !vi->c)
+		return -ENOMEM;
+	vi->n = 0;
+	for (int p = 0; p < f->P; p++)
+		for (int px = 0; px < f->npx; px++)
+			if (f->region[px])
+				for (int c = 0; c < 3; c++)
+					if (f->w[((size_t)p * f->npx + px) * 3 + c] > 0) {
+						vi->p[vi->n] = p;
+						vi->px[vi->n] = px;
+						vi->c[vi->n] = c;
+						vi->n++;
+					}
+	return 0;
+}
+
+static void value_index_free(struct value_index *vi)
+{
+	free(vi->p);
+	free(vi->px);
+	free(vi->c);
+}
+
+double model_value(const struct fit *f, int p, int px, int c, double *cols_out)
+{
+	int i = f->pix_smp[px];
+	double off, m, local[NLIN_MAX], *cols = cols_out ? cols_out : local;
+
+	if (i < 0) {
+		memset(cols, 0, sizeof(double) * NLIN_MAX);
+		return f->bg[p][c];
+	}
+	if (!cols_out) {
+		/* the same sum without the other channels' albedo terms: 0 × x ≥ 0 adds +0 */
+		size_t o = ((size_t)p * f->npx + i) * 3 + c;
+		double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
+
+		m = a * f->cm[(size_t)i * 3 + c] * bg + (1 - a) * bg;
+		if (f->nlin <= 5)
+			m += fa * f->phl[o];
+		m += fa * f->pd[o] * f->x[c];
+		m += fa * f->pi[o] * f->x[3];
+		m += fa * f->pb[o] * f->x[4];
+		if (f->nlin > 5)
+			m += fa * f->phl[o] * f->x[5];
+		return m;
+	}
+	value_row(f, p, i, c, cols, &off);
+	m = off;
+	for (int j = 0; j < f->nlin; j++)
+		m += cols[j] * f->x[j];
+	return m;
+}
+
+/* Render the state (ln m, growth, geometry g) without solving the linear parameters. */
+static int render_state(struct fit *f, const struct geom *g, int geometry_changed)
+{
+	int err = 0;
+
+	if (geometry_changed) {
+		err = sample_geometry(f, g);
+		if (!err)
+			err = render_static(f);
+	}
+	if (!err)
+		err = render_specular(f);
+	return err;
+}
+
+/* Invert a symmetric positive definite n × n matrix in place (Cholesky). 0 or -1. */
+int spd_invert(double *a, int n)
+{
+	double L[NPAR_MAX * NPAR_MAX], inv[NPAR_MAX * NPAR_MAX];
+
+	memset(L, 0, sizeof(L));
+	for (int i = 0; i < n; i++)
+		for (int j = 0; j <= i; j++) {
+			double s = a[i * n + j];
+
+			for (int k = 0; k < j; k++)
+				s -= L[i * n + k] * L[j * n + k];
+			if (i == j) {
+				if (!(s > 0))
+					return -1;
+				L[i * n + i] = sqrt(s);
+			} else {
+				L[i * n + j] = s / L[j * n + j];
+			}
+		}
+	/* columns of L⁻¹, then inv = L⁻ᵀ L⁻¹ */
+	for (int col = 0; col < n; col++) {
+		double y[NPAR_MAX];
+
+		for (int i = 0; i < n; i++) {
+			double s = i == col;
+
+			for (int k = 0; k < i; k++)
+				s -= L[i * n + k] * y[k];
+			y[i] = s / L[i * n + i];
+		}
+		for (int i = n - 1; i >= 0; i--) {
+			double s = y[i];
+
+			for (int k = i + 1; k < n; k++)
+				s -= L[k * n + i] * y[k];
+			y[i] = s / L[i * n + i];
+		}
+		for (int i = 0; i < n; i++)
+			inv[i * n + col] = y[i];
+	}
+	memcpy(a, inv, sizeof(double) * n * n);
+	return 0;
+}
+
+/* The covariance of (x_0..x_{nlin−1}, ln m, growth, u, v, D) from JᵀWJ at the optimum; the
+ * nonlinear columns by central differences with the linear parameters held. A column with
+ * no information gets an infinite variance. */
+int curvature(struct fit *f, double *cov, int *npar)
+{
+	const double h[NNL] = { 0.03, 0.08, 0.15 * f->mm_per_px_r, 0.15 * f->mm_per_px_r,
+				0.3 * f->mm_per_px_r };
+	struct value_index vi = { 0 };
+	struct geom g0 = f->g;
+	double ln_m0 = f->ln_m, gr0 = f->growth, A[NPAR_MAX * NPAR_MAX];
+	int n = f->nlin + NNL, err, keep[NPAR_MAX], nk = 0;
+	float *d = NULL;
+
+	err = value_index_build(f, &vi);
+	if (!err) {
+		d = malloc(sizeof(float) * (size_t)(vi.n ? vi.n : 1) * NNL);
+		if (!d)
+			err = -ENOMEM;
+	}
+	for (int q = 0; q < NNL && !err; q++)
+		for (int sgn = -1; sgn <= 1 && !err; sgn += 2) {
+			struct geom g = g0;
+			/* a one-sided difference where the step would leave the bounds (growth
+			 * at 0, ln m at its ends): the lower point is then the optimum itself */
+			double lo = q == 0 ? ln_m0 - h[0] < LN_M_MIN : q == 1 ? gr0 - h[1] < GROWTH_MIN : 0;
+			double hi = q == 0 ? ln_m0 + h[0] > LN_M_MAX : q == 1 ? gr0 + h[1] > GROWTH_MAX : 0;
+			double step = sgn < 0 ? (lo ? 0 : -h[q]) : (hi ? 0 : h[q]);
+			double span = (lo ? 0 : h[q]) + (hi ? 0 : h[q]);
+
+			f->ln_m = ln_m0 + (q == 0 ? step : 0);
+			f->growth = gr0 + (q == 1 ? step : 0);
+			if (q >= 2)
+				geom_at(f, &g0, q == 2 ? step : 0, q == 3 ? step : 0,
+					g0.diameter + (q == 4 ? step : 0), &g);
+			err = render_state(f, &g, q >= 2);
+			for (int v = 0; v < vi.n && !err; v++) {
+				double m = model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
+				float *dv = &d[(size_t)v * NNL + q];
+
+				*dv = sgn < 0 ? (float)m : (float)((m - *dv) / span);
+			}
+		}
+	f->ln_m = ln_m0;
+	f->growth = gr0;
+	if (!err)
+		err = render_state(f, &g0, 1);
+	if (err) {
+		value_index_free(&vi);
+		free(d);
+		return err;
+	}
+	memset(A, 0, sizeof(A));
+	for (int v = 0; v < vi.n; v++) {
+		double row[NPAR_MAX], wt = f->w[((size_t)vi.p[v] * f->npx + vi.px[v]) * 3 + vi.c[v]];
+
+		model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
+		for (int q = 0; q < NNL; q++)
+			row[f->nlin + q] = d[(size_t)v * NNL + q];
+		for (int j = 0; j < n; j++)
+			for (int k = 0; k <= j; k++)
+				A[j * n + k] += wt * row[j] * row[k];
+	}
+	value_index_free(&vi);
+	free(d);
+	for (int j = 0; j < n; j++)
+		for (int k = 0; k < j; k++)
+			A[k * n + j] = A[j * n + k];
+	/* invert over the columns that carry information */
+	for (int j = 0; j < n; j++)
+		if (A[j * n + j] > 0)
+			keep[nk++] = j;
+	{
+		double S[NPAR_MAX * NPAR_MAX];
+
+		for (int a = 0; a < nk; a++)
+			for (int b = 0; b < nk; b++)
+				S[a * nk + b] = A[keep[a] * n + keep[b]];
+		for (int j = 0; j < n * n; j++)
+			cov[j] = 0;
+		for (int j = 0; j < n; j++)
+			cov[j * n + j] = INFINITY;
+		if (nk > 0 && !spd_invert(S, nk))
+			for (int a = 0; a < nk; a++)
+				for (int b = 0; b < nk; b++)
+					cov[keep[a] * n + keep[b]] = S[a * nk + b];
+	}
+	*npar = n;
+	return 0;
+}
