@@ -12,7 +12,7 @@
  * estimated as a tilt of the normal per pixel (linearised photometric stereo about the smooth
  * model, from the frames' diffuse and luminous body) and the roughness fitted again with it;
  * its rms gives the grain strength. Blemishes are found in the residual as spots of the
- * renderer's shape. Pure computation: no file I/O. pearl_fit.c documents every step. */
+ * renderer's shape. Pure computation: no file I/O. pearl_fit.c documents every step (its parts: pearl_fit_*.c). */
 #ifndef PEARLRIG_PEARL_FIT_H
 #define PEARLRIG_PEARL_FIT_H
 
@@ -189,7 +189,7 @@ struct pearl_fit_result {
 	int blemish_count;                /* spots found in the usable part of the zone */
 	double blemish_zone_mm2;          /* the usable zone's area on the surface */
 	double grain_tilt_rad;            /* rms tilt of the normal per axis the grain causes: the
-					   * tilt field's fine part (pearl_fit.c tilt_split) */
+					   * tilt field's fine part (pearl_fit_tilt.c tilt_split) */
 	double shape_tilt_rad;            /* rms per axis of its smooth part (a quadratic over the
 					   * image): what the sphere or spheroid does not explain */
 	double axis_out_of_plane_deg;     /* the fitted spheroid's axis out of the image plane
@@ -224,7 +224,7 @@ int pearl_fit_render_frame(const struct pearl_fit_rig *rig, const struct render_
 
 /* The truth the blemish estimate is scored against: the density of a pearl's spots (as the
  * renderer places them) whose centres lie on the part of the surface the fit can see (the
- * same zone the estimator searches, documented in pearl_fit.c), per mm² of that zone.
+ * same zone the estimator searches, documented in pearl_fit_blemish.c), per mm² of that zone.
  * Returns 0, -EINVAL, -ENOMEM. */
 int pearl_fit_visible_blemish_density(const struct pearl_fit_rig *rig,
 				      const struct render_pearl *pearl, double *density_per_mm2);

@@ -1,6 +1,6 @@
 /* Whether a plan lights the pearl from three independent directions (issue 7).
  *
- * The grader (core/pearl_fit.c) estimates the grain's normal tilt per pixel from the frames
+ * The grader (core/pearl_fit_tilt.c) estimates the grain's normal tilt per pixel from the frames
  * (tilt_step: linearised photometric stereo about the fitted pearl) and tells a spot from a
  * tilt by how it changes each frame. The Fisher bound on the graded parameters does not see
  * what that needs: four frames under one mix of LEDs carry about the information of one
