@@ -12,7 +12,8 @@
  * estimated as a tilt of the normal per pixel (linearised photometric stereo about the smooth
  * model, from the frames' diffuse and luminous body) and the roughness fitted again with it;
  * its rms gives the grain strength. Blemishes are found in the residual as spots of the
- * renderer's shape. Pure computation: no file I/O. pearl_fit.c documents every step (its parts: pearl_fit_*.c). */
+ * renderer's shape. Pure computation: no file I/O. pearl_fit.c documents every step (its
+ * parts: pearl_fit_*.c). */
 #ifndef PEARLRIG_PEARL_FIT_H
 #define PEARLRIG_PEARL_FIT_H
 
