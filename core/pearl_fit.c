@@ -147,6 +147,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->model_error_rel = 0.02;
 	opt->grain_kappa = GRAIN_KAPPA;
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
+	opt->grain_full_res = true;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
 	opt->fit_lean = true;
@@ -225,8 +226,8 @@ static void cam_unproject_seat(const struct cam_basis *b, const struct render_ca
 /* ---- the fit's state -------------------------------------------------------------------- */
 
 static const char *const fit_stage_name[FIT_STAGE_COUNT] = {
-	"setup", "start", "geometry", "bank", "specular", "tilt", "tilt-spec", "texture",
-	"curvature", "blemishes", "rest"
+	"setup", "start", "geometry", "bank", "specular", "tilt", "tilt-spec", "full-res",
+	"texture", "curvature", "blemishes", "rest"
 };
 /* Charge the time and evaluations since the last call to the current stage; then stage s
  * runs (PEARLRIG_FIT_STAGES; nothing when it is not set). Returns the stage left. */
@@ -343,7 +344,7 @@ static void fit_free_arrays(struct fit *f)
 	f->nfine = 0;
 }
 
-static void fit_free(struct fit *f)
+void fit_free(struct fit *f)
 {
 	terms_drop(f);
 	fit_free_arrays(f);
@@ -653,7 +654,7 @@ static double outline_reach(const struct geom *g)
 	return g->shape == RENDER_SHAPE_OVAL ? g->axis_ratio : 1;
 }
 
-static int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
+int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
 {
 	const struct pearl_fit_rig *rig = f->rig;
 	double dist, mm_per_px, cpx[2], depth, r_r, half, c[2], r_out, reach;
@@ -1279,6 +1280,21 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		err = search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
 		if (!err && it == 0)
 			err = bank_by_texture(f, tilt_var, &t_nm, &t_sd);
+	}
+	/* the grain's tilt and the roughness again at full resolution (grain_full_res); the
+	 * rest of the fit keeps its resolution */
+	if (!err && opt->grain_full_res && tilt_var > 0) {
+		double ln_m_full, growth_full;
+		int done;
+
+		stage_to(f, FIT_STAGE_FULL_RES);
+		done = grain_full_res(f, input, &ln_m_full, &growth_full);
+		if (done < 0) {
+			err = done;
+		} else if (done == 0) {
+			eval_specular(f, ln_m_full, growth_full);
+			err = f->err;
+		}
 	}
 	if (err)
 		return err;

@@ -112,11 +112,16 @@ struct pearl_fit_options {
 	/* The grain's broadening of the highlight the roughness is corrected for: m² = m_fit² −
 	 * 2 (κ σ_t)², κ the share of the grain's rms tilt σ_t the highlight still sees, a
 	 * property of the plan (how well its lights pin down the per-pixel tilt); its spread
-	 * counts as a standard error of ln m. Default 0.9 ± 0.3, measured on the sim's spheres
-	 * under config/sim.ini's plan; `pearlrig evaluate` reports the κ its graded pearls
-	 * imply, to set for another plan ([plan] grain_kappa, grain_kappa_sd). */
+	 * counts as a standard error of ln m. Default 0.4 ± 0.3, measured on the sim's pearls
+	 * under config/sim.ini's plan with grain_full_res; `pearlrig evaluate` reports the κ
+	 * its graded pearls imply, to set for another plan ([plan] grain_kappa,
+	 * grain_kappa_sd). */
 	double grain_kappa;
 	double grain_kappa_sd;
+	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
+	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c); default true. grain_kappa
+	 * is κ with it; without it κ is larger (docs/model.md) */
+	bool grain_full_res;
 };
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);

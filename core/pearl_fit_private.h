@@ -10,13 +10,13 @@
 #include "pearl_fit.h"
 #include "render.h"
 
-/* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies over
- * 100 fitted grainy pearls (evaluate, seeds 77, 1001, 3003: 0.50, sd 0.29) with the tilt
- * estimated on the highlight's own pixels in every step; 0.55, sd 0.31 (99 pearls) with the
- * first step from the diffuse shading alone as now (tilt_step, fit_run), about 0.01 in ln m
- * apart; 0.9 ± 0.3 when the highlight's values were left out (the theory's 1 were the
- * highlight's whole tilt unexplained) */
-#define GRAIN_KAPPA 0.5
+/* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies with the
+ * tilt and the roughness refitted at full resolution (grain_full_res): 0.40, 0.34, 0.42, sd
+ * 0.29, 0.24, 0.30 (evaluate --count 80, seeds 3003, 2024, 1001; 175 fitted grainy pearls).
+ * At the downsample alone it was 0.55–0.61, sd 0.3 (the same seeds); 0.9 ± 0.3 when the
+ * highlight's values were left out of the tilt (the theory's 1 were the highlight's whole
+ * tilt unexplained) */
+#define GRAIN_KAPPA 0.4
 #define GRAIN_KAPPA_SD 0.3
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
@@ -118,6 +118,7 @@ enum fit_stage {
 	FIT_STAGE_SPECULAR,   /* fit_smooth's roughness searches */
 	FIT_STAGE_TILT,       /* tilt_step */
 	FIT_STAGE_TILT_SPEC,  /* the roughness search after each tilt step */
+	FIT_STAGE_FULL_RES,   /* grain_full_res */
 	FIT_STAGE_TEXTURE,    /* texture_directions (bank_by_texture's and the final one) */
 	FIT_STAGE_CURVATURE,  /* curvature */
 	FIT_STAGE_BLEMISHES,  /* estimate_blemishes */
@@ -269,6 +270,8 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 /* ---- the fit's functions, by the file that defines them -------------------------------- */
 
 /* pearl_fit.c */
+int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0);
+void fit_free(struct fit *f);
 void rows_static_free(struct fit *f);
 void terms_free(struct fit *f);
 void terms_drop(struct fit *f);
@@ -329,6 +332,10 @@ double noise_gradient_rms(void);
 int texture_directions(struct fit *f, double sigma_t);
 double chi2_texture(const struct fit *f);
 double texture_variance(const struct fit *f, size_t q);
+
+/* pearl_fit_full_res.c */
+int grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m,
+		   double *growth);
 
 /* pearl_fit_blemish.c */
 int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,

@@ -314,9 +314,10 @@ static void measure_silhouette(const struct sim_pearl_truth *t, const struct nac
 
 /* The frames of t (and t2, NULL for none) under perturb, the station's measurement (from the
  * backlit silhouette when silhouette, else the first frame) and the fit, which must run. */
-static void fit_truth(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
-		      const struct sim_pearl_truth *t2, const struct nacre_tables *tab2,
-		      unsigned perturb, uint64_t seq, bool silhouette, struct pearl_fit_result *r)
+static void fit_truth_options(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+			      const struct sim_pearl_truth *t2, const struct nacre_tables *tab2,
+			      unsigned perturb, uint64_t seq, bool silhouette,
+			      const struct pearl_fit_options *opt, struct pearl_fit_result *r)
 {
 	struct image fr[NPAT];
 	struct pearl_fit_input in;
@@ -325,8 +326,16 @@ static void fit_truth(const struct sim_pearl_truth *t, const struct nacre_tables
 	make_input(fr, &in);
 	if (silhouette)
 		measure_silhouette(t, tab, &in);
-	assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, r), 0);
+	assert_int_equal(pearl_fit(&rig, &bank, &in, opt, r), 0);
 	free_frames(fr);
+}
+
+/* The same with the default options. */
+static void fit_truth(const struct sim_pearl_truth *t, const struct nacre_tables *tab,
+		      const struct sim_pearl_truth *t2, const struct nacre_tables *tab2,
+		      unsigned perturb, uint64_t seq, bool silhouette, struct pearl_fit_result *r)
+{
+	fit_truth_options(t, tab, t2, tab2, perturb, seq, silhouette, NULL, r);
 }
 
 /* Pearl `index` of the population as a sphere with the given luster and grain (the other
@@ -1088,6 +1097,58 @@ static void test_grain_tilt_on_highlight(void **state)
 	}
 }
 
+/* The grain's tilt at the frames' full resolution (grain_full_res). At the fit's downsample
+ * the tilt is one value a 2 × 2 block and what it leaves there broadens the highlight, so the
+ * smooth roughness (before the grain's part is taken out) reads high: m_fit² = m² +
+ * 2 (κ σ_t)². With the tilt refitted at full resolution less is left: the broadening the
+ * truth implies, ln(m_fit / m), must come out smaller than at the downsample on the pearls
+ * together, and each pearl's corrected roughness within 0.1 in ln m of the truth (a quarter
+ * of a luster class, 0.39 in ln m) where it is identifiable, within 2.5 of its standard
+ * errors always. Grainy spheres of the sim's grain size. */
+static void test_grain_full_res(void **state)
+{
+	const uint64_t index[3] = { 70, 71, 72 };
+	const double luster[3] = { 0.75, 0.6, 0.45 };
+	double broad[2] = { 0, 0 };
+
+	(void)state;
+	for (int k = 0; k < 3; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		double m;
+
+		pearl_truth(index[k], luster[k], 0.9, 0, &t, &tab);
+		m = t.pearl.roughness_m;
+		for (int full = 0; full < 2; full++) {
+			struct pearl_fit_options o;
+			struct pearl_fit_result r;
+			double err;
+
+			pearl_fit_options_default(&o);
+			o.grain_full_res = full;
+			fit_truth_options(&t, &tab, NULL, NULL, NONE, 100 + k, false, &o, &r);
+			err = log(r.param[FIT_ROUGHNESS_M].value / m);
+			if (getenv("FIT_DEBUG"))
+				fprintf(stderr, "full res %d: %s m %.4f fit %.4f corrected %.4f tilt "
+					"%.3f: ln %+.3f\n", full, pearl_fit_status_name(r.status),
+					m, r.roughness_fit_m, r.param[FIT_ROUGHNESS_M].value,
+					r.grain_tilt_rad, err);
+			assert_true(r.grain_tilt_rad > 0.03); /* the grain is there, and seen */
+			broad[full] += log(r.roughness_fit_m / m);
+			/* identifiable: within a quarter class; else the stderr covers it */
+			if (full && r.param[FIT_ROUGHNESS_M].identifiable && !(fabs(err) < 0.1))
+				fail_msg("pearl %d: ln m off by %+.3f at full resolution", k, err);
+			if (full && !(fabs(err) <= 2.5 * r.ln_roughness_stderr))
+				fail_msg("pearl %d: ln m off by %+.3f, stderr %.3f", k, err,
+					 r.ln_roughness_stderr);
+		}
+		nacre_tables_free(&tab);
+	}
+	if (!(broad[1] < broad[0]))
+		fail_msg("broadening %.3f at full resolution, %.3f at the downsample", broad[1],
+			 broad[0]);
+}
+
 /* Images the model does not contain: a colour cast and 8-bit quantisation. Either the fit
  * still recovers the pearl, or it says it cannot: never a confident wrong luster, size or
  * nacre. */
@@ -1346,6 +1407,7 @@ int main(void)
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
+		cmocka_unit_test(test_grain_full_res),
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_spheroid_lean),
