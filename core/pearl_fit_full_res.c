@@ -6,8 +6,9 @@
 #include <math.h>
 #include <string.h>
 
-/* tilt steps at full resolution, each followed by the roughness search */
-#define FULL_RES_STEPS 3
+/* tilt steps at full resolution, each followed by the roughness search (two read the luster
+ * as three did, docs/model.md) */
+#define FULL_RES_STEPS 2
 
 /* At the fit's downsample (2) the grain's tilt is one value a 2 × 2 block of the frames, and
  * what the tilt leaves within a block broadens the highlight: the κ the truth implies
