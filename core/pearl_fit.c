@@ -386,6 +386,10 @@ static void model_pearl(const struct fit *f, const struct geom *g, struct render
 	p->seed = 1;
 	p->shape = g->shape;
 	p->axis_ratio = g->axis_ratio;
+	if (g->taper != 0) {
+		p->shape = RENDER_SHAPE_DROP;
+		p->taper = g->taper;
+	}
 	p->relief_seed = 1;
 	memcpy(p->orientation, g->orient, sizeof(p->orientation));
 	memcpy(p->position_mm, g->pos, sizeof(p->position_mm));
@@ -1184,6 +1188,9 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		if (!o->refine_geometry)
 			chi = eval_geometry(f, &f->g);
 		err = f->g.end_on ? refine_lean(f, chi, &chi) : search_lean(f, &chi);
+		/* then the drop's taper, with this shading (search_taper) */
+		if (!err)
+			err = search_taper(f, &chi);
 		if (err)
 			return err;
 	}

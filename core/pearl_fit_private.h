@@ -102,6 +102,9 @@ struct geom {
 	 * by end_on_tilt[0] along the image's right and [1] along its up */
 	bool end_on;
 	double end_on_tilt[2];
+	/* a drop: the spheroid tapered along its axis (orient's third column), r(u) = r_s(u)
+	 * (1 + taper u_z) as render.h's RENDER_SHAPE_DROP; 0 the spheroid (geom_taper) */
+	double taper;
 };
 
 /* A clipped value of solve_linear's: pattern, sample, channel. */
@@ -313,6 +316,7 @@ void view_dir(const struct fit *f, const double pos_mm[3], double v[3]);
 int search_end_on(struct fit *f, double chi_sphere, double *best);
 int search_lean(struct fit *f, double *best);
 int refine_lean(struct fit *f, double chi_now, double *best);
+int search_taper(struct fit *f, double *best);
 
 /* pearl_fit_tilt.c */
 void model_samples(const struct fit *f, float *m);

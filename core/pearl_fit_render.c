@@ -30,7 +30,8 @@ static int geom_same(const struct geom *a, const struct geom *b)
 	return !memcmp(a->pos, b->pos, sizeof(a->pos)) &&
 	       !memcmp(&a->diameter, &b->diameter, sizeof(a->diameter)) && a->shape == b->shape &&
 	       !memcmp(&a->axis_ratio, &b->axis_ratio, sizeof(a->axis_ratio)) &&
-	       !memcmp(a->orient, b->orient, sizeof(a->orient));
+	       !memcmp(a->orient, b->orient, sizeof(a->orient)) &&
+	       !memcmp(&a->taper, &b->taper, sizeof(a->taper));
 }
 
 /* The sub-samples of the flagged pixels: their ds² full-resolution pixels as the renderer

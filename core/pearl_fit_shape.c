@@ -1,5 +1,6 @@
 /* The fit's geometry: the outline (centre and diameter on a band of pixels about it) and the
- * spheroid's lean out of the image plane, or a round outline's spheroid seen end-on. */
+ * spheroid's lean out of the image plane, or a round outline's spheroid seen end-on, and a
+ * drop's taper along the spheroid's axis. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
 
@@ -430,5 +431,243 @@ int refine_lean(struct fit *f, double chi_now, double *best)
 	if (!geom_lean(f, &ls.base, x[0], &g))
 		return -EIO;
 	*best = eval_geometry(f, &g);
+	return f->err;
+}
+
+/* ---- the drop's taper ------------------------------------------------------------------- */
+
+#define TAPER_PROBE 0.12      /* the sign's probes' |taper| (the sim's drops: 0.1–0.3) */
+#define TAPER_MAX 0.3         /* render.h's bound */
+#define TAPER_GAIN 25.0       /* reduced chi-squares a drop must gain over its spheroid */
+#define TAPER_TRIES 4         /* the parabola's steps after the first two tapers */
+#define TAPER_TOL 0.01        /* a vertex this near a taper tried ends them */
+#define TAPER_SPECULAR_EVALUATIONS 12
+
+/* The half-width of the meridian of r(u) = r_s(u) (1 + τ u_z) over its equatorial radius (k the
+ * spheroid's ratio): the largest x(θ) = r_s(θ) sin θ (1 + τ cos θ), r_s(θ) = (sin²θ + cos²θ /
+ * k²)^(-1/2), θ from the axis (golden section about θ = π/2; x is unimodal there for |τ| ≤ 0.3;
+ * 1 + τ² k² / 2 to second order, which at k 1.1, τ 0.25 is 0.3 % wide: a twentieth of a pixel). */
+static double taper_width(double k, double taper)
+{
+	const double gr = 0.5 * (sqrt(5.0) - 1);
+	double lo = 0.2, hi = M_PI - 0.2, best = 1;
+
+	for (int it = 0; it < 48; it++) {
+		double t1 = hi - gr * (hi - lo), t2 = lo + gr * (hi - lo), x[2];
+		double th[2] = { t1, t2 };
+
+		for (int q = 0; q < 2; q++) {
+			double sn = sin(th[q]), cs = cos(th[q]);
+
+			x[q] = sn * (1 + taper * cs) / sqrt(sn * sn + cs * cs / (k * k));
+		}
+		if (x[0] > x[1])
+			hi = t2;
+		else
+			lo = t1;
+		best = fmax(best, fmax(x[0], x[1]));
+	}
+	return best;
+}
+
+/* The drop of taper τ along the spheroid's axis that draws base's silhouette (base a spheroid,
+ * geom_lean's at lean_rad). r(u) = r_s(u) (1 + τ u_z) is a body of revolution: its widest
+ * parallel, near u_z = τ k² (k the spheroid's ratio), has the radius a (1 + τ² k² / 2) to
+ * second order in τ, and its tips, c (1 ± τ) along the axis, are its extremes along it for
+ * |τ| < 0.5. So its outline is the spheroid's c τ further along the axis's projection, as long,
+ * and w = taper_width(k, τ) ≈ 1 + τ² k² / 2 as wide (in the image plane; leaning,
+ * approximately): the equator's diameter is the outline's width over w, the spheroid the one of
+ * the outline's ratio times w, and the centre moves c τ back along the axis's projection
+ * (taper_outline then fits the outline). False where geom_lean has no spheroid. */
+static bool geom_taper(const struct fit *f, const struct geom *base, double taper,
+		       double lean_rad, struct geom *g)
+{
+	struct geom s = *base;
+	double w = 1, view[3], axis[3], d, c_mm;
+
+	s.taper = 0;
+	for (int it = 0; it < 3; it++) {
+		s.outline_ratio = base->outline_ratio * w;
+		if (!geom_lean(f, &s, lean_rad, g))
+			return false;
+		w = taper_width(g->axis_ratio, taper);
+	}
+	g->outline_ratio = base->outline_ratio;
+	g->diameter = base->diameter / w;
+	g->taper = taper;
+	view_dir(f, g->pos, view);
+	for (int k = 0; k < 3; k++)
+		axis[k] = g->orient[k][2];
+	d = dot3(axis, view);
+	c_mm = 0.5 * g->diameter * g->axis_ratio;
+	for (int k = 0; k < 3; k++)
+		g->pos[k] -= c_mm * taper * (axis[k] - d * view[k]);
+	return true;
+}
+
+/* The roughness, blur growth and body brightness search_taper starts from and finds each taper */
+struct taper_shading {
+	double ln_m, growth, body_max;
+};
+
+static void taper_shading_set(struct fit *f, const struct taper_shading *sh)
+{
+	f->ln_m = sh->ln_m;
+	f->growth = sh->growth;
+	f->body_max = sh->body_max;
+	set_body(f);
+}
+
+/* The drop of taper τ on the lean lean_rad (geom_taper of the spheroid base) with its outline
+ * fitted (search_geometry: the centre and the diameter over the outline's band, then every
+ * image), from the shading sh0; with `shade`, then the roughness, growth and body brightness
+ * too (search_specular, TAPER_SPECULAR_EVALUATIONS), into *sh: a taper moves the highlight,
+ * and weighed in the spheroid's roughness it came out small (a drop of 0.25, 0.14). *chi its
+ * chi-square, *g it. The outline pins the geometry to a hundredth of a pixel, so a taper is
+ * weighed with its own outline, not the spheroid's moved by geom_taper's approximation. */
+static int taper_outline(struct fit *f, const struct geom *base, double taper, double lean_rad,
+			 const struct taper_shading *sh0, bool shade, double *chi, struct geom *g,
+			 struct taper_shading *sh)
+{
+	struct geom t;
+	int err;
+
+	*chi = HUGE_VAL;
+	*sh = *sh0;
+	if (!geom_taper(f, base, taper, lean_rad, &t))
+		return 0;
+	taper_shading_set(f, sh0);
+	eval_geometry(f, &t);
+	if (f->err)
+		return f->err;
+	err = search_geometry(f, GEOMETRY_EVALUATIONS, chi);
+	if (!err && shade) {
+		err = search_specular(f, f->ln_m, f->growth, TAPER_SPECULAR_EVALUATIONS, 1, chi);
+		sh->ln_m = f->ln_m;
+		sh->growth = f->growth;
+		sh->body_max = f->body_max;
+	}
+	*g = f->g;
+	return err;
+}
+
+/* The drop: an elongated outline's prolate spheroid tapered along its axis (geom_taper), each
+ * taper tried with its outline fitted (taper_outline): ±TAPER_PROBE for the sign, in the
+ * spheroid's shading; on the better side, each in its own shading, twice that, then the vertex
+ * of the parabola through the best tried and its neighbours (the spheroid's 0 among them), up
+ * to TAPER_TRIES times; then the lean's opposite at the best (a drop mirrored through the image
+ * plane draws the same outline: only the shading tells which end leans towards the camera).
+ * Taken where it lowers the chi-square by more than TAPER_GAIN reduced chi-squares (the
+ * noise's and what the model lacks alike: a free parameter that fits only those takes about
+ * one). An oval costs the two probes. f->g and the images end at the spheroid or the drop
+ * with its shading; *best: the chi-square at f->g on entry, then at the result. */
+int search_taper(struct fit *f, double *best)
+{
+	struct geom base, g, won;
+	struct taper_shading sh0 = { f->ln_m, f->growth, f->body_max }, sh, sh_won = sh0;
+	double chi0 = *best, chi_won = HUGE_VAL, t_won = 0, t1 = TAPER_PROBE, c[2], gain, s;
+	int err;
+
+	if (f->g.shape != RENDER_SHAPE_OVAL || f->g.end_on || f->g.taper != 0)
+		return 0;
+	base = won = f->g;
+	for (int k = 0; k < 2; k++) {
+		err = taper_outline(f, &base, k ? -t1 : t1, base.lean_rad, &sh0, false, &c[k], &g,
+				    &sh);
+		if (err)
+			return err;
+		if (c[k] < chi_won) {
+			chi_won = c[k];
+			t_won = k ? -t1 : t1;
+		}
+	}
+	if (chi_won < chi0) {
+		/* along the better side: |taper| and chi-square of each tried, the spheroid's 0 */
+		double tt[TAPER_TRIES + 3] = { 0, t1 }, cc[TAPER_TRIES + 3];
+		int n;
+
+		s = t_won > 0 ? 1 : -1;
+		cc[0] = chi0;
+		chi_won = HUGE_VAL;
+		tt[2] = fmin(2 * t1, TAPER_MAX);
+		for (int k = 1; k < 3; k++) {
+			err = taper_outline(f, &base, s * tt[k], base.lean_rad, &sh0, true, &cc[k],
+					    &g, &sh);
+			if (err)
+				return err;
+			if (cc[k] < chi_won) {
+				chi_won = cc[k];
+				t_won = s * tt[k];
+				won = g;
+				sh_won = sh;
+			}
+		}
+		n = 3;
+		for (int it = 0; it < TAPER_TRIES; it++) {
+			/* the vertex of the parabola through the best tried and its neighbours */
+			int b = 0, lo, hi;
+			double d1, d2, curv, tv, cv;
+			bool near = false;
+
+			for (int a = 1; a < n; a++)
+				for (int q = a; q > 0 && tt[q] < tt[q - 1]; q--) {
+					double t = tt[q], cq = cc[q];
+
+					tt[q] = tt[q - 1];
+					cc[q] = cc[q - 1];
+					tt[q - 1] = t;
+					cc[q - 1] = cq;
+				}
+			for (int a = 1; a < n; a++)
+				if (cc[a] < cc[b])
+					b = a;
+			lo = b == 0 ? 0 : b == n - 1 ? n - 3 : b - 1;
+			hi = lo + 2;
+			d1 = (cc[lo + 1] - cc[lo]) / (tt[lo + 1] - tt[lo]);
+			d2 = (cc[hi] - cc[lo + 1]) / (tt[hi] - tt[lo + 1]);
+			curv = (d2 - d1) / (tt[hi] - tt[lo]);
+			if (!(curv > 0))
+				break;
+			tv = 0.5 * (tt[lo] + tt[lo + 1] - d1 / curv);
+			tv = fmin(fmax(tv, 0.02), TAPER_MAX);
+			for (int a = 0; a < n; a++)
+				near |= fabs(tv - tt[a]) < TAPER_TOL;
+			if (near)
+				break;
+			err = taper_outline(f, &base, s * tv, base.lean_rad, &sh0, true, &cv, &g,
+					    &sh);
+			if (err)
+				return err;
+			tt[n] = tv;
+			cc[n++] = cv;
+			if (cv < chi_won) {
+				chi_won = cv;
+				t_won = s * tv;
+				won = g;
+				sh_won = sh;
+			}
+		}
+		if (fabs(base.lean_rad) > 0.5 * LEAN_STEP_RAD) {
+			double cl;
+
+			err = taper_outline(f, &base, t_won, -base.lean_rad, &sh0, true, &cl, &g,
+					    &sh);
+			if (err)
+				return err;
+			if (cl < chi_won) {
+				chi_won = cl;
+				won = g;
+				sh_won = sh;
+			}
+		}
+	}
+	gain = (chi0 - chi_won) / (chi0 / (double)(f->nval > 0 ? f->nval : 1));
+	if (gain > TAPER_GAIN) {
+		taper_shading_set(f, &sh_won);
+		*best = eval_geometry(f, &won);
+	} else {
+		taper_shading_set(f, &sh0);
+		*best = eval_geometry(f, &base);
+	}
 	return f->err;
 }

@@ -1188,6 +1188,29 @@ static void orient_axis(double lean_deg, double az_deg, double r[3][3])
 	render_rotation_axis_angle(ax, acos(u[2]) * 180 / M_PI, r);
 }
 
+/* Pearl `index` (pearl_truth, luster and grain 0.3) of the given shape, ratio and taper, its
+ * axis as orient_axis's, fitted (fit_truth: frames seq, the station's measurement from the
+ * backlit silhouette when silhouette) into *r; the cosine between the fitted and the true
+ * axis. */
+static double fit_shape(uint64_t index, double luster, enum render_shape shape, double ratio,
+			double taper, double lean_deg, double az_deg, uint64_t seq, bool silhouette,
+			struct sim_pearl_truth *t, struct pearl_fit_result *r)
+{
+	struct nacre_tables tab;
+	double dot = 0;
+
+	pearl_truth(index, luster, 0.3, 0, t, &tab);
+	t->pearl.shape = shape;
+	t->pearl.axis_ratio = ratio;
+	t->pearl.taper = taper;
+	orient_axis(lean_deg, az_deg, t->pearl.orientation);
+	fit_truth(t, &tab, NULL, NULL, NONE, seq, silhouette, r);
+	for (int q = 0; q < 3; q++)
+		dot += r->pearl.orientation[q][2] * t->pearl.orientation[q][2];
+	nacre_tables_free(&tab);
+	return dot;
+}
+
 /* A shape the model does not have: the fit without the lean (fit_lean false) takes an oval
  * pearl whose axis leans 45° out of the image plane (its outline an ellipse of ratio ≈ 1.15)
  * for a spheroid in the plane. The grain's tilt field takes up the shading's misfit as a tilt
@@ -1264,17 +1287,11 @@ static void test_spheroid_lean(void **state)
 	(void)state;
 	for (size_t k = 0; k < sizeof(c) / sizeof(c[0]); k++) {
 		struct sim_pearl_truth t;
-		struct nacre_tables tab;
 		struct pearl_fit_result r;
-		double dot = 0, axis_err_deg;
+		double dot, axis_err_deg;
 
-		pearl_truth(40 + k, 0.4 + 0.05 * k, 0.3, 0, &t, &tab);
-		t.pearl.shape = c[k].shape;
-		t.pearl.axis_ratio = c[k].ratio;
-		orient_axis(c[k].lean_deg, c[k].az_deg, t.pearl.orientation);
-		fit_truth(&t, &tab, NULL, NULL, NONE, 50 + k, false, &r);
-		for (int q = 0; q < 3; q++)
-			dot += r.pearl.orientation[q][2] * t.pearl.orientation[q][2];
+		dot = fit_shape(40 + k, 0.4 + 0.05 * k, c[k].shape, c[k].ratio, 0, c[k].lean_deg,
+				c[k].az_deg, 50 + k, false, &t, &r);
 		axis_err_deg = acos(fmin(1, fabs(dot))) * 180 / M_PI;
 		if (getenv("FIT_DEBUG"))
 			fprintf(stderr, "lean %zu: shape %d ratio %.3f/%.3f axis off %.1f deg tilt %.3f\n",
@@ -1286,7 +1303,51 @@ static void test_spheroid_lean(void **state)
 		if (c[k].shape != RENDER_SHAPE_SPHERE)
 			assert_true(axis_err_deg < 3);
 		assert_true(r.shape_tilt_rad < 0.02);
-		nacre_tables_free(&tab);
+	}
+}
+
+/* Drops (search_taper): a spheroid tapered along its axis, r(u) = r_s(u) (1 + τ u_z), in the
+ * image plane and leaning out of it, either end the fat one, near-round (ratio 1.1) and
+ * elongated, is fitted as a drop, graded as a sphere would be (check_fit), with the truth's
+ * taper within 0.05 (half the least the sim's feeder makes, and grader.c's DROP_TAPER_MIN: the
+ * class is never in doubt) with its sign along the fitted axis (the taper of −u is −τ), the
+ * ratio within 0.03 and the axis within 4° (test_spheroid_lean's 3°, and a degree for the
+ * near-round outline's orientation); an oval leaning 20° and a sphere stay untapered. */
+static void test_drop_taper(void **state)
+{
+	const struct {
+		enum render_shape shape;
+		double ratio, taper, lean_deg, az_deg;
+	} c[] = {
+		{ RENDER_SHAPE_DROP, 1.2, 0.2, 0, 30 },
+		{ RENDER_SHAPE_DROP, 1.1, -0.25, 0, 120 },
+		{ RENDER_SHAPE_DROP, 1.25, 0.2, 40, 0 },
+		{ RENDER_SHAPE_DROP, 1.15, -0.15, -30, 200 },
+		{ RENDER_SHAPE_OVAL, 1.2, 0, 20, 60 },
+		{ RENDER_SHAPE_SPHERE, 1, 0, 0, 0 },
+	};
+
+	(void)state;
+	for (size_t k = 0; k < sizeof(c) / sizeof(c[0]); k++) {
+		struct sim_pearl_truth t;
+		struct pearl_fit_result r;
+		double dot, axis_err_deg, taper;
+
+		dot = fit_shape(60 + k, 0.4 + 0.05 * k, c[k].shape, c[k].ratio, c[k].taper,
+				c[k].lean_deg, c[k].az_deg, 70 + k, true, &t, &r);
+		axis_err_deg = acos(fmin(1, fabs(dot))) * 180 / M_PI;
+		taper = r.pearl.shape == RENDER_SHAPE_DROP ? (dot < 0 ? -1 : 1) * r.pearl.taper : 0;
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "drop %zu: shape %d ratio %.3f/%.3f taper %.3f/%.3f axis off "
+				"%.1f deg tilt %.3f\n", k, (int)r.pearl.shape, r.pearl.axis_ratio,
+				c[k].ratio, taper, c[k].taper, axis_err_deg, r.shape_tilt_rad);
+		check_fit(&t, &r);
+		assert_int_equal(r.pearl.shape, c[k].shape);
+		assert_true(fabs(taper - c[k].taper) <= 0.05);
+		if (c[k].shape != RENDER_SHAPE_SPHERE) {
+			assert_true(fabs(r.pearl.axis_ratio - c[k].ratio) <= 0.03);
+			assert_true(axis_err_deg < 4);
+		}
 	}
 }
 
@@ -1411,6 +1472,7 @@ int main(void)
 		cmocka_unit_test(test_perturbed_frames),
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_spheroid_lean),
+		cmocka_unit_test(test_drop_taper),
 		cmocka_unit_test(test_baroque_not_fitted),
 	};
 
