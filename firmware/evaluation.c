@@ -63,14 +63,15 @@ static double implied_kappa(const struct pearl_fit_result *fit, double m_true)
 	return sqrt(fmax(0, mf * mf - m_true * m_true) / 2) / st;
 }
 
-/* A spheroid's axis ratio and the angle of its axis out of the image plane of a camera at
- * camera_mm (1 and 0 for a sphere or a baroque pearl). */
+/* A spheroid's axis ratio, a drop's taper and the angle of its axis out of the image plane of
+ * a camera at camera_mm (1, 0 and 0 for a sphere or a baroque pearl). */
 static void axis_of(const struct render_pearl *p, const double camera_mm[3], double *ratio,
-		    double *out_of_plane_deg)
+		    double *taper, double *out_of_plane_deg)
 {
 	double view[3], n = 0, d = 0;
 
 	*ratio = 1;
+	*taper = p->shape == RENDER_SHAPE_DROP ? p->taper : 0;
 	*out_of_plane_deg = 0;
 	if (p->shape != RENDER_SHAPE_OVAL && p->shape != RENDER_SHAPE_BUTTON &&
 	    p->shape != RENDER_SHAPE_DROP)
@@ -139,8 +140,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->roughness_m[0] = truth_in.roughness_m;
 	row->grain = slot->truth.grain;
 	axis_of(&slot->truth.pearl, g->rig.camera.position_mm, &row->axis_ratio[0],
-		&row->axis_out_of_plane_deg[0]);
-	axis_of(&res->fit.pearl, g->rig.camera.position_mm, &row->axis_ratio[1],
+		&row->taper[0], &row->axis_out_of_plane_deg[0]);
+	axis_of(&res->fit.pearl, g->rig.camera.position_mm, &row->axis_ratio[1], &row->taper[1],
 		&row->axis_out_of_plane_deg[1]);
 	row->roughness_fit_m = res->fit.roughness_fit_m;
 	row->grain_tilt_rad = res->fit.grain_tilt_rad;
@@ -206,7 +207,8 @@ static void *worker(void *arg)
 					"(m %.4f / %.4f, stderr of ln m %.3f; grain %.2f, tilt %.3f rad, "
 					"smooth part %.3f rad; m before the grain's part %.4f, "
 					"kappa implied %.2f), surface %s/%s, shape %s/%s (axis ratio "
-					"%.2f / %.2f, %.0f / %.0f deg out of the image plane), "
+					"%.2f / %.2f, taper %.2f / %.2f, %.0f / %.0f deg out of the "
+					"image plane), "
 					"confidence %.2f, %.2f s\n",
 					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
@@ -217,19 +219,21 @@ static void *worker(void *arg)
 					t->surface[row->surface[1]].name, t->surface[row->surface[0]].name,
 					vision_shape_name((enum pearl_shape_class)row->shape[1]),
 					vision_shape_name((enum pearl_shape_class)row->shape[0]),
-					row->axis_ratio[1], row->axis_ratio[0],
-					row->axis_out_of_plane_deg[1], row->axis_out_of_plane_deg[0],
+					row->axis_ratio[1], row->axis_ratio[0], fabs(row->taper[1]),
+					fabs(row->taper[0]), row->axis_out_of_plane_deg[1],
+					row->axis_out_of_plane_deg[0],
 					row->confidence, row->seconds);
 			else if (row->captured)
 				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s "
-					"(%s, axis ratio %.2f, %.0f deg out of the image plane; m %.4f, "
+					"(%s, axis ratio %.2f, taper %.2f, %.0f deg out of the image "
+					"plane; m %.4f, "
 					"grain %.2f; fit: m before the grain's part %.4f, "
 					"tilt %.3f rad, kappa implied %.2f), %.2f s\n",
 					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					row->reason, t->grade[row->grade[0]].name,
 					vision_shape_name((enum pearl_shape_class)row->shape[0]),
-					row->axis_ratio[0], row->axis_out_of_plane_deg[0],
-					row->roughness_m[0],
+					row->axis_ratio[0], fabs(row->taper[0]),
+					row->axis_out_of_plane_deg[0], row->roughness_m[0],
 					row->grain, row->roughness_fit_m, row->grain_tilt_rad, row->kappa,
 					row->seconds);
 		}

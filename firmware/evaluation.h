@@ -30,6 +30,7 @@ struct evaluation_row {
 	double roughness_fit_m; /* the fit's m before the grain's broadening is taken out */
 	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
 	double axis_ratio[2], axis_out_of_plane_deg[2]; /* truth, fitted (1 and 0: a sphere) */
+	double taper[2];                           /* truth, fitted (0: not a drop) */
 	double seconds, confidence;
 };
 

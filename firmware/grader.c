@@ -498,10 +498,17 @@ static double pearl_roundness(const struct render_pearl *p)
 	return r < 1 ? r : 1 / r;
 }
 
+/* A drop whose taper is below this is graded as its spheroid: half the least taper the sim's
+ * feeder makes (0.1), and above what the fit takes on a spheroid (test_drop_taper) */
+#define DROP_TAPER_MIN 0.05
+
 enum pearl_shape_class grader_pearl_shape(const struct render_pearl *p)
 {
 	double roundness = pearl_roundness(p);
 
+	if (p->shape == RENDER_SHAPE_DROP && !(fabs(p->taper) >= DROP_TAPER_MIN))
+		return roundness >= 0.98 ? SHAPE_ROUND : roundness >= 0.94 ? SHAPE_NEAR_ROUND :
+		       p->axis_ratio > 1 ? SHAPE_OVAL : SHAPE_BUTTON;
 	if (p->shape == RENDER_SHAPE_BAROQUE)
 		return p->relief_amplitude >= 0.2 ? SHAPE_BAROQUE : SHAPE_SEMI_BAROQUE;
 	if (p->shape == RENDER_SHAPE_SPHERE || roundness >= 0.98)
@@ -521,7 +528,7 @@ enum pearl_shape_class grader_pearl_shape(const struct render_pearl *p)
 enum pearl_shape_class grader_graded_shape(enum pearl_shape_class measured,
 					   const struct render_pearl *fitted)
 {
-	if (measured == SHAPE_DROP || measured == SHAPE_SEMI_BAROQUE || measured == SHAPE_BAROQUE)
+	if (measured == SHAPE_SEMI_BAROQUE || measured == SHAPE_BAROQUE)
 		return measured;
 	return grader_pearl_shape(fitted);
 }

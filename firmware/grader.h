@@ -186,16 +186,17 @@ void grader_inputs_from_fit(const struct grader *g, const struct pearl_fit_resul
 void grader_body_rgb_normal(const struct grader *g, double aragonite_nm, double rgb[3]);
 
 /* The shape class of a render pearl's shape (a simulated pearl's truth, or the fitted
- * spheroid): the 3D roundness
+ * spheroid or drop): the 3D roundness
  * min(r, 1/r) of its axis ratio r reads round at >= 0.98 and near-round at >= 0.94 (vision.c's
- * silhouette thresholds), else the kind: OVAL → oval, BUTTON → button, DROP → drop; BAROQUE
+ * silhouette thresholds), else the kind: OVAL → oval, BUTTON → button, DROP → drop (a DROP
+ * whose |taper| is below 0.05 reads as its spheroid: oval or button); BAROQUE
  * reads baroque from relief amplitude 0.2 (the silhouette's irregularity then passes vision's
  * 0.04, calibrated in core/vision.c: 0.1 → 0.014, 0.25 → 0.047), semi-baroque below. */
 enum pearl_shape_class grader_pearl_shape(const struct render_pearl *pearl);
 
-/* The shape class graded: the fitted spheroid's (grader_pearl_shape; its own ratio, which the
- * silhouette of a pearl leaning out of the image plane understates), unless the station's
- * outline is a drop's or a baroque one, which the fit models as an oval or does not fit. */
+/* The shape class graded: the fitted spheroid's or drop's (grader_pearl_shape; its own ratio,
+ * which the silhouette of a pearl leaning out of the image plane understates), unless the
+ * station's outline is a baroque one, which the fit does not fit. */
 enum pearl_shape_class grader_graded_shape(enum pearl_shape_class measured,
 					   const struct render_pearl *fitted);
 

@@ -325,7 +325,15 @@ static void test_truth_shape_classes(void **state)
 	assert_int_equal(grader_pearl_shape(&p), SHAPE_BUTTON);
 	p.shape = RENDER_SHAPE_DROP;
 	p.axis_ratio = 1.2;
+	p.taper = -0.1;
 	assert_int_equal(grader_pearl_shape(&p), SHAPE_DROP);
+	/* a taper below the least the sim's feeder makes: the spheroid's class */
+	p.taper = 0.02;
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_OVAL);
+	p.axis_ratio = 1.05;
+	p.taper = 0.3;
+	assert_int_equal(grader_pearl_shape(&p), SHAPE_NEAR_ROUND);
+	p.taper = 0;
 	p.shape = RENDER_SHAPE_BAROQUE;
 	p.axis_ratio = 1;
 	p.relief_amplitude = 0.1;
@@ -334,9 +342,10 @@ static void test_truth_shape_classes(void **state)
 	assert_int_equal(grader_pearl_shape(&p), SHAPE_BAROQUE);
 }
 
-/* The graded class is the fitted spheroid's, whatever its outline looked like (an oval leaning
- * towards the camera outlines near-round, a button's ellipse passes for an oval's), but a
- * drop's or a baroque outline stays the station's: the fit models a drop as an oval. */
+/* The graded class is the fitted spheroid's or drop's, whatever its outline looked like (an
+ * oval leaning towards the camera outlines near-round, a button's ellipse passes for an oval's,
+ * the station's drop the fit found untapered is an oval), but a baroque outline stays the
+ * station's: the fit does not model it. */
 static void test_graded_shape(void **state)
 {
 	struct render_pearl p;
@@ -355,6 +364,10 @@ static void test_graded_shape(void **state)
 	assert_int_equal(grader_graded_shape(SHAPE_NEAR_ROUND, &p), SHAPE_ROUND);
 	p.shape = RENDER_SHAPE_OVAL;
 	p.axis_ratio = 1.2;
+	assert_int_equal(grader_graded_shape(SHAPE_DROP, &p), SHAPE_OVAL);
+	p.shape = RENDER_SHAPE_DROP;
+	p.taper = 0.15;
+	assert_int_equal(grader_graded_shape(SHAPE_OVAL, &p), SHAPE_DROP);
 	assert_int_equal(grader_graded_shape(SHAPE_DROP, &p), SHAPE_DROP);
 	assert_int_equal(grader_graded_shape(SHAPE_SEMI_BAROQUE, &p), SHAPE_SEMI_BAROQUE);
 	assert_int_equal(grader_graded_shape(SHAPE_BAROQUE, &p), SHAPE_BAROQUE);
