@@ -11,7 +11,8 @@
  *
  *   bench_grade [COUNT [PERTURBATION [SEED [FIRST]]]]   (pearls FIRST .. FIRST + COUNT − 1)
  *
- * PERTURBATION: none (default), jpeg (8-bit JPEG, quality 95, through OpenCV), blur (a
+ * PERTURBATION: none (default), jpeg (8-bit JPEG, quality 95, through OpenCV), jpeg85
+ * (quality 85 as `evaluate --perturb jpeg:85`, the fit's noise with an 8-bit source's), blur (a
  * 1.5 px Gaussian defocus), noise2 (twice the sensor's noise), cast (red × 1.06, blue
  * × 0.94), offcentre (the pearl 5 mm off the axis); smooth (no perturbation, but every
  * pearl a sphere without grain: the model's own family). Prints; never fails on time.
@@ -36,6 +37,7 @@
 #include "bench_util.h"
 #include "cli.h"
 #include "grade_table.h"
+#include "grader.h"
 #include "pearl_fit.h"
 #include "render.h"
 #include "render_geometry.h"
@@ -229,6 +231,11 @@ static int make_frames(struct sim_radiance *scratch, const struct sim_pearl_trut
 				frames[p].pixels[3 * i] = fminf(1, frames[p].pixels[3 * i] * 1.06f);
 				frames[p].pixels[3 * i + 2] *= 0.94f;
 			}
+		if (!strcmp(perturb, "jpeg85")) {
+			err = image_jpeg_roundtrip(&frames[p], 85, NULL, 0);
+			if (err)
+				return err;
+		}
 		if (!strcmp(perturb, "jpeg")) {
 			char path[64], e[256];
 			struct image back = { 0 };
@@ -393,6 +400,8 @@ int main(int argc, char **argv)
 	sensor_model_default(&sensor);
 	sensor.vignetting = 0.1;
 	setup_rig();
+	if (!strcmp(perturb, "jpeg85"))
+		rig.noise_gain += GRADER_SRGB8_NOISE_GAIN; /* an 8-bit source, as grader.c's */
 	sim_population_default(&pop);
 	pop.aragonite_nm_step = 20; /* config/sim.ini */
 	sim_table_spec(&spec);
