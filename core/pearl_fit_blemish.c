@@ -84,12 +84,14 @@ static double blemish_profile(double t)
 
 /* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
  * the residual's squares under the profile (the planes taken out) that the spot's term
- * explains; 0, or -1 where the window does not determine β. */
+ * explains; with window_chi2 (else NULL) the residual's χ² over the window with the planes
+ * taken out and no spot; 0, or -1 where the window does not determine β. */
 static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, int cx, int cy,
-			  double ox, double oy, double *beta, double *sigma, double *explained)
+			  double ox, double oy, double *beta, double *sigma, double *explained,
+			  double *window_chi2)
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
-	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0;
+	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
 	int c = cy * f->cw + cx;
 
 	/* the surface's Jacobian per pixel at the centre, by differences */
@@ -145,7 +147,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both */
 	for (int o = 0; o < bd->nv; o++) {
 		double G[9] = { 0 }, gx[3] = { 0 }, gr[3] = { 0 }, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = 0, xr = 0, xx_raw;
+		double xx = 0, xr = 0, rr = 0, xx_raw;
 		int used = 0;
 
 		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
@@ -170,6 +172,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 				}
 				xx += w * X * X;
 				xr += w * X * r;
+				rr += w * r * r;
 				used++;
 			}
 		/* a plane needs more than three pixels; values the highlight leaves on a few
@@ -182,10 +185,12 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 				cxp[i] += G[i * 3 + j] * gx[j];
 				crp[i] += G[i * 3 + j] * gr[j];
 			}
-		/* the projections' residuals: Σ w X̃ X̃ = Σ w X X − cxᵀ gx, Σ w X̃ r̃ likewise */
+		/* the projections' residuals: Σ w X̃ X̃ = Σ w X X − cxᵀ gx, Σ w X̃ r̃ and Σ w r̃ r̃
+		 * likewise */
 		for (int i = 0; i < 3; i++) {
 			xx -= cxp[i] * gx[i];
 			xr -= cxp[i] * gr[i];
+			rr -= crp[i] * gr[i];
 		}
 		/* what is left of Σ w X X lies in [0, Σ w X X]: outside it G⁻¹ is rounding's (a
 		 * near-singular G that its Cholesky factor passed), and the value says nothing */
@@ -193,6 +198,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			continue;
 		sxx += xx;
 		sxr += xr;
+		swin += rr;
 		/* under the profile: the residual less its plane */
 		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
@@ -213,6 +219,8 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 		return -1;
 	*beta = sxr / sxx;
 	*sigma = 1 / sqrt(sxx);
+	if (window_chi2)
+		*window_chi2 = swin;
 	/* the spot's own χ² drop, β̂² / σ², against what is left under its profile */
 	*explained = srr > 0 ? sxr * sxr / sxx / srr : 1;
 	return isfinite(*beta) ? 0 : -1;
@@ -232,10 +240,68 @@ struct blemish_spot {
 	double pos_mm[3];
 };
 
+/* What the counting search compares a spot on refilled pixels with (estimate_blemishes):
+ * the residuals rv under the pixels' own tilt (blemish_data's layout), the pixels whose tilt
+ * was replaced by their surround's (refilled) and their own tilt (tilt, [npx][3]). */
+struct blemish_own {
+	float *rv;
+	const unsigned char *refilled;
+	const float *tilt;
+};
+
+/* Whether the spot at (x, y) shifted by (sx, sy), of z = β̂/σ on the residuals bd holds (the
+ * refilled pixels at their surround's tilt), explains its window better than the pixels' own
+ * tilt without a spot. A grain bump's normal is what the per-pixel tilt estimates: with the
+ * surround's tilt in its place, its shading misfit is left, and where that dims the lights
+ * about as a spot would, the spot's term takes it (β̂ 0.5–0.8 on clean grainy pearls under
+ * JPEG, whose block errors made the first pass's candidate); its own tilt explained it. A
+ * spot dims every light alike, which no tilt does: the own tilt leaves part of it. So the
+ * two models of the window are compared by Mallows' C_p (Mallows 1973, Technometrics 15:
+ * 661): the in-sample χ² plus twice the parameter count, in units of the residual's real
+ * variance (κ² of the model's),
+ *
+ *   χ²_spot − z² + 2 κ²  ≤  χ²_own + 2 k κ²,
+ *
+ * χ² the window's with its planes taken out (blemish_fit_at), z² the spot term's drop, and k
+ * = 2 a refilled pixel with a tilt of its own (the tilt's two tangent components, fitted to
+ * those very pixels). The same weights, template and signature (bd's) for both. */
+static bool blemish_beats_own_tilt(const struct fit *f, const struct blemish_data *bd,
+				   const struct blemish_own *own, int x, int y, double sx,
+				   double sy, double z, double kappa)
+{
+	struct blemish_data at_own = *bd;
+	double b, s, e, chi2_spot, chi2_own;
+	int k = 0;
+
+	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+			int xx = x + dx, yy = y + dy;
+			const float *t;
+
+			if (xx < 0 || yy < 0 || xx >= f->cw || yy >= f->ch ||
+			    !own->refilled[yy * f->cw + xx])
+				continue;
+			t = own->tilt + (size_t)(yy * f->cw + xx) * 3;
+			k += t[0] != 0 || t[1] != 0 || t[2] != 0 ? 2 : 0;
+		}
+	if (!k)
+		return true; /* the window's tilt is its own: nothing to compare */
+	at_own.rv = own->rv;
+	/* the template and weights of the search's fit, which determined β here */
+	if (blemish_fit_at(f, bd, x, y, sx, sy, &b, &s, &e, &chi2_spot) ||
+	    blemish_fit_at(f, &at_own, x, y, sx, sy, &b, &s, &e, &chi2_own))
+		return true;
+	return chi2_spot - z * z + 2 * kappa * kappa <= chi2_own + 2 * k * kappa * kappa;
+}
+
 /* The search (above): spots with β̂ ≥ beta_min, up to max of them into spots (NULL: none
- * kept); with mark, their pixels leave the final chi-square. *count is every spot found. */
+ * kept); with mark, their pixels leave the final chi-square. *count is every spot found.
+ * With rv_out (else NULL) the residuals it searched are handed to the caller (*rv_out, to
+ * free); with own (else NULL) a spot must also explain its window better than the pixels'
+ * own tilt did (blemish_beats_own_tilt). */
 static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double explained_min,
-			int mark, struct blemish_spot *spots, int max, int *count, double *area_mm2)
+			int mark, float **rv_out, const struct blemish_own *own,
+			struct blemish_spot *spots, int max, int *count, double *area_mm2)
 {
 	struct blemish_data bd = { NULL, NULL, NULL, NULL, NULL, f->P * 3 };
 	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
@@ -305,7 +371,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 		z[px] = NAN;
 		if (!bd.ok[px])
 			continue;
-		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0, &b, &s, &e)) {
+		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0, &b, &s, &e, NULL)) {
 			zone[px] = 0;
 			continue;
 		}
@@ -340,7 +406,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 	for (int y = 0; y < f->ch; y++)
 		for (int x = 0; x < f->cw; x++) {
 			int px = y * f->cw + x, peak = 1;
-			double b = 0, s = 1, e = 0, best = -INFINITY;
+			double b = 0, s = 1, e = 0, best = -INFINITY, sx = 0, sy = 0;
 
 			if (!zone[px] || !(z[px] >= 0.5 * BLEMISH_Z * kappa))
 				continue;
@@ -364,16 +430,20 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 					double bb, ss, ee;
 
 					if (blemish_fit_at(f, &bd, x, y, ox / 3.0, oy / 3.0, &bb, &ss,
-							   &ee) == 0 &&
+							   &ee, NULL) == 0 &&
 					    bb / ss > best) {
 						best = bb / ss;
 						b = bb;
 						s = ss;
 						e = ee;
+						sx = ox / 3.0;
+						sy = oy / 3.0;
 					}
 				}
 			if (!(b >= beta_min && b <= BLEMISH_BETA_MAX &&
 			      e >= explained_min && b / s >= BLEMISH_Z * kappa))
+				continue;
+			if (own && !blemish_beats_own_tilt(f, &bd, own, x, y, sx, sy, b / s, kappa))
 				continue;
 			if (spots && n < max) {
 				spots[n].x = x;
@@ -398,6 +468,10 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 		}
 	*count = n;
 	*area_mm2 = area;
+	if (rv_out) {
+		*rv_out = bd.rv;
+		bd.rv = NULL;
+	}
 out:
 	free(bd.p);
 	free(bd.ok);
@@ -422,9 +496,11 @@ out:
  * surround's tilt instead of their own (inverse squared distance over the estimated pixels
  * up to BLEMISH_FILL_PX beyond), and with the images rendered again the search that counts
  * sees a spot's whole signature (β̂ ≈ 1, the spot left out of the tilt's fit) and a grain
- * blob its own unexplained tilt, which a spot's term does not explain. The candidates the
- * second search does not confirm (no spot within BLEMISH_SEP pixels) get their own tilt
- * back, so the chi-square is the estimate's. */
+ * blob its own unexplained tilt, which a spot's term does not explain — or, where it dims the
+ * lights about as a spot would, explains less well than the blob's own tilt did
+ * (blemish_beats_own_tilt, which the search that counts applies to spots on refilled pixels).
+ * The candidates the second search does not confirm (no spot within BLEMISH_SEP pixels) get
+ * their own tilt back, so the chi-square is the estimate's. */
 #define BLEMISH_CAND_BETA_MIN 0.15
 #define BLEMISH_CAND_EXPLAINED 0.1
 #define BLEMISH_MASK_MARGIN_PX 1.5
@@ -512,13 +588,14 @@ int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 		       double *area_mm2)
 {
 	struct blemish_spot cand[BLEMISH_CAND_MAX], found[BLEMISH_CAND_MAX];
+	struct blemish_own own = { NULL, NULL, NULL };
 	unsigned char *mask = NULL, *spot = NULL;
 	float *keep = NULL;
 	int nc = 0, nf, restored = 0, err = 0;
 
 	if (untilt)
 		err = blemish_scan(f, zone_cos, BLEMISH_CAND_BETA_MIN, BLEMISH_CAND_EXPLAINED, 0,
-				   cand, BLEMISH_CAND_MAX, &nc, area_mm2);
+				   &own.rv, NULL, cand, BLEMISH_CAND_MAX, &nc, area_mm2);
 	if (err)
 		return err;
 	nc = nc < BLEMISH_CAND_MAX ? nc : BLEMISH_CAND_MAX;
@@ -537,8 +614,10 @@ int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 		if (err)
 			goto out;
 	}
-	err = blemish_scan(f, zone_cos, BLEMISH_BETA_MIN, BLEMISH_EXPLAINED, 1, found,
-			   BLEMISH_CAND_MAX, count, area_mm2);
+	own.refilled = mask;
+	own.tilt = keep;
+	err = blemish_scan(f, zone_cos, BLEMISH_BETA_MIN, BLEMISH_EXPLAINED, 1, NULL,
+			   nc ? &own : NULL, found, BLEMISH_CAND_MAX, count, area_mm2);
 	if (err || !nc)
 		goto out;
 	nf = *count < BLEMISH_CAND_MAX ? *count : BLEMISH_CAND_MAX;
@@ -570,5 +649,6 @@ out:
 	free(mask);
 	free(spot);
 	free(keep);
+	free(own.rv);
 	return err;
 }

@@ -18,6 +18,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "grader.h"
 #include "pearl_fit.h"
 #include "render.h"
 #include "render_controls.h"
@@ -161,7 +162,7 @@ static void radiance(const struct sim_pearl_truth *t, const struct nacre_tables 
 	sim_radiance_free(&scratch);
 }
 
-enum perturb { NONE = 0, NOISELESS = 1, BLUR = 2, CAST = 4, JPEG_LIKE = 8 };
+enum perturb { NONE = 0, NOISELESS = 1, BLUR = 2, CAST = 4, JPEG_LIKE = 8, JPEG85 = 16 };
 
 /* A Gaussian blur of the radiance (defocus), σ in pixels, separable, edges clamped. */
 static void blur_image(struct image *img, double sigma)
@@ -256,6 +257,9 @@ static void make_frames(const struct sim_pearl_truth *t, const struct nacre_tabl
 		if (perturb & JPEG_LIKE)
 			for (size_t i = 0; i < (size_t)W * H * 3; i++)
 				frames[p].pixels[i] = srgb8(frames[p].pixels[i]);
+		/* a photo as `pearlrig grade` reads one: baseline JPEG at quality 85 (OpenCV) */
+		if (perturb & JPEG85)
+			assert_int_equal(image_jpeg_roundtrip(&frames[p], 85, NULL, 0), 0);
 		image_free(&rad);
 		image_free(&raw);
 	}
@@ -851,6 +855,53 @@ static void test_blemish_count(void **state)
 	nacre_tables_free(&tab);
 }
 
+/* Clean grainy sphere `index` (luster 0.5) under perturb: the grain seen, and no spot found
+ * in the usable zone. */
+static void check_clean_grainy(uint64_t index, double grain, unsigned perturb, uint64_t seq)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct pearl_fit_result r;
+	double truth;
+
+	pearl_truth(index, 0.5, grain, 0, &t, &tab);
+	assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
+	assert_true(truth == 0);
+	fit_truth(&t, &tab, NULL, NULL, perturb, seq, false, &r);
+	assert_true(r.grain_tilt_rad > 0); /* the grain is there, and seen */
+	assert_true(r.blemish_zone_mm2 > 10);
+	if (r.blemish_count != 0)
+		fail_msg("clean pearl %d, grain %.2f: %d spots found in %.1f mm² (%s)", (int)index,
+			 grain, r.blemish_count, r.blemish_zone_mm2, pearl_fit_status_name(r.status));
+	nacre_tables_free(&tab);
+}
+
+/* Spotted grainy sphere `index` (luster 0.5, 0.1 spots per mm²) under perturb, measured in
+ * the silhouette (a spot at the limb would notch a lit outline): the spots found within twice
+ * the Poisson error plus one of the truth's expected count in the usable zone; adds both to
+ * the pooled *expect and *found. */
+static void check_spotted_grainy(uint64_t index, double grain, unsigned perturb, uint64_t seq,
+				 double *expect, int *found)
+{
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct pearl_fit_result r;
+	double truth, n;
+
+	pearl_truth(index, 0.5, grain, 0.1, &t, &tab);
+	assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
+	fit_truth(&t, &tab, NULL, NULL, perturb, seq, true, &r);
+	assert_true(r.blemish_zone_mm2 > 10);
+	n = truth * r.blemish_zone_mm2; /* the truth's spots expected in the usable zone */
+	assert_true(n >= 2);
+	if (!(fabs(r.blemish_count - n) <= 2 * sqrt(n) + 1))
+		fail_msg("grain %.2f: %d spots found, %.1f expected in %.1f mm² (%s)", grain,
+			 r.blemish_count, n, r.blemish_zone_mm2, pearl_fit_status_name(r.status));
+	*expect += n;
+	*found += r.blemish_count;
+	nacre_tables_free(&tab);
+}
+
 /* The blemish estimate on grainy pearls, against the renderer's truth
  * (pearl_fit_visible_blemish_density: the spots whose centres lie in the zone). The grain's
  * bump and sheen leave a residual far above the noise; none of it may count as a spot: a
@@ -865,45 +916,10 @@ static void test_blemish_grain(void **state)
 	int found = 0;
 
 	(void)state;
-	for (int k = 0; k < 2; k++) {
-		struct sim_pearl_truth t;
-		struct nacre_tables tab;
-		struct pearl_fit_result r;
-		double truth;
-
-		pearl_truth(40 + k, 0.5, clean_grain[k], 0, &t, &tab);
-		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
-		assert_true(truth == 0);
-		fit_truth(&t, &tab, NULL, NULL, NONE, 20 + k, false, &r);
-		assert_true(r.grain_tilt_rad > 0); /* the grain is there, and seen */
-		assert_true(r.blemish_zone_mm2 > 10);
-		if (r.blemish_count != 0)
-			fail_msg("clean pearl, grain %.2f: %d spots found in %.1f mm² (%s)",
-				 clean_grain[k], r.blemish_count, r.blemish_zone_mm2,
-				 pearl_fit_status_name(r.status));
-		nacre_tables_free(&tab);
-	}
-	for (int k = 0; k < 2; k++) {
-		struct sim_pearl_truth t;
-		struct nacre_tables tab;
-		struct pearl_fit_result r;
-		double truth, n;
-
-		pearl_truth(50 + k, 0.5, spotted_grain[k], 0.1, &t, &tab);
-		assert_int_equal(pearl_fit_visible_blemish_density(&rig, &t.pearl, &truth), 0);
-		/* measured in the silhouette: a spot at the limb would notch a lit outline */
-		fit_truth(&t, &tab, NULL, NULL, NONE, 30 + k, true, &r);
-		assert_true(r.blemish_zone_mm2 > 10);
-		n = truth * r.blemish_zone_mm2; /* the truth's spots expected in the usable zone */
-		assert_true(n >= 2);
-		if (!(fabs(r.blemish_count - n) <= 2 * sqrt(n) + 1))
-			fail_msg("grain %.2f: %d spots found, %.1f expected in %.1f mm² (%s)",
-				 spotted_grain[k], r.blemish_count, n, r.blemish_zone_mm2,
-				 pearl_fit_status_name(r.status));
-		expect += n;
-		found += r.blemish_count;
-		nacre_tables_free(&tab);
-	}
+	for (int k = 0; k < 2; k++)
+		check_clean_grainy(40 + k, clean_grain[k], NONE, 20 + k);
+	for (int k = 0; k < 2; k++)
+		check_spotted_grainy(50 + k, spotted_grain[k], NONE, 30 + k, &expect, &found);
 	if (!(fabs(found - expect) <= 2 * sqrt(expect)))
 		fail_msg("%d spots found on the spotted pearls, %.1f expected", found, expect);
 }
@@ -981,6 +997,51 @@ static void test_blemish_light_grain(void **state)
 		nacre_tables_free(&tab);
 	}
 	assert_int_equal(pearls, 3);
+}
+
+/* The fit's noise of an 8-bit source for one test, the sensor's back after it. */
+static struct pearl_fit_rig sensor_rig;
+
+static int jpeg_rig_setup(void **state)
+{
+	(void)state;
+	sensor_rig = rig;
+	rig.noise_gain += GRADER_SRGB8_NOISE_GAIN;
+	return 0;
+}
+
+static int jpeg_rig_teardown(void **state)
+{
+	(void)state;
+	rig = sensor_rig;
+	return 0;
+}
+
+/* Photos arrive as JPEG (`pearlrig grade DIR` reads <pattern>.jpg): its 8 × 8 blocks'
+ * quantisation error, a texture no fit models, must not read as spots. It did on clean
+ * grainy pearls (seed 77's pearl 3 under `evaluate --perturb jpeg:85`: clean, read heavily
+ * spotted; here pearls 206 and 207, 2 spots each): a block's error made a first-pass
+ * candidate, and with its surround's tilt in place of its own the grain's bump there dimmed
+ * the lights about as a spot would for the search that counts. The fit's noise is an 8-bit
+ * source's, as the grader's (GRADER_SRGB8_NOISE_GAIN). Clean grainy spheres: no spot found.
+ * Spotted grainy ones (test_blemish_grain's truths) under the same JPEG: the spots found as
+ * test_blemish_grain asks (each pearl and pooled), so the test that rejects the grain's bumps
+ * does not reject spots. */
+static void test_blemish_jpeg(void **state)
+{
+	const uint64_t clean[2] = { 206, 207 };
+	const double spotted_grain[2] = { 0.4, 0.7 };
+	double expect = 0;
+	int found = 0;
+
+	(void)state;
+	for (int k = 0; k < 2; k++)
+		check_clean_grainy(clean[k], 0.65, JPEG85, 300 + k);
+	for (int k = 0; k < 2; k++)
+		check_spotted_grainy(50 + k, spotted_grain[k], JPEG85, 310 + k, &expect, &found);
+	if (!(fabs(found - expect) <= 2 * sqrt(expect)))
+		fail_msg("%d spots found on the spotted pearls under JPEG, %.1f expected", found,
+			 expect);
 }
 
 /* The grain's sheen (a grey albedo that follows the grain's noise) on a golden body, whose
@@ -1404,6 +1465,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
+		cmocka_unit_test_setup_teardown(test_blemish_jpeg, jpeg_rig_setup, jpeg_rig_teardown),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
