@@ -31,8 +31,11 @@
  * points: foreshortening and the sub-pixel position included, so a spot's β̂ is about 1. A
  * value's variance is the noise model's, plus the grain texture's (the diagonal of
  * chi2_texture's D Dᵀ: what the tilt the estimate leaves unknown does to it), plus (BLEMISH_SPEC_REL × its
- * highlight and blur)²; values the highlight and blur dominate (above BLEMISH_SPEC_MAX of
- * the model) are left out, as in tilt_step. A spot: the largest z = β̂ / σ(β̂) within
+ * highlight and blur)²: the highlight's own model error, most of the variance where the
+ * highlight dominates. Those values stay in: a spot dims the highlight too (1 − β), so they
+ * see it; left out where above half the model, a spot facing the camera under a broad
+ * highlight or on a dark body went unseen and the usable zone had a hole there
+ * (test_blemish_under_highlight). A spot: the largest z = β̂ / σ(β̂) within
  * BLEMISH_SEP pixels (one count per spot; pixels outside the zone compete too, so a spot
  * centred just outside is not counted in the zone beside it), at a centre in the usable
  * zone, refined over a third of a pixel, with z
@@ -47,7 +50,7 @@
  * of the zone where none could be seen (the highlight, a body whose albedo is the spot's
  * grey) do not bias the density. Dark spots on a light pearl and light spots on a dark one
  * alike. Measured (bench/bench_grade.c): a spot near the zone's rim (n·v ≈ 0.6) comes out
- * at β̂ ≈ 0.2–0.4 and is missed, as is one under a dark pearl's highlight. */
+ * at β̂ ≈ 0.2–0.4 and is missed. */
 #define BLEMISH_GREY 0.35      /* render_scene_default's blemish_albedo, the sim's */
 #define BLEMISH_RADIUS_MM 0.15 /* and its blemish_radius_mm (model_pearl's) */
 #define BLEMISH_WIN 3
@@ -56,7 +59,6 @@
 #define BLEMISH_BETA_MAX 1.6
 #define BLEMISH_SEEN 0.5
 #define BLEMISH_EXPLAINED 0.5
-#define BLEMISH_SPEC_MAX 0.5
 #define BLEMISH_SPEC_REL 0.2
 #define BLEMISH_SEP 3
 
@@ -344,8 +346,6 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 				m = model_value(f, p, px, c, NULL);
 				spec = f->F[p] * f->smp[i].coverage *
 				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
-				if (spec > BLEMISH_SPEC_MAX * m)
-					continue;
 				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
 				iv = 1 / (1 / f->w[o] + texture_variance(f, q) +
 					  BLEMISH_SPEC_REL * BLEMISH_SPEC_REL * spec * spec);

@@ -999,6 +999,47 @@ static void test_blemish_light_grain(void **state)
 	assert_int_equal(pearls, 3);
 }
 
+/* Spots under the highlight. A spot dims the highlight too (1 − β), so the values the
+ * highlight dominates see it, within their variance's (BLEMISH_SPEC_REL × highlight)²; left
+ * out of the spot's fit, as they were, a spot facing the camera under the ring light's
+ * highlight on a dark body (where the highlight is most of every value) was missed
+ * (bench_grade 40 none 77, pearl 34: its spot at n·v 0.99). That pearl (seed 77's draw,
+ * its aragonite moved into the test's bank): each spot well inside the zone (n·v ≥ 0.7)
+ * found, and no more than the truth has in the zone and its rim (test_blemish_light_grain's
+ * bound). */
+static void test_blemish_under_highlight(void **state)
+{
+	struct sim_population p77;
+	struct nacre_table_spec spec;
+	enum nacre_tables_source src;
+	struct sim_pearl_truth t;
+	struct nacre_tables tab;
+	struct pearl_fit_result r;
+	int inside, zone, store_err;
+
+	(void)state;
+	sim_table_spec(&spec);
+	sim_population_default(&p77);
+	sim_population_draw(&p77, 77, 34, &t);
+	assert_int_equal(t.pearl.shape, RENDER_SHAPE_SPHERE);
+	assert_int_equal(t.family, SIM_BODY_DARK);
+	t.nacre.periods = pop.nacre_periods;
+	t.nacre.aragonite_nm = 360; /* in the test's bank */
+	assert_int_equal(nacre_tables_get(&t.nacre, &spec, cache_dir, &tab, &src, &store_err), 0);
+	inside = spots_facing(&t.pearl, 0.7);
+	zone = spots_facing(&t.pearl, cos(65 * M_PI / 180));
+	assert_true(spots_facing(&t.pearl, 0.95) >= 1);
+	/* measured in the silhouette: the station's lit outline misses a dark pearl's limb */
+	fit_truth(&t, &tab, NULL, NULL, NONE, 400, true, &r);
+	if (getenv("FIT_DEBUG"))
+		fprintf(stderr, "under highlight: %s, %d found, %d at n·v >= 0.7, %d in the zone\n",
+			pearl_fit_status_name(r.status), r.blemish_count, inside, zone);
+	if (!(r.blemish_count >= inside && r.blemish_count <= zone))
+		fail_msg("dark pearl: %d spots found, %d at n·v >= 0.7, %d in the zone",
+			 r.blemish_count, inside, zone);
+	nacre_tables_free(&tab);
+}
+
 /* The fit's noise of an 8-bit source for one test, the sensor's back after it. */
 static struct pearl_fit_rig sensor_rig;
 
@@ -1466,6 +1507,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
 		cmocka_unit_test_setup_teardown(test_blemish_jpeg, jpeg_rig_setup, jpeg_rig_teardown),
+		cmocka_unit_test(test_blemish_under_highlight),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
