@@ -3,7 +3,8 @@
  * (fit_run, fit_smooth, pearl_fit). Its parts, sharing struct fit through
  * pearl_fit_private.h: pearl_fit_render.c (the model images), pearl_fit_linear.c (the linear
  * least squares), pearl_fit_search.c (roughness, blur, body, the nacre bank),
- * pearl_fit_shape.c (outline, lean, end-on), pearl_fit_tilt.c (the grain's tilt),
+ * pearl_fit_shape.c (outline, lean, end-on, a drop's taper), pearl_fit_tilt.c (the grain's
+ * tilt), pearl_fit_full_res.c (the tilt and the roughness again at full resolution),
  * pearl_fit_texture.c (the grain in the residual test), pearl_fit_uncertainty.c (the model's
  * value, the curvature), pearl_fit_blemish.c (spots), pearl_fit_truth.c (the model frame and
  * the blemish truth for the sim).
@@ -80,8 +81,8 @@
  * Known limits (measured, see the report of issue 6): heavy grain on a lustrous pearl
  * (tilt ≳ m) leaves a residual the tilt estimate does not remove, so such pearls come out
  * FIT_HIGH_RESIDUAL (or with a wide roughness stderr); the outline of a dark pearl against the
- * dark enclosure is faint, so its diameter rests on the shading; drops and baroque shapes
- * are not modelled (they leave a residual). */
+ * dark enclosure is faint, so its diameter rests on the shading; semi-baroque and baroque
+ * shapes are not modelled (refused), and a drop seen end-on is fitted as a sphere. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
 
