@@ -149,6 +149,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_kappa = GRAIN_KAPPA;
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
 	opt->grain_full_res = true;
+	opt->full_res_min_broadening = 0.05;
+	opt->drop_min_asymmetry = 0.0004;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
 	opt->fit_lean = true;
@@ -983,7 +985,8 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->identifiable_rel > 0 && o->saturated_limit > 0 && o->focus_limit >= 0 &&
 	       o->shape_tilt_limit_rad > 0 && o->model_error_rel >= 0 &&
 	       o->grain_kappa >= 0 && o->grain_kappa <= 2 && o->grain_kappa_sd >= 0 &&
-	       o->grain_kappa_sd <= 2 &&
+	       o->grain_kappa_sd <= 2 && o->full_res_min_broadening >= 0 &&
+	       o->drop_min_asymmetry >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -1084,6 +1087,16 @@ static double roughness_less_grain(double m_fit, double sigma_t, double kappa)
 static double ln_m_of_luster(double l)
 {
 	return log(0.35) + l * log(1.0 / 7);
+}
+
+/* The share of the highlight's squared width the grain's tilt takes, (σ_t / m)², σ_t its
+ * fine part's rms per axis (tilt_split) and m the roughness fitted with it. */
+static double grain_broadening(const struct fit *f, double tilt_var)
+{
+	double sigma_t, broad_rad, m = exp(f->ln_m);
+
+	tilt_split(f, tilt_var, &sigma_t, &broad_rad);
+	return sigma_t * sigma_t / (m * m);
 }
 
 /* The smooth fit: roughness starts, bank scan, roughness search, geometry, and again. */
@@ -1265,6 +1278,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	 * first tilt step from the diffuse shading alone (is there grain?), the rest with the
 	 * highlight's own values too (tilt_step) */
 	f->robust = opt->grain_normals;
+	r->roughness_full_res = f->ds < 2;
 	err = fit_smooth(f, &g0, &t_nm, &t_sd);
 	for (int it = 0; !err && opt->grain_normals && it < TILT_STEPS; it++) {
 		double chi0 = f->chi2, chi;
@@ -1289,9 +1303,12 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		if (!err && it == 0)
 			err = bank_by_texture(f, tilt_var, &t_nm, &t_sd);
 	}
-	/* the grain's tilt and the roughness again at full resolution (grain_full_res); the
-	 * rest of the fit keeps its resolution */
-	if (!err && opt->grain_full_res && tilt_var > 0) {
+	/* the grain's tilt and the roughness again at full resolution (grain_full_res) where the
+	 * grain's broadening is a part of the highlight's width that can move the roughness
+	 * (pearl_fit_options.full_res_min_broadening); the rest of the fit keeps its
+	 * resolution */
+	if (!err && opt->grain_full_res && tilt_var > 0 &&
+	    grain_broadening(f, tilt_var) >= opt->full_res_min_broadening) {
 		double ln_m_full, growth_full;
 		int done;
 
@@ -1302,6 +1319,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		} else if (done == 0) {
 			eval_specular(f, ln_m_full, growth_full);
 			err = f->err;
+			r->roughness_full_res = true;
 		}
 	}
 	if (err)
@@ -1484,6 +1502,7 @@ static int fit_once(const struct pearl_fit_rig *rig, const struct nacre_bank *ba
 	f.bank = bank;
 	f.opt = opt;
 	f.try_end_on = try_end_on;
+	f.try_taper = input->measurement.asymmetry >= opt->drop_min_asymmetry;
 	f.stages_on = getenv("PEARLRIG_FIT_STAGES") != NULL;
 	f.stage = FIT_STAGE_SETUP;
 	if (f.stages_on)

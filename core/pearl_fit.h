@@ -122,6 +122,17 @@ struct pearl_fit_options {
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c); default true. grain_kappa
 	 * is κ with it; without it κ is larger (docs/model.md) */
 	bool grain_full_res;
+	/* ... only where the grain broadens the highlight by at least this share of its squared
+	 * width, (σ_t / m)² at the downsample's fit: below it the refit moved ln m by at most
+	 * 0.025 (and κ's correction is as small), so it is not run; default 0.05; 0: on every
+	 * grainy pearl (docs/model.md, "The grain at full resolution") */
+	double full_res_min_broadening;
+	/* the drop's taper is searched (search_taper) on an elongated outline the station
+	 * measured at least this skewed (pearl_measurement.asymmetry); default 0.0004: an
+	 * ellipse's silhouette measures ≤ 0.0001, a drop of the sim's least taper (0.1) leaning
+	 * up to 60° ≥ 0.0006 wherever the station does not call it round (test_drop_asymmetry);
+	 * the dev seeds' drops 0.0026-0.0085, their ovals 0-0.0011; 0: every one */
+	double drop_min_asymmetry;
 };
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);
@@ -188,6 +199,8 @@ struct pearl_fit_result {
 	double ln_roughness_stderr;       /* stderr of ln m (what grade_confidence takes) */
 	double roughness_fit_m;           /* the smooth model's m before the grain's broadening is
 					   * taken out (param[FIT_ROUGHNESS_M] is after) */
+	bool roughness_full_res;          /* roughness_fit_m is the full-resolution refit's
+					   * (pearl_fit_options.grain_full_res) */
 	double centre_mm[3];              /* the fitted centre, rig frame */
 	double background[PEARL_FIT_MAX_PATTERNS][3]; /* each frame's background, frame units */
 	double saturated_share;           /* the largest share of the pearl clipped in a frame */

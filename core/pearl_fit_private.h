@@ -199,6 +199,8 @@ struct fit {
 	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
 	bool try_end_on;                    /* a round outline's spheroid seen along its axis is
 					     * searched (search_end_on) */
+	bool try_taper;                     /* an elongated outline's drop is searched
+					     * (search_taper): the station's outline is skewed */
 	bool shape_refused;                 /* the verdict: the tilt field's smooth part beyond
 					     * the shape's limit */
 	float *rows;                        /* solve_linear's rows */

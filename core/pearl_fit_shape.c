@@ -559,8 +559,9 @@ static int taper_outline(struct fit *f, const struct geom *base, double taper, d
  * plane draws the same outline: only the shading tells which end leans towards the camera).
  * Taken where it lowers the chi-square by more than TAPER_GAIN reduced chi-squares (the
  * noise's and what the model lacks alike: a free parameter that fits only those takes about
- * one). An oval costs the two probes. f->g and the images end at the spheroid or the drop
- * with its shading; *best: the chi-square at f->g on entry, then at the result. */
+ * one). An oval costs the two probes, and none unless the station's outline is skewed
+ * (f->try_taper). f->g and the images end at the spheroid or the drop with its shading;
+ * *best: the chi-square at f->g on entry, then at the result. */
 int search_taper(struct fit *f, double *best)
 {
 	struct geom base, g, won;
@@ -568,7 +569,7 @@ int search_taper(struct fit *f, double *best)
 	double chi0 = *best, chi_won = HUGE_VAL, t_won = 0, t1 = TAPER_PROBE, c[2], gain, s;
 	int err;
 
-	if (f->g.shape != RENDER_SHAPE_OVAL || f->g.end_on || f->g.taper != 0)
+	if (!f->try_taper || f->g.shape != RENDER_SHAPE_OVAL || f->g.end_on || f->g.taper != 0)
 		return 0;
 	base = won = f->g;
 	for (int k = 0; k < 2; k++) {

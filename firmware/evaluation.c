@@ -50,15 +50,16 @@ static int colour_index(const struct grade_colour *list, int count, const char *
 /* The κ of the fitter's grain correction (pearl_fit_options.grain_kappa) this pearl's truth
  * implies: m_fit² = m² + 2 (κ σ_t)², from the fit's raw roughness and grain tilt, for a fit
  * that explains the frames (graded or not identifiable) with grain enough to tell (σ_t ≥
- * 0.02 rad); NAN otherwise. */
+ * 0.02 rad) and its roughness at the resolution κ is for (full_res: the full-resolution
+ * refit's; a pearl whose grain is too slight to refit says little of κ); NAN otherwise. */
 #define KAPPA_MIN_TILT_RAD 0.02
 
-static double implied_kappa(const struct pearl_fit_result *fit, double m_true)
+static double implied_kappa(const struct pearl_fit_result *fit, double m_true, bool full_res)
 {
 	double mf = fit->roughness_fit_m, st = fit->grain_tilt_rad;
 
 	if ((fit->status != FIT_OK && fit->status != FIT_NOT_IDENTIFIABLE) || !(mf > 0) ||
-	    !(st >= KAPPA_MIN_TILT_RAD) || !(m_true > 0))
+	    !(st >= KAPPA_MIN_TILT_RAD) || !(m_true > 0) || fit->roughness_full_res != full_res)
 		return NAN;
 	return sqrt(fmax(0, mf * mf - m_true * m_true) / 2) / st;
 }
@@ -146,7 +147,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->roughness_fit_m = res->fit.roughness_fit_m;
 	row->grain_tilt_rad = res->fit.grain_tilt_rad;
 	if (strcmp(res->status_name, "fit-error"))
-		row->kappa = implied_kappa(&res->fit, truth_in.roughness_m);
+		row->kappa = implied_kappa(&res->fit, truth_in.roughness_m,
+					   g->fit_options.grain_full_res);
 	if (!res->graded)
 		return;
 	row->grade[1] = res->grade.grade;

@@ -1453,6 +1453,52 @@ static void test_drop_taper(void **state)
 	}
 }
 
+/* The drop's gate (pearl_fit_options.drop_min_asymmetry): the station's silhouette of a drop
+ * of the sim feeder's least taper (±0.1) and least to most elongated (1.05, 1.3), in the image
+ * plane and leaning up to 60° out of it, either end the fat one, is skewed at least that much
+ * wherever the station does not call it round (then it is fitted as a sphere, no drop
+ * searched: the least elongated leaning 60°); an oval's, an ellipse's, is not (its skewness 0
+ * but for the pixels). */
+static void test_drop_asymmetry(void **state)
+{
+	const double ratio[] = { 1.05, 1.1, 1.3 }, lean_deg[] = { 0, 30, 45, 60 };
+	const double taper[] = { -0.1, 0, 0.1 };
+	struct pearl_fit_options o;
+	int k = 0, rounds = 0;
+
+	(void)state;
+	pearl_fit_options_default(&o);
+	for (size_t a = 0; a < sizeof(ratio) / sizeof(ratio[0]); a++)
+		for (size_t b = 0; b < sizeof(lean_deg) / sizeof(lean_deg[0]); b++)
+			for (size_t c = 0; c < sizeof(taper) / sizeof(taper[0]); c++, k++) {
+				struct sim_pearl_truth t;
+				struct nacre_tables tab;
+				struct pearl_fit_input in;
+
+				pearl_truth(90 + k, 0.5, 0.3, 0, &t, &tab);
+				t.pearl.shape = taper[c] != 0 ? RENDER_SHAPE_DROP : RENDER_SHAPE_OVAL;
+				t.pearl.axis_ratio = ratio[a];
+				t.pearl.taper = taper[c];
+				orient_axis(lean_deg[b], 40 * k, t.pearl.orientation);
+				memset(&in, 0, sizeof(in));
+				measure_silhouette(&t, &tab, &in);
+				if (getenv("FIT_DEBUG"))
+					fprintf(stderr, "ratio %.2f lean %2.0f taper %+.1f: asymmetry "
+						"%.4f roundness %.3f shape %s\n", ratio[a], lean_deg[b],
+						taper[c], in.measurement.asymmetry,
+						in.measurement.roundness,
+						vision_shape_name(in.measurement.shape));
+				if (in.measurement.shape == SHAPE_ROUND)
+					rounds++; /* fitted as a sphere: no drop searched */
+				else if (taper[c] != 0)
+					assert_true(in.measurement.asymmetry >= o.drop_min_asymmetry);
+				else
+					assert_true(in.measurement.asymmetry < o.drop_min_asymmetry);
+				nacre_tables_free(&tab);
+			}
+	assert_true(rounds <= 3);
+}
+
 /* A baroque outline is not fitted: the station's shape class says the model cannot take it. */
 static void test_baroque_not_fitted(void **state)
 {
@@ -1577,6 +1623,7 @@ int main(void)
 		cmocka_unit_test(test_shape_not_the_models),
 		cmocka_unit_test(test_spheroid_lean),
 		cmocka_unit_test(test_drop_taper),
+		cmocka_unit_test(test_drop_asymmetry),
 		cmocka_unit_test(test_baroque_not_fitted),
 	};
 
