@@ -430,6 +430,15 @@ void fit_scene(const struct fit *f, const struct geom *g, unsigned mask,
 
 /* ---- set-up: frames, window, background ------------------------------------------------- */
 
+/* The frames of the first, larger window alone (fit_setup): what the background and the
+ * outline read (reduce_frames without the weights). */
+static int alloc_frames(struct fit *f)
+{
+	f->y = malloc(sizeof(float) * (size_t)f->P * f->npx * 3);
+	return f->y ? 0 : -ENOMEM;
+}
+
+/* Every array sized by the window. */
 static int alloc_arrays(struct fit *f)
 {
 	size_t n3 = (size_t)f->npx * 3;
@@ -472,7 +481,7 @@ static int alloc_arrays(struct fit *f)
 
 /* Box-average the crop of every fitted frame; a reduced value is clipped when any of its
  * full-resolution values is (or comes within 3σ of the clip). Weights from the noise model
- * of a mean of ds² values. */
+ * of a mean of ds² values (none when f->w is not allocated). */
 static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 {
 	int ds = f->ds;
@@ -485,7 +494,8 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 
 	for (int p = 0; p < f->P; p++) {
 		const struct image *img = in->frames[f->pat[p]];
-		float *y = f->y + (size_t)p * f->npx * 3, *w = f->w + (size_t)p * f->npx * 3;
+		float *y = f->y + (size_t)p * f->npx * 3;
+		float *w = f->w ? f->w + (size_t)p * f->npx * 3 : NULL;
 
 		for (int j = 0; j < f->ch; j++)
 			for (int i = 0; i < f->cw; i++) {
@@ -509,8 +519,10 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 					double m = sum[c] * inv;
 
 					y[o + c] = (float)m;
-					w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
-						   (float)(1.0 / (f->vg * (m > 0 ? m : 0) + f->vf));
+					if (w)
+						w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
+							   (float)(1.0 / (f->vg * (m > 0 ? m : 0) +
+									  f->vf));
 				}
 			}
 	}
@@ -532,19 +544,24 @@ static void estimate_background(struct fit *f)
 				double s = 0;
 				long n = 0;
 
-				for (int j = 0; j < f->ch; j++)
+				for (int j = 0; j < f->ch; j++) {
+					/* a row within the band's rows: its band's two ends alone,
+					 * in the same order */
+					int gap0 = j >= band && j < f->ch - band ? band : f->cw;
+					int gap1 = f->cw - band;
+
 					for (int i = 0; i < f->cw; i++) {
 						double v;
 
-						if (i >= band && i < f->cw - band && j >= band &&
-						    j < f->ch - band)
-							continue;
+						if (i == gap0 && gap1 > gap0)
+							i = gap1;
 						v = y[((size_t)j * f->cw + i) * 3 + c];
 						if (fabs(v - mean) > lim)
 							continue;
 						s += v;
 						n++;
 					}
+				}
 				mean = n ? s / n : 0;
 				lim = 4 * sqrt(f->vg * fmax(mean, 0) + f->vf);
 			}
@@ -563,13 +580,17 @@ static void outline_from_frames(const struct fit *f, double c[2], double *r)
 	int nb = (int)(0.5 * (f->cw < f->ch ? f->cw : f->ch)) + 1;
 	double *sum = calloc((size_t)nb, sizeof(double)), sx = 0, sy = 0, sn = 0;
 	long *cnt = calloc((size_t)nb, sizeof(long));
-	double r_out = *r;
+	double r_out = *r, sd[PEARL_FIT_MAX_PATTERNS][3];
 
 	if (!sum || !cnt) {
 		free(sum);
 		free(cnt);
 		return;
 	}
+	/* the noise at each frame's background */
+	for (int p = 0; p < f->P; p++)
+		for (int k = 0; k < 3; k++)
+			sd[p][k] = sqrt(f->vg * fmax(f->bg[p][k], 0) + f->vf);
 	for (int j = 0; j < f->ch; j++)
 		for (int i = 0; i < f->cw; i++) {
 			double dx = i + 0.5 - c[0], dy = j + 0.5 - c[1], s = 0;
@@ -578,9 +599,8 @@ static void outline_from_frames(const struct fit *f, double c[2], double *r)
 			for (int p = 0; p < f->P; p++)
 				for (int k = 0; k < 3; k++) {
 					size_t o = ((size_t)p * f->npx + (size_t)j * f->cw + i) * 3 + k;
-					double sd = sqrt(f->vg * fmax(f->bg[p][k], 0) + f->vf);
 
-					s += fabs(f->y[o] - f->bg[p][k]) / sd;
+					s += fabs(f->y[o] - f->bg[p][k]) / sd[p][k];
 					n++;
 				}
 			s /= n;
@@ -747,7 +767,7 @@ int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
 	f->x0 = f->x0 < 0 ? 0 : f->x0 > f->wr - f->cw ? f->wr - f->cw : f->x0;
 	f->y0 = f->y0 < 0 ? 0 : f->y0 > f->hr - f->ch ? f->hr - f->ch : f->y0;
 	f->npx = f->cw * f->ch;
-	err = alloc_arrays(f);
+	err = alloc_frames(f);
 	if (err)
 		return err;
 	reduce_frames(f, in);
@@ -772,46 +792,28 @@ int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
 		c[1] = cpx[1] / f->ds - f->y0;
 	}
 	f->region_r = 1.04 * r_r + REGION_MARGIN_PX;
-	/* the window shrinks to the region's box: every later pass is over it */
+	/* the window shrinks to the region's box: every later pass is over it, its frames
+	 * reduced again (the same values as the larger window's) */
 	{
 		int bx0 = (int)floor(c[0] - f->region_r - 1), bx1 = (int)ceil(c[0] + f->region_r + 1);
 		int by0 = (int)floor(c[1] - f->region_r - 1), by1 = (int)ceil(c[1] + f->region_r + 1);
-		int ow = f->cw, old_ch = f->ch, nw, nh;
-		float *oy = f->y, *ow_ = f->w;
 
 		bx0 = bx0 < 0 ? 0 : bx0;
 		by0 = by0 < 0 ? 0 : by0;
 		bx1 = bx1 > f->cw ? f->cw : bx1;
 		by1 = by1 > f->ch ? f->ch : by1;
-		nw = bx1 - bx0;
-		nh = by1 - by0;
-		f->y = NULL;
-		f->w = NULL;
 		fit_free_arrays(f);
 		f->x0 += bx0;
 		f->y0 += by0;
-		f->cw = nw;
-		f->ch = nh;
-		f->npx = nw * nh;
+		f->cw = bx1 - bx0;
+		f->ch = by1 - by0;
+		f->npx = f->cw * f->ch;
 		c[0] -= bx0;
 		c[1] -= by0;
 		err = alloc_arrays(f);
-		if (!err)
-			for (int p = 0; p < f->P; p++)
-				for (int j = 0; j < nh; j++)
-					for (int i = 0; i < nw; i++)
-						for (int k = 0; k < 3; k++) {
-							size_t o = (((size_t)p * nh + j) * nw + i) * 3 + k;
-							size_t q = (((size_t)p * old_ch + (j + by0)) * ow +
-								    (i + bx0)) * 3 + k;
-
-							f->y[o] = oy[q];
-							f->w[o] = ow_[q];
-						}
-		free(oy);
-		free(ow_);
 		if (err)
 			return err;
+		reduce_frames(f, in);
 	}
 	f->region_c[0] = c[0];
 	f->region_c[1] = c[1];
