@@ -61,7 +61,8 @@ int grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m
 		double var, chi;
 		long n;
 
-		err = tilt_step(&h, true, &var, &n);
+		/* the search's first evaluation solves the step's images */
+		err = tilt_step_unsolved(&h, true, &var, &n);
 		if (!err)
 			err = search_specular(&h, h.ln_m, h.growth, opt.max_evaluations / 3, 0, &chi);
 	}

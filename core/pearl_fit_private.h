@@ -323,6 +323,7 @@ void model_samples(const struct fit *f, float *m);
 void tilt_samples(struct fit *f, int a, double eps);
 int tilt_render(struct fit *f);
 int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix);
+int tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix);
 double tilt_rms(const struct fit *f, double var_noise);
 void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad);
 

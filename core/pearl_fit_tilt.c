@@ -101,8 +101,8 @@ static double tilt_value_weight(double w, double spec, double m)
 	return 1 / (1 / w + (TILT_HIGHLIGHT_REL * spec) * (TILT_HIGHLIGHT_REL * spec));
 }
 
-/* The samples again with f->tilt (apply_tilt), their images, and the linear solve. */
-int tilt_render(struct fit *f)
+/* The samples again with f->tilt (apply_tilt) and their images, not solved. */
+static int tilt_images(struct fit *f)
 {
 	int err = sample_geometry(f, &f->g);
 
@@ -110,12 +110,32 @@ int tilt_render(struct fit *f)
 		err = render_static(f);
 	if (!err)
 		err = render_specular(f);
+	return err;
+}
+
+/* The samples again with f->tilt, their images, and the linear solve. */
+int tilt_render(struct fit *f)
+{
+	int err = tilt_images(f);
+
 	if (!err)
 		solve_linear(f);
 	return err;
 }
 
 int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
+{
+	int err = tilt_step_unsolved(f, with_highlight, var_mean, npix);
+
+	if (!err)
+		solve_linear(f);
+	return err;
+}
+
+/* tilt_step without the last linear solve: its images rendered, f->x and the chi-square
+ * still the step's start's (for a caller whose next evaluation solves these images: the
+ * solve depends on the images alone). */
+int tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 {
 	size_t nv = (size_t)f->P * f->ns * 3;
 	float *m0 = malloc(sizeof(float) * nv), *m1 = malloc(sizeof(float) * nv);
@@ -227,7 +247,7 @@ int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 		}
 	*var_mean = n ? vsum / n / 4.2 : 0;
 	*npix = n;
-	err = tilt_render(f); /* the images with the new tilt */
+	err = tilt_images(f); /* the images with the new tilt */
 out:
 	free(m0);
 	free(m1);
