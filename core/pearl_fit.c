@@ -479,6 +479,25 @@ static int alloc_arrays(struct fit *f)
 	return 0;
 }
 
+/* The sums per channel of the ds × ds readings of image img from (x, y), full-resolution
+ * pixels, and whether any is at or above clip_at (reduce_frames). */
+static inline __attribute__((always_inline)) void
+block_sum(const struct image *img, int x, int y, int ds, double clip_at, double sum[3],
+	  int clip[3])
+{
+	for (int v = 0; v < ds; v++) {
+		const float *row = image_at(img, x, y + v);
+
+		for (int u = 0; u < ds; u++, row += img->channels)
+			for (int c = 0; c < 3; c++) {
+				float r = row[img->channels >= 3 ? c : 0];
+
+				sum[c] += r;
+				clip[c] |= !(r < clip_at);
+			}
+	}
+}
+
 /* Box-average the crop of every fitted frame; a reduced value is clipped when any of its
  * full-resolution values is (or comes within 3σ of the clip). Weights from the noise model
  * of a mean of ds² values (none when f->w is not allocated). */
@@ -503,18 +522,12 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 				double sum[3] = { 0, 0, 0 };
 				int clip[3] = { 0, 0, 0 };
 
-				for (int v = 0; v < ds; v++) {
-					const float *row = image_at(img, (f->x0 + i) * ds,
-								    (f->y0 + j) * ds + v);
-
-					for (int u = 0; u < ds; u++, row += img->channels)
-						for (int c = 0; c < 3; c++) {
-							float x = row[img->channels >= 3 ? c : 0];
-
-							sum[c] += x;
-							clip[c] |= !(x < clip_at);
-						}
-				}
+				/* (the full resolution's one reading unrolled) */
+				if (ds == 1)
+					block_sum(img, f->x0 + i, f->y0 + j, 1, clip_at, sum, clip);
+				else
+					block_sum(img, (f->x0 + i) * ds, (f->y0 + j) * ds, ds,
+						  clip_at, sum, clip);
 				for (int c = 0; c < 3; c++) {
 					double m = sum[c] * inv;
 
