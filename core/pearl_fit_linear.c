@@ -457,13 +457,15 @@ void solve_linear(struct fit *f)
 				chi2 += z2[v];
 		}
 	}
-	/* clipped values: the model must reach their lower bound (model_value's sum, value_row's
-	 * without the other channels' albedo terms, which add +0) */
+	/* clipped values: the model must reach their lower bound */
 	for (size_t k = 0; k < ncl; k++) {
 		int p = f->clipped[k].p, i = f->clipped[k].i, c = f->clipped[k].c;
-		double lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
-		double m = model_value(f, p, f->spx[i], c, NULL);
+		double cols[NLIN_MAX], off, m, lb = f->y[((size_t)p * f->npx + f->spx[i]) * 3 + c];
 
+		value_row(f, p, i, c, cols, &off);
+		m = off;
+		for (int j = 0; j < n; j++)
+			m += cols[j] * f->x[j];
 		/* the mean of the readings, clipped ones at their clip, is a lower bound of the
 		 * true value */
 		if (m < lb)
