@@ -85,6 +85,7 @@ struct render_context {
 	float blemish_chord2;             /* squared chord of the spot radius */
 	float blemish_chord;              /* the chord, a little widened: the z band searched */
 	float blemish_grey;               /* blemish_albedo / π */
+	int blemish_direction;            /* not the sphere: coverage on p / |p| (shade_block) */
 	unsigned mask;
 	int hard_edge;                    /* RENDER_FLAG_HARD_EDGE */
 	float *mc_lut;                    /* [(il MC_NV + iv) MC_NP + ip]: f_sub, 1/sr, or NULL */
@@ -232,10 +233,12 @@ static inline float lut_cos(const float *lut, float c)
 	return lut[i] + f * (lut[i + 1] - lut[i]);
 }
 
-/* Blemish coverage β at the pearl-frame point p: 1 within 0.7 of the spot radius, a smooth
- * fall to 0 at the radius (in squared chord), the largest over the spots. The spots are sorted
- * by z (prepare_texture), so only those within a chord of p in z are visited: the result does
- * not depend on the order. */
+/* Blemish coverage β at the pearl-frame direction p (unit): 1 within 0.7 of the spot radius, a
+ * smooth fall to 0 at the radius (in squared chord), the largest over the spots. The spots are
+ * sorted by z (prepare_texture), so only those within a chord of p in z are visited: the
+ * result does not depend on the order. A spot is the patch of the surface seen around its
+ * centre's direction, whatever the shape: shade_block passes the surface point's direction
+ * (on the sphere the point itself, which is unit). */
 static float blemish_coverage(const struct render_context *ctx, const float p[3])
 {
 	const float *bl = ctx->blemish;
@@ -767,7 +770,17 @@ static void shade_block(const struct render_context *ctx, const struct block *b,
 				}
 			}
 		}
-		if (ctx->blemish_count > 0)
+		/* the spots on the surface point's direction; the sphere's point is its direction
+		 * already (left as it is, bit for bit) */
+		if (ctx->blemish_count > 0 && ctx->blemish_direction)
+			for (int t = 0; t < nn; t++) {
+				float s2 = pp[0][t] * pp[0][t] + pp[1][t] * pp[1][t] +
+					   pp[2][t] * pp[2][t], il = 1 / sqrtf(s2);
+				float p[3] = { pp[0][t] * il, pp[1][t] * il, pp[2][t] * il };
+
+				beta[t] = blemish_coverage(ctx, p);
+			}
+		else if (ctx->blemish_count > 0)
 			for (int t = 0; t < nn; t++) {
 				float p[3] = { pp[0][t], pp[1][t], pp[2][t] };
 
@@ -1384,6 +1397,7 @@ static void prepare_texture(struct render_context *ctx)
 	 * out have t > 1 */
 	ctx->blemish_chord = (float)(chord * 1.001 + 1e-6);
 	ctx->blemish_grey = (float)(p->blemish_albedo / M_PI);
+	ctx->blemish_direction = ctx->geom.shape != RENDER_SHAPE_SPHERE;
 }
 
 static void normalize3(double v[3])

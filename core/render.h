@@ -98,7 +98,10 @@ struct render_pearl {
 	double grain_size_mm;              /* grain feature size on the surface, > 0 */
 	double grain_sheen;                /* sheen albedo added by the grain at full noise, >= 0 */
 	double blemish_density_per_mm2;    /* spots per mm² of surface, >= 0 */
-	double blemish_radius_mm;          /* spot radius on the surface, > 0 */
+	double blemish_radius_mm;          /* spot radius on the surface, > 0 (of directions
+					    * within radius / a of the centre's, a the
+					    * equator's radius: other shapes' spots follow
+					    * the surface's size there) */
 	double blemish_albedo;             /* dull grey albedo of a spot, in [0, 1] */
 	uint64_t seed;                     /* texture (grain and spots) */
 	/* Rotation from the pearl's own frame to the world frame (the camera frame for the
@@ -265,7 +268,8 @@ double render_beckmann_g1(double cos_theta, double m);
 
 /* added (issue 6): the blemish spots as the renderer places them (unless
  * RENDER_FLAG_MEAN_TEXTURE): lround(density × π d²) spots of blemish_radius_mm, centred
- * uniformly on the pearl (unit vectors in the pearl's own frame, seeded by pearl->seed).
+ * uniformly on the pearl (unit vectors in the pearl's own frame, seeded by pearl->seed; the
+ * spot lies on the surface about the point in that direction, whatever the shape).
  * render_blemish_count returns the count or -EINVAL (a density the renderer refuses);
  * render_blemish_centres writes the first min(count, max) centres and returns the count, or
  * -EINVAL. */

@@ -1236,6 +1236,224 @@ static void test_hard_edge_and_untinted_highlight(void **state)
 	render_output_free(&o);
 }
 
+/* --- blemish spots on every shape --- */
+
+/* The renderer's spot profile at squared chord ratio t (render.c blemish_coverage), and its
+ * integral ∫₀¹ β dt = 0.49 + 0.51 ∫₀¹ (3u² − 2u³) du = 0.745. */
+static double spot_profile(double t)
+{
+	double u = (1 - t) / 0.51;
+
+	return t <= 0.49 ? 1 : t >= 1 ? 0 : u * u * (3 - 2 * u);
+}
+
+#define SPOT_PROFILE_MEAN 0.745
+
+/* A spheroid's surface point r(c) c (pearl frame, mm) and outward unit normal in the direction
+ * c (unit), equatorial radius a, polar a k. Returns r(c). */
+static double spheroid_at(const double c[3], double a, double k, double x[3], double n[3])
+{
+	double ia2 = 1 / (a * a), ic2 = 1 / (a * k * a * k), r, len;
+
+	r = 1 / sqrt((c[0] * c[0] + c[1] * c[1]) * ia2 + c[2] * c[2] * ic2);
+	for (int j = 0; j < 3; j++)
+		x[j] = r * c[j];
+	n[0] = x[0] * ia2;
+	n[1] = x[1] * ia2;
+	n[2] = x[2] * ic2;
+	len = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+	for (int j = 0; j < 3; j++)
+		n[j] /= len;
+	return r;
+}
+
+/* One spot (density 1 / (π d²)) of texture seed `seed` on a spheroid of ratio k (1: the
+ * sphere), turned so that the outward normal at the spot's centre faces a pinhole camera 100 m
+ * away on the z axis and moved so that the centre's surface point is on the optical axis: a
+ * 128-pixel window of 0.004 mm a pixel at the spot (37.5 pixels to the sphere's spot radius).
+ * A spot scales the diffuse by 1 − β, so β = 1 − diffuse with the spot / without it. Gives the
+ * least β of the four pixels about the centre and Σ β × pixel area: the spot's area projected
+ * on the plane it faces, mm². */
+static void spot_facing_camera(uint64_t seed, enum render_shape shape, double k, double *beta_c,
+			       double *area_mm2)
+{
+	const double D = 1e5, px = 0.004;
+	const int n = 128;
+	struct render_scene s;
+	struct render_output o1, o0;
+	double c[3], x[3], nrm[3], w[3], axis[3], a, depth;
+
+	plain_scene(&s, n, 0, 0);
+	s.pearl.seed = seed;
+	s.pearl.shape = shape;
+	s.pearl.axis_ratio = k;
+	s.pearl.blemish_density_per_mm2 = 1 / (M_PI * s.pearl.diameter_mm * s.pearl.diameter_mm);
+	assert_int_equal(render_blemish_centres(&s.pearl, 1, &c), 1);
+	a = s.pearl.diameter_mm / 2;
+	spheroid_at(c, a, k, x, nrm);
+	/* the normal onto +z: about n × e_z by acos(n_z) */
+	axis[0] = nrm[1];
+	axis[1] = -nrm[0];
+	axis[2] = 0;
+	if (hypot(axis[0], axis[1]) > 1e-12)
+		render_rotation_axis_angle(axis, acos(nrm[2]) * 180 / M_PI, s.pearl.orientation);
+	for (int i = 0; i < 3; i++) {
+		w[i] = 0;
+		for (int j = 0; j < 3; j++)
+			w[i] += s.pearl.orientation[i][j] * x[j];
+	}
+	s.pearl.position_mm[0] = -w[0];
+	s.pearl.position_mm[1] = -w[1];
+	depth = D - w[2];
+	s.camera.kind = RENDER_CAMERA_PINHOLE;
+	s.camera.position_mm[0] = s.camera.position_mm[1] = 0;
+	s.camera.position_mm[2] = D;
+	s.camera.focal_length_mm = D;
+	s.camera.sensor_width_mm = n * px * D / depth; /* px mm a pixel at the spot's depth */
+	render_scene_out(&s, &o1);
+	s.pearl.blemish_density_per_mm2 = 0;
+	render_scene_out(&s, &o0);
+	*area_mm2 = 0;
+	*beta_c = 1;
+	for (int y = 0; y < n; y++)
+		for (int xx = 0; xx < n; xx++) {
+			double d1 = image_at(&o1.component[RENDER_DIFFUSE], xx, y)[1];
+			double d0 = image_at(&o0.component[RENDER_DIFFUSE], xx, y)[1], b;
+
+			assert_true(d0 > 0 && image_at(&o0.composite, xx, y)[3] == 1);
+			b = 1 - d1 / d0;
+			*area_mm2 += b * px * px;
+			if ((xx == n / 2 || xx == n / 2 - 1) && (y == n / 2 || y == n / 2 - 1) &&
+			    b < *beta_c)
+				*beta_c = b;
+		}
+	render_output_free(&o1);
+	render_output_free(&o0);
+}
+
+/* A spot is the patch of the surface about its centre's direction, whatever the shape: on an
+ * oval (k 1.3) and a button (k 0.75) a spot facing the camera at a mid latitude (where the
+ * surface lies 5–10 % of a off the unit sphere, more than the spot's chord 0.0375: the
+ * coverage taken on the point r(u) u / a drew nothing there) is drawn at full coverage, and
+ * its area is the sphere's scaled by the area element there. Geometry: the directions within
+ * α = radius / a of c map onto the surface with dA = r² / (n·u) dΩ, so the area is
+ * (r(c)² / (a² n(c)·c)) A_sphere to first order; over the spot the element and the
+ * foreshortening n(u)·n(c) vary as 1 + O(θ²), θ ≤ α = 0.0375, with coefficients of order
+ * |k² − 1| < 1 (a quadrature at c_z 0, 0.3, 0.6, 0.9, 1 for both ratios: within 0.11 %, about
+ * α² = 0.14 %). The sphere's, A_sphere = π (a · 2 sin(α/2))² × 0.745 (the profile's mean over
+ * t, dΩ = π d(chord²)), projected: × (1 − O(chord²/4 = 0.04 %)). The pixel grid samples β at
+ * 37.5 pixels to the radius with a C¹ profile: the midpoint sum's error ≈ h²/24 ∫ |∇²β| dA,
+ * about 3 of 3300 px² (0.1 %). Tolerance 1 %, several times those together. */
+static void test_spot_direction_spheroids(void **state)
+{
+	(void)state;
+	static const struct {
+		enum render_shape shape;
+		double k;
+	} cases[] = { { RENDER_SHAPE_OVAL, 1.3 }, { RENDER_SHAPE_BUTTON, 0.75 } };
+	double beta_s, area_s, a = 4, ch = 2 * sin(0.15 / a / 2);
+	double area_ref = M_PI * (a * ch) * (a * ch) * SPOT_PROFILE_MEAN;
+	uint64_t seed = 1;
+
+	spot_facing_camera(seed, RENDER_SHAPE_SPHERE, 1, &beta_s, &area_s);
+	assert_true(beta_s >= 1 - 1e-6);
+	if (!(fabs(area_s / area_ref - 1) < 0.01))
+		fail_msg("sphere: spot area %g mm², geometry %g", area_s, area_ref);
+	for (size_t i = 0; i < sizeof(cases) / sizeof(cases[0]); i++) {
+		struct render_pearl p;
+		double c[3] = { 0, 0, 0 }, x[3], nrm[3], r, beta, area, want;
+
+		/* the first seed whose one spot lies at a mid latitude, c_z in [0.5, 0.8] */
+		p = (struct render_pearl){ .diameter_mm = 8, .blemish_density_per_mm2 =
+								      1 / (M_PI * 64) };
+		for (seed = 1; seed < 1000; seed++) {
+			p.seed = seed;
+			assert_int_equal(render_blemish_centres(&p, 1, &c), 1);
+			if (fabs(c[2]) >= 0.5 && fabs(c[2]) <= 0.8)
+				break;
+		}
+		assert_true(seed < 1000);
+		r = spheroid_at(c, a, cases[i].k, x, nrm);
+		assert_true(fabs(r / a - 1) > 2 * ch); /* off the unit sphere by more than a chord */
+		spot_facing_camera(seed, cases[i].shape, cases[i].k, &beta, &area);
+		if (!(beta >= 1 - 1e-6))
+			fail_msg("ratio %g, c_z %.3f: coverage %g at the spot's centre", cases[i].k,
+				 c[2], beta);
+		want = area_s * r * r / (a * a * (nrm[0] * c[0] + nrm[1] * c[1] + nrm[2] * c[2]));
+		if (!(fabs(area / want - 1) < 0.01))
+			fail_msg("ratio %g, c_z %.3f: spot area %g mm², geometry %g (sphere's %g)",
+				 cases[i].k, c[2], area, want, area_s);
+	}
+}
+
+/* The sphere's spots as they always were: β at points about a spot's centre is the profile
+ * of the squared chord between the pearl-frame point (render_shade's, on the unit sphere) and
+ * the centre, over the spot's chord 2 sin(α/2): the formula without a direction. */
+static void test_sphere_spot_coverage_unchanged(void **state)
+{
+	(void)state;
+	struct render_scene s, s0;
+	struct render_context *ctx, *ctx0;
+	double c[3], ch, cw[3], e[3], len;
+	int seen_mid = 0;
+
+	plain_scene(&s, 16, 0, 0);
+	s.pearl.seed = 5;
+	s.pearl.blemish_density_per_mm2 = 1 / (M_PI * 64);
+	render_rotation_axis_angle((double[3]){ 0.3, 1, 0.2 }, 35, s.pearl.orientation);
+	assert_int_equal(render_blemish_centres(&s.pearl, 1, &c), 1);
+	ch = 2 * sin(s.pearl.blemish_radius_mm / 4 / 2);
+	/* the centre (world), a tangent across it, and the light and view along it */
+	for (int i = 0; i < 3; i++) {
+		cw[i] = 0;
+		for (int j = 0; j < 3; j++)
+			cw[i] += s.pearl.orientation[i][j] * c[j];
+	}
+	len = hypot(cw[0], cw[1]);
+	assert_true(len > 0.1);
+	e[0] = -cw[1] / len;
+	e[1] = cw[0] / len;
+	e[2] = 0;
+	s.lights[0].el_deg = acos(cw[2]) * 180 / M_PI;
+	s.lights[0].az_deg = atan2(cw[1], cw[0]) * 180 / M_PI;
+	s0 = s;
+	s0.pearl.blemish_density_per_mm2 = 0;
+	assert_int_equal(render_prepare(&s, &ctx), 0);
+	assert_int_equal(render_prepare(&s0, &ctx0), 0);
+	for (int step = 0; step <= 12; step++) {
+		double u[3], o1[RENDER_COMPONENT_COUNT][3], o0[RENDER_COMPONENT_COUNT][3];
+		double d2 = 0, want, got, d = ch * step / 10.0;
+
+		len = 0;
+		for (int i = 0; i < 3; i++) {
+			u[i] = cw[i] + d * e[i];
+			len += u[i] * u[i];
+		}
+		for (int i = 0; i < 3; i++)
+			u[i] /= sqrt(len);
+		/* the pearl-frame point as the renderer takes it (Rᵀ u in float) */
+		for (int j = 0; j < 3; j++) {
+			float pj = 0;
+
+			for (int i = 0; i < 3; i++)
+				pj += (float)s.pearl.orientation[i][j] * (float)u[i];
+			d2 += (pj - c[j]) * (pj - c[j]);
+		}
+		want = spot_profile(d2 / (ch * ch));
+		render_shade(ctx, u, cw, o1);
+		render_shade(ctx0, u, cw, o0);
+		assert_true(o0[RENDER_DIFFUSE][1] > 0);
+		got = 1 - o1[RENDER_DIFFUSE][1] / o0[RENDER_DIFFUSE][1];
+		seen_mid += want > 0 && want < 1;
+		if (!(fabs(got - want) < 1e-4))
+			fail_msg("step %d: t %g, β %g, the formula %g", step, d2 / (ch * ch), got,
+				 want);
+	}
+	render_context_free(ctx);
+	render_context_free(ctx0);
+	assert_true(seen_mid >= 2);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -1263,6 +1481,8 @@ int main(void)
 		cmocka_unit_test(test_mc_blur_finite_and_centred),
 		cmocka_unit_test(test_mc_blur_energy_matches_fitted_layered),
 		cmocka_unit_test(test_hard_edge_and_untinted_highlight),
+		cmocka_unit_test(test_spot_direction_spheroids),
+		cmocka_unit_test(test_sphere_spot_coverage_unchanged),
 	};
 
 	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);
