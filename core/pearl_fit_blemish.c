@@ -71,7 +71,8 @@ struct blemish_data {
 	int nv;
 };
 
-/* The spot's coverage at squared chord ratio t (render.c's blemish_coverage). */
+/* The spot's coverage at squared chord ratio t (render.c's blemish_coverage), the chord
+ * between directions from the pearl's centre (spot_point). */
 static double blemish_profile(double t)
 {
 	double u;
@@ -82,6 +83,18 @@ static double blemish_profile(double t)
 		return 1;
 	u = (1 - t) / 0.51;
 	return u * u * (3 - 2 * u);
+}
+
+/* Where a spot's coverage is taken, as the renderer takes it: on the direction of the point x
+ * (from the pearl's centre, mm), with squared chords over the spot's on the unit sphere; on
+ * the sphere the point itself, over the spot's chord on the sphere of radius a (the same
+ * chord ratio, and the sphere's values as they were). */
+static void spot_point(const struct fit *f, const double x[3], double out[3])
+{
+	double s = f->g.shape == RENDER_SHAPE_SPHERE ? 1 : 1 / sqrt(dot3(x, x));
+
+	for (int k = 0; k < 3; k++)
+		out[k] = x[k] * s;
 }
 
 /* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
@@ -116,10 +129,14 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	}
 	for (int k = 0; k < 3; k++)
 		pc[k] = bd->p[3 * c + k] + ox * J[0][k] + oy * J[1][k];
-	/* the spot's chord on the model's sphere, in mm: (a · 2 sin(α/2))², α = radius / a */
+	spot_point(f, pc, pc);
+	/* the spot's chord on the unit sphere, 2 sin(α/2), α = radius / a; on the model's sphere
+	 * a times that, in mm (spot_point) */
 	{
-		double ra = f->g.diameter / 2, ch = ra * 2 * sin(BLEMISH_RADIUS_MM / ra / 2);
+		double ra = f->g.diameter / 2, ch = 2 * sin(BLEMISH_RADIUS_MM / ra / 2);
 
+		if (f->g.shape == RENDER_SHAPE_SPHERE)
+			ch *= ra;
 		a2 = ch * ch;
 	}
 	/* the template: the coverage over each pixel's four sub-pixels (−1: no data) */
@@ -134,14 +151,14 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			}
 			for (int sy = -1; sy <= 1; sy += 2)
 				for (int sx = -1; sx <= 1; sx += 2) {
-					double d2 = 0;
+					double d2 = 0, x[3];
 
-					for (int k = 0; k < 3; k++) {
-						double e = bd->p[3 * q + k] +
-							   0.25 * (sx * J[0][k] + sy * J[1][k]) - pc[k];
-
-						d2 += e * e;
-					}
+					for (int k = 0; k < 3; k++)
+						x[k] = bd->p[3 * q + k] +
+						       0.25 * (sx * J[0][k] + sy * J[1][k]);
+					spot_point(f, x, x);
+					for (int k = 0; k < 3; k++)
+						d2 += (x[k] - pc[k]) * (x[k] - pc[k]);
 					T += 0.25 * blemish_profile(d2 / a2);
 				}
 			Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = T;
