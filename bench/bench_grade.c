@@ -305,10 +305,6 @@ static int true_spots(int index, const struct render_pearl *pearl, double zone_d
 		double r = render_geometry_radius(&g, u, gr), gu = 0, nl[3], p[3], nw[3], v[3], nv;
 		double z, x, y;
 
-		/* the renderer draws a spot only where the surface is within its chord of the
-		 * unit sphere's point (pearl_fit_visible_blemish_density) */
-		if (!(fabs(r / g.a_mm - 1) < 2 * sin(pearl->blemish_radius_mm / g.a_mm / 2)))
-			continue;
 		for (int k = 0; k < 3; k++)
 			gu += gr[k] * c[i][k];
 		for (int k = 0; k < 3; k++)

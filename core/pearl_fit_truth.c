@@ -115,7 +115,7 @@ int pearl_fit_visible_blemish_density_zone(const struct pearl_fit_rig *rig,
 					   double *density_per_mm2)
 {
 	struct render_geometry g;
-	double zc = cos(zone_deg * M_PI / 180), area = 0, chord, (*c)[3];
+	double zc = cos(zone_deg * M_PI / 180), area = 0, (*c)[3];
 	int n, seen = 0, nq = 16384;
 
 	if (!rig || !pearl || !density_per_mm2 || !(zone_deg > 0 && zone_deg <= 90) ||
@@ -140,16 +140,12 @@ int pearl_fit_visible_blemish_density_zone(const struct pearl_fit_rig *rig,
 		if (in_zone(rig, pearl, p, nn, zc))
 			area += da * 4 * M_PI / nq;
 	}
-	/* the spots the renderer draws (a spot lies on the surface where the pearl-frame point
-	 * r(u) u / a comes within the spot's chord of its unit centre) with centres in the zone */
-	chord = 2 * sin(pearl->blemish_radius_mm / (pearl->diameter_mm / 2) / 2);
+	/* the spots with centres in the zone: the renderer draws every one whole, the patch of
+	 * the surface about its centre's direction u, centred at r(u) u (render.c
+	 * blemish_coverage) */
 	for (int i = 0; i < n; i++) {
-		double p[3], nn[3], r;
-		float uf[3] = { (float)c[i][0], (float)c[i][1], (float)c[i][2] }, gr[3];
+		double p[3], nn[3];
 
-		r = render_geometry_radius(&g, uf, gr);
-		if (!(fabs(r / g.a_mm - 1) < chord))
-			continue;
 		surface_at(&g, pearl->orientation, c[i], p, nn);
 		seen += in_zone(rig, pearl, p, nn, zc);
 	}
