@@ -524,15 +524,36 @@ out:
 #define BLEMISH_FILL_PX 3
 #define BLEMISH_CAND_MAX 64
 
+/* How far a spot about the surface point p (from the centre, mm; outward normal nrm) reaches
+ * on the surface over its radius on the sphere: 1 on the sphere; on a spheroid the spot is a
+ * cone of directions of half-angle α = radius / a (spot_point), and the body of revolution's
+ * point r(u) u moves √(r² + r'²) = r / (n·u) a unit of angle, so (|p| / a) / (n·û) (n·û held
+ * at 0.5 or more, the limb's). */
+static double spot_reach_scale(const struct fit *f, const float p[3], const float nrm[3])
+{
+	double r, nu;
+
+	if (f->g.shape == RENDER_SHAPE_SPHERE)
+		return 1;
+	r = sqrt((double)p[0] * p[0] + (double)p[1] * p[1] + (double)p[2] * p[2]);
+	nu = r > 0 ? (nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2]) / r : 1;
+	return r / (f->g.diameter / 2) / fmax(nu, 0.5);
+}
+
 /* Set mask[px] = 1 for the pixels of spots sp[0..n) (their surface points within the
- * spot's radius plus the margin of the spot's); returns how many it set. */
+ * spot's radius on the surface, spot_reach_scale, plus the margin of the spot's); returns how
+ * many it set. */
 static int blemish_mask(const struct fit *f, const struct blemish_spot *sp, int n,
 			unsigned char *mask)
 {
-	double reach = BLEMISH_RADIUS_MM + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r;
-	int win = (int)ceil(reach / f->mm_per_px_r) + 1, set = 0;
+	int set = 0;
 
-	for (int k = 0; k < n; k++)
+	for (int k = 0; k < n; k++) {
+		int ik = f->pix_smp[sp[k].y * f->cw + sp[k].x];
+		double scale = ik < 0 ? 1 : spot_reach_scale(f, f->smp[ik].pos_mm, f->smp[ik].normal);
+		double reach = BLEMISH_RADIUS_MM * scale + BLEMISH_MASK_MARGIN_PX * f->mm_per_px_r;
+		int win = (int)ceil(reach / f->mm_per_px_r) + 1;
+
 		for (int dy = -win; dy <= win; dy++)
 			for (int dx = -win; dx <= win; dx++) {
 				int x = sp[k].x + dx, y = sp[k].y + dy, i;
@@ -553,6 +574,7 @@ static int blemish_mask(const struct fit *f, const struct blemish_spot *sp, int 
 					set++;
 				}
 			}
+	}
 	return set;
 }
 
