@@ -39,12 +39,12 @@
  * rendered at the reduced size with the same optics (pitch × downsample) in a crop window
  * around the pearl (principal-point offset). A point-sampled model is not a box average
  * where the image curves within a pixel — a highlight's tail, the luminous body's rings
- * crowding toward the limb, the outline — so there (fine_flag) a pixel's model is the box
+ * crowding toward the limb, the outline — so there (fit_fine_flag) a pixel's model is the box
  * average of its full-resolution pixels, sampled as the renderer samples them (coverage and
  * all). Without it a lustrous pearl's roughness came out 14 % high.
  *
  * What an evaluation renders: the components that do not depend on the roughness or the blur
- * (diffuse, interference, mirror: render_static) once per geometry and tilt; per (ln m,
+ * (diffuse, interference, mirror: fit_render_static) once per geometry and tilt; per (ln m,
  * growth, body) the highlight and blur alone, from each sample's light terms
  * (render_specular_terms: light direction, distance, disc size, half vector), which are kept
  * while the samples are, in a context whose lobes alone are remade
@@ -59,19 +59,19 @@
  * polish with the body's brightness; then the grain (below); the curvature; the spots. While
  * the grain is unknown the least squares are robust (Huber, k = 3): the grain's glints are
  * outliers to a smooth highlight. The grain: per pixel, the tilt of the normal that best
- * explains the residual through the model's response to a tilt (tilt_step, three rounds
+ * explains the residual through the model's response to a tilt (fit_tilt_step, three rounds
  * with the roughness refitted between); dropped when it does not explain 3 % of the residual.
- * The tilt field is split by scale (tilt_split): its part smooth over the whole pearl (a
+ * The tilt field is split by scale (fit_tilt_split): its part smooth over the whole pearl (a
  * quadratic in the image) is a shape the model lacks — an off-round pearl fitted as a sphere
  * needs 0.03-0.16 rad of it, a sphere with grain below 0.01 plus 0.15 of the grain's rms — and
  * beyond shape_tilt_limit_rad the pearl is FIT_HIGH_RESIDUAL; the rest is the grain.
  * The misfit reported is plain least squares at the estimate; FIT_HIGH_RESIDUAL tests it
  * with each pixel's residuals weighed against the noise, a model error floor of
  * model_error_rel of each value, and the covariance of what the grain's tilt still unknown
- * would do to that pixel (texture_directions: sigma points at ± the grain's rms; half of it
+ * would do to that pixel (fit_texture_directions: sigma points at ± the grain's rms; half of it
  * where the pixel has a tilt estimate, all where it has none) — a Mahalanobis distance, so
  * that what a tilt can do (move a glint, wobble a ring) is forgiven and what it cannot (a
- * colour the highlight does not have: a cast) is not (chi2_texture). Tilt left unexplained
+ * colour the highlight does not have: a cast) is not (fit_chi2_texture). Tilt left unexplained
  * broadens the highlight, m_fit² = m² + 2 (κσ_t)², κ = 0.9 ± 0.3 measured on the sim's
  * spheres; the roughness reported has it taken out and its stderr gains the spread of κ:
  * where the grain's tilt is comparable to the roughness the luster cannot be told from the
@@ -250,7 +250,7 @@ static int stage_to(struct fit *f, int s)
 	return was;
 }
 
-void rows_static_free(struct fit *f)
+void fit_rows_static_free(struct fit *f)
 {
 	free(f->row_o);
 	free(f->row_fa);
@@ -262,7 +262,7 @@ void rows_static_free(struct fit *f)
 	f->rows_ok = 0;
 }
 
-void terms_free(struct fit *f)
+void fit_terms_free(struct fit *f)
 {
 	for (int g = 0; g < PEARL_FIT_MAX_LEDS; g++)
 		for (int k = 0; k < 2; k++) {
@@ -274,14 +274,14 @@ void terms_free(struct fit *f)
 }
 
 /* The terms and the specular context (a new geometry). */
-void terms_drop(struct fit *f)
+void fit_terms_drop(struct fit *f)
 {
-	terms_free(f);
+	fit_terms_free(f);
 	render_context_free(f->spec_ctx);
 	f->spec_ctx = NULL;
 }
 
-/* Free the arrays sized by the window (not smp, which sample_geometry owns). */
+/* Free the arrays sized by the window (not smp, which fit_sample_geometry owns). */
 static void fit_free_arrays(struct fit *f)
 {
 	free(f->y);
@@ -324,7 +324,7 @@ static void fit_free_arrays(struct fit *f)
 	free(f->rows);
 	free(f->clipped);
 	f->clipped = NULL;
-	rows_static_free(f);
+	fit_rows_static_free(f);
 	free(f->plain_idx);
 	free(f->plain_smp);
 	f->plain_idx = NULL;
@@ -349,14 +349,14 @@ static void fit_free_arrays(struct fit *f)
 
 void fit_free(struct fit *f)
 {
-	terms_drop(f);
+	fit_terms_drop(f);
 	fit_free_arrays(f);
 	free(f->smp);
 	memset(f, 0, sizeof(*f));
 }
 
 /* An orthonormal frame whose third column is the unit vector u. */
-void frame_from_axis(const double u[3], double r[3][3])
+void fit_frame_from_axis(const double u[3], double r[3][3])
 {
 	double a[3] = { 1, 0, 0 }, x[3], y[3];
 
@@ -681,7 +681,7 @@ static void geom_from_measurement(const struct fit *f, const struct pearl_measur
 			memcpy(g->outline_axis, major, sizeof(major));
 		}
 		g->outline_ratio = g->axis_ratio;
-		frame_from_axis(g->outline_axis, g->orient);
+		fit_frame_from_axis(g->outline_axis, g->orient);
 	} else {
 		for (int k = 0; k < 3; k++)
 			g->orient[k][k] = 1;
@@ -862,7 +862,7 @@ static void residual_rms(const struct fit *f, double *rms, int *pixels)
 
 				if (!(f->w[o] > 0))
 					continue;
-				r = f->y[o] - model_value(f, p, px, c, NULL);
+				r = f->y[o] - fit_model_value(f, p, px, c, NULL);
 				s += r * r;
 				n++;
 				used = 1;
@@ -937,8 +937,8 @@ static double sharpness_ratio(const struct fit *f)
 						if (!ok)
 							break;
 						dy[a] = 0.5 * (f->y[oh] - f->y[ol]);
-						dm[a] = 0.5 * (model_value(f, p, hi, c, NULL) -
-							       model_value(f, p, lo, c, NULL));
+						dm[a] = 0.5 * (fit_model_value(f, p, hi, c, NULL) -
+							       fit_model_value(f, p, lo, c, NULL));
 						var += 0.25 * (1 / f->w[ol] + 1 / f->w[oh]);
 					}
 					if (!ok)
@@ -967,7 +967,7 @@ static void set_status(struct pearl_fit_result *r, enum pearl_fit_status s, cons
 	va_end(ap);
 }
 
-int rig_ok(const struct pearl_fit_rig *rig)
+int fit_rig_ok(const struct pearl_fit_rig *rig)
 {
 	const struct render_camera *c = &rig->camera;
 
@@ -1105,12 +1105,12 @@ static double ln_m_of_luster(double l)
 }
 
 /* The share of the highlight's squared width the grain's tilt takes, (σ_t / m)², σ_t its
- * fine part's rms per axis (tilt_split) and m the roughness fitted with it. */
+ * fine part's rms per axis (fit_tilt_split) and m the roughness fitted with it. */
 static double grain_broadening(const struct fit *f, double tilt_var)
 {
 	double sigma_t, broad_rad, m = exp(f->ln_m);
 
-	tilt_split(f, tilt_var, &sigma_t, &broad_rad);
+	fit_tilt_split(f, tilt_var, &sigma_t, &broad_rad);
 	return sigma_t * sigma_t / (m * m);
 }
 
@@ -1128,17 +1128,17 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	for (int c = 0; c < 3; c++)
 		f->chroma[c] = 1;
 	f->body_max = 0.9;
-	set_body(f);
+	fit_set_body(f);
 	stage_to(f, FIT_STAGE_START);
-	err = sample_geometry(f, g0);
+	err = fit_sample_geometry(f, g0);
 	if (!err)
-		err = render_static(f);
+		err = fit_render_static(f);
 	if (err)
 		return err;
 	/* a coarse scan over the luster range [0, 1], the growth from the luster control */
 	for (int s = 0; s < nscan; s++) {
 		lscan[s] = (double)s / (nscan - 1);
-		cscan[s] = eval_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s]);
+		cscan[s] = fit_eval_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s]);
 		if (f->err)
 			return f->err;
 		order[s] = s;
@@ -1152,29 +1152,29 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		}
 	res_ln_m = ln_m_of_luster(lscan[order[0]]);
 	res_growth = 1.2 - 0.9 * lscan[order[0]];
-	eval_specular(f, res_ln_m, res_growth);
-	body_from_albedo(f, 1);
+	fit_eval_specular(f, res_ln_m, res_growth);
+	fit_body_from_albedo(f, 1);
 	/* the outline before the roughness: the edge residual of a misplaced outline is what a
 	 * wide blur would bend to cover */
 	if (o->refine_geometry) {
 		stage_to(f, FIT_STAGE_GEOMETRY);
-		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
+		err = fit_search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
 	/* the lean, which only the shading tells, once the outline sits */
 	if (o->fit_lean) {
 		if (!o->refine_geometry)
-			chi = eval_geometry(f, &f->g);
+			chi = fit_eval_geometry(f, &f->g);
 		if (f->g.shape != RENDER_SHAPE_SPHERE)
-			err = search_lean(f, &chi);
+			err = fit_search_lean(f, &chi);
 		else if (f->try_end_on)
-			err = search_end_on(f, chi, &chi);
+			err = fit_search_end_on(f, chi, &chi);
 		if (err)
 			return err;
 	}
 	stage_to(f, FIT_STAGE_BANK);
-	err = scan_bank(f, -1, t_nm, t_sd);
+	err = fit_scan_bank(f, -1, t_nm, t_sd);
 	if (err)
 		return err;
 	stage_to(f, FIT_STAGE_SPECULAR);
@@ -1190,7 +1190,7 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 				s = order[k];
 		if (s != order[0] && !(cscan[s] < 1.5 * cscan[order[0]]))
 			continue;
-		err = search_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s],
+		err = fit_search_specular(f, ln_m_of_luster(lscan[s]), 1.2 - 0.9 * lscan[s],
 				      o->max_evaluations / 2, 0, &chi);
 		if (err)
 			return err;
@@ -1200,13 +1200,13 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 			res_growth = f->growth;
 		}
 	}
-	eval_specular(f, res_ln_m, res_growth);
-	body_from_albedo(f, 0);
+	fit_eval_specular(f, res_ln_m, res_growth);
+	fit_body_from_albedo(f, 0);
 	/* the outline again with this shading, the nacre again at this roughness, then the
 	 * body's brightness with the rest */
 	if (o->refine_geometry) {
 		stage_to(f, FIT_STAGE_GEOMETRY);
-		err = search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
+		err = fit_search_geometry(f, GEOMETRY_EVALUATIONS, &chi);
 		if (err)
 			return err;
 	}
@@ -1215,21 +1215,21 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 	 * tell an oval from a button */
 	if (o->fit_lean) {
 		if (!o->refine_geometry)
-			chi = eval_geometry(f, &f->g);
-		err = f->g.end_on ? refine_lean(f, chi, &chi) : search_lean(f, &chi);
-		/* then the drop's taper, with this shading (search_taper) */
+			chi = fit_eval_geometry(f, &f->g);
+		err = f->g.end_on ? fit_refine_lean(f, chi, &chi) : fit_search_lean(f, &chi);
+		/* then the drop's taper, with this shading (fit_search_taper) */
 		if (!err)
-			err = search_taper(f, &chi);
+			err = fit_search_taper(f, &chi);
 		if (err)
 			return err;
 	}
 	stage_to(f, FIT_STAGE_BANK);
-	err = scan_bank(f, f->entry, t_nm, t_sd);
+	err = fit_scan_bank(f, f->entry, t_nm, t_sd);
 	stage_to(f, FIT_STAGE_SPECULAR);
 	if (!err)
-		err = search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
+		err = fit_search_specular(f, f->ln_m, f->growth, o->max_evaluations / 2, 1, &chi);
 	if (!err)
-		body_from_albedo(f, 0);
+		fit_body_from_albedo(f, 0);
 	return err;
 }
 
@@ -1238,21 +1238,21 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
  * more than the rings, and can pick the wrong entry (a white pearl of 300 nm, grain 0.9,
  * read 310 nm: reduced chi-square 246 there against 704 at 300, but 11.6 against 2.0 with
  * the texture allowed for). The tilt steps after it then see the right rings. */
-int bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd)
+int fit_bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd)
 {
 	double sigma_t, broad_rad;
 	int err;
 
-	tilt_split(f, tilt_var, &sigma_t, &broad_rad);
+	fit_tilt_split(f, tilt_var, &sigma_t, &broad_rad);
 	if (!(sigma_t > 0))
 		return 0;
 	stage_to(f, FIT_STAGE_TEXTURE);
-	err = texture_directions(f, sigma_t);
+	err = fit_texture_directions(f, sigma_t);
 	if (err)
 		return err;
 	f->bank_by_texture = 1;
 	stage_to(f, FIT_STAGE_BANK);
-	err = scan_bank(f, f->entry, t_nm, t_sd);
+	err = fit_scan_bank(f, f->entry, t_nm, t_sd);
 	f->bank_by_texture = 0;
 	return err;
 }
@@ -1269,7 +1269,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 
 	err = fit_setup(f, input, &g0);
 	if (!err)
-		err = sample_geometry(f, &g0);
+		err = fit_sample_geometry(f, &g0);
 	if (err)
 		return err;
 	if (input->measurement.shape == SHAPE_SEMI_BAROQUE ||
@@ -1291,7 +1291,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	/* the smooth fit is robust (Huber) while the grain is unknown: its glints are outliers
 	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it, the
 	 * first tilt step from the diffuse shading alone (is there grain?), the rest with the
-	 * highlight's own values too (tilt_step) */
+	 * highlight's own values too (fit_tilt_step) */
 	f->robust = opt->grain_normals;
 	r->roughness_full_res = f->ds < 2;
 	err = fit_smooth(f, &g0, &t_nm, &t_sd);
@@ -1300,23 +1300,23 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		long npx = 0;
 
 		stage_to(f, FIT_STAGE_TILT);
-		err = tilt_step(f, it > 0, &tilt_var, &npx);
+		err = fit_tilt_step(f, it > 0, &tilt_var, &npx);
 		if (err)
 			break;
 		if (it == 0 && !(f->chi2 < 0.97 * chi0) &&
-		    !(tilt_rms(f, tilt_var) > 2 * sqrt(tilt_var))) {
+		    !(fit_tilt_rms(f, tilt_var) > 2 * sqrt(tilt_var))) {
 			/* the tilt explains nothing and is no more than its noise: a smooth
 			 * pearl, and the tilt only noise */
 			memset(f->tilt, 0, sizeof(float) * 3 * (size_t)f->npx);
-			err = tilt_render(f);
+			err = fit_tilt_render(f);
 			tilt_var = 0;
 			break;
 		}
 		/* the roughness with this tilt (a better highlight gives a better tilt next) */
 		stage_to(f, FIT_STAGE_TILT_SPEC);
-		err = search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
+		err = fit_search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
 		if (!err && it == 0)
-			err = bank_by_texture(f, tilt_var, &t_nm, &t_sd);
+			err = fit_bank_by_texture(f, tilt_var, &t_nm, &t_sd);
 	}
 	/* the grain's tilt and the roughness again at full resolution (grain_full_res) where the
 	 * grain's broadening is a part of the highlight's width that can move the roughness
@@ -1328,11 +1328,11 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		int done;
 
 		stage_to(f, FIT_STAGE_FULL_RES);
-		done = grain_full_res(f, input, &ln_m_full, &growth_full);
+		done = fit_grain_full_res(f, input, &ln_m_full, &growth_full);
 		if (done < 0) {
 			err = done;
 		} else if (done == 0) {
-			eval_specular(f, ln_m_full, growth_full);
+			fit_eval_specular(f, ln_m_full, growth_full);
 			err = f->err;
 			r->roughness_full_res = true;
 		}
@@ -1341,29 +1341,29 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		return err;
 	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks */
 	stage_to(f, FIT_STAGE_REST);
-	tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
+	fit_tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
 	/* the misfit reported: plain least squares at the (robust) estimate */
 	f->robust = 0;
 	f->hold_x = 1;
-	solve_linear(f);
+	fit_solve_linear(f);
 	stage_to(f, FIT_STAGE_CURVATURE);
-	err = curvature(f, cov, &npar);
+	err = fit_curvature(f, cov, &npar);
 	stage_to(f, FIT_STAGE_TEXTURE);
 	if (!err)
-		err = texture_directions(f, sigma_t);
+		err = fit_texture_directions(f, sigma_t);
 	stage_to(f, FIT_STAGE_BLEMISHES);
 	if (!err)
-		err = estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), sigma_t > 0, &spots,
-					 &zone_area);
+		err = fit_estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), sigma_t > 0,
+					     &spots, &zone_area);
 	stage_to(f, FIT_STAGE_REST);
 	if (err)
 		return err;
 	if (spots > 0)
-		solve_linear(f); /* the chi-square without the spots' pixels (x held) */
+		fit_solve_linear(f); /* the chi-square without the spots' pixels (x held) */
 
 	dof = (double)(f->nval - npar - 1);
 	r->reduced_chi2 = dof > 0 ? f->chi2 / dof : NAN;
-	chi2_tex = chi2_texture(f);
+	chi2_tex = fit_chi2_texture(f);
 	r->reduced_chi2_texture = dof > 0 ? chi2_tex / dof : NAN;
 	residual_rms(f, &r->rms_residual, &r->pixels);
 	scale = sqrt(fmax(1, r->reduced_chi2_texture));
@@ -1408,7 +1408,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		r->highlight_scale = f->x[5];
 	}
 	{
-		double c = noise_gradient_rms();
+		double c = fit_noise_gradient_rms();
 
 		r->grain_tilt_rad = sigma_t;
 		r->param[FIT_GRAIN_STRENGTH_RAD].value = sigma_t / c;
@@ -1442,7 +1442,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	if (f->g.shape != RENDER_SHAPE_SPHERE) {
 		double view[3], axis[3] = { f->g.orient[0][2], f->g.orient[1][2], f->g.orient[2][2] };
 
-		view_dir(f, f->g.pos, view);
+		fit_view_dir(f, f->g.pos, view);
 		r->axis_out_of_plane_deg = asin(fmin(1, fabs(dot3(axis, view)))) * 180 / M_PI;
 	}
 	r->pearl.tables = NULL;
@@ -1555,7 +1555,7 @@ int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 		opt = *opt_in;
 	else
 		pearl_fit_options_default(&opt);
-	if (!options_ok(&opt) || !rig_ok(rig) || bank->count < 0 ||
+	if (!options_ok(&opt) || !fit_rig_ok(rig) || bank->count < 0 ||
 	    bank->count > PEARL_FIT_MAX_BANK || input->frame_count < 0 ||
 	    input->frame_count > PEARL_FIT_MAX_PATTERNS)
 		return -EINVAL;

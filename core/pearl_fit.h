@@ -127,7 +127,7 @@ struct pearl_fit_options {
 	 * 0.025 (and κ's correction is as small), so it is not run; default 0.05; 0: on every
 	 * grainy pearl (docs/model.md, "The grain at full resolution") */
 	double full_res_min_broadening;
-	/* the drop's taper is searched (search_taper) on an elongated outline the station
+	/* the drop's taper is searched (fit_search_taper) on an elongated outline the station
 	 * measured at least this skewed (pearl_measurement.asymmetry); default 0.0004: an
 	 * ellipse's silhouette measures ≤ 0.0001, a drop of the sim's least taper (0.1) leaning
 	 * up to 60° ≥ 0.0006 wherever the station does not call it round (test_drop_asymmetry);
@@ -208,7 +208,7 @@ struct pearl_fit_result {
 	int blemish_count;                /* spots found in the usable part of the zone */
 	double blemish_zone_mm2;          /* the usable zone's area on the surface */
 	double grain_tilt_rad;            /* rms tilt of the normal per axis the grain causes: the
-					   * tilt field's fine part (pearl_fit_tilt.c tilt_split) */
+					   * tilt field's fine part (fit_tilt_split) */
 	double shape_tilt_rad;            /* rms per axis of its smooth part (a quadratic over the
 					   * image): what the sphere or spheroid does not explain */
 	double axis_out_of_plane_deg;     /* the fitted spheroid's axis out of the image plane

@@ -30,9 +30,9 @@
  * averaged over each pixel's four full-resolution sub-pixels, from the pixels' surface
  * points: foreshortening and the sub-pixel position included, so a spot's β̂ is about 1. A
  * value's variance is the noise model's, plus the grain texture's (the diagonal of
- * chi2_texture's D Dᵀ: what the tilt the estimate leaves unknown does to it), plus (BLEMISH_SPEC_REL × its
- * highlight and blur)²: the highlight's own model error, most of the variance where the
- * highlight dominates. Those values stay in: a spot dims the highlight too (1 − β), so they
+ * fit_chi2_texture's D Dᵀ: what the tilt the estimate leaves unknown does to it), plus
+ * (BLEMISH_SPEC_REL × its highlight and blur)²: the highlight's own model error, most of the
+ * variance where the highlight dominates. Those values stay in: a spot dims the highlight too (1 − β), so they
  * see it; left out where above half the model, a spot facing the camera under a broad
  * highlight or on a dark body went unseen and the usable zone had a hole there
  * (test_blemish_under_highlight). A spot: the largest z = β̂ / σ(β̂) within
@@ -196,7 +196,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			}
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */
-		if (used < 4 || !(G[0] > 0) || spd_invert(G, 3))
+		if (used < 4 || !(G[0] > 0) || fit_spd_invert(G, 3))
 			continue;
 		xx_raw = xx;
 		for (int i = 0; i < 3; i++)
@@ -259,7 +259,7 @@ struct blemish_spot {
 	double pos_mm[3];
 };
 
-/* What the counting search compares a spot on refilled pixels with (estimate_blemishes):
+/* What the counting search compares a spot on refilled pixels with (fit_estimate_blemishes):
  * the residuals rv under the pixels' own tilt (blemish_data's layout), the pixels whose tilt
  * was replaced by their surround's (refilled) and their own tilt (tilt, [npx][3]). */
 struct blemish_own {
@@ -360,11 +360,11 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 
 				if (!(f->w[o] > 0))
 					continue;
-				m = model_value(f, p, px, c, NULL);
+				m = fit_model_value(f, p, px, c, NULL);
 				spec = f->F[p] * f->smp[i].coverage *
 				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
 				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);
-				iv = 1 / (1 / f->w[o] + texture_variance(f, q) +
+				iv = 1 / (1 / f->w[o] + fit_texture_variance(f, q) +
 					  BLEMISH_SPEC_REL * BLEMISH_SPEC_REL * spec * spec);
 				bd.tv[u] = (float)t;
 				bd.rv[u] = (float)(f->y[o] - m);
@@ -481,7 +481,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 					    dx * dx + dy * dy <= 5)
 						f->excl[yy * f->cw + xx] = 1;
 				}
-			f->static_gen++; /* solve_linear's rows leave them out */
+			f->static_gen++; /* fit_solve_linear's rows leave them out */
 		}
 	*count = n;
 	*area_mm2 = area;
@@ -502,7 +502,7 @@ out:
 	return err;
 }
 
-/* The per-pixel tilt (tilt_step) takes up part of a spot's dimming — the spot's pixels fit
+/* The per-pixel tilt (fit_tilt_step) takes up part of a spot's dimming — the spot's pixels fit
  * the tilt that best darkens their lights, smoothed onto the surround — so a spot on a grainy
  * pearl came out at β̂ ≈ 0.2–0.4 (and a low share explained), below BLEMISH_BETA_MIN, where a
  * heavy grain's blob of a spot's size comes out too (bench_grade 60 none 2024: 3 central
@@ -623,7 +623,7 @@ static int blemish_fill(struct fit *f, const unsigned char *mask)
 
 /* The spots (count) in the usable zone of area_mm2; untilt: with the candidates' tilt
  * taken out first (above). */
-int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
+int fit_estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 		       double *area_mm2)
 {
 	struct blemish_spot cand[BLEMISH_CAND_MAX], found[BLEMISH_CAND_MAX];
@@ -649,7 +649,7 @@ int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 		blemish_mask(f, cand, nc, mask);
 		err = blemish_fill(f, mask);
 		if (!err)
-			err = tilt_render(f);
+			err = fit_tilt_render(f);
 		if (err)
 			goto out;
 	}
@@ -683,7 +683,7 @@ int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 			restored++;
 		}
 	if (restored)
-		err = tilt_render(f);
+		err = fit_tilt_render(f);
 out:
 	free(mask);
 	free(spot);

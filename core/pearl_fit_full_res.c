@@ -20,7 +20,7 @@
  * highlight's pixels alone, the rest held, the roughness hardly moved (docs/model.md).
  * Returns 0 with h's *ln_m and *growth, 1 when the fit is at full resolution already, or an
  * error; h's evaluations count as f's. */
-int grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m,
+int fit_grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m,
 		   double *growth)
 {
 	struct pearl_fit_options opt = *f->opt;
@@ -56,15 +56,16 @@ int grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m
 	h.entry = f->entry;
 	h.nlin = f->nlin;
 	h.robust = f->robust;
-	err = tilt_render(&h);
+	err = fit_tilt_render(&h);
 	for (int it = 0; !err && it < FULL_RES_STEPS; it++) {
 		double var, chi;
 		long n;
 
 		/* the search's first evaluation solves the step's images */
-		err = tilt_step_unsolved(&h, true, &var, &n);
+		err = fit_tilt_step_unsolved(&h, true, &var, &n);
 		if (!err)
-			err = search_specular(&h, h.ln_m, h.growth, opt.max_evaluations / 3, 0, &chi);
+			err = fit_search_specular(&h, h.ln_m, h.growth, opt.max_evaluations / 3,
+						  0, &chi);
 	}
 	if (!err) {
 		*ln_m = h.ln_m;

@@ -17,7 +17,7 @@
 
 /* Solve A x = b (n × n symmetric positive definite, row-major) by Cholesky on the index set
  * `free_` (others 0). Returns 0 or -1 (not positive definite). */
-int chol_solve_subset(const double *A, const double *b, int n, const int *free_,
+int fit_chol_solve_subset(const double *A, const double *b, int n, const int *free_,
 		      double *x)
 {
 	double L[NPAR_MAX * NPAR_MAX], y[NPAR_MAX];
@@ -76,7 +76,7 @@ static void nnls_normal(const double *A, const double *b, int n, double *x)
 		int worst = -1, add = -1;
 		double gmax = 0;
 
-		if (chol_solve_subset(A, b, n, free_, xs)) {
+		if (fit_chol_solve_subset(A, b, n, free_, xs)) {
 			/* degenerate: drop the free column with the smallest diagonal */
 			int k = -1;
 
@@ -118,7 +118,7 @@ static void nnls_normal(const double *A, const double *b, int n, double *x)
 /* The least squares' rows are kept by channel (a value's albedo column is its channel's;
  * the other two channels' are 0), each field an array of its own, 4 floats at a time: the
  * albedo column, interference, blur, highlight (when fitted), the target (frame less the
- * known part) and the weight (Huber's factor a block at a time: solve_linear). Every
+ * known part) and the weight (Huber's factor a block at a time: fit_solve_linear). Every
  * channel's rows are padded to a multiple of 4 with rows of weight 0. */
 enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_FIELDS };
 #define ROW_BLOCK 64 /* rows summed in single precision before the double sums */
@@ -281,14 +281,14 @@ static void rows_specular(struct fit *f, float *const rr[3][ROW_FIELDS], int c, 
 	}
 }
 
-/* The rows' arrays for `need` rows a channel (solve_linear's, and rows_static's). */
+/* The rows' arrays for `need` rows a channel (fit_solve_linear's, and rows_static's). */
 static int rows_alloc(struct fit *f, size_t need)
 {
 	if (need <= f->rows_cap)
 		return 0;
 	free(f->rows);
 	free(f->clipped);
-	rows_static_free(f);
+	fit_rows_static_free(f);
 	f->rows = malloc(sizeof(float) * ROW_FIELDS * 3 * need);
 	f->clipped = malloc(sizeof(*f->clipped) * 3 * need);
 	f->row_o = malloc(sizeof(int) * 3 * need);
@@ -300,7 +300,7 @@ static int rows_alloc(struct fit *f, size_t need)
 	return f->rows_cap ? 0 : -ENOMEM;
 }
 
-void solve_linear(struct fit *f)
+void fit_solve_linear(struct fit *f)
 {
 	int n = f->nlin, hl = n > 5;
 	size_t need = (size_t)f->P * f->ns + 4, *nc = f->rows_nc, nv, ncl;

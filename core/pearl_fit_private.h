@@ -36,7 +36,7 @@
  * of the outline are the frames' steepest values, a 0.005 mm error in the diameter leaves
  * them 3σ off, and 12 evaluations (BOBYQA's start-up and little more) left such errors */
 #define GEOMETRY_EVALUATIONS 48
-/* the spheroid's lean out of the image plane (search_lean): a grid of 10° steps to ±70°, its
+/* the spheroid's lean out of the image plane (fit_search_lean): a grid of 10° steps to ±70°, its
  * best refined to 0.2°; a spheroid's ratio between 0.4 and 2.5 (the sim's 0.65–1.35) */
 #define LEAN_STEP_RAD (10 * M_PI / 180)
 #define LEAN_MAX_RAD (70 * M_PI / 180)
@@ -44,7 +44,7 @@
 #define LEAN_REFINE_EVALUATIONS 10
 #define LEAN_RATIO_MIN 0.4
 #define LEAN_RATIO_MAX 2.5
-/* a round silhouette's spheroid seen along its axis (search_end_on): probed at these ratios,
+/* a round silhouette's spheroid seen along its axis (fit_search_end_on): probed at these ratios,
  * then ratio and the axis's tilt (up to 0.5, 27°) refined with this budget */
 #define END_ON_PROBE_OBLATE 0.8
 #define END_ON_PROBE_PROLATE 1.25
@@ -107,7 +107,7 @@ struct geom {
 	double taper;
 };
 
-/* A clipped value of solve_linear's: pattern, sample, channel. */
+/* A clipped value of fit_solve_linear's: pattern, sample, channel. */
 struct clipped_value {
 	int p, i, c;
 };
@@ -116,15 +116,15 @@ struct clipped_value {
 enum fit_stage {
 	FIT_STAGE_SETUP,      /* fit_setup, the first samples, the saturation check */
 	FIT_STAGE_START,      /* fit_smooth's static images and coarse roughness scan */
-	FIT_STAGE_GEOMETRY,   /* search_geometry */
-	FIT_STAGE_BANK,       /* scan_bank (bank_by_texture's included) */
+	FIT_STAGE_GEOMETRY,   /* fit_search_geometry */
+	FIT_STAGE_BANK,       /* fit_scan_bank (bank_by_texture's included) */
 	FIT_STAGE_SPECULAR,   /* fit_smooth's roughness searches */
-	FIT_STAGE_TILT,       /* tilt_step */
+	FIT_STAGE_TILT,       /* fit_tilt_step */
 	FIT_STAGE_TILT_SPEC,  /* the roughness search after each tilt step */
 	FIT_STAGE_FULL_RES,   /* grain_full_res */
-	FIT_STAGE_TEXTURE,    /* texture_directions (bank_by_texture's and the final one) */
+	FIT_STAGE_TEXTURE,    /* fit_texture_directions (bank_by_texture's and the final one) */
 	FIT_STAGE_CURVATURE,  /* curvature */
-	FIT_STAGE_BLEMISHES,  /* estimate_blemishes */
+	FIT_STAGE_BLEMISHES,  /* fit_estimate_blemishes */
 	FIT_STAGE_REST,       /* the rest: solves, the verdict */
 	FIT_STAGE_COUNT
 };
@@ -165,7 +165,8 @@ struct fit {
 	float (*shade)[RENDER_COMPONENT_COUNT][3]; /* [npx] scratch */
 	float *tilt;                        /* [npx][3] the grain's normal tilt, rig frame */
 	float *tex_dir;                     /* [p][npx][3][TEX_DIRS] the model's response to the
-					     * grain still unknown (texture_directions; by sample) */
+					     * grain still unknown (fit_texture_directions; by
+					     * sample) */
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
 	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
@@ -194,19 +195,21 @@ struct fit {
 	long nval;
 	int evals;
 	int err;                            /* a render error inside an NLopt callback */
-	int robust;                         /* Huber weights in the linear solve (solve_linear) */
-	int hold_x;                         /* solve_linear: keep x, only the chi-square */
-	int bank_by_texture;                /* bank_chi2 scores by chi2_texture */
+	int robust;                         /* Huber weights in the linear solve
+					     * (fit_solve_linear) */
+	int hold_x;                         /* fit_solve_linear: keep x, only the chi-square */
+	int bank_by_texture;                /* bank_chi2 scores by fit_chi2_texture */
 	bool try_end_on;                    /* a round outline's spheroid seen along its axis is
-					     * searched (search_end_on) */
+					     * searched (fit_search_end_on) */
 	bool try_taper;                     /* an elongated outline's drop is searched
-					     * (search_taper): the station's outline is skewed */
+					     * (fit_search_taper): the station's outline is
+					     * skewed */
 	bool shape_refused;                 /* the verdict: the tilt field's smooth part beyond
 					     * the shape's limit */
-	float *rows;                        /* solve_linear's rows */
+	float *rows;                        /* fit_solve_linear's rows */
 	size_t rows_cap;
-	struct clipped_value *clipped;      /* solve_linear's clipped values */
-	/* what solve_linear's rows take that the roughness, blur and body leave alone (the
+	struct clipped_value *clipped;      /* fit_solve_linear's clipped values */
+	/* what fit_solve_linear's rows take that the roughness, blur and body leave alone (the
 	 * samples, the static images, the frames, the spots' pixels), per channel and row
 	 * (rows_static): kept while static_gen, bumped by every change of those, is rows_gen */
 	unsigned static_gen, rows_gen;
@@ -221,8 +224,8 @@ struct fit {
 	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
 	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
 	 * by the first specular render after the samples change, freed where they change
-	 * (sample_geometry_in, fine_build) and by render_static, which follows every change of
-	 * their normals (tilt_samples, texture_directions) */
+	 * (fit_sample_geometry_in, fine_build) and by fit_render_static, which follows every
+	 * change of their normals (fit_tilt_samples, fit_texture_directions) */
 	struct render_specular_terms *terms[PEARL_FIT_MAX_LEDS][2];
 	int terms_ok;
 	/* the specular renders' context, for the geometry and the entry spec_entry: a new
@@ -234,7 +237,7 @@ struct fit {
 	 * (cleared with the terms) and no other render wrote them */
 	int spec_ok, spec_at_entry;
 	double spec_at[5];
-	/* search_specular: the images of the best point so far (swapped with the current ones,
+	/* fit_search_specular: the images of the best point so far (swapped with the current ones,
 	 * not copied) and that point */
 	float *best_img[4];
 	int best_on, best_ok;
@@ -277,75 +280,75 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 /* pearl_fit.c */
 int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0);
 void fit_free(struct fit *f);
-void rows_static_free(struct fit *f);
-void terms_free(struct fit *f);
-void terms_drop(struct fit *f);
-void frame_from_axis(const double u[3], double r[3][3]);
+void fit_rows_static_free(struct fit *f);
+void fit_terms_free(struct fit *f);
+void fit_terms_drop(struct fit *f);
+void fit_frame_from_axis(const double u[3], double r[3][3]);
 void fit_scene(const struct fit *f, const struct geom *g, unsigned mask,
 	       struct render_scene *s);
-int rig_ok(const struct pearl_fit_rig *rig);
-int bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd);
+int fit_rig_ok(const struct pearl_fit_rig *rig);
+int fit_bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_sd);
 
 /* pearl_fit_render.c */
-int sample_geometry(struct fit *f, const struct geom *g);
-int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
-int fine_flag(struct fit *f);
-int render_static(struct fit *f);
-int render_interference(struct fit *f);
-int render_highlight(struct fit *f);
-int spec_current(const struct fit *f);
-int render_specular(struct fit *f);
+int fit_sample_geometry(struct fit *f, const struct geom *g);
+int fit_sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
+int fit_fine_flag(struct fit *f);
+int fit_render_static(struct fit *f);
+int fit_render_interference(struct fit *f);
+int fit_render_highlight(struct fit *f);
+int fit_spec_current(const struct fit *f);
+int fit_render_specular(struct fit *f);
 
 /* pearl_fit_linear.c */
-int chol_solve_subset(const double *A, const double *b, int n, const int *free_,
+int fit_chol_solve_subset(const double *A, const double *b, int n, const int *free_,
 		      double *x);
-void solve_linear(struct fit *f);
+void fit_solve_linear(struct fit *f);
 
 /* pearl_fit_search.c */
-void set_body(struct fit *f);
-void body_from_albedo(struct fit *f, int guess_brightness);
-double eval_specular(struct fit *f, double ln_m, double growth);
-int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
+void fit_set_body(struct fit *f);
+void fit_body_from_albedo(struct fit *f, int guess_brightness);
+double fit_eval_specular(struct fit *f, double ln_m, double growth);
+int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 		    int with_body, double *best);
-int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr);
+int fit_scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr);
 
 /* pearl_fit_shape.c */
-void geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
+void fit_geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
 	     struct geom *g);
-double eval_geometry(struct fit *f, const struct geom *g);
-int search_geometry(struct fit *f, int budget, double *best);
-void view_dir(const struct fit *f, const double pos_mm[3], double v[3]);
-int search_end_on(struct fit *f, double chi_sphere, double *best);
-int search_lean(struct fit *f, double *best);
-int refine_lean(struct fit *f, double chi_now, double *best);
-int search_taper(struct fit *f, double *best);
+double fit_eval_geometry(struct fit *f, const struct geom *g);
+int fit_search_geometry(struct fit *f, int budget, double *best);
+void fit_view_dir(const struct fit *f, const double pos_mm[3], double v[3]);
+int fit_search_end_on(struct fit *f, double chi_sphere, double *best);
+int fit_search_lean(struct fit *f, double *best);
+int fit_refine_lean(struct fit *f, double chi_now, double *best);
+int fit_search_taper(struct fit *f, double *best);
 
 /* pearl_fit_tilt.c */
-void model_samples(const struct fit *f, float *m);
-void tilt_samples(struct fit *f, int a, double eps);
-int tilt_render(struct fit *f);
-int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix);
-int tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix);
-double tilt_rms(const struct fit *f, double var_noise);
-void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad);
+void fit_model_samples(const struct fit *f, float *m);
+void fit_tilt_samples(struct fit *f, int a, double eps);
+int fit_tilt_render(struct fit *f);
+int fit_tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix);
+int fit_tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix);
+double fit_tilt_rms(const struct fit *f, double var_noise);
+void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad);
 
 /* pearl_fit_uncertainty.c */
-double model_value(const struct fit *f, int p, int px, int c, double *cols_out);
-int spd_invert(double *a, int n);
-int curvature(struct fit *f, double *cov, int *npar);
+double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out);
+int fit_spd_invert(double *a, int n);
+int fit_curvature(struct fit *f, double *cov, int *npar);
 
 /* pearl_fit_texture.c */
-double noise_gradient_rms(void);
-int texture_directions(struct fit *f, double sigma_t);
-double chi2_texture(const struct fit *f);
-double texture_variance(const struct fit *f, size_t q);
+double fit_noise_gradient_rms(void);
+int fit_texture_directions(struct fit *f, double sigma_t);
+double fit_chi2_texture(const struct fit *f);
+double fit_texture_variance(const struct fit *f, size_t q);
 
 /* pearl_fit_full_res.c */
-int grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m,
+int fit_grain_full_res(struct fit *f, const struct pearl_fit_input *in, double *ln_m,
 		   double *growth);
 
 /* pearl_fit_blemish.c */
-int estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
+int fit_estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *count,
 		       double *area_mm2);
 
 #endif

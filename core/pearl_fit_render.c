@@ -47,7 +47,7 @@ static int fine_build(struct fit *f)
 
 	f->nfine = 0;
 	f->static_gen++; /* the flagged samples' coverage */
-	terms_free(f);
+	fit_terms_free(f);
 	if (f->ds < 2)
 		return 0;
 	for (int i = 0; i < f->ns; i++)
@@ -69,7 +69,7 @@ static int fine_build(struct fit *f)
 		free(px);
 		return -ENOMEM;
 	}
-	/* the pixels of the cached geometry (sample_geometry_in's) from the cache, sampled the
+	/* the pixels of the cached geometry (fit_sample_geometry_in's) from the cache, sampled the
 	 * first time they are flagged; others sampled here */
 	cached = f->smp_g_ok && geom_same(&f->smp_g, &f->g);
 	if (cached && !f->sub_cache) {
@@ -153,9 +153,9 @@ static int fine_build(struct fit *f)
 /* Sample the geometry g: the covered pixels of the crop and the background-only residual of
  * the region's other pixels. */
 
-int sample_geometry(struct fit *f, const struct geom *g)
+int fit_sample_geometry(struct fit *f, const struct geom *g)
 {
-	return sample_geometry_in(f, g, NULL);
+	return fit_sample_geometry_in(f, g, NULL);
 }
 
 /* The covered pixels among those of `only` ([npx], row order), as render_samples finds
@@ -189,9 +189,9 @@ static int samples_only(struct fit *f, const struct render_context *ctx,
 	return 0;
 }
 
-/* As sample_geometry, the pixels of `only` alone (NULL: all): for a chi-square over them
+/* As fit_sample_geometry, the pixels of `only` alone (NULL: all): for a chi-square over them
  * (band_chi2), which is then the same as over every sample. */
-int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only)
+int fit_sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only)
 {
 	struct render_scene s;
 	struct render_context *ctx;
@@ -199,7 +199,7 @@ int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char 
 
 	if (!only && f->smp_g_ok && geom_same(&f->smp_g, g)) {
 		/* the geometry sampled last: its samples again */
-		terms_drop(f);
+		fit_terms_drop(f);
 		f->static_gen++; /* new samples (the tilt may have changed) */
 		free(f->smp);
 		f->ns = f->smp_g_n;
@@ -217,7 +217,7 @@ int sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char 
 	err = render_prepare(&s, &ctx);
 	if (err)
 		return err;
-	terms_drop(f);
+	fit_terms_drop(f);
 	f->static_gen++; /* new samples */
 	free(f->smp);
 	f->smp = NULL;
@@ -471,13 +471,13 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		err = render_prepare(s, &ctx);
 	}
 	if (err) {
-		terms_drop(f);
+		fit_terms_drop(f);
 		return err;
 	}
 	if (specular)
 		ctx = f->spec_ctx;
 	if (specular && !f->terms_ok) {
-		terms_free(f);
+		fit_terms_free(f);
 		for (int g = 0; g < f->G && !err; g++) {
 			err = render_specular_terms(ctx, f->plain_smp, np, f->gmask[g],
 						    &f->terms[g][0]);
@@ -530,7 +530,7 @@ static void combine(const struct fit *f, const float *comp, float *out)
  * neighbours. Then their sub-samples, and the components that do not depend on the
  * roughness anew (the caller renders the specular ones). */
 
-int fine_flag(struct fit *f)
+int fit_fine_flag(struct fit *f)
 {
 	unsigned char *flag;
 	int err;
@@ -561,9 +561,9 @@ int fine_flag(struct fit *f)
 			for (int c = 0; c < 3 && !flag[px]; c++) {
 				double y0 = f->y[((size_t)p * f->npx + px) * 3 + c], sd, lap;
 
-				lap = -4 * model_value(f, p, px, c, NULL);
+				lap = -4 * fit_model_value(f, p, px, c, NULL);
 				for (int k = 0; k < 4; k++)
-					lap += model_value(f, p, nb[k], c, NULL);
+					lap += fit_model_value(f, p, nb[k], c, NULL);
 				sd = sqrt(f->vg * fmax(y0, 0) + f->vf);
 				if (fabs(lap / 24) > FINE_NOISE_SHARE * sd)
 					flag[px] = 1;
@@ -579,17 +579,17 @@ int fine_flag(struct fit *f)
 							f->fine_px[b * f->cw + a] = 1;
 	free(flag);
 	err = fine_build(f);
-	return err ? err : render_static(f);
+	return err ? err : fit_render_static(f);
 }
 
 /* The components that do not depend on the roughness or blur: diffuse, mirror, interference
  * (white body, unit strengths). */
-int render_static(struct fit *f)
+int fit_render_static(struct fit *f)
 {
 	struct render_scene s;
 	int err;
 
-	terms_free(f);
+	fit_terms_free(f);
 	fit_scene(f, &f->g, RENDER_MASK(RENDER_DIFFUSE) | RENDER_MASK(RENDER_INTERFERENCE) |
 			    RENDER_MASK(RENDER_MIRROR), &s);
 	for (int c = 0; c < 3; c++)
@@ -605,7 +605,7 @@ int render_static(struct fit *f)
 }
 
 /* The interference alone (a new bank entry). */
-int render_interference(struct fit *f)
+int fit_render_interference(struct fit *f)
 {
 	struct render_scene s;
 	int err;
@@ -619,7 +619,7 @@ int render_interference(struct fit *f)
 }
 
 /* The highlight alone (its tint is the nacre's; the blur does not depend on the nacre). */
-int render_highlight(struct fit *f)
+int fit_render_highlight(struct fit *f)
 {
 	struct render_scene s;
 	int err;
@@ -642,7 +642,7 @@ static void spec_state(const struct fit *f, double at[5])
 }
 
 /* Whether the specular images are those of the current state. */
-int spec_current(const struct fit *f)
+int fit_spec_current(const struct fit *f)
 {
 	double at[5];
 
@@ -651,7 +651,7 @@ int spec_current(const struct fit *f)
 }
 
 /* Highlight and blur at the current roughness, growth and body tint (unit blur strength). */
-int render_specular(struct fit *f)
+int fit_render_specular(struct fit *f)
 {
 	struct render_scene s;
 	int err;

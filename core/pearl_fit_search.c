@@ -14,7 +14,7 @@
  * that tint, so it is parametrised as body = b × chroma, chroma the albedo's colour
  * (albedo / its largest channel, from the last solve) and b the body's brightness, searched
  * in the final polish; until then b = the largest albedo over BODY_DIFFUSE_GUESS. */
-void set_body(struct fit *f)
+void fit_set_body(struct fit *f)
 {
 	for (int c = 0; c < 3; c++) {
 		double b = f->body_max * f->chroma[c];
@@ -23,7 +23,7 @@ void set_body(struct fit *f)
 	}
 }
 
-void body_from_albedo(struct fit *f, int guess_brightness)
+void fit_body_from_albedo(struct fit *f, int guess_brightness)
 {
 	double mx = fmax(f->x[0], fmax(f->x[1], f->x[2]));
 
@@ -33,23 +33,23 @@ void body_from_albedo(struct fit *f, int guess_brightness)
 		f->chroma[c] = f->x[c] / mx;
 	if (guess_brightness)
 		f->body_max = fmin(1, fmax(0.02, mx / BODY_DIFFUSE_GUESS));
-	set_body(f);
+	fit_set_body(f);
 }
 
 /* chi² at (ln m, growth), geometry and entry as they are (the images rendered unless they are
  * this state's already). */
-double eval_specular(struct fit *f, double ln_m, double growth)
+double fit_eval_specular(struct fit *f, double ln_m, double growth)
 {
 	int err;
 
 	f->ln_m = ln_m;
 	f->growth = growth;
-	err = spec_current(f) ? 0 : render_specular(f);
+	err = fit_spec_current(f) ? 0 : fit_render_specular(f);
 	if (err) {
 		f->err = err;
 		return HUGE_VAL;
 	}
-	solve_linear(f);
+	fit_solve_linear(f);
 	return isfinite(f->chi2) ? f->chi2 : HUGE_VAL;
 }
 
@@ -65,7 +65,7 @@ static double growth_of_uv(double u, double v)
 	return g < GROWTH_MIN ? GROWTH_MIN : g > GROWTH_MAX ? GROWTH_MAX : g;
 }
 
-/* The specular images and search_specular's best ones trade places. */
+/* The specular images and fit_search_specular's best ones trade places. */
 static void swap_best(struct fit *f)
 {
 	float **cur[4] = { &f->chl, &f->cb, &f->phl, &f->pb };
@@ -87,9 +87,9 @@ static double nlopt_specular(unsigned n, const double *x, double *grad, void *da
 	(void)grad;
 	if (n > 2) {
 		f->body_max = exp(x[2]);
-		set_body(f);
+		fit_set_body(f);
 	}
-	chi = eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	chi = fit_eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
 	if (f->best_on && f->spec_ok && chi < f->best_chi) {
 		/* keep this point's images (the current ones are then free to overwrite) */
 		swap_best(f);
@@ -103,7 +103,7 @@ static double nlopt_specular(unsigned n, const double *x, double *grad, void *da
 }
 
 /* BOBYQA on (u, v) from (ln m0, growth0); leaves the state at the best point. */
-int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
+int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 		    int with_body, double *best)
 {
 	double lb[3] = { LN_M_MIN, LN_M_MIN, log(0.02) };
@@ -117,9 +117,9 @@ int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 		return -ENOMEM;
 	x[2] = fmin(fmax(x[2], lb[2]), ub[2]);
 	/* the box-filtered pixels of the start point, kept through the search */
-	eval_specular(f, ln_m0, growth0);
+	fit_eval_specular(f, ln_m0, growth0);
 	if (!f->err)
-		f->err = fine_flag(f);
+		f->err = fit_fine_flag(f);
 	if (f->err) {
 		nlopt_destroy(o);
 		return f->err;
@@ -158,16 +158,16 @@ int search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 	/* leave the images at the optimum */
 	if (with_body) {
 		f->body_max = exp(x[2]);
-		set_body(f);
+		fit_set_body(f);
 	}
-	*best = eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
+	*best = fit_eval_specular(f, x[0], growth_of_uv(x[0], x[1]));
 	return f->err;
 }
 
 /* chi² of the bank's entries at the current roughness and geometry; picks the best entry and
  * returns the parabola's vertex and curvature through it and its neighbours. */
 /* The images of the best entry so far (the lowest of the smallest chi-square), so that
- * scan_bank need not render it again. */
+ * fit_scan_bank need not render it again. */
 struct bank_keep {
 	float *buf;
 	int entry;
@@ -199,13 +199,13 @@ static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
 	int err;
 
 	f->entry = e;
-	err = render_interference(f);
+	err = fit_render_interference(f);
 	if (!err)
-		err = render_highlight(f);
+		err = fit_render_highlight(f);
 	if (err)
 		return err;
-	solve_linear(f);
-	*chi = f->bank_by_texture ? chi2_texture(f) : f->chi2;
+	fit_solve_linear(f);
+	*chi = f->bank_by_texture ? fit_chi2_texture(f) : f->chi2;
 	if (keep->buf && (keep->entry < 0 || *chi < keep->chi ||
 			  (*chi == keep->chi && e < keep->entry))) {
 		bank_images(f, keep->buf, 1);
@@ -217,7 +217,7 @@ static int bank_chi2(struct fit *f, int e, double *chi, struct bank_keep *keep)
 
 /* near < 0: every entry; else the entry `near` (the best of an earlier scan) and its
  * neighbours, widened while the best lies at an end of the entries scanned. */
-int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
+int fit_scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 {
 	const struct nacre_bank *bk = f->bank;
 	double chi[PEARL_FIT_MAX_BANK];
@@ -277,12 +277,12 @@ int scan_bank(struct fit *f, int near, double *t_nm, double *t_stderr)
 		bank_images(f, keep.buf, 0);
 		err = 0;
 	} else {
-		err = render_interference(f);
+		err = fit_render_interference(f);
 		if (!err)
-			err = render_highlight(f);
+			err = fit_render_highlight(f);
 	}
 	if (!err)
-		solve_linear(f);
+		fit_solve_linear(f);
 out:
 	free(keep.buf);
 	return err;

@@ -11,7 +11,7 @@
 #include <string.h>
 
 /* The geometry at offset (u, v) mm along the camera's right and up from base, diameter d. */
-void geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
+void fit_geom_at(const struct fit *f, const struct geom *base, double u, double v, double d,
 	     struct geom *g)
 {
 	*g = *base;
@@ -21,19 +21,19 @@ void geom_at(const struct fit *f, const struct geom *base, double u, double v, d
 }
 
 /* chi² with every image rendered anew for geometry g (the linear parameters solved). */
-double eval_geometry(struct fit *f, const struct geom *g)
+double fit_eval_geometry(struct fit *f, const struct geom *g)
 {
-	int err = sample_geometry(f, g);
+	int err = fit_sample_geometry(f, g);
 
 	if (!err)
-		err = render_static(f);
+		err = fit_render_static(f);
 	if (!err)
-		err = render_specular(f);
+		err = fit_render_specular(f);
 	if (err) {
 		f->err = err;
 		return HUGE_VAL;
 	}
-	solve_linear(f);
+	fit_solve_linear(f);
 	return f->chi2;
 }
 
@@ -75,13 +75,13 @@ static void band_mark(const struct fit *f, int reach, unsigned char *band)
 static double band_chi2(struct geom_search *gs, const struct geom *g)
 {
 	struct fit *f = gs->f;
-	int err = sample_geometry_in(f, g, gs->band);
+	int err = fit_sample_geometry_in(f, g, gs->band);
 	double chi2 = 0;
 
 	if (!err)
-		err = render_static(f);
+		err = fit_render_static(f);
 	if (!err)
-		err = render_specular(f);
+		err = fit_render_specular(f);
 	if (err) {
 		f->err = err;
 		return HUGE_VAL;
@@ -92,7 +92,7 @@ static double band_chi2(struct geom_search *gs, const struct geom *g)
 		for (int p = 0; p < f->P; p++)
 			for (int c = 0; c < 3; c++) {
 				size_t o = ((size_t)p * f->npx + px) * 3 + c;
-				double m = model_value(f, p, px, c, NULL), r = f->y[o] - m;
+				double m = fit_model_value(f, p, px, c, NULL), r = f->y[o] - m;
 
 				if (f->w[o] > 0)
 					chi2 += f->w[o] * r * r;
@@ -111,13 +111,13 @@ static double nlopt_geometry(unsigned n, const double *x, double *grad, void *da
 
 	(void)n;
 	(void)grad;
-	geom_at(gs->f, &gs->base, x[0], x[1], x[2], &g);
+	fit_geom_at(gs->f, &gs->base, x[0], x[1], x[2], &g);
 	return band_chi2(gs, &g);
 }
 
 /* BOBYQA on the centre (in the seat plane) and the diameter over the outline's band; then
  * every image is rendered at the result and the linear parameters solved again. */
-int search_geometry(struct fit *f, int budget, double *best)
+int fit_search_geometry(struct fit *f, int budget, double *best)
 {
 	struct geom_search gs = { .f = f, .base = f->g };
 	double d0 = f->g.diameter, mpp = f->mm_per_px_r;
@@ -152,8 +152,8 @@ int search_geometry(struct fit *f, int budget, double *best)
 		ret = -EIO;
 		goto out;
 	}
-	geom_at(f, &gs.base, x[0], x[1], x[2], &g);
-	*best = eval_geometry(f, &g);
+	fit_geom_at(f, &gs.base, x[0], x[1], x[2], &g);
+	*best = fit_eval_geometry(f, &g);
 	ret = f->err;
 out:
 	if (o)
@@ -163,7 +163,7 @@ out:
 }
 
 /* The unit vector from a point (rig frame, mm) to the camera. */
-void view_dir(const struct fit *f, const double pos_mm[3], double v[3])
+void fit_view_dir(const struct fit *f, const double pos_mm[3], double v[3])
 {
 	for (int k = 0; k < 3; k++)
 		v[k] = f->cam.pos[k] - pos_mm[k];
@@ -210,7 +210,7 @@ static bool geom_lean(const struct fit *f, const struct geom *base, double lean_
 	if (!(a2 >= LEAN_RATIO_MIN * LEAN_RATIO_MIN && a2 <= LEAN_RATIO_MAX * LEAN_RATIO_MAX))
 		return false;
 	*g = *base;
-	view_dir(f, base->pos, view);
+	fit_view_dir(f, base->pos, view);
 	d = dot3(base->outline_axis, view);
 	for (int k = 0; k < 3; k++)
 		u[k] = base->outline_axis[k] - d * view[k];
@@ -219,7 +219,7 @@ static bool geom_lean(const struct fit *f, const struct geom *base, double lean_
 		u[k] = c * u[k] + s * view[k];
 	g->axis_ratio = sqrt(a2);
 	g->lean_rad = lean_rad;
-	frame_from_axis(u, g->orient);
+	fit_frame_from_axis(u, g->orient);
 	return true;
 }
 
@@ -231,7 +231,7 @@ static void geom_other_spheroid(const struct fit *f, const struct geom *base, st
 	double view[3], across[3], rho = base->outline_ratio;
 
 	*g = *base;
-	view_dir(f, base->pos, view);
+	fit_view_dir(f, base->pos, view);
 	cross3(view, base->outline_axis, across);
 	normalize3(across);
 	memcpy(g->outline_axis, across, sizeof(across));
@@ -242,7 +242,7 @@ static void geom_other_spheroid(const struct fit *f, const struct geom *base, st
 	g->diameter = base->diameter * rho;
 	g->lean_rad = 0;
 	g->axis_ratio = g->outline_ratio;
-	frame_from_axis(g->outline_axis, g->orient);
+	fit_frame_from_axis(g->outline_axis, g->orient);
 }
 
 /* what the lean and end-on searches' objectives take */
@@ -260,7 +260,7 @@ static double nlopt_lean(unsigned n, const double *x, double *grad, void *data)
 	(void)grad;
 	if (!geom_lean(ls->f, &ls->base, x[0], &g))
 		return HUGE_VAL;
-	return eval_geometry(ls->f, &g);
+	return fit_eval_geometry(ls->f, &g);
 }
 
 
@@ -280,7 +280,7 @@ static void geom_end_on(const struct fit *f, const struct geom *base, double a, 
 	g->lean_rad = 0;
 	g->axis_ratio = a;
 	g->shape = a > 1 ? RENDER_SHAPE_OVAL : a < 1 ? RENDER_SHAPE_BUTTON : RENDER_SHAPE_SPHERE;
-	view_dir(f, base->pos, view);
+	fit_view_dir(f, base->pos, view);
 	d = dot3(f->cam.right, view);
 	for (int k = 0; k < 3; k++)
 		right[k] = f->cam.right[k] - d * view[k];
@@ -289,7 +289,7 @@ static void geom_end_on(const struct fit *f, const struct geom *base, double a, 
 	for (int k = 0; k < 3; k++)
 		u[k] = view[k] + tx * right[k] + ty * up[k];
 	normalize3(u);
-	frame_from_axis(u, g->orient);
+	fit_frame_from_axis(u, g->orient);
 }
 
 static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data)
@@ -300,7 +300,7 @@ static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data
 	(void)n;
 	(void)grad;
 	geom_end_on(es->f, &es->base, exp(x[0]), x[1], x[2], &g);
-	return eval_geometry(es->f, &g);
+	return fit_eval_geometry(es->f, &g);
 }
 
 /* COBYLA on ln a and the axis's tilt off the view from x (budget evaluations, first steps
@@ -320,14 +320,14 @@ static int end_on_optimize(struct fit *f, const struct geom *base, double x[3],
 	if (!(minf < chi_now))
 		memcpy(x, x0, sizeof(x0));
 	geom_end_on(f, base, exp(x[0]), x[1], x[2], &g);
-	*chi = eval_geometry(f, &g);
+	*chi = fit_eval_geometry(f, &g);
 	return f->err;
 }
 
 /* A round silhouette's spheroid seen along its axis (geom_end_on): the sphere's chi-square
  * against an oblate and a prolate one end-on; where either explains the frames better, COBYLA
  * on the ratio and the axis's tilt from the better. A sphere's frames keep the sphere. */
-int search_end_on(struct fit *f, double chi_sphere, double *best)
+int fit_search_end_on(struct fit *f, double chi_sphere, double *best)
 {
 	const double probe[2] = { END_ON_PROBE_OBLATE, END_ON_PROBE_PROLATE };
 	double x[3] = { 0, 0, 0 }, step[3] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
@@ -342,7 +342,7 @@ int search_end_on(struct fit *f, double chi_sphere, double *best)
 		double chi;
 
 		geom_end_on(f, &base, probe[k], 0, 0, &g);
-		chi = eval_geometry(f, &g);
+		chi = fit_eval_geometry(f, &g);
 		if (f->err)
 			return f->err;
 		if (chi < chi_best) {
@@ -353,12 +353,12 @@ int search_end_on(struct fit *f, double chi_sphere, double *best)
 	}
 	if (!spheroid) {
 		/* the sphere it is: its images again */
-		*best = eval_geometry(f, &base);
+		*best = fit_eval_geometry(f, &base);
 		return f->err;
 	}
 	err = end_on_optimize(f, &base, x, step, END_ON_EVALUATIONS, chi_best, best);
 	if (!err && !(*best < chi_sphere))
-		*best = eval_geometry(f, &base);
+		*best = fit_eval_geometry(f, &base);
 	return err ? err : f->err;
 }
 
@@ -368,7 +368,7 @@ int search_end_on(struct fit *f, double chi_sphere, double *best)
  * is rendered at each lean of a LEAN_STEP_RAD grid both ways for both spheroids (the linear
  * parameters solved, the roughness held), then COBYLA refines the best within a step of it.
  * f->g and the images end at the best. A sphere has none. */
-int search_lean(struct fit *f, double *best)
+int fit_search_lean(struct fit *f, double *best)
 {
 	struct geom hyp[2], won, g;
 	double chi_best = HUGE_VAL, lean_best = 0;
@@ -386,7 +386,7 @@ int search_lean(struct fit *f, double *best)
 
 			if (!geom_lean(f, &hyp[h], k * LEAN_STEP_RAD, &g))
 				continue;
-			chi = eval_geometry(f, &g);
+			chi = fit_eval_geometry(f, &g);
 			if (f->err)
 				return f->err;
 			if (chi < chi_best) {
@@ -398,12 +398,12 @@ int search_lean(struct fit *f, double *best)
 	if (!geom_lean(f, &won, lean_best, &g))
 		return -EIO;
 	f->g = g;
-	return refine_lean(f, chi_best, best);
+	return fit_refine_lean(f, chi_best, best);
 }
 
 /* COBYLA on the lean within a grid step of the current one, the spheroid kept; f->g and the
  * images end at the best (chi_now: the chi-square at the current lean). */
-int refine_lean(struct fit *f, double chi_now, double *best)
+int fit_refine_lean(struct fit *f, double chi_now, double *best)
 {
 	struct shape_search ls = { .f = f, .base = f->g };
 	double x[1], lb[1], ub[1], step[1] = { 0.5 * LEAN_STEP_RAD }, minf;
@@ -430,7 +430,7 @@ int refine_lean(struct fit *f, double chi_now, double *best)
 		x[0] = lean_now;
 	if (!geom_lean(f, &ls.base, x[0], &g))
 		return -EIO;
-	*best = eval_geometry(f, &g);
+	*best = fit_eval_geometry(f, &g);
 	return f->err;
 }
 
@@ -495,7 +495,7 @@ static bool geom_taper(const struct fit *f, const struct geom *base, double tape
 	g->outline_ratio = base->outline_ratio;
 	g->diameter = base->diameter / w;
 	g->taper = taper;
-	view_dir(f, g->pos, view);
+	fit_view_dir(f, g->pos, view);
 	for (int k = 0; k < 3; k++)
 		axis[k] = g->orient[k][2];
 	d = dot3(axis, view);
@@ -505,7 +505,8 @@ static bool geom_taper(const struct fit *f, const struct geom *base, double tape
 	return true;
 }
 
-/* The roughness, blur growth and body brightness search_taper starts from and finds each taper */
+/* The roughness, blur growth and body brightness fit_search_taper starts from and finds each
+ * taper */
 struct taper_shading {
 	double ln_m, growth, body_max;
 };
@@ -515,13 +516,13 @@ static void taper_shading_set(struct fit *f, const struct taper_shading *sh)
 	f->ln_m = sh->ln_m;
 	f->growth = sh->growth;
 	f->body_max = sh->body_max;
-	set_body(f);
+	fit_set_body(f);
 }
 
 /* The drop of taper τ on the lean lean_rad (geom_taper of the spheroid base) with its outline
- * fitted (search_geometry: the centre and the diameter over the outline's band, then every
+ * fitted (fit_search_geometry: the centre and the diameter over the outline's band, then every
  * image), from the shading sh0; with `shade`, then the roughness, growth and body brightness
- * too (search_specular, TAPER_SPECULAR_EVALUATIONS), into *sh: a taper moves the highlight,
+ * too (fit_search_specular, TAPER_SPECULAR_EVALUATIONS), into *sh: a taper moves the highlight,
  * and weighed in the spheroid's roughness it came out small (a drop of 0.25, 0.14). *chi its
  * chi-square, *g it. The outline pins the geometry to a hundredth of a pixel, so a taper is
  * weighed with its own outline, not the spheroid's moved by geom_taper's approximation. */
@@ -537,12 +538,13 @@ static int taper_outline(struct fit *f, const struct geom *base, double taper, d
 	if (!geom_taper(f, base, taper, lean_rad, &t))
 		return 0;
 	taper_shading_set(f, sh0);
-	eval_geometry(f, &t);
+	fit_eval_geometry(f, &t);
 	if (f->err)
 		return f->err;
-	err = search_geometry(f, GEOMETRY_EVALUATIONS, chi);
+	err = fit_search_geometry(f, GEOMETRY_EVALUATIONS, chi);
 	if (!err && shade) {
-		err = search_specular(f, f->ln_m, f->growth, TAPER_SPECULAR_EVALUATIONS, 1, chi);
+		err = fit_search_specular(f, f->ln_m, f->growth, TAPER_SPECULAR_EVALUATIONS, 1,
+					  chi);
 		sh->ln_m = f->ln_m;
 		sh->growth = f->growth;
 		sh->body_max = f->body_max;
@@ -562,7 +564,7 @@ static int taper_outline(struct fit *f, const struct geom *base, double taper, d
  * one). An oval costs the two probes, and none unless the station's outline is skewed
  * (f->try_taper). f->g and the images end at the spheroid or the drop with its shading;
  * *best: the chi-square at f->g on entry, then at the result. */
-int search_taper(struct fit *f, double *best)
+int fit_search_taper(struct fit *f, double *best)
 {
 	struct geom base, g, won;
 	struct taper_shading sh0 = { f->ln_m, f->growth, f->body_max }, sh, sh_won = sh0;
@@ -665,10 +667,10 @@ int search_taper(struct fit *f, double *best)
 	gain = (chi0 - chi_won) / (chi0 / (double)(f->nval > 0 ? f->nval : 1));
 	if (gain > TAPER_GAIN) {
 		taper_shading_set(f, &sh_won);
-		*best = eval_geometry(f, &won);
+		*best = fit_eval_geometry(f, &won);
 	} else {
 		taper_shading_set(f, &sh0);
-		*best = eval_geometry(f, &base);
+		*best = fit_eval_geometry(f, &base);
 	}
 	return f->err;
 }

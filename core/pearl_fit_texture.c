@@ -47,7 +47,7 @@ static void noise_stats_init(void)
 	noise_stats.gradient_rms = sqrt(s / 4096 / 3);
 }
 
-double noise_gradient_rms(void)
+double fit_noise_gradient_rms(void)
 {
 	pthread_once(&noise_stats.once, noise_stats_init);
 	return noise_stats.gradient_rms;
@@ -78,13 +78,13 @@ static double noise_value_rms(void)
 
 /* The grain's sheen (render.c: albedo grain_sheen (1 + n) / 2 added, n the grain's value
  * noise) varies the albedo by σ_a = grain_sheen × rms(n) / 2 about its mean, which the
- * fitted albedo takes; grain_sheen from the grain strength σ_t / c (noise_gradient_rms) as the grain
- * control sets them. A fifth direction per value, grey albedo times the diffuse shading:
- * d₅ = σ_a F α D. The noise's value and gradient at a point are uncorrelated, so it is
+ * fitted albedo takes; grain_sheen from the grain strength σ_t / c (fit_noise_gradient_rms)
+ * as the grain control sets them. A fifth direction per value, grey albedo times the diffuse
+ * shading: d₅ = σ_a F α D. The noise's value and gradient at a point are uncorrelated, so it is
  * independent of the tilt's four. */
 static void sheen_direction(struct fit *f, double sigma_t)
 {
-	double sigma_a = SHEEN_PER_GRAIN_STRENGTH * (sigma_t / noise_gradient_rms()) *
+	double sigma_a = SHEEN_PER_GRAIN_STRENGTH * (sigma_t / fit_noise_gradient_rms()) *
 			 noise_value_rms() / 2;
 
 	for (int i = 0; i < f->ns; i++)
@@ -97,7 +97,7 @@ static void sheen_direction(struct fit *f, double sigma_t)
 			}
 }
 
-int texture_directions(struct fit *f, double sigma_t)
+int fit_texture_directions(struct fit *f, double sigma_t)
 {
 	size_t nv = (size_t)f->P * f->ns * 3, nsub = (size_t)f->nfine * f->ds * f->ds;
 	float *m0 = NULL, *mp = NULL, *mm = NULL, (*keep)[3] = NULL;
@@ -118,15 +118,15 @@ int texture_directions(struct fit *f, double sigma_t)
 		memcpy(keep[i], f->smp[i].normal, sizeof(keep[i]));
 	for (size_t q = 0; q < nsub; q++)
 		memcpy(keep[f->ns + q], f->fine_sub[q].normal, sizeof(keep[0]));
-	model_samples(f, m0);
+	fit_model_samples(f, m0);
 	for (int a = 0; a < 2 && !err; a++) {
 		for (int sgn = 0; sgn < 2 && !err; sgn++) {
-			tilt_samples(f, a, sgn ? -sigma_t : sigma_t);
-			err = render_static(f);
+			fit_tilt_samples(f, a, sgn ? -sigma_t : sigma_t);
+			err = fit_render_static(f);
 			if (!err)
-				err = render_specular(f);
+				err = fit_render_specular(f);
 			if (!err)
-				model_samples(f, sgn ? mm : mp);
+				fit_model_samples(f, sgn ? mm : mp);
 			for (int i = 0; i < f->ns; i++)
 				memcpy(f->smp[i].normal, keep[i], sizeof(keep[i]));
 			for (size_t q = 0; q < nsub; q++)
@@ -150,9 +150,9 @@ int texture_directions(struct fit *f, double sigma_t)
 	}
 	/* the images at the estimate again */
 	if (!err)
-		err = render_static(f);
+		err = fit_render_static(f);
 	if (!err)
-		err = render_specular(f);
+		err = fit_render_specular(f);
 	if (!err)
 		sheen_direction(f, sigma_t);
 out:
@@ -165,7 +165,7 @@ out:
 
 /* chi² with the grain's unknown tilt allowed for: per pixel, the Mahalanobis distance of its
  * residuals r (every frame and channel not clipped) under the noise N plus the texture's
- * covariance D Dᵀ (texture_directions), by Woodbury
+ * covariance D Dᵀ (fit_texture_directions), by Woodbury
  *
  *   d² = rᵀ N⁻¹ r − bᵀ (I + Dᵀ N⁻¹ D)⁻¹ b,   b = Dᵀ N⁻¹ r
  *
@@ -174,7 +174,7 @@ out:
  * in the pixel, Huber's ρ (k = RESIDUAL_HUBER_K) of d²/n counts n times — a few pixels no
  * smooth model has (a spot the blemish search missed: tens of σ) count linearly, a misfit of
  * the whole pearl (colour, focus: a few σ everywhere) in full. */
-double chi2_texture(const struct fit *f)
+double fit_chi2_texture(const struct fit *f)
 {
 	const int all[TEX_DIRS] = { 0, 1, 2, 3, 4 };
 	double floor2 = f->opt->model_error_rel * f->opt->model_error_rel;
@@ -196,7 +196,7 @@ double chi2_texture(const struct fit *f)
 
 				if (!(w > 0))
 					continue;
-				m = model_value(f, p, px, c, NULL);
+				m = fit_model_value(f, p, px, c, NULL);
 				r = f->y[o] - m;
 				w = 1 / (1 / w + floor2 * m * m);
 				rr += w * r * r;
@@ -210,7 +210,7 @@ double chi2_texture(const struct fit *f)
 		if (!n)
 			continue;
 		d2 = rr;
-		if (!chol_solve_subset(M, b, TEX_DIRS, all, u))
+		if (!fit_chol_solve_subset(M, b, TEX_DIRS, all, u))
 			for (int j = 0; j < TEX_DIRS; j++)
 				d2 -= b[j] * u[j];
 		z2 = fmax(d2, 0) / n;
@@ -221,9 +221,9 @@ double chi2_texture(const struct fit *f)
 	return chi2;
 }
 
-/* One value's variance under the grain's texture: the diagonal of D Dᵀ (texture_directions),
+/* One value's variance under the grain's texture: the diagonal of D Dᵀ (fit_texture_directions),
  * q the value's index ([p][npx][3] by sample). */
-double texture_variance(const struct fit *f, size_t q)
+double fit_texture_variance(const struct fit *f, size_t q)
 {
 	const float *d = f->tex_dir + q * TEX_DIRS;
 	double v = 0;

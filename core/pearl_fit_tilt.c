@@ -8,13 +8,13 @@
 #include <stdlib.h>
 
 /* The model of every sample's values, [p][ns][3], with the current images and x. */
-void model_samples(const struct fit *f, float *m)
+void fit_model_samples(const struct fit *f, float *m)
 {
 	for (int p = 0; p < f->P; p++)
 		for (int i = 0; i < f->ns; i++)
 			for (int c = 0; c < 3; c++)
 				m[((size_t)p * f->ns + i) * 3 + c] =
-					(float)model_value(f, p, f->spx[i], c, NULL);
+					(float)fit_model_value(f, p, f->spx[i], c, NULL);
 }
 
 /* The tangent basis at normal n: e1 along the camera's right, e2 = n × e1. */
@@ -33,7 +33,7 @@ static void tangent_basis(const struct fit *f, const float n[3], double e1[3], d
 }
 
 /* Tilt every sample's normal (and its sub-samples') by eps along its basis vector a. */
-void tilt_samples(struct fit *f, int a, double eps)
+void fit_tilt_samples(struct fit *f, int a, double eps)
 {
 	int d2 = f->ds * f->ds;
 
@@ -93,7 +93,7 @@ void tilt_samples(struct fit *f, int a, double eps)
 #define TILT_HIGHLIGHT_REL 0.3  /* their model error, relative to the highlight and blur */
 
 /* A value's weight in the tilt step: 1 / σ², σ² raised by the linearisation's error where the
- * highlight and blur s are more than TILT_SPEC_SHARE of the model m (tilt_step). */
+ * highlight and blur s are more than TILT_SPEC_SHARE of the model m (fit_tilt_step). */
 static double tilt_value_weight(double w, double spec, double m)
 {
 	if (!(spec > TILT_SPEC_SHARE * m))
@@ -104,38 +104,38 @@ static double tilt_value_weight(double w, double spec, double m)
 /* The samples again with f->tilt (apply_tilt) and their images, not solved. */
 static int tilt_images(struct fit *f)
 {
-	int err = sample_geometry(f, &f->g);
+	int err = fit_sample_geometry(f, &f->g);
 
 	if (!err)
-		err = render_static(f);
+		err = fit_render_static(f);
 	if (!err)
-		err = render_specular(f);
+		err = fit_render_specular(f);
 	return err;
 }
 
 /* The samples again with f->tilt, their images, and the linear solve. */
-int tilt_render(struct fit *f)
+int fit_tilt_render(struct fit *f)
 {
 	int err = tilt_images(f);
 
 	if (!err)
-		solve_linear(f);
+		fit_solve_linear(f);
 	return err;
 }
 
-int tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
+int fit_tilt_step(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 {
-	int err = tilt_step_unsolved(f, with_highlight, var_mean, npix);
+	int err = fit_tilt_step_unsolved(f, with_highlight, var_mean, npix);
 
 	if (!err)
-		solve_linear(f);
+		fit_solve_linear(f);
 	return err;
 }
 
-/* tilt_step without the last linear solve: its images rendered, f->x and the chi-square
+/* fit_tilt_step without the last linear solve: its images rendered, f->x and the chi-square
  * still the step's start's (for a caller whose next evaluation solves these images: the
  * solve depends on the images alone). */
-int tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix)
+int fit_tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, long *npix)
 {
 	size_t nv = (size_t)f->P * f->ns * 3;
 	float *m0 = malloc(sizeof(float) * nv), *m1 = malloc(sizeof(float) * nv);
@@ -149,15 +149,15 @@ int tilt_step_unsolved(struct fit *f, bool with_highlight, double *var_mean, lon
 		err = -ENOMEM;
 		goto out;
 	}
-	model_samples(f, m0);
+	fit_model_samples(f, m0);
 	for (int a = 0; a < 2 && !err; a++) {
-		tilt_samples(f, a, TILT_EPS_RAD);
-		err = render_static(f);
+		fit_tilt_samples(f, a, TILT_EPS_RAD);
+		err = fit_render_static(f);
 		if (!err)
-			err = render_specular(f);
+			err = fit_render_specular(f);
 		if (!err)
-			model_samples(f, a ? m2 : m1);
-		tilt_samples(f, a, -TILT_EPS_RAD);
+			fit_model_samples(f, a ? m2 : m1);
+		fit_tilt_samples(f, a, -TILT_EPS_RAD);
 	}
 	if (err)
 		goto out;
@@ -257,7 +257,7 @@ out:
 }
 
 /* The rms tilt per axis over the pixels the estimate covers, less its noise. */
-double tilt_rms(const struct fit *f, double var_noise)
+double fit_tilt_rms(const struct fit *f, double var_noise)
 {
 	double s = 0;
 	long n = 0;
@@ -281,7 +281,7 @@ double tilt_rms(const struct fit *f, double var_noise)
  * model does not have, smooth over the whole pearl — and the rest, the grain's, whose
  * features (render.h grain_size_mm, 0.4 mm by default) are a few pixels across. Both as rms
  * per axis; the fine part less the estimate's noise var_noise. */
-void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad)
+void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad)
 {
 	double A[36] = { 0 }, b[3][6] = { { 0 } }, coef[3][6], sxx = 0, sbb = 0, cx = 0, cy = 0;
 	double cs = 0, rad;
@@ -333,7 +333,7 @@ void tilt_split(const struct fit *f, double var_noise, double *fine_rad, double 
 			if (n < 12)
 				return;
 			for (int k = 0; k < 3; k++)
-				if (chol_solve_subset(A, b[k], 6, all, coef[k]))
+				if (fit_chol_solve_subset(A, b[k], 6, all, coef[k]))
 					return;
 		}
 	}

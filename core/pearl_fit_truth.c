@@ -20,8 +20,8 @@ int pearl_fit_render_frame(const struct pearl_fit_rig *rig, const struct render_
 	double F, bg[3];
 	int w, h, err;
 
-	if (!rig || !pearl || !blur || !background_rgb || !frame || !rig_ok(rig) || pattern < 0 ||
-	    pattern >= rig->pattern_count || !pearl->tables)
+	if (!rig || !pearl || !blur || !background_rgb || !frame || !fit_rig_ok(rig) ||
+	    pattern < 0 || pattern >= rig->pattern_count || !pearl->tables)
 		return -EINVAL;
 	w = rig->camera.width;
 	h = rig->camera.height;

@@ -50,7 +50,7 @@ static void value_index_free(struct value_index *vi)
 	free(vi->c);
 }
 
-double model_value(const struct fit *f, int p, int px, int c, double *cols_out)
+double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out)
 {
 	int i = f->pix_smp[px];
 	double off, m, local[NLIN_MAX], *cols = cols_out ? cols_out : local;
@@ -87,17 +87,17 @@ static int render_state(struct fit *f, const struct geom *g, int geometry_change
 	int err = 0;
 
 	if (geometry_changed) {
-		err = sample_geometry(f, g);
+		err = fit_sample_geometry(f, g);
 		if (!err)
-			err = render_static(f);
+			err = fit_render_static(f);
 	}
 	if (!err)
-		err = render_specular(f);
+		err = fit_render_specular(f);
 	return err;
 }
 
 /* Invert a symmetric positive definite n × n matrix in place (Cholesky). 0 or -1. */
-int spd_invert(double *a, int n)
+int fit_spd_invert(double *a, int n)
 {
 	double L[NPAR_MAX * NPAR_MAX], inv[NPAR_MAX * NPAR_MAX];
 
@@ -144,7 +144,7 @@ int spd_invert(double *a, int n)
 /* The covariance of (x_0..x_{nlin−1}, ln m, growth, u, v, D) from JᵀWJ at the optimum; the
  * nonlinear columns by central differences with the linear parameters held. A column with
  * no information gets an infinite variance. */
-int curvature(struct fit *f, double *cov, int *npar)
+int fit_curvature(struct fit *f, double *cov, int *npar)
 {
 	const double h[NNL] = { 0.03, 0.08, 0.15 * f->mm_per_px_r, 0.15 * f->mm_per_px_r,
 				0.3 * f->mm_per_px_r };
@@ -173,11 +173,11 @@ int curvature(struct fit *f, double *cov, int *npar)
 			f->ln_m = ln_m0 + (q == 0 ? step : 0);
 			f->growth = gr0 + (q == 1 ? step : 0);
 			if (q >= 2)
-				geom_at(f, &g0, q == 2 ? step : 0, q == 3 ? step : 0,
+				fit_geom_at(f, &g0, q == 2 ? step : 0, q == 3 ? step : 0,
 					g0.diameter + (q == 4 ? step : 0), &g);
 			err = render_state(f, &g, q >= 2);
 			for (int v = 0; v < vi.n && !err; v++) {
-				double m = model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
+				double m = fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
 				float *dv = &d[(size_t)v * NNL + q];
 
 				*dv = sgn < 0 ? (float)m : (float)((m - *dv) / span);
@@ -196,7 +196,7 @@ int curvature(struct fit *f, double *cov, int *npar)
 	for (int v = 0; v < vi.n; v++) {
 		double row[NPAR_MAX], wt = f->w[((size_t)vi.p[v] * f->npx + vi.px[v]) * 3 + vi.c[v]];
 
-		model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
+		fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
 		for (int q = 0; q < NNL; q++)
 			row[f->nlin + q] = d[(size_t)v * NNL + q];
 		for (int j = 0; j < n; j++)
@@ -222,7 +222,7 @@ int curvature(struct fit *f, double *cov, int *npar)
 			cov[j] = 0;
 		for (int j = 0; j < n; j++)
 			cov[j * n + j] = INFINITY;
-		if (nk > 0 && !spd_invert(S, nk))
+		if (nk > 0 && !fit_spd_invert(S, nk))
 			for (int a = 0; a < nk; a++)
 				for (int b = 0; b < nk; b++)
 					cov[keep[a] * n + keep[b]] = S[a * nk + b];

@@ -1,7 +1,7 @@
 /* Whether a plan lights the pearl from three independent directions (issue 7).
  *
  * The grader (core/pearl_fit_tilt.c) estimates the grain's normal tilt per pixel from the frames
- * (tilt_step: linearised photometric stereo about the fitted pearl) and tells a spot from a
+ * (fit_tilt_step: linearised photometric stereo about the fitted pearl) and tells a spot from a
  * tilt by how it changes each frame. The Fisher bound on the graded parameters does not see
  * what that needs: four frames under one mix of LEDs carry about the information of one
  * longer frame about roughness and spot density, but a tilt moves all of them alike, so one

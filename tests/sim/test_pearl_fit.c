@@ -1363,8 +1363,8 @@ static void test_shape_not_the_models(void **state)
 	}
 }
 
-/* Spheroids leaning out of the image plane, which their outlines cannot tell (search_lean,
- * search_end_on): an oval leaning 45° and 70° (its outline near-round, ratio 1.05), a button
+/* Spheroids leaning out of the image plane, which their outlines cannot tell (fit_search_lean,
+ * fit_search_end_on): an oval leaning 45° and 70° (its outline near-round, ratio 1.05), a button
  * leaning away from the camera (its elliptical outline the station takes for an oval's), an
  * oval and a button seen along their axes and one 65° off it (round outlines), and a sphere.
  * Each is fitted with its own shape, ratio and axis (up to the axis's sign) and graded as a
@@ -1408,7 +1408,7 @@ static void test_spheroid_lean(void **state)
 	}
 }
 
-/* Drops (search_taper): a spheroid tapered along its axis, r(u) = r_s(u) (1 + τ u_z), in the
+/* Drops (fit_search_taper): a spheroid tapered along its axis, r(u) = r_s(u) (1 + τ u_z), in the
  * image plane and leaning out of it, either end the fat one, near-round (ratio 1.1) and
  * elongated, is fitted as a drop, graded as a sphere would be (check_fit), with the truth's
  * taper within 0.05 (half the least the sim's feeder makes, and grader.c's DROP_TAPER_MIN: the
