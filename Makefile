@@ -48,8 +48,13 @@ OPENCV_LIBS := $(call pkg_libs,opencv4,-lopencv_imgcodecs -lopencv_imgproc -lope
 LIBCAMERA_CFLAGS := $(call pkg_cflags,libcamera,-I/usr/include/libcamera)
 LIBCAMERA_LIBS := $(call pkg_libs,libcamera,-lcamera -lcamera-base)
 GPIOD_LIBS := $(call pkg_libs,libgpiod,-lgpiod)
+# libjpeg-turbo (libjpeg62-turbo-dev): core/jpeg_error.c reads a JPEG's own tables
+JPEG_CFLAGS := $(call pkg_cflags,libjpeg,)
+JPEG_LIBS := $(call pkg_libs,libjpeg,-ljpeg)
+CPPFLAGS += $(JPEG_CFLAGS)
 COMMON_LIBS := $(OPENCV_LIBS) $(call pkg_libs,inih,-linih) $(call pkg_libs,nlopt,-lnlopt) \
-	$(call pkg_libs,sqlite3,-lsqlite3) $(call pkg_libs,libv4l2,-lv4l2) $(LIBCAMERA_LIBS) -lm
+	$(call pkg_libs,sqlite3,-lsqlite3) $(call pkg_libs,libv4l2,-lv4l2) $(LIBCAMERA_LIBS) \
+	$(JPEG_LIBS) -lm
 # the program links the real libgpiod; hal/sim/firmware tests link tests/fakes instead
 LDLIBS += $(GPIOD_LIBS) $(COMMON_LIBS)
 TEST_LDLIBS := $(CMOCKA_LIBS) $(COMMON_LIBS)

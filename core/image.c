@@ -382,9 +382,18 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
 
 int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_len)
 {
+	return image_jpeg_roundtrip_keep(img, quality, NULL, NULL, err, err_len);
+}
+
+int image_jpeg_roundtrip_keep(struct image *img, int quality, void **jpeg, size_t *jpeg_len,
+			      char *err, size_t err_len)
+{
 	char why[256] = "";
-	unsigned char *bytes;
+	unsigned char *bytes, *encoded = NULL;
 	int ret;
+
+	if (jpeg)
+		*jpeg = NULL;
 
 	if (!image_valid(img) || img->channels == 1 || quality < 1 || quality > 100) {
 		if (err && err_len)
@@ -400,8 +409,11 @@ int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_l
 		return -ENOMEM;
 	}
 	image_to_u8(img, bytes, 3);
-	ret = image_cv_jpeg_roundtrip_u8(bytes, img->width, img->height, quality, why,
+	ret = image_cv_jpeg_roundtrip_u8(bytes, img->width, img->height, quality,
+					 jpeg ? &encoded : NULL, jpeg ? jpeg_len : NULL, why,
 					 sizeof(why));
+	if (jpeg)
+		*jpeg = encoded;
 	if (ret) {
 		if (err && err_len)
 			snprintf(err, err_len, "JPEG round trip: %s", why);

@@ -54,6 +54,10 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
  * gives read back with image_read_8bit. Returns 0, -EINVAL (bad image, grey, quality out of
  * range), -EIO (the encoder or decoder failed), -ENOMEM; err (may be NULL) says why. */
 int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_len);
+/* The same, and *jpeg (when not NULL) gets the encoded file, malloc'd here (the caller frees
+ * it; NULL on failure), *jpeg_len its size: for jpeg_error_from_memory. */
+int image_jpeg_roundtrip_keep(struct image *img, int quality, void **jpeg, size_t *jpeg_len,
+			      char *err, size_t err_len);
 
 /* Read an 8-bit (or 16-bit) image in any format OpenCV decodes (PNG, JPEG, ...) and decode
  * sRGB to linear RGB: always 3 channels (grey is expanded, alpha dropped). Returns 0, -EINVAL

@@ -141,7 +141,8 @@ int decode_image(const void *data, size_t len, float **pixels_out, int *w, int *
 }
 
 // JPEG at `quality` and back, in memory, over the caller's RGB bytes.
-int jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, char *err, size_t err_len)
+int jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, unsigned char **jpeg_out,
+		      size_t *jpeg_len, char *err, size_t err_len)
 {
 	if (!rgb || w <= 0 || h <= 0 || quality < 1 || quality > 100) {
 		set_err(err, err_len, "bad image or quality (1..100) for the JPEG round trip");
@@ -166,6 +167,16 @@ int jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, char *err, 
 	if (pixels.data != rgb) { // cannot happen
 		set_err(err, err_len, "internal error: OpenCV reallocated the output");
 		return -EIO;
+	}
+	if (jpeg_out) {
+		unsigned char *copy = static_cast<unsigned char *>(std::malloc(jpeg.size()));
+		if (!copy) {
+			set_err(err, err_len, "out of memory");
+			return -ENOMEM;
+		}
+		std::memcpy(copy, jpeg.data(), jpeg.size());
+		*jpeg_out = copy;
+		*jpeg_len = jpeg.size();
 	}
 	return 0;
 }
@@ -226,9 +237,18 @@ extern "C" int image_cv_decode(const void *data, size_t len, float **pixels_out,
 }
 
 extern "C" int image_cv_jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality,
-					  char *err, size_t err_len)
+					  unsigned char **jpeg_out, size_t *jpeg_len, char *err,
+					  size_t err_len)
 {
+	if (jpeg_out) {
+		*jpeg_out = nullptr;
+		*jpeg_len = 0;
+	}
 	return without_exceptions(
-		[&] { return jpeg_roundtrip_u8(rgb, w, h, quality, err, err_len); }, -EIO,
+		[&] {
+			return jpeg_roundtrip_u8(rgb, w, h, quality, jpeg_out, jpeg_len, err,
+						 err_len);
+		},
+		-EIO,
 		"unknown exception in the JPEG round trip", err, err_len);
 }

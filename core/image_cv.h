@@ -32,9 +32,11 @@ int image_cv_decode(const void *data, size_t len, float **pixels_out, int *w, in
 
 /* Encode w x h RGB pixels (3 bytes each) to JPEG at `quality` (1..100, libjpeg's scaling of
  * the IJG tables, 4:2:0 chroma, as OpenCV's imencode sets it) in memory and decode them back
- * over `rgb` (imdecode), in place. Returns 0, -EINVAL (bad arguments), -EIO (the encoder or
- * the decoder failed), -ENOMEM; messages go to err. */
-int image_cv_jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality, char *err,
+ * over `rgb` (imdecode), in place. jpeg_out (may be NULL) gets the encoded bytes, malloc'd
+ * here (the caller frees them), and *jpeg_len their count. Returns 0, -EINVAL (bad
+ * arguments), -EIO (the encoder or the decoder failed), -ENOMEM; messages go to err. */
+int image_cv_jpeg_roundtrip_u8(unsigned char *rgb, int w, int h, int quality,
+			       unsigned char **jpeg_out, size_t *jpeg_len, char *err,
 			       size_t err_len);
 
 #ifdef __cplusplus

@@ -1,0 +1,62 @@
+/* The compression error of a baseline JPEG, estimated from the file itself (libjpeg): its
+ * quantisation tables, its chroma sampling and its decoded DCT coefficients give, per 8 × 8
+ * block of each YCbCr plane, the error variance of every coefficient; the orthonormal DCT
+ * carries it to the pixels, the YCbCr → RGB matrix to the RGB codes and the sRGB curve's
+ * slope at the decoded code to the linear frame values the fit reads (docs/model.md,
+ * "JPEG's compression error"). */
+#ifndef PEARLRIG_JPEG_ERROR_H
+#define PEARLRIG_JPEG_ERROR_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+struct jpeg_error {
+	int width, height;   /* the decoded image's */
+	int components;      /* 1 (grey) or 3 (YCbCr) */
+	int step_x[3], step_y[3]; /* full-resolution pixels per sample of each plane (1 or 2) */
+	int blocks_w[3], blocks_h[3];
+	float *coef_var[3];  /* per block (row-major) the 64 coefficients' error variances,
+			      * natural order, in code² (8-bit code units) */
+	uint64_t *zero_mask[3]; /* per block, bit k: coefficient k was decoded as zero */
+	float *slope;        /* per pixel and RGB channel: d(linear value) / d(code) */
+	/* an optional gain the caller's frames were multiplied by after decoding (a flat
+	 * field: 1 or 3 channels, the image's size; not owned; NULL = none) */
+	const float *gain;
+	int gain_channels;
+};
+
+/* Estimate the error of the JPEG of `len` bytes at `data`. Returns 0, -EINVAL (not a JPEG
+ * libjpeg reads, or not baseline-coded YCbCr/grey; err says why, without a file name: the
+ * caller names the file), -ENOMEM. On success free with jpeg_error_free. */
+int jpeg_error_from_memory(const void *data, size_t len, struct jpeg_error *e, char *err,
+			   size_t err_len);
+void jpeg_error_free(struct jpeg_error *e);
+
+/* The variance of the compression error of the mean over the ds × ds full-resolution pixels
+ * from (x, y), per RGB channel, in linear frame units² (times the gain²) when `linear`, else
+ * in 8-bit code² of the decoded RGB. Errors within a block are summed as the correlated sums
+ * they are (each coefficient's basis function averaged over the window), those of different
+ * blocks and coefficients as independent. noise (may be NULL: none) is the sensor noise
+ * variance of one full-resolution pixel per channel, in the same units, which the fit's noise
+ * model counts already: a coefficient decoded as zero lost that noise with the signal, so its
+ * share is E[c²|0] − 2σ² (the result is never below 0: the noise model alone). The window
+ * must lie in the image. */
+void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
+		       const double noise[3], int linear, double var[3]);
+
+/* The 8-point orthonormal DCT-II basis a_u(x) = c(u)/2 cos((2x + 1) u π / 16), c(0) = 1/√2,
+ * else 1: the JPEG DCT's, whose 2-D basis is a_u(x) a_v(y). */
+double jpeg_error_basis(int u, int x);
+
+/* A coefficient's quantisation error variance under a Laplacian of scale b for the true
+ * value, step q: for a coefficient decoded as zero (|c| < q/2) the truncated Laplacian's
+ * second moment; for one decoded non-zero, the mean square distance to the bin's centre of an
+ * exponential density across the bin. b = ∞ gives q²/12 for both. */
+double jpeg_error_zero_bin(double q, double b);
+double jpeg_error_nonzero_bin(double q, double b);
+
+/* E[round(e)²] for e ~ N(0, var): the error of a value rounded to a whole code whose exact
+ * value was a whole code (var + 1/12 for a large var, 0 for var → 0). */
+double jpeg_error_rounded(double var);
+
+#endif

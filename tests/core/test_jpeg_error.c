@@ -1,0 +1,279 @@
+/* JPEG's compression error (core/jpeg_error.c): the DCT basis and the bin moments against
+ * their closed forms, the estimate against the measured error of known images encoded at
+ * qualities 50, 85 and 95, and unreadable data. */
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <setjmp.h>
+#include <cmocka.h>
+
+#include "test_util.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "image_cv.h"
+#include "jpeg_error.h"
+#include "rng.h"
+
+static int cmp_double(const void *a, const void *b)
+{
+	double x = *(const double *)a, y = *(const double *)b;
+
+	return x < y ? -1 : x > y;
+}
+
+static void test_basis_orthonormal(void **state)
+{
+	(void)state;
+	for (int u = 0; u < 8; u++)
+		for (int x = 0; x < 8; x++)
+			assert_true(fabs(jpeg_error_basis(u, x) -
+					 (u ? 1 : M_SQRT1_2) * 0.5 *
+						 cos((2 * x + 1) * u * M_PI / 16)) < 1e-15);
+	for (int u = 0; u < 8; u++)
+		for (int v = 0; v < 8; v++) {
+			double s = 0;
+
+			for (int x = 0; x < 8; x++)
+				s += jpeg_error_basis(u, x) * jpeg_error_basis(v, x);
+			assert_true(fabs(s - (u == v)) < 1e-12);
+		}
+	/* f(x, y) = cos((2x + 1) 3π/16): only the coefficient (u 3, v 0), of value
+	 * ½ Σ_x cos² · Σ_y 1/(2√2) = ½ · 4 · 8/(2√2) = 4√2 */
+	for (int u = 0; u < 8; u++)
+		for (int v = 0; v < 8; v++) {
+			double c = 0;
+
+			for (int y = 0; y < 8; y++)
+				for (int x = 0; x < 8; x++)
+					c += cos((2 * x + 1) * 3 * M_PI / 16) *
+					     jpeg_error_basis(u, x) * jpeg_error_basis(v, y);
+			assert_true(fabs(c - (u == 3 && v == 0 ? 4 * M_SQRT2 : 0)) < 1e-12);
+		}
+}
+
+/* the bins' moments against a numerical integral of the density (Simpson, 2000 steps) */
+static double numeric_moment(double lo, double hi, double centre, double b)
+{
+	int n = 2000;
+	double h = (hi - lo) / n, num = 0, den = 0;
+
+	for (int i = 0; i <= n; i++) {
+		double x = lo + i * h, wgt = i == 0 || i == n ? 1 : i % 2 ? 4 : 2;
+		double d = exp(-fabs(x) / b);
+
+		num += wgt * d * (x - centre) * (x - centre);
+		den += wgt * d;
+	}
+	return num / den;
+}
+
+static void test_bin_moments(void **state)
+{
+	(void)state;
+	for (double q = 1; q <= 40; q *= 3)
+		for (double b = 0.05 * q; b < 100 * q; b *= 2.5) {
+			double z = jpeg_error_zero_bin(q, b), nz = jpeg_error_nonzero_bin(q, b);
+
+			assert_true(fabs(z - numeric_moment(-q / 2, q / 2, 0, b)) < 1e-6 * q * q);
+			assert_true(fabs(nz - numeric_moment(q / 2, 3 * q / 2, q, b)) <
+				    1e-6 * q * q);
+			assert_true(z <= q * q / 12 + 1e-12 && nz >= q * q / 12 - 1e-12);
+			assert_true(nz <= q * q / 4);
+		}
+	/* the flat density's q²/12, the steep one's limits 2b² and q²/4 */
+	assert_true(fabs(jpeg_error_zero_bin(12, 1e9) - 12.0) < 1e-6);
+	assert_true(fabs(jpeg_error_nonzero_bin(12, 1e9) - 12.0) < 1e-6);
+	assert_true(fabs(jpeg_error_zero_bin(12, 0.01) - 2e-4) < 1e-9);
+	assert_true(fabs(jpeg_error_nonzero_bin(12, 0.01) / 36 - 1) < 0.01);
+}
+
+#define W 128
+#define H 128
+
+enum scene { GRADIENT, DISC, TEXTURE };
+
+/* the scene's exact values (codes, not rounded) in val, and rounded to 8 bits in rgb */
+static void make_scene(enum scene s, unsigned char *rgb, double *val)
+{
+	struct rng r;
+
+	rng_stream(&r, 5, (uint64_t)s);
+	for (int y = 0; y < H; y++)
+		for (int x = 0; x < W; x++) {
+			unsigned char *p = rgb + ((size_t)y * W + x) * 3;
+			double v[3];
+
+			if (s == GRADIENT) {
+				/* a smooth ramp in two directions, colour changing slowly */
+				v[0] = 30 + 1.2 * x + 0.3 * y;
+				v[1] = 60 + 0.8 * y;
+				v[2] = 200 - 0.9 * x;
+			} else if (s == DISC) {
+				/* a shaded pink disc with a highlight, on dark grey */
+				double dx = x - 64.3, dy = y - 61.7, rr = sqrt(dx * dx + dy * dy);
+				double hx = x - 52, hy = y - 50;
+				double spec = 255 * exp(-(hx * hx + hy * hy) / 30.0);
+
+				if (rr < 45) {
+					double shade = sqrt(1 - rr * rr / (45.0 * 45.0));
+
+					v[0] = 40 + 170 * shade + spec;
+					v[1] = 30 + 140 * shade + spec;
+					v[2] = 30 + 135 * shade + spec;
+				} else {
+					/* dark, a faint ramp: a constant background would make
+					 * every block's DC error one value (one draw of the
+					 * uniform the model takes) */
+					v[0] = v[1] = v[2] = 10 + 0.07 * x + 0.05 * y;
+				}
+			} else {
+				/* a textured patch: grain of ±25 codes on a mid tone */
+				double n = 50 * (rng_uniform(&r) - 0.5);
+
+				v[0] = 128 + n + 20 * sin(x * 0.4);
+				v[1] = 110 + n;
+				v[2] = 90 + n + 20 * cos(y * 0.3);
+			}
+			for (int c = 0; c < 3; c++) {
+				v[c] = v[c] < 0 ? 0 : v[c] > 255 ? 255 : v[c];
+				p[c] = (unsigned char)lround(v[c]);
+				val[((size_t)y * W + x) * 3 + c] = v[c];
+			}
+		}
+}
+
+/* One scene at one quality: the measured error of the decoded codes against the scene's exact
+ * values, as the fit sees a frame (the 8-bit rounding before the JPEG counted by its noise
+ * model, 1/12 code², the JPEG's extra variance added, given that noise), against the
+ * prediction, 1/12 + jpeg_error_window. ratio[0] and ratio[1]: measured / predicted mean
+ * square over the blocks of the lower and of the upper half of the predicted extra (1 for a
+ * class measured below 0.1 code² per value: a camera's noise is about a code, so the extra
+ * is negligible there and measured so); ratio[2]: over all. */
+static void measure(enum scene s, int quality, double ratio[3])
+{
+	static unsigned char orig[W * H * 3], dec[W * H * 3];
+	static double val[W * H * 3];
+	static const double quant[3] = { 1.0 / 12, 1.0 / 12, 1.0 / 12 };
+	unsigned char *jpeg = NULL;
+	size_t len = 0;
+	struct jpeg_error e;
+	char err[256];
+	int nb = (W / 8) * (H / 8);
+	static double pred[(W / 8) * (H / 8)], act[(W / 8) * (H / 8)], extra[(W / 8) * (H / 8)];
+	static double sorted[(W / 8) * (H / 8)];
+	double sp[2] = { 0, 0 }, sa[2] = { 0, 0 };
+	long cnt[2] = { 0, 0 };
+
+	make_scene(s, orig, val);
+	memcpy(dec, orig, sizeof(orig));
+	assert_int_equal(image_cv_jpeg_roundtrip_u8(dec, W, H, quality, &jpeg, &len, err,
+						    sizeof(err)), 0);
+	assert_int_equal(jpeg_error_from_memory(jpeg, len, &e, err, sizeof(err)), 0);
+	assert_int_equal(e.width, W);
+	assert_int_equal(e.components, 3);
+	assert_int_equal(e.step_x[1], 2); /* 4:2:0 */
+	for (int b = 0; b < nb; b++) {
+		int bx = b % (W / 8), by = b / (W / 8);
+
+		pred[b] = act[b] = extra[b] = 0;
+		for (int y = by * 8; y < by * 8 + 8; y++)
+			for (int x = bx * 8; x < bx * 8 + 8; x++) {
+				double v[3];
+
+				jpeg_error_window(&e, x, y, 1, quant, 0, v);
+				for (int c = 0; c < 3; c++) {
+					double d = dec[(y * W + x) * 3 + c] - val[(y * W + x) * 3 + c];
+
+					pred[b] += quant[c] + v[c];
+					extra[b] += v[c];
+					act[b] += d * d;
+				}
+			}
+		sorted[b] = extra[b];
+	}
+	qsort(sorted, (size_t)nb, sizeof(double), cmp_double);
+	for (int b = 0; b < nb; b++) {
+		int cls = extra[b] > sorted[nb / 2] ? 1 : 0;
+
+		sp[cls] += pred[b];
+		sa[cls] += act[b];
+		cnt[cls]++;
+	}
+	for (int k = 0; k < 2; k++)
+		ratio[k] = cnt[k] && sa[k] > 0.1 * cnt[k] * 192 ? sa[k] / sp[k] : 1;
+	ratio[2] = (sa[0] + sa[1]) / (sp[0] + sp[1]);
+	print_message("# jpeg error, scene %d, quality %d: measured / predicted %.3f (lower half, "
+		      "measured %.3f code^2), %.3f (upper half, %.3f code^2), %.3f (all); "
+		      "predicted %.3f code^2 per value\n", (int)s, quality, ratio[0],
+		      sa[0] / (cnt[0] * 192.0), ratio[1], sa[1] / (cnt[1] * 192.0), ratio[2],
+		      (sp[0] + sp[1]) / (nb * 192.0));
+	jpeg_error_free(&e);
+	free(jpeg);
+}
+
+/* The bound: whatever the density of a coefficient, its error's mean square lies in
+ * [q²/12, q²/4] in a non-zero bin (flat to steep across the bin) and in [0, q²/12] in the zero
+ * bin, so a density model no better than a guess is off by a factor 3 and more on the bins it
+ * gets wrong. The estimate must do better than that on every scene and quality, in every
+ * class: measured / predicted within a factor 3 (the gradient at quality 95 comes nearest,
+ * 2.7 low: its error is mostly the colour conversion's rounding, modelled roughly). */
+#define FACTOR 3.0
+
+static void test_estimate_against_measurement(void **state)
+{
+	static const int qualities[] = { 50, 85, 95 };
+
+	double ratio[3][3][3];
+
+	(void)state;
+	for (int s = GRADIENT; s <= TEXTURE; s++)
+		for (int k = 0; k < 3; k++)
+			measure((enum scene)s, qualities[k], ratio[s][k]);
+	for (int s = GRADIENT; s <= TEXTURE; s++)
+		for (int k = 0; k < 3; k++)
+			for (int i = 0; i < 3; i++)
+				assert_true(ratio[s][k][i] > 1 / FACTOR && ratio[s][k][i] < FACTOR);
+}
+
+static void test_unreadable_data(void **state)
+{
+	unsigned char rgb[16 * 16 * 3], *jpeg = NULL;
+	size_t len = 0;
+	struct jpeg_error e;
+	char err[256] = "";
+
+	(void)state;
+	memset(rgb, 100, sizeof(rgb));
+	assert_int_equal(jpeg_error_from_memory("not a jpeg at all", 17, &e, err, sizeof(err)),
+			 -EINVAL);
+	assert_non_null(strstr(err, "libjpeg"));
+	assert_null(e.slope);
+	assert_int_equal(jpeg_error_from_memory(NULL, 0, &e, err, sizeof(err)), -EINVAL);
+	/* a JPEG cut in half */
+	assert_int_equal(image_cv_jpeg_roundtrip_u8(rgb, 16, 16, 85, &jpeg, &len, err,
+						    sizeof(err)), 0);
+	err[0] = 0;
+	assert_int_equal(jpeg_error_from_memory(jpeg, len / 2, &e, err, sizeof(err)), -EINVAL);
+	assert_true(err[0] != 0);
+	assert_null(e.coef_var[0]);
+	assert_int_equal(jpeg_error_from_memory(jpeg, len, &e, NULL, 0), 0);
+	jpeg_error_free(&e);
+	free(jpeg);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_basis_orthonormal),
+		cmocka_unit_test(test_bin_moments),
+		cmocka_unit_test(test_estimate_against_measurement),
+		cmocka_unit_test(test_unreadable_data),
+	};
+
+	return cmocka_run_group_tests(tests, NULL, NULL);
+}
