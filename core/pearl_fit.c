@@ -85,6 +85,7 @@
  * shapes are not modelled (refused), and a drop seen end-on is fitted as a sphere. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
+#include "jpeg_error.h"
 
 #include <errno.h>
 #include <math.h>
@@ -517,6 +518,7 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 		const struct image *img = in->frames[f->pat[p]];
 		float *y = f->y + (size_t)p * f->npx * 3;
 		float *w = f->w ? f->w + (size_t)p * f->npx * 3 : NULL;
+		const struct jpeg_error *je = in->jpeg_error[f->pat[p]];
 
 		for (int j = 0; j < f->ch; j++)
 			for (int i = 0; i < f->cw; i++) {
@@ -530,11 +532,29 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 				else
 					block_sum(img, (f->x0 + i) * ds, (f->y0 + j) * ds, ds,
 						  clip_at, sum, clip);
+				/* a JPEG frame's compression error over the ds × ds mean, given
+				 * the sensor noise of one full-resolution reading (vg, vf are per
+				 * ds² readings) */
+				double xv[3] = { 0, 0, 0 };
+
+				if (w && je) {
+					double sn[3];
+
+					for (int c = 0; c < 3; c++)
+						sn[c] = ds * ds * (f->vg * fmax(sum[c] * inv, 0) +
+								   f->vf);
+					jpeg_error_window(je, (f->x0 + i) * ds, (f->y0 + j) * ds,
+							  ds, sn, 1, xv);
+				}
 				for (int c = 0; c < 3; c++) {
 					double m = sum[c] * inv;
 
 					y[o + c] = (float)m;
-					if (w)
+					if (w && je)
+						w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
+							   (float)(1.0 / (f->vg * (m > 0 ? m : 0) +
+									  f->vf + xv[c]));
+					else if (w)
 						w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
 							   (float)(1.0 / (f->vg * (m > 0 ? m : 0) +
 									  f->vf));

@@ -64,6 +64,11 @@ struct pearl_fit_input {
 	struct pearl_measurement measurement;
 	int measure_frame;
 	double mm_per_px; /* calibrated scale at the seat; 0 = take the camera geometry's */
+	/* per frame (may be NULL: a frame that never was a JPEG, and then the fit is as without
+	 * the field): the frame's JPEG compression error (core/jpeg_error.h), whose variance of
+	 * each downsampled value's mean (jpeg_error_window, the block's correlation kept) is
+	 * added to the noise model's wherever the weights are made */
+	const struct jpeg_error *jpeg_error[PEARL_FIT_MAX_PATTERNS];
 };
 
 struct pearl_fit_options {
