@@ -3,6 +3,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -62,6 +63,67 @@ static int ends_with_pfm(const char *path)
 	return n >= 4 && (!strcmp(path + n - 4, ".pfm") || !strcmp(path + n - 4, ".PFM"));
 }
 
+static int ends_with_jpeg(const char *path)
+{
+	const char *dot = strrchr(path, '.');
+
+	return dot && (!strcasecmp(dot, ".jpg") || !strcasecmp(dot, ".jpeg"));
+}
+
+/* The compression error of the JPEG file at path (jpeg_error_from_memory on its bytes);
+ * messages name the file. Returns 0, -EINVAL (unreadable or not a JPEG libjpeg reads),
+ * -ENOMEM. */
+static int read_jpeg_error(const char *path, struct jpeg_error *e, char *err, size_t err_len)
+{
+	FILE *fp = fopen(path, "rb");
+	unsigned char *data = NULL;
+	size_t len = 0, cap = 0;
+	char why[512] = "";
+	int ret;
+
+	memset(e, 0, sizeof(*e));
+	if (!fp) {
+		snprintf(err, err_len, "%s: %s", path, strerror(errno));
+		return -EINVAL;
+	}
+	for (;;) {
+		size_t got;
+
+		if (len == cap) {
+			unsigned char *more = cap > (size_t)1 << 30 ? NULL :
+					      realloc(data, cap ? 2 * cap : 1 << 16);
+
+			if (!more) {
+				free(data);
+				fclose(fp);
+				snprintf(err, err_len, "%s: %s", path, cap > (size_t)1 << 30 ?
+					 "over 2 GiB: not a camera's JPEG" : "out of memory");
+				return cap > (size_t)1 << 30 ? -EINVAL : -ENOMEM;
+			}
+			data = more;
+			cap = cap ? 2 * cap : 1 << 16;
+		}
+		got = fread(data + len, 1, cap - len, fp);
+		len += got;
+		if (got == 0)
+			break;
+	}
+	if (ferror(fp)) {
+		snprintf(err, err_len, "%s: read error", path);
+		free(data);
+		fclose(fp);
+		return -EINVAL;
+	}
+	fclose(fp);
+	ret = jpeg_error_from_memory(data, len, e, why, sizeof(why));
+	free(data);
+	if (ret)
+		snprintf(err, err_len, "%s: cannot read its JPEG quantisation and coefficients "
+			 "for the compression error: %s", path, ret == -ENOMEM ? "out of memory" :
+			 why);
+	return ret;
+}
+
 static void print_text(const struct grader *g, const struct grader_result *r)
 {
 	if (!r->graded) {
@@ -91,6 +153,9 @@ int cmd_grade(int argc, char **argv)
 	const char *rig_path = NULL, *dir = NULL, *refs_dir = NULL;
 	struct image frames[RIG_MAX_STEPS];
 	const struct image *frame_ptrs[RIG_MAX_STEPS];
+	/* each JPEG file's compression error (zeroed for PNG and PFM: none) */
+	struct jpeg_error jpeg[RIG_MAX_STEPS];
+	const struct jpeg_error *jpeg_ptrs[RIG_MAX_STEPS];
 	struct grader_references *refs = NULL;
 	struct grader_result *result = NULL;
 	struct grader *g = NULL;
@@ -101,6 +166,7 @@ int cmd_grade(int argc, char **argv)
 	enum grader_source source = GRADER_SOURCE_SENSOR;
 
 	memset(frames, 0, sizeof(frames));
+	memset(jpeg, 0, sizeof(jpeg));
 	optind = 1;
 	while ((c = cli_getopt("grade", argc, argv, ":h", longopts)) != -1) {
 		switch (c) {
@@ -188,6 +254,17 @@ int cmd_grade(int argc, char **argv)
 			goto out_free;
 		}
 		loaded = i + 1;
+		jpeg_ptrs[i] = NULL;
+		if (ends_with_jpeg(path)) {
+			ret = read_jpeg_error(path, &jpeg[i], err, sizeof(err));
+			if (ret) {
+				cli_error("grade", "%s", err);
+				exit_code = ret == -ENOMEM ? PEARLRIG_EXIT_INTERNAL :
+							     PEARLRIG_EXIT_BAD_INPUT;
+				goto out_free;
+			}
+			jpeg_ptrs[i] = &jpeg[i];
+		}
 		if (frames[i].width != want_w || frames[i].height != want_h ||
 		    frames[i].channels < 3) {
 			cli_error("grade", "%s: %d x %d x %d, but the camera of %s gives %d x %d RGB",
@@ -212,8 +289,12 @@ int cmd_grade(int argc, char **argv)
 			exit_code = PEARLRIG_EXIT_BAD_INPUT;
 			goto out_free;
 		}
-		for (int i = 0; i < cfg->step_count; i++)
+		for (int i = 0; i < cfg->step_count; i++) {
 			vision_apply_flat_field(&frames[i], &g->flat_field);
+			/* the compression error is scaled by the same map */
+			jpeg[i].gain = g->flat_field.pixels;
+			jpeg[i].gain_channels = g->flat_field.channels;
+		}
 	}
 	if (refs_dir) {
 		refs = malloc(sizeof(*refs));
@@ -234,7 +315,8 @@ int cmd_grade(int argc, char **argv)
 		exit_code = PEARLRIG_EXIT_INTERNAL;
 		goto out_free;
 	}
-	ret = grader_grade_frames(g, frame_ptrs, cfg->step_count, source, NULL, refs, result);
+	ret = grader_grade_frames_jpeg(g, frame_ptrs, jpeg_ptrs, cfg->step_count, source, NULL,
+				       refs, result);
 	if (ret) {
 		cli_error("grade", "%s: %s", dir, result->reason[0] ? result->reason :
 			  strerror(-ret));
@@ -254,8 +336,10 @@ int cmd_grade(int argc, char **argv)
 			g->table.grade[result->grade.grade].name);
 	fflush(stdout);
 out_free:
-	for (int i = 0; i < loaded; i++)
+	for (int i = 0; i < loaded; i++) {
 		image_free(&frames[i]);
+		jpeg_error_free(&jpeg[i]);
+	}
 	free(result);
 	free(refs);
 	grader_close(g);

@@ -97,20 +97,28 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	struct grade_inputs truth_in;
 	struct grade_result truth_grade;
 	int n = g->cfg->step_count, ret;
+	/* each frame's JPEG compression error, from the JPEG the perturbation made */
+	struct jpeg_error jpeg[RIG_MAX_STEPS];
+	const struct jpeg_error *cjpeg[RIG_MAX_STEPS];
 
+	memset(jpeg, 0, sizeof(jpeg));
 	row->kappa = NAN; /* until the fit says otherwise */
 	for (int i = 0; i < n; i++) {
 		imgs[i] = &slot->frames[i].rgb;
 		cimgs[i] = imgs[i];
+		cjpeg[i] = &jpeg[i];
 	}
-	ret = grader_perturb_apply(g, ev->perturb, imgs, n, ev->seed, (uint64_t)slot->index);
+	ret = grader_perturb_apply_jpeg(g, ev->perturb, imgs, n, ev->seed, (uint64_t)slot->index,
+					jpeg);
 	if (!ret)
 		ret = grader_truth_inputs(g, &slot->truth, &truth_in);
 	if (!ret) {
-		ret = grader_grade_frames(g, cimgs, n,
-					  ev->perturb->jpeg_quality > 0 ? GRADER_SOURCE_8BIT :
-									   GRADER_SOURCE_SENSOR,
-					  NULL, NULL, res);
+		ret = grader_grade_frames_jpeg(g, cimgs,
+					       ev->perturb->jpeg_quality > 0 ? cjpeg : NULL, n,
+					       ev->perturb->jpeg_quality > 0 ?
+						       GRADER_SOURCE_8BIT :
+						       GRADER_SOURCE_SENSOR,
+					       NULL, NULL, res);
 		if (ret && ret != -ENOMEM) {
 			/* the fitter refused frames the grader checked: a bug to report, not a
 			 * reason to stop scoring the others */
@@ -119,6 +127,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 			ret = 0;
 		}
 	}
+	for (int i = 0; i < n; i++)
+		jpeg_error_free(&jpeg[i]);
 	if (ret) {
 		pthread_mutex_lock(&ev->lock);
 		ev->worker_error = ret;

@@ -568,8 +568,17 @@ int grader_grade_frames(const struct grader *g, const struct image *const *frame
 			const struct pearl_measurement *m, const struct grader_references *refs,
 			struct grader_result *out)
 {
+	return grader_grade_frames_jpeg(g, frames, NULL, frame_count, source, m, refs, out);
+}
+
+int grader_grade_frames_jpeg(const struct grader *g, const struct image *const *frames,
+			     const struct jpeg_error *const *jpeg, int frame_count,
+			     enum grader_source source, const struct pearl_measurement *m,
+			     const struct grader_references *refs, struct grader_result *out)
+{
 	const struct rig_config *cfg = g->cfg;
 	struct camera_frame work[RIG_MAX_STEPS];
+	struct jpeg_error jwork[RIG_MAX_STEPS];
 	struct pearl_fit_input input;
 	int w = g->rig.camera.width, h = g->rig.camera.height, copies = 0, ret = 0;
 	double t0 = now_s();
@@ -645,6 +654,27 @@ int grader_grade_frames(const struct grader *g, const struct image *const *frame
 	input.measurement = out->measurement;
 	input.measure_frame = g->measure_fit_index;
 	input.mm_per_px = g->mm_per_px_calibrated;
+	for (int k = 0; jpeg && k < g->rig.pattern_count; k++) {
+		const struct jpeg_error *je = jpeg[g->fit_step[k]];
+
+		if (!je || !je->slope)
+			continue;
+		if (je->width != w || je->height != h) {
+			snprintf(out->reason, sizeof(out->reason), "the %s frame's JPEG error is "
+				 "%d x %d, the frame %d x %d",
+				 cfg->patterns[cfg->steps[g->fit_step[k]].pattern].name, je->width,
+				 je->height, w, h);
+			ret = -EINVAL;
+			goto out_free;
+		}
+		/* a shallow copy that knows the vignetting divided out above */
+		jwork[k] = *je;
+		if (g->vignette_inverse.pixels) {
+			jwork[k].gain = g->vignette_inverse.pixels;
+			jwork[k].gain_channels = g->vignette_inverse.channels;
+		}
+		input.jpeg_error[k] = &jwork[k];
+	}
 	ret = pearl_fit(source == GRADER_SOURCE_8BIT ? &g->rig_8bit : &g->rig, &g->bank, &input,
 			&g->fit_options, &out->fit);
 	if (ret) {
@@ -1301,6 +1331,13 @@ int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
 			 struct image *const *frames, int frame_count, uint64_t seed,
 			 uint64_t pearl_index)
 {
+	return grader_perturb_apply_jpeg(g, p, frames, frame_count, seed, pearl_index, NULL);
+}
+
+int grader_perturb_apply_jpeg(const struct grader *g, const struct grader_perturb *p,
+			      struct image *const *frames, int frame_count, uint64_t seed,
+			      uint64_t pearl_index, struct jpeg_error *jpeg)
+{
 	const struct rig_config *cfg = g->cfg;
 
 	for (int i = 0; i < frame_count; i++) {
@@ -1337,7 +1374,8 @@ int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
 					px[c] = px[c] < 0 ? 0.0f : px[c] > 1 ? 1.0f : px[c];
 			}
 		if (p->jpeg_quality > 0) {
-			int ret = grader_jpeg_roundtrip(img, p->jpeg_quality);
+			int ret = grader_jpeg_roundtrip_error(img, p->jpeg_quality,
+							      jpeg ? &jpeg[i] : NULL);
 
 			if (ret)
 				return ret;
@@ -1350,5 +1388,22 @@ int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
 
 int grader_jpeg_roundtrip(struct image *img, int quality)
 {
-	return image_jpeg_roundtrip(img, quality, NULL, 0); /* no caller has room for a message */
+	return grader_jpeg_roundtrip_error(img, quality, NULL);
+}
+
+int grader_jpeg_roundtrip_error(struct image *img, int quality, struct jpeg_error *jpeg)
+{
+	void *encoded = NULL;
+	size_t len = 0;
+	int ret;
+
+	/* no caller has room for a message */
+	ret = image_jpeg_roundtrip_keep(img, quality, jpeg ? &encoded : NULL, &len, NULL, 0);
+	if (!ret && jpeg) {
+		ret = jpeg_error_from_memory(encoded, len, jpeg, NULL, 0);
+		if (ret == -EINVAL)
+			ret = -EIO; /* our own encoder's output: the codec failed */
+	}
+	free(encoded);
+	return ret;
 }

@@ -53,6 +53,7 @@
 
 #include "grade_table.h"
 #include "hal.h"
+#include "jpeg_error.h"
 #include "nacre.h"
 #include "pearl_fit.h"
 #include "rig_config.h"
@@ -218,6 +219,14 @@ int grader_grade_frames(const struct grader *g, const struct image *const *frame
 			int frame_count, enum grader_source source,
 			const struct pearl_measurement *m, const struct grader_references *refs,
 			struct grader_result *out);
+/* The same with each frame's JPEG compression error (jpeg[i] for frame i, from the JPEG it
+ * was decoded from: jpeg_error_from_memory; jpeg or any jpeg[i] may be NULL = none), which the
+ * fit adds to the noise model (pearl_fit_input.jpeg_error). The errors are in the decoded
+ * frame's units; the vignetting divided out here scales them too. */
+int grader_grade_frames_jpeg(const struct grader *g, const struct image *const *frames,
+			     const struct jpeg_error *const *jpeg, int frame_count,
+			     enum grader_source source, const struct pearl_measurement *m,
+			     const struct grader_references *refs, struct grader_result *out);
 
 /* THE STATION'S HOOK, one call per measured pearl (firmware/station.c inspect_one, after
  * the row's reason and frames are set and before its bin is chosen): grades the pearl from
@@ -269,6 +278,12 @@ bool grader_perturb_any_image(const struct grader_perturb *p);
 int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
 			 struct image *const *frames, int frame_count, uint64_t seed,
 			 uint64_t pearl_index);
+/* The same, and with JPEG set, jpeg[i] (jpeg may be NULL) gets frame i's compression error
+ * read from the very JPEG it went through (jpeg_error_from_memory; free each with
+ * jpeg_error_free; left zeroed without JPEG). Returns 0, -ENOMEM, -EIO. */
+int grader_perturb_apply_jpeg(const struct grader *g, const struct grader_perturb *p,
+			      struct image *const *frames, int frame_count, uint64_t seed,
+			      uint64_t pearl_index, struct jpeg_error *jpeg);
 
 /* A linear RGB(A) frame through baseline JPEG at quality (1..100) and back, in place, as a
  * camera's JPEG output would show it: 8-bit sRGB codes, libjpeg's encoder and decoder through
@@ -276,5 +291,7 @@ int grader_perturb_apply(const struct grader *g, const struct grader_perturb *p,
  * to linear; alpha untouched. Returns 0, -EINVAL (no pixels, grey, quality out of range),
  * -ENOMEM, -EIO (the codec failed). */
 int grader_jpeg_roundtrip(struct image *img, int quality);
+/* The same, and *jpeg (may be NULL) gets the compression error of the JPEG it went through. */
+int grader_jpeg_roundtrip_error(struct image *img, int quality, struct jpeg_error *jpeg);
 
 #endif
