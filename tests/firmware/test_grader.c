@@ -467,6 +467,74 @@ static void test_station_grades_a_pearl(void **state)
 	free(res);
 }
 
+/* JPEG frames: without their compression error (jpeg NULL) grading is bit for bit
+ * grader_grade_frames'; with it the fit's weights take the error in, so the reduced
+ * chi-square of frames through JPEG at quality 60 falls toward that of the frames before. */
+static void test_grade_jpeg_error(void **state)
+{
+	struct camera_frame frames[RIG_MAX_STEPS];
+	const struct image *ptrs[RIG_MAX_STEPS];
+	struct image *imgs[RIG_MAX_STEPS];
+	struct jpeg_error jpeg[RIG_MAX_STEPS];
+	const struct jpeg_error *jptrs[RIG_MAX_STEPS], *none[RIG_MAX_STEPS];
+	struct grader_result *a = malloc(sizeof(*a)), *b = malloc(sizeof(*b));
+	struct grader_result *c = malloc(sizeof(*c)), *d = malloc(sizeof(*d));
+	struct sim_pearl_truth t;
+	struct grader_perturb p;
+
+	(void)state;
+	assert_non_null(a);
+	assert_non_null(b);
+	assert_non_null(c);
+	assert_non_null(d);
+	memset(frames, 0, sizeof(frames));
+	memset(jpeg, 0, sizeof(jpeg));
+	sim_population_draw(&cfg.population, 5, 2, &t);
+	t.pearl.blemish_density_per_mm2 = 0;
+	t.pearl.grain_strength = 0;
+	t.pearl.grain_sheen = 0;
+	render_frames(&t, frames);
+	for (int k = 0; k < cfg.step_count; k++) {
+		ptrs[k] = &frames[k].rgb;
+		imgs[k] = &frames[k].rgb;
+		jptrs[k] = &jpeg[k];
+		none[k] = NULL;
+	}
+	/* the frames before JPEG, graded as 8-bit frames (the noise model's quantisation) */
+	assert_int_equal(grader_grade_frames(grader, ptrs, cfg.step_count, GRADER_SOURCE_8BIT, NULL,
+					     NULL, d), 0);
+	grader_perturb_default(&p);
+	p.jpeg_quality = 60;
+	assert_int_equal(grader_perturb_apply_jpeg(grader, &p, imgs, cfg.step_count, 9, t.index,
+						   jpeg), 0);
+	for (int k = 0; k < cfg.step_count; k++) {
+		assert_non_null(jpeg[k].slope);
+		assert_int_equal(jpeg[k].width, frames[k].rgb.width);
+	}
+	assert_int_equal(grader_grade_frames(grader, ptrs, cfg.step_count, GRADER_SOURCE_8BIT, NULL,
+					     NULL, a), 0);
+	assert_int_equal(grader_grade_frames_jpeg(grader, ptrs, none, cfg.step_count,
+						  GRADER_SOURCE_8BIT, NULL, NULL, b), 0);
+	assert_int_equal(grader_grade_frames_jpeg(grader, ptrs, jptrs, cfg.step_count,
+						  GRADER_SOURCE_8BIT, NULL, NULL, c), 0);
+	/* bit for bit without the error */
+	assert_memory_equal(&a->fit.param, &b->fit.param, sizeof(a->fit.param));
+	assert_memory_equal(&a->fit.reduced_chi2, &b->fit.reduced_chi2, sizeof(double));
+	assert_string_equal(a->status_name, b->status_name);
+	print_message("# jpeg:60 reduced chi2 %.3f without the error, %.3f with it, %.3f before "
+		      "the JPEG\n", a->fit.reduced_chi2, c->fit.reduced_chi2, d->fit.reduced_chi2);
+	assert_true(c->fit.reduced_chi2 < a->fit.reduced_chi2);
+	assert_true(c->fit.reduced_chi2 > 0.3 * d->fit.reduced_chi2);
+	for (int k = 0; k < RIG_MAX_STEPS; k++) {
+		image_free(&frames[k].rgb);
+		jpeg_error_free(&jpeg[k]);
+	}
+	free(a);
+	free(b);
+	free(c);
+	free(d);
+}
+
 static void test_empty_seat_is_ungradable(void **state)
 {
 	struct camera_frame frames[RIG_MAX_STEPS];
@@ -831,6 +899,7 @@ int main(void)
 		cmocka_unit_test(test_graded_shape),
 		cmocka_unit_test(test_truth_inputs),
 		cmocka_unit_test(test_station_grades_a_pearl),
+		cmocka_unit_test(test_grade_jpeg_error),
 		cmocka_unit_test(test_empty_seat_is_ungradable),
 		cmocka_unit_test(test_references_file),
 		cmocka_unit_test(test_open_errors),
