@@ -42,10 +42,12 @@ static void jerr_exit(j_common_ptr cinfo)
 	longjmp(m->jump, 1);
 }
 
+/* nothing printed; a warning (level −1: corrupt or truncated data, which libjpeg fills in)
+ * is counted, and read_coefficients refuses the file for it */
 static void jerr_quiet(j_common_ptr cinfo, int level)
 {
-	(void)cinfo;
-	(void)level; /* warnings (a truncated file is an error: see the checks below) */
+	if (level < 0)
+		cinfo->err->num_warnings++;
 }
 
 /* a_u(x) = c(u)/2 cos((2x + 1) u π / 16), c(0) = 1/√2, to 17 digits (test_jpeg_error checks

@@ -128,23 +128,25 @@ pr grade --rig "$rig" "$tmp/pfm"
 [ "$status" -eq 0 ] && grep -Eq '^\{"status":"(graded|ungradable)"' "$tmp/out"
 result "grade reads linear PFM frames" $? "$(head -n 3 "$tmp/err")"
 
-# JPEG frames (capture --out X.jpg, quality 95) grade with their compression error
+# JPEG frames (render --out X.jpg, quality 95, at the camera's size: one picture for every
+# pattern) grade with their compression error: exit 0 with a status
 mkdir -p "$tmp/jpg"
-ok=0
+pr render --preset akoya-white --size 160x120 --out "$tmp/jpg/ring.jpg"
+ok=$status
 for p in $patterns; do
-	pr capture --rig "$rig" --pattern "$p" --out "$tmp/jpg/$p.jpg" || true
-	[ "$status" -eq 0 ] || ok=1
+	[ "$p" = ring ] || cp "$tmp/jpg/ring.jpg" "$tmp/jpg/$p.jpg" || ok=1
 done
-result "capture writes one JPEG per pattern of the plan" $ok "$(head -n 3 "$tmp/err")"
+result "render writes a JPEG of the camera's size for each pattern" $ok "$(head -n 3 "$tmp/err")"
 pr grade --rig "$rig" "$tmp/jpg"
 [ "$status" -eq 0 ] && grep -Eq '^\{"status":"(graded|ungradable)"' "$tmp/out"
 result "grade reads JPEG frames and their compression error" $? "$(head -n 3 "$tmp/err")"
-# a JPEG cut short: libjpeg's reading of its coefficients refuses it, naming the file
+# a JPEG cut in its scan (OpenCV decodes it, filling in): libjpeg's reading of its
+# coefficients refuses it, naming the file
 mkdir -p "$tmp/cutjpg"
 cp "$tmp/jpg/"*.jpg "$tmp/cutjpg/"
-head -c 600 "$tmp/jpg/top.jpg" > "$tmp/cutjpg/top.jpg"
-expect_error 2 "$tmp/cutjpg/top.jpg" "a JPEG cut short exits 2 naming the file" \
-	grade --rig "$rig" "$tmp/cutjpg"
+head -c $(($(file_bytes "$tmp/jpg/top.jpg") / 2)) "$tmp/jpg/top.jpg" > "$tmp/cutjpg/top.jpg"
+expect_error 2 "$tmp/cutjpg/top.jpg: cannot read its JPEG quantisation and coefficients" \
+	"a JPEG cut short exits 2 naming the file" grade --rig "$rig" "$tmp/cutjpg"
 
 # --- bad folders ---------------------------------------------------------------------------
 
