@@ -3,19 +3,19 @@
  * The model (docs/model.md, "JPEG's compression error"). The encoder rounds each DCT
  * coefficient c to the nearest multiple of its step q and the decoder puts back that multiple,
  * so the error of a coefficient is c less its bin's centre, within ±q/2. How it spreads over
- * the bin depends on the density of c there: the AC coefficients of one plane and frequency
- * are taken as Laplacian of scale b, estimated from the share of blocks where that coefficient
- * was decoded non-zero, P(|c| > q/2) = exp(−q/(2b)) (maximum likelihood) — in two pools, the blocks with some
- * non-zero AC coefficient in themselves or an 8-neighbour ("active": the pearl, its rim) and
- * the others (flat background), so the background's zeros do not make the pearl's
- * coefficients look small. Given b, a coefficient decoded as zero has the truncated
- * Laplacian's second moment (≤ q²/12, far less at a frequency that is almost never non-zero)
- * and one decoded non-zero the exponential's mean square distance to its bin's centre
- * (q²/12 for a flat density, up to q²/4 where the density falls steeply across the bin). The
- * DC coefficient is always q²/12 (its density is the image's, flat on the scale of q). The
- * DCT is orthonormal, so coefficient errors (independent) reach a pixel as Σ σ²_uv
- * (a_u(x) a_v(y))², and the mean of a window of pixels as Σ σ²_uv (mean of the basis over the
- * window)² — not the pixel variance over the window's size: a block's errors are correlated. */
+ * the bin depends on the density of c there: the coefficients of one plane and frequency are
+ * taken as Laplacian of scale b, estimated from the share of blocks where that coefficient was
+ * decoded non-zero, P(|c| > q/2) = exp(−q/(2b)) (maximum likelihood), in pools of blocks of
+ * like activity (POOLS), so a dark background's zeros do not make the pearl's coefficients
+ * look small. Given b, a coefficient decoded as zero has the truncated Laplacian's second
+ * moment (≤ q²/12, far less at a frequency that is almost never non-zero) and one decoded
+ * non-zero the exponential's mean square distance to its bin's centre (q²/12 for a flat
+ * density, up to q²/4 where the density falls steeply across the bin). The luma's DC is
+ * q²/12 (the level: flat on the scale of q). The DCT is orthonormal, so coefficient errors
+ * (independent) reach a pixel as Σ σ²_uv (a_u(x) a_v(y))², and the mean of a window of pixels
+ * as Σ σ²_uv (mean of the basis over the window)² — not the pixel variance over the window's
+ * size: a block's errors are correlated. The 8-bit roundings around the DCT and the sensor
+ * noise a zero coefficient removed are in jpeg_error_window. */
 #include "jpeg_error.h"
 
 #include <errno.h>
