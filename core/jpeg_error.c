@@ -403,10 +403,20 @@ double jpeg_error_rounded(double var)
 		return 0;
 	if (sd > 4)
 		return var + 1.0 / 12;
-	/* Σ_k k² P(round(e) = k), e ~ N(0, var) */
-	for (int k = 1; k <= 40; k++)
-		m += 2.0 * k * k * 0.5 *
-		     (erfc((k - 0.5) / (sd * M_SQRT2)) - erfc((k + 0.5) / (sd * M_SQRT2)));
+	/* Σ_k k² P(round(e) = k), e ~ N(0, var), to the k beyond which P(|e| > k − 1/2) is
+	 * below erfc(9 / √2) ≈ 2·10⁻¹⁹ of the sum's scale (sd ≤ 4: k ≤ 37); each term's upper
+	 * erfc is the next one's lower */
+	{
+		int kmax = (int)ceil(0.5 + 9 * sd);
+		double lo = erfc(0.5 / (sd * M_SQRT2));
+
+		for (int k = 1; k <= kmax; k++) {
+			double hi = erfc((k + 0.5) / (sd * M_SQRT2));
+
+			m += (double)k * k * (lo - hi);
+			lo = hi;
+		}
+	}
 	return m;
 }
 
