@@ -546,18 +546,15 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 					jpeg_error_window(je, (f->x0 + i) * ds, (f->y0 + j) * ds,
 							  ds, sn, 1, xv);
 				}
+				/* (xv 0 without a JPEG: the noise model's variance + 0 is itself) */
 				for (int c = 0; c < 3; c++) {
 					double m = sum[c] * inv;
 
 					y[o + c] = (float)m;
-					if (w && je)
+					if (w)
 						w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
 							   (float)(1.0 / (f->vg * (m > 0 ? m : 0) +
 									  f->vf + xv[c]));
-					else if (w)
-						w[o + c] = clip[c] || !isfinite(m) ? 0.0f :
-							   (float)(1.0 / (f->vg * (m > 0 ? m : 0) +
-									  f->vf));
 				}
 			}
 	}
@@ -1126,11 +1123,10 @@ static double ln_m_of_luster(double l)
 
 /* The share of the highlight's squared width the grain's tilt takes, (σ_t / m)², σ_t its
  * fine part's rms per axis (fit_tilt_split) and m the roughness fitted with it. */
-static double grain_broadening(const struct fit *f, double tilt_var)
+static double grain_broadening(double sigma_t, double ln_m)
 {
-	double sigma_t, broad_rad, m = exp(f->ln_m);
+	double m = exp(ln_m);
 
-	fit_tilt_split(f, tilt_var, &sigma_t, &broad_rad);
 	return sigma_t * sigma_t / (m * m);
 }
 
@@ -1338,12 +1334,16 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		if (!err && it == 0)
 			err = fit_bank_by_texture(f, tilt_var, &t_nm, &t_sd);
 	}
+	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks (the
+	 * full-resolution refit below leaves f's tilt as it is) */
+	if (!err)
+		fit_tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
 	/* the grain's tilt and the roughness again at full resolution (grain_full_res) where the
 	 * grain's broadening is a part of the highlight's width that can move the roughness
 	 * (pearl_fit_options.full_res_min_broadening); the rest of the fit keeps its
 	 * resolution */
 	if (!err && opt->grain_full_res && tilt_var > 0 &&
-	    grain_broadening(f, tilt_var) >= opt->full_res_min_broadening) {
+	    grain_broadening(sigma_t, f->ln_m) >= opt->full_res_min_broadening) {
 		double ln_m_full, growth_full;
 		int done;
 
@@ -1359,9 +1359,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	}
 	if (err)
 		return err;
-	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks */
 	stage_to(f, FIT_STAGE_REST);
-	fit_tilt_split(f, tilt_var, &sigma_t, &r->shape_tilt_rad);
 	/* the misfit reported: plain least squares at the (robust) estimate */
 	f->robust = 0;
 	f->hold_x = 1;
