@@ -425,6 +425,17 @@ static void render_frames(const struct sim_pearl_truth *t, struct camera_frame *
 					      t->index), 0);
 }
 
+/* Population pearl 5 of draw 2 without spots or grain (the glue under test, not the fitter's
+ * estimate of random texture: its own tests), and its frames (render_frames). */
+static void plain_pearl_frames(struct sim_pearl_truth *t, struct camera_frame *frames)
+{
+	sim_population_draw(&cfg.population, 5, 2, t);
+	t->pearl.blemish_density_per_mm2 = 0;
+	t->pearl.grain_strength = 0;
+	t->pearl.grain_sheen = 0;
+	render_frames(t, frames);
+}
+
 static void test_station_grades_a_pearl(void **state)
 {
 	struct camera_frame frames[RIG_MAX_STEPS];
@@ -438,12 +449,7 @@ static void test_station_grades_a_pearl(void **state)
 	assert_non_null(res);
 	assert_non_null(json);
 	memset(frames, 0, sizeof(frames));
-	sim_population_draw(&cfg.population, 5, 2, &t);
-	/* the glue under test, not the fitter's estimate of random texture (its own tests) */
-	t.pearl.blemish_density_per_mm2 = 0;
-	t.pearl.grain_strength = 0;
-	t.pearl.grain_sheen = 0;
-	render_frames(&t, frames);
+	plain_pearl_frames(&t, frames);
 	assert_int_equal(grader_truth_inputs(grader, &t, &truth), 0);
 	assert_int_equal(grader_station_grade(grader, frames, cfg.step_count, NULL, res, &row,
 					      json, GRADER_JSON_MAX), 0);
@@ -489,11 +495,7 @@ static void test_grade_jpeg_error(void **state)
 	assert_non_null(d);
 	memset(frames, 0, sizeof(frames));
 	memset(jpeg, 0, sizeof(jpeg));
-	sim_population_draw(&cfg.population, 5, 2, &t);
-	t.pearl.blemish_density_per_mm2 = 0;
-	t.pearl.grain_strength = 0;
-	t.pearl.grain_sheen = 0;
-	render_frames(&t, frames);
+	plain_pearl_frames(&t, frames);
 	for (int k = 0; k < cfg.step_count; k++) {
 		ptrs[k] = &frames[k].rgb;
 		imgs[k] = &frames[k].rgb;

@@ -1291,7 +1291,19 @@ static void orient_axis(double lean_deg, double az_deg, double r[3][3])
 }
 
 /* Pearl `index` (pearl_truth, luster and grain 0.3) of the given shape, ratio and taper, its
- * axis as orient_axis's, fitted (fit_truth: frames seq, the station's measurement from the
+ * axis as orient_axis's; its tables into *tab (nacre_tables_free). */
+static void shape_truth(uint64_t index, double luster, enum render_shape shape, double ratio,
+			double taper, double lean_deg, double az_deg, struct sim_pearl_truth *t,
+			struct nacre_tables *tab)
+{
+	pearl_truth(index, luster, 0.3, 0, t, tab);
+	t->pearl.shape = shape;
+	t->pearl.axis_ratio = ratio;
+	t->pearl.taper = taper;
+	orient_axis(lean_deg, az_deg, t->pearl.orientation);
+}
+
+/* shape_truth's pearl fitted (fit_truth: frames seq, the station's measurement from the
  * backlit silhouette when silhouette) into *r; the cosine between the fitted and the true
  * axis. */
 static double fit_shape(uint64_t index, double luster, enum render_shape shape, double ratio,
@@ -1301,11 +1313,7 @@ static double fit_shape(uint64_t index, double luster, enum render_shape shape, 
 	struct nacre_tables tab;
 	double dot = 0;
 
-	pearl_truth(index, luster, 0.3, 0, t, &tab);
-	t->pearl.shape = shape;
-	t->pearl.axis_ratio = ratio;
-	t->pearl.taper = taper;
-	orient_axis(lean_deg, az_deg, t->pearl.orientation);
+	shape_truth(index, luster, shape, ratio, taper, lean_deg, az_deg, t, &tab);
 	fit_truth(t, &tab, NULL, NULL, NONE, seq, silhouette, r);
 	for (int q = 0; q < 3; q++)
 		dot += r->pearl.orientation[q][2] * t->pearl.orientation[q][2];
@@ -1475,11 +1483,9 @@ static void test_drop_asymmetry(void **state)
 				struct nacre_tables tab;
 				struct pearl_fit_input in;
 
-				pearl_truth(90 + k, 0.5, 0.3, 0, &t, &tab);
-				t.pearl.shape = taper[c] != 0 ? RENDER_SHAPE_DROP : RENDER_SHAPE_OVAL;
-				t.pearl.axis_ratio = ratio[a];
-				t.pearl.taper = taper[c];
-				orient_axis(lean_deg[b], 40 * k, t.pearl.orientation);
+				shape_truth(90 + k, 0.5,
+					    taper[c] != 0 ? RENDER_SHAPE_DROP : RENDER_SHAPE_OVAL,
+					    ratio[a], taper[c], lean_deg[b], 40 * k, &t, &tab);
 				memset(&in, 0, sizeof(in));
 				measure_silhouette(&t, &tab, &in);
 				if (getenv("FIT_DEBUG"))
