@@ -331,9 +331,7 @@ static void image_to_u8(const struct image *img, unsigned char *bytes, int out_c
 	}
 }
 
-enum image_file_kind { IMAGE_FILE_UNKNOWN, IMAGE_FILE_PNG, IMAGE_FILE_JPEG };
-
-static enum image_file_kind image_file_kind(const char *path)
+enum image_file_kind image_file_kind(const char *path)
 {
 	const char *slash = strrchr(path, '/');
 	const char *dot = strrchr(slash ? slash + 1 : path, '.');
@@ -344,6 +342,8 @@ static enum image_file_kind image_file_kind(const char *path)
 		return IMAGE_FILE_PNG;
 	if (strcasecmp(dot, ".jpg") == 0 || strcasecmp(dot, ".jpeg") == 0)
 		return IMAGE_FILE_JPEG;
+	if (strcasecmp(dot, ".pfm") == 0)
+		return IMAGE_FILE_PFM;
 	return IMAGE_FILE_UNKNOWN;
 }
 
@@ -355,8 +355,8 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
 	int out_channels, ret;
 	size_t pixel_count;
 
-	if (kind == IMAGE_FILE_UNKNOWN) {
-		image_err(err, err_len, "write", path, "unknown extension (use .png, "
+	if (kind != IMAGE_FILE_PNG && kind != IMAGE_FILE_JPEG) {
+		image_err(err, err_len, "write", path, "not an 8-bit image's extension (use .png, "
 			  ".jpg or .jpeg)");
 		return -EINVAL;
 	}

@@ -26,6 +26,11 @@ static inline float *image_at(const struct image *img, int x, int y)
 	return img->pixels + ((size_t)y * (size_t)img->width + (size_t)x) * (size_t)img->channels;
 }
 
+/* An image file's kind by its name's extension, in any case (".png"; ".jpg" or ".jpeg";
+ * ".pfm"); IMAGE_FILE_UNKNOWN for any other or none. */
+enum image_file_kind { IMAGE_FILE_UNKNOWN, IMAGE_FILE_PNG, IMAGE_FILE_JPEG, IMAGE_FILE_PFM };
+enum image_file_kind image_file_kind(const char *path);
+
 /* Write a Portable FloatMap: "PF" (3 channels) or "Pf" (1 channel), little-endian (scale -1),
  * rows bottom to top. Returns 0, -EINVAL (4 channels: PFM has no alpha; a NaN or infinite
  * value, which image_read_pfm would refuse), or -errno from creating or writing the file (a

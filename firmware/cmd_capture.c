@@ -1,22 +1,23 @@
-/* pearlrig capture: one frame under one pattern, as PNG or PFM. */
+/* pearlrig capture: one frame under one pattern, as PNG, JPEG or PFM. */
 #include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <strings.h>
 
 #include "cli.h"
 #include "commands.h"
+#include "image.h"
 #include "signals.h"
 #include "station.h"
 #include "vision.h"
 
 static const char capture_usage[] =
-	"Usage: pearlrig capture --rig FILE --pattern NAME --out FILE.png|FILE.pfm\n"
+	"Usage: pearlrig capture --rig FILE --pattern NAME --out FILE.png|FILE.jpg|FILE.pfm\n"
 	"                        [--exposure-us X] [--gain G] [--raw]\n"
 	"\n"
-	"Sets the lights to the pattern, grabs one frame and writes it: .png as 8-bit sRGB,\n"
-	"anything else as linear float PFM. With a simulated feeder the next pearl of the\n"
+	"Sets the lights to the pattern, grabs one frame and writes it by the extension, in any\n"
+	"case: .png as 8-bit sRGB, .jpg or .jpeg as 8-bit sRGB JPEG (quality 95), .pfm as\n"
+	"linear float. With a simulated feeder the next pearl of the\n"
 	"population is seated first (a real rig captures whatever is on the seat). The lights are\n"
 	"off again when it exits.\n"
 	"\n"
@@ -27,13 +28,6 @@ static const char capture_usage[] =
 	"  --gain G          analogue gain (default: that step's, else 1)\n"
 	"  --raw             do not apply the calibration's flat field\n"
 	"Exit: 0 done, 2 bad options/config, 3 the rig failed.\n";
-
-static bool ends_with(const char *s, const char *suffix)
-{
-	size_t n = strlen(s), m = strlen(suffix);
-
-	return n >= m && !strcasecmp(s + n - m, suffix);
-}
 
 int cmd_capture(int argc, char **argv)
 {
@@ -57,6 +51,7 @@ int cmd_capture(int argc, char **argv)
 	char err[1024], cache_buf[4096];
 	int c, ret, raw = 0, attempts = 0, exit_code = PEARLRIG_EXIT_OK;
 	unsigned parts = RIG_LIGHTS | RIG_CAMERA;
+	enum image_file_kind out_kind;
 
 	optind = 1;
 	while ((c = cli_getopt("capture", argc, argv, ":h", longopts)) != -1) {
@@ -95,6 +90,12 @@ int cmd_capture(int argc, char **argv)
 	if (!rig_path || !pattern_name || !out) {
 		cli_error("capture", "%s is required (see --help)",
 			  !rig_path ? "--rig FILE" : !pattern_name ? "--pattern NAME" : "--out FILE");
+		return PEARLRIG_EXIT_BAD_INPUT;
+	}
+	out_kind = image_file_kind(out);
+	if (out_kind == IMAGE_FILE_UNKNOWN) {
+		cli_error("capture", "--out %s: unknown image type (use .png, .jpg, .jpeg or .pfm)",
+			  out);
 		return PEARLRIG_EXIT_BAD_INPUT;
 	}
 	ret = station_load_config("capture", rig_path, &cfg);
@@ -148,7 +149,7 @@ int cmd_capture(int argc, char **argv)
 	}
 	if (!raw && rig.flat_field.pixels)
 		vision_apply_flat_field(&frame.rgb, &rig.flat_field);
-	if (ends_with(out, ".png"))
+	if (out_kind != IMAGE_FILE_PFM)
 		ret = image_write_8bit(&frame.rgb, out, err, sizeof(err));
 	else if ((ret = image_write_pfm(&frame.rgb, out)))
 		snprintf(err, sizeof(err), "%s: %s", out, strerror(-ret));

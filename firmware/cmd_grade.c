@@ -3,7 +3,6 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <strings.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -54,20 +53,6 @@ static int find_image(const char *dir, const char *pattern, char *path, size_t l
 			return 0;
 	}
 	return -ENOENT;
-}
-
-static int ends_with_pfm(const char *path)
-{
-	size_t n = strlen(path);
-
-	return n >= 4 && (!strcmp(path + n - 4, ".pfm") || !strcmp(path + n - 4, ".PFM"));
-}
-
-static int ends_with_jpeg(const char *path)
-{
-	const char *dot = strrchr(path, '.');
-
-	return dot && (!strcasecmp(dot, ".jpg") || !strcasecmp(dot, ".jpeg"));
 }
 
 /* The compression error of the JPEG file at path (jpeg_error_from_memory on its bytes);
@@ -242,7 +227,7 @@ int cmd_grade(int argc, char **argv)
 			exit_code = PEARLRIG_EXIT_BAD_INPUT;
 			goto out_free;
 		}
-		if (ends_with_pfm(path)) {
+		if (image_file_kind(path) == IMAGE_FILE_PFM) {
 			ret = image_read_pfm(&frames[i], path, err, sizeof(err));
 		} else {
 			ret = image_read_8bit(&frames[i], path, err, sizeof(err));
@@ -255,7 +240,7 @@ int cmd_grade(int argc, char **argv)
 		}
 		loaded = i + 1;
 		jpeg_ptrs[i] = NULL;
-		if (ends_with_jpeg(path)) {
+		if (image_file_kind(path) == IMAGE_FILE_JPEG) {
 			ret = read_jpeg_error(path, &jpeg[i], err, sizeof(err));
 			if (ret) {
 				cli_error("grade", "%s", err);

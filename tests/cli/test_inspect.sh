@@ -227,6 +227,15 @@ result "capture writes one PNG frame and leaves the lights off" $? "status $stat
 pr capture --rig "$rig" --pattern ring --out "$tmp/frame.pfm"
 [ "$status" -eq 0 ] && [ "$(head -c 2 "$tmp/frame.pfm")" = "PF" ]
 result "capture writes PFM" $?
+pr capture --rig "$rig" --pattern right --out "$tmp/frame.JPG"
+[ "$status" -eq 0 ] && [ "$(head -c 3 "$tmp/frame.JPG" | od -An -tx1 | tr -d ' ')" = "ffd8ff" ] &&
+	lights_off_last "$tmp/lights.log"
+result "capture --out X.JPG writes a JPEG (not PFM data) and leaves the lights off" $? \
+	"status $status; $(head -c 2 "$tmp/frame.JPG")"
+pr capture --rig "$rig" --pattern right --out "$tmp/frame.tiff"
+[ "$status" -eq 2 ] && grep -qF -- "$tmp/frame.tiff" "$tmp/err" && [ ! -e "$tmp/frame.tiff" ]
+result "capture --out with an unknown extension exits 2 naming the file, writes nothing" $? \
+	"status $status; $(cat "$tmp/err")"
 
 # --- calibration: diameters against the truth -----------------------------------------------
 
