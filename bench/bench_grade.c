@@ -25,7 +25,9 @@
  * and zone); BENCH_GRADE_SPOTS=1 also a line per true spot near the zone ("truthspot PEARL
  * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera).
  * BENCH_GRADE_NO_BATCH set: no two-core batch. BENCH_GRADE_DIGEST=1: a line per pearl with
- * the result's numbers in hexadecimal floating point (to check a speed change is bit for bit). */
+ * the result's numbers in hexadecimal floating point (to check a speed change is bit for bit).
+ * BENCH_GRADE_FIT="NAME=VALUE,..." sets the fitter's options (pearl_fit_options_parse: the
+ * names of struct pearl_fit_options, as a rig's [grading] keys), for `make chart-grade`. */
 #include <math.h>
 #include <omp.h>
 #include <stdio.h>
@@ -378,6 +380,7 @@ int main(int argc, char **argv)
 	char gt_err[512];
 	int have_gt, spots_print = getenv("BENCH_GRADE_SPOTS") != NULL;
 	struct pearl_fit_options fopt;
+	const char *fit_list = getenv("BENCH_GRADE_FIT");
 
 	if (count < 1 || count > MAXN) {
 		fprintf(stderr, "bench_grade: COUNT must be 1..%d\n", MAXN);
@@ -387,6 +390,14 @@ int main(int argc, char **argv)
 	if (!have_gt)
 		fprintf(stderr, "bench_grade: no surface classes (%s)\n", gt_err);
 	pearl_fit_options_default(&fopt);
+	if (fit_list) {
+		char why[256];
+
+		if (pearl_fit_options_parse(&fopt, fit_list, why, sizeof(why))) {
+			fprintf(stderr, "bench_grade: BENCH_GRADE_FIT: %s\n", why);
+			return 1;
+		}
+	}
 	sim_radiance_init(&scratch);
 	sim_geometry_default(&geom);
 	/* config/sim.ini's backlight panel on channel 4 (channels 0-3 the LEDs) */
@@ -468,7 +479,7 @@ int main(int argc, char **argv)
 		omp_set_num_threads(1);
 		c0 = thread_cpu_s();
 		w0 = bench_now_s();
-		if (pearl_fit(&rig, &bank, in, NULL, &r)) {
+		if (pearl_fit(&rig, &bank, in, &fopt, &r)) {
 			fprintf(stderr, "bench_grade: pearl %d: the fit failed\n", i);
 			return 1;
 		}
@@ -524,12 +535,13 @@ int main(int argc, char **argv)
 	for (int i = 0; i < nbatch; i++) {
 		struct pearl_fit_result r;
 
-		pearl_fit(&rig, &bank, &input[i], NULL, &r);
+		pearl_fit(&rig, &bank, &input[i], &fopt, &r);
 	}
 	batch_s = bench_now_s() - t0;
 
-	printf("grade fit: %d simulated pearls (config/sim.ini plan, 640 x 480, downsample 2), "
-	       "perturbation %s\n", count, perturb);
+	printf("grade fit: %d simulated pearls (config/sim.ini plan, 640 x 480, downsample %d), "
+	       "perturbation %s%s%s\n", count, fopt.downsample, perturb,
+	       fit_list ? ", fit options " : "", fit_list ? fit_list : "");
 	printf("  one core, per pearl              median %8.1f ms wall, %8.1f ms CPU (aim <= 150 ms)\n",
 	       1e3 * bench_median(wall, count), 1e3 * bench_median(cpu, count));
 	{

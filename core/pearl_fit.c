@@ -135,32 +135,6 @@ const char *pearl_fit_status_name(enum pearl_fit_status s)
 	return "?";
 }
 
-void pearl_fit_options_default(struct pearl_fit_options *opt)
-{
-	memset(opt, 0, sizeof(*opt));
-	opt->downsample = 2;
-	opt->max_evaluations = 60;
-	opt->starts = 2;
-	opt->residual_limit = 4;
-	opt->identifiable_rel = 0.25;
-	opt->saturated_limit = 0.6;
-	opt->focus_limit = 0.85;
-	opt->shape_tilt_limit_rad = 0.02;
-	opt->model_error_rel = 0.02;
-	opt->grain_kappa = GRAIN_KAPPA;
-	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
-	opt->grain_full_res = true;
-	opt->full_res_min_broadening = 0.05;
-	opt->drop_min_asymmetry = 0.0004;
-	opt->free_highlight = false;
-	opt->refine_geometry = true;
-	opt->fit_lean = true;
-	opt->grain_normals = true;
-	opt->zone_deg = 60;
-	opt->blemish_min_area_mm2 = 10;
-}
-
-
 static double now_s(void)
 {
 	struct timespec t;

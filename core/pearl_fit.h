@@ -142,6 +142,18 @@ struct pearl_fit_options {
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);
 
+/* Set the option of that name (a field's name above, any case) from text: a number in the
+ * option's range, 0 or 1 for a flag. Returns 0; -ENOENT (no such option), -EINVAL (a bad
+ * value); err says which and why. */
+int pearl_fit_option_set(struct pearl_fit_options *opt, const char *name, const char *value,
+			 char *err, size_t err_len);
+/* The i-th option's name (0, 1, ...), NULL past the last. */
+const char *pearl_fit_option_name(int i);
+/* "NAME=VALUE,NAME=VALUE ..." (commas or spaces between), each by pearl_fit_option_set.
+ * Returns 0 or -EINVAL (err says which). */
+int pearl_fit_options_parse(struct pearl_fit_options *opt, const char *list, char *err,
+			    size_t err_len);
+
 enum pearl_fit_param_id {
 	FIT_DIAMETER_MM,
 	FIT_ALBEDO_R,              /* diffuse albedo (body_rgb x diffuse_strength), linear RGB */

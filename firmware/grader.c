@@ -381,15 +381,7 @@ int grader_open(struct grader **out, const struct rig_config *cfg, const char *c
 		goto out_close;
 	}
 
-	pearl_fit_options_default(&g->fit_options);
-	if (gr->downsample > 0)
-		g->fit_options.downsample = gr->downsample;
-	if (gr->max_evaluations > 0)
-		g->fit_options.max_evaluations = gr->max_evaluations;
-	if (gr->starts > 0)
-		g->fit_options.starts = gr->starts;
-	if (gr->residual_limit > 0)
-		g->fit_options.residual_limit = gr->residual_limit;
+	g->fit_options = gr->fit;
 	if (cfg->grain_kappa > 0)
 		g->fit_options.grain_kappa = cfg->grain_kappa;
 	if (cfg->grain_kappa_sd > 0)

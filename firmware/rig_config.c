@@ -166,10 +166,6 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_GRADING, "nacre_periods", K_INT, F(grading.nacre_periods), 1, 100000, NULL },
 	{ SEC_GRADING, "responsivity_per_us", K_DOUBLE, F(grading.responsivity_per_us), 1e-12,
 	  1e6, NULL },
-	{ SEC_GRADING, "downsample", K_INT, F(grading.downsample), 1, 16, NULL },
-	{ SEC_GRADING, "max_evaluations", K_INT, F(grading.max_evaluations), 1, 100000, NULL },
-	{ SEC_GRADING, "starts", K_INT, F(grading.starts), 1, 64, NULL },
-	{ SEC_GRADING, "residual_limit", K_DOUBLE, F(grading.residual_limit), 0.01, 1e9, NULL },
 };
 
 #define KEY_COUNT (sizeof(rig_keys) / sizeof(rig_keys[0]))
@@ -902,6 +898,32 @@ static int apply_key(struct parse_file *pf, const struct rig_key *k, const char 
 	return fail_file(pf, "internal error at '%s'", name);
 }
 
+/* A [grading] key that is none of the grader's own: one of the fitter's options
+ * (pearl_fit_option_set), but not the grain's κ, which is the plan's ([plan]). */
+static int grading_fit_key(struct parse_file *pf, const char *name, const char *value)
+{
+	char why[256], known[1024] = "";
+	size_t n = 0;
+	int ret;
+
+	if (!strncasecmp(name, "grain_kappa", 11))
+		return fail_file(pf, "%s belongs in [plan]: the grain's kappa is the plan's", name);
+	ret = pearl_fit_option_set(&pf->ctx->cfg->grading.fit, name, value, why, sizeof(why));
+	if (!ret)
+		return 1;
+	if (ret != -ENOENT)
+		return fail_file(pf, "%s", why);
+	for (size_t i = 0; i < KEY_COUNT; i++)
+		if (rig_keys[i].section == SEC_GRADING && n < sizeof(known))
+			n += (size_t)snprintf(known + n, sizeof(known) - n, "%s%s", n ? ", " : "",
+					      rig_keys[i].name);
+	for (int i = 0; pearl_fit_option_name(i) && n < sizeof(known); i++)
+		if (strncmp(pearl_fit_option_name(i), "grain_kappa", 11))
+			n += (size_t)snprintf(known + n, sizeof(known) - n, ", %s",
+					      pearl_fit_option_name(i));
+	return fail_file(pf, "unknown key '%s' in [grading] (known: %s)", name, known);
+}
+
 static void strip_hash_comment(char *v)
 {
 	for (char *p = v; *p; p++) {
@@ -941,6 +963,8 @@ static int on_key(void *user, const char *section, const char *name, const char 
 	for (size_t i = 0; i < KEY_COUNT; i++)
 		if (rig_keys[i].section == sec && !strcasecmp(rig_keys[i].name, name))
 			k = &rig_keys[i];
+	if (!k && sec == SEC_GRADING)
+		return grading_fit_key(pf, name, value);
 	if (!k) {
 		char known[512] = "";
 		size_t n = 0;
@@ -1022,7 +1046,9 @@ void rig_config_default(struct rig_config *cfg)
 	cfg->measure_step = 0;
 	cfg->colour_step = 0;
 	/* [grading]: the fitter's nacre bank spans the sim population's default range with a
-	 * margin; the rest 0 = the defaults firmware/grader.c documents */
+	 * margin; the fitter's options its own defaults; the rest 0 = the defaults
+	 * firmware/grader.c documents */
+	pearl_fit_options_default(&cfg->grading.fit);
 	cfg->grading.aragonite_nm_min = 280;
 	cfg->grading.aragonite_nm_max = 440;
 	cfg->grading.aragonite_nm_step = 10;

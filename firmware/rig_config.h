@@ -56,6 +56,7 @@
 #include <stddef.h>
 
 #include "hal.h"
+#include "pearl_fit.h"
 #include "sim_world.h"
 
 #define RIG_PATH_LEN 1024
@@ -80,8 +81,9 @@ struct rig_grading {
 	double aragonite_nm_min, aragonite_nm_max, aragonite_nm_step;
 	int nacre_periods;
 	double responsivity_per_us;
-	int downsample, max_evaluations, starts;
-	double residual_limit;
+	/* the fitter's options: its defaults, then any [grading] key named as one of them
+	 * (pearl_fit_option_set; the grain's κ is [plan]'s) */
+	struct pearl_fit_options fit;
 };
 
 struct rig_config {

@@ -95,6 +95,64 @@ static void test_grain_kappa_keys(void **state)
 	expect_error_at("[plan]\ngrain_kappa_sd = -1\n", 2, "grain_kappa_sd");
 }
 
+/* [grading]'s fitter options (pearl_fit_option_set): the fitter's defaults unless given, each
+ * key read into its field, a bad value or an unknown key refused at its line, the grain's κ
+ * sent to [plan]. */
+static void test_grading_fit_options(void **state)
+{
+	struct pearl_fit_options def;
+
+	(void)state;
+	pearl_fit_options_default(&def);
+	assert_int_equal(load("# defaults\n"), 0);
+	assert_memory_equal(&cfg.grading.fit, &def, sizeof(def));
+	assert_int_equal(load("[grading]\ndownsample = 3\nmax_evaluations = 30\nstarts = 1\n"
+			      "residual_limit = 6.5\ngrain_full_res = 0\nFull_Res_Min_Broadening = 0\n"
+			      "grain_normals = 0\nfit_lean = 0\n"), 0);
+	assert_int_equal(cfg.grading.fit.downsample, 3);
+	assert_int_equal(cfg.grading.fit.max_evaluations, 30);
+	assert_int_equal(cfg.grading.fit.starts, 1);
+	assert_double_equal(cfg.grading.fit.residual_limit, 6.5, 0);
+	assert_false(cfg.grading.fit.grain_full_res);
+	assert_double_equal(cfg.grading.fit.full_res_min_broadening, 0, 0);
+	assert_false(cfg.grading.fit.grain_normals);
+	assert_false(cfg.grading.fit.fit_lean);
+	assert_true(cfg.grading.fit.refine_geometry); /* untouched: the default */
+	assert_double_equal(cfg.grading.fit.zone_deg, def.zone_deg, 0);
+	expect_error_at("[grading]\n\ndownsample = 0\n", 3, "downsample = 0 is outside [1, 16]");
+	expect_error_at("[grading]\nstarts = 1.5\n", 2, "not a whole number");
+	expect_error_at("[grading]\ngrain_full_res = yes\n", 2, "not 0 or 1");
+	expect_error_at("[grading]\nresidual_limit = 4x\n", 2, "residual_limit");
+	expect_error_at("[grading]\ngrain_kappa = 0.5\n", 2, "[plan]");
+	expect_error_at("[grading]\ndownsampling = 2\n", 2, "unknown key 'downsampling'");
+	assert_non_null(strstr(err, "table"));
+	assert_non_null(strstr(err, "grain_full_res"));
+	assert_null(strstr(err, "grain_kappa"));
+	expect_error_at("[grading]\ndownsample = 2\ndownsample = 3\n", 3, "set twice");
+}
+
+/* bench_grade's list form of the same options (pearl_fit_options_parse). */
+static void test_fit_options_list(void **state)
+{
+	struct pearl_fit_options o;
+
+	(void)state;
+	pearl_fit_options_default(&o);
+	assert_int_equal(pearl_fit_options_parse(&o, "downsample=4, grain_full_res=0 starts=1", err,
+						 sizeof(err)), 0);
+	assert_int_equal(o.downsample, 4);
+	assert_false(o.grain_full_res);
+	assert_int_equal(o.starts, 1);
+	assert_int_equal(pearl_fit_options_parse(&o, "grain_kappa=0.7", err, sizeof(err)), 0);
+	assert_double_equal(o.grain_kappa, 0.7, 0);
+	assert_int_equal(pearl_fit_options_parse(&o, "downsample", err, sizeof(err)), -EINVAL);
+	assert_non_null(strstr(err, "NAME=VALUE"));
+	assert_int_equal(pearl_fit_options_parse(&o, "nope=1", err, sizeof(err)), -EINVAL);
+	assert_non_null(strstr(err, "nope"));
+	assert_int_equal(pearl_fit_options_parse(&o, "starts=", err, sizeof(err)), -EINVAL);
+	assert_int_equal(o.starts, 1);
+}
+
 static void test_defaults(void **state)
 {
 	(void)state;
@@ -597,6 +655,8 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_defaults),
 		cmocka_unit_test(test_grain_kappa_keys),
+		cmocka_unit_test(test_grading_fit_options),
+		cmocka_unit_test(test_fit_options_list),
 		cmocka_unit_test(test_every_key),
 		cmocka_unit_test(test_active_low_one_value),
 		cmocka_unit_test(test_errors_name_the_line),
