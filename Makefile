@@ -87,7 +87,7 @@ RIG_TEST_BIN := $(foreach t,$(RIG_TEST_SRC),$(BUILD)/tests/$(basename $(notdir $
 BENCH_BIN := $(BENCH_SRC:bench/%.c=$(BUILD)/bench/%)
 PEARLRIG := $(BUILD)/pearlrig
 
-.PHONY: all deps test test-run run run-main bench bench-run chart clean install tests
+.PHONY: all deps test test-run run run-main bench bench-run chart chart-grade clean install tests
 .DEFAULT_GOAL := all
 # keep test and bench objects between runs
 .SECONDARY:
@@ -197,6 +197,14 @@ bench-run: $(PEARLRIG) $(BENCH_BIN)
 chart: $(PEARLRIG) $(BUILD)/bench/chart
 	$(BUILD)/bench/chart --out $(BUILD)/chart
 	gnuplot -e "dat='$(BUILD)/chart'; outdir='docs'" tools/chart.gp
+
+# The grader's speed against its accuracy (issue 6): bench_grade under each change of the
+# fitter's options in tools/chart-grade.sh (about 10 minutes a 40 pearls' setting row on
+# this machine), then docs/speed-accuracy-grade.png. Not part of test.
+chart-grade: $(BUILD)/bench/bench_grade
+	sh tools/chart-grade.sh $(BUILD)/bench/bench_grade $(BUILD)/chart $(or $(CHART_GRADE_COUNT),40) \
+		$(or $(CHART_GRADE_SEED),77)
+	gnuplot -e "dat='$(BUILD)/chart'; outdir='docs'" tools/chart-grade.gp
 
 install: $(PEARLRIG)
 	install -D -m 0755 $(PEARLRIG) $(DESTDIR)$(PREFIX)/bin/pearlrig
