@@ -14,8 +14,9 @@
  * q²/12 (the level: flat on the scale of q). The DCT is orthonormal, so coefficient errors
  * (independent) reach a pixel as Σ σ²_uv (a_u(x) a_v(y))², and the mean of a window of pixels
  * as Σ σ²_uv (mean of the basis over the window)² — not the pixel variance over the window's
- * size: a block's errors are correlated. The 8-bit roundings around the DCT and the sensor
- * noise a zero coefficient removed are in jpeg_error_window. */
+ * size: a block's errors are correlated. The 8-bit roundings around the DCT are in
+ * plane_terms, the sensor noise a zero coefficient removed in window_variance; a region's
+ * windows (jpeg_error_windows) make plane_terms once per block content and position. */
 #include "jpeg_error.h"
 
 #include <errno.h>
@@ -441,8 +442,41 @@ static double plane_white(const struct jpeg_error *e, int ci, int x, int y, int 
 	return s;
 }
 
-void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
-		       const double noise[3], int linear, double var[3])
+/* The part of plane ci's share of the window's variance that the sensor noise does not
+ * change: *pv its compression error in code² (the 8-bit roundings in), *pz the sum of the
+ * window's weights on the coefficients decoded as zero (plane_window), *flat whether every
+ * coefficient of the blocks it covers was zero */
+static void plane_terms(const struct jpeg_error *e, int ci, int x, int y, int ds, double *pv,
+			double *pz, int *flat)
+{
+	int sxy = e->step_x[ci] * e->step_y[ci];
+	double v, white, enc, px;
+
+	*flat = 1; /* every coefficient zero: a chroma plane exactly 128 (grey) */
+	v = plane_window(e, ci, x, y, ds, pz, flat);
+	/* the encoder's 8-bit YCbCr (a chroma sample the rounded mean of rounded pixels,
+	 * 1/12 (1 + 1/(sx sy)) code²) reaches only the coefficients kept: Σ_k non-zero of
+	 * the window's weights, its white noise's share less the zero part */
+	white = plane_white(e, ci, x, y, ds);
+	enc = (1.0 / 12) * (ci == 0 || sxy == 1 ? 1 : 1 + 1.0 / sxy);
+	px = 1.0 / ((double)ds * ds); /* white noise per pixel: its share */
+	v += enc * (white - *pz);
+	/* the decoder rounds each sample to 8 bits, of a value the encoder had as 8 bits: an
+	 * error well under half a code rounds back to none (jpeg_error_rounded), the window's
+	 * distinct samples independently */
+	v += (jpeg_error_rounded(v / white) - v / white) * white;
+	/* a subsampled plane's upsampling rounds again, on every pixel, unless it is a
+	 * constant 128 */
+	if (sxy > 1 && !*flat)
+		v += px / 12;
+	*pv = v;
+}
+
+/* The window's variance per RGB channel from each plane's plane_terms and the sensor noise
+ * (jpeg_error_window) */
+static void window_variance(const struct jpeg_error *e, int x, int y, int ds,
+			    const double pv[3], const double pz[3], const int flat[3],
+			    const double noise[3], int linear, double var[3])
 {
 	/* R, G, B from Y, Cb, Cr (JFIF): squared coefficients; and Y, Cb, Cr from R, G, B */
 	static const double m2[3][3] = {
@@ -455,7 +489,7 @@ void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
 		{ -0.168736, -0.331264, 0.5 },
 		{ 0.5, -0.418688, -0.081312 },
 	};
-	double pv[3] = { 0, 0, 0 }, pz[3] = { 0, 0, 0 }, nv[3] = { 0, 0, 0 };
+	double nv[3] = { 0, 0, 0 };
 	double slope[3] = { 1, 1, 1 };
 	int grey = 1;
 	double code_noise[3] = { 0, 0, 0 };
@@ -483,31 +517,7 @@ void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
 		 * subsampled plane's sample the mean of step_x × step_y pixels */
 		double sn = 0;
 
-		int flat = 1; /* every coefficient zero: a chroma plane exactly 128 (grey) */
-
-		pv[ci] = plane_window(e, ci, x, y, ds, &pz[ci], &flat);
-		grey &= ci == 0 || flat;
-		/* the encoder's 8-bit YCbCr (a chroma sample the rounded mean of rounded pixels,
-		 * 1/12 (1 + 1/(sx sy)) code²) reaches only the coefficients kept: Σ_k non-zero of
-		 * the window's weights, its white noise's share less the zero part */
-		{
-			double white = plane_white(e, ci, x, y, ds);
-			double enc = (1.0 / 12) * (ci == 0 || e->step_x[ci] * e->step_y[ci] == 1 ?
-							   1 : 1 + 1.0 / (e->step_x[ci] *
-									  e->step_y[ci]));
-
-			double px = 1.0 / ((double)ds * ds); /* white noise per pixel: its share */
-
-			pv[ci] += enc * (white - pz[ci]);
-			/* the decoder rounds each sample to 8 bits, of a value the encoder had as 8
-			 * bits: an error well under half a code rounds back to none
-			 * (jpeg_error_rounded), the window's distinct samples independently */
-			pv[ci] += (jpeg_error_rounded(pv[ci] / white) - pv[ci] / white) * white;
-			/* a subsampled plane's upsampling rounds again, on every pixel, unless
-			 * it is a constant 128 */
-			if (e->step_x[ci] * e->step_y[ci] > 1 && !flat)
-				pv[ci] += px / 12;
-		}
+		grey &= ci == 0 || flat[ci];
 		for (int c = 0; c < 3; c++)
 			sn += (e->components == 1 ? (c == 1) : fwd[ci][c] * fwd[ci][c]) *
 			      code_noise[c];
@@ -532,4 +542,147 @@ void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
 		/* never below the noise model alone */
 		var[c] = v > 0 ? v : 0;
 	}
+}
+
+void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
+		       const double noise[3], int linear, double var[3])
+{
+	double pv[3] = { 0, 0, 0 }, pz[3] = { 0, 0, 0 };
+	int flat[3] = { 1, 1, 1 };
+
+	for (int ci = 0; ci < e->components; ci++)
+		plane_terms(e, ci, x, y, ds, &pv[ci], &pz[ci], &flat[ci]);
+	window_variance(e, x, y, ds, pv, pz, flat, noise, linear, var);
+}
+
+void jpeg_error_windows_free(struct jpeg_error_windows *w)
+{
+	if (!w)
+		return;
+	for (int ci = 0; ci < 3; ci++) {
+		struct jpeg_error_plane_memo *m = &w->plane[ci];
+
+		free(m->block_class);
+		free(m->hash);
+		free(m->class_block);
+		free(m->terms);
+		free(m->state);
+	}
+	memset(w, 0, sizeof(*w));
+}
+
+void jpeg_error_windows_init(struct jpeg_error_windows *w, const struct jpeg_error *e, int ds,
+			     int x, int y, int width, int height)
+{
+	memset(w, 0, sizeof(*w));
+	w->e = e;
+	w->ds = ds;
+	if ((ds != 1 && ds != 2 && ds != 4 && ds != 8) || x < 0 || y < 0 || width <= 0 ||
+	    height <= 0)
+		return;
+	for (int ci = 0; ci < e->components; ci++) {
+		struct jpeg_error_plane_memo *m = &w->plane[ci];
+		int sx = e->step_x[ci], sy = e->step_y[ci];
+		size_t blocks, hsize = 1;
+
+		/* a window at a multiple of ds lies within one block and, when smaller than a
+		 * sample, within one sample: steps that are powers of 2 */
+		if (sx <= 0 || sy <= 0 || (sx & (sx - 1)) || (sy & (sy - 1)))
+			goto fail;
+		m->bx0 = x / sx / 8;
+		m->by0 = y / sy / 8;
+		m->bw = (x + width - 1) / sx / 8 - m->bx0 + 1;
+		m->bh = (y + height - 1) / sy / 8 - m->by0 + 1;
+		/* a window's position in its block: by sample where the window is within one */
+		m->gx = ds > sx ? ds : sx;
+		m->gy = ds > sy ? ds : sy;
+		m->nx = 8 * sx / m->gx;
+		m->npos = m->nx * (8 * sy / m->gy);
+		blocks = (size_t)m->bw * m->bh;
+		while (hsize < 2 * blocks)
+			hsize *= 2;
+		m->hash_mask = (int)hsize - 1;
+		m->block_class = malloc(blocks * sizeof(int));
+		m->hash = malloc(hsize * sizeof(int));
+		m->class_block = malloc(blocks * sizeof(int));
+		m->terms = malloc(blocks * m->npos * 2 * sizeof(double));
+		m->state = calloc(blocks * m->npos, 1);
+		if (!m->block_class || !m->hash || !m->class_block || !m->terms || !m->state)
+			goto fail;
+		memset(m->block_class, 0xff, blocks * sizeof(int));
+		memset(m->hash, 0xff, hsize * sizeof(int));
+	}
+	w->ready = 1;
+	return;
+fail:
+	jpeg_error_windows_free(w);
+	w->e = e;
+	w->ds = ds;
+}
+
+/* The class of plane ci's block (bx, by) of the region: the first block seen with its zero
+ * mask and coefficient variances */
+static int block_class(const struct jpeg_error *e, int ci, struct jpeg_error_plane_memo *m,
+		       int bx, int by)
+{
+	int *c = &m->block_class[(size_t)(by - m->by0) * m->bw + (bx - m->bx0)];
+	int b = by * e->blocks_w[ci] + bx;
+	uint64_t zm = e->zero_mask[ci][b];
+	const float *v = e->coef_var[ci] + (size_t)b * 64;
+	size_t h;
+
+	if (*c >= 0)
+		return *c;
+	h = (size_t)((zm * 0x9e3779b97f4a7c15u) >> 32) & (size_t)m->hash_mask;
+	for (;; h = (h + 1) & (size_t)m->hash_mask) {
+		int k = m->hash[h];
+
+		if (k < 0) {
+			k = m->classes++;
+			m->hash[h] = k;
+			m->class_block[k] = b;
+			return *c = k;
+		}
+		if (e->zero_mask[ci][m->class_block[k]] == zm &&
+		    !memcmp(e->coef_var[ci] + (size_t)m->class_block[k] * 64, v,
+			    64 * sizeof(float)))
+			return *c = k;
+	}
+}
+
+void jpeg_error_windows_get(struct jpeg_error_windows *w, int x, int y, const double noise[3],
+			    int linear, double var[3])
+{
+	const struct jpeg_error *e = w->e;
+	int ds = w->ds;
+	double pv[3] = { 0, 0, 0 }, pz[3] = { 0, 0, 0 };
+	int flat[3] = { 1, 1, 1 };
+
+	if (!w->ready || x % ds || y % ds) {
+		jpeg_error_window(e, x, y, ds, noise, linear, var);
+		return;
+	}
+	for (int ci = 0; ci < e->components; ci++) {
+		struct jpeg_error_plane_memo *m = &w->plane[ci];
+		int sx = e->step_x[ci], sy = e->step_y[ci];
+		int bx = x / sx / 8, by = y / sy / 8;
+		size_t at;
+
+		if (bx < m->bx0 || by < m->by0 || bx >= m->bx0 + m->bw || by >= m->by0 + m->bh ||
+		    bx >= e->blocks_w[ci] || by >= e->blocks_h[ci]) {
+			plane_terms(e, ci, x, y, ds, &pv[ci], &pz[ci], &flat[ci]);
+			continue;
+		}
+		at = (size_t)block_class(e, ci, m, bx, by) * m->npos +
+		     (size_t)(x % (8 * sx) / m->gx + m->nx * (y % (8 * sy) / m->gy));
+		if (!m->state[at]) {
+			plane_terms(e, ci, x, y, ds, &m->terms[2 * at], &m->terms[2 * at + 1],
+				    &flat[ci]);
+			m->state[at] = (unsigned char)(1 + flat[ci]);
+		}
+		pv[ci] = m->terms[2 * at];
+		pz[ci] = m->terms[2 * at + 1];
+		flat[ci] = m->state[at] - 1;
+	}
+	window_variance(e, x, y, ds, pv, pz, flat, noise, linear, var);
 }

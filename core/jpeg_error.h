@@ -44,6 +44,39 @@ void jpeg_error_free(struct jpeg_error *e);
 void jpeg_error_window(const struct jpeg_error *e, int x, int y, int ds,
 		       const double noise[3], int linear, double var[3]);
 
+/* jpeg_error_window for the many windows of one region at one ds, each plane's part the
+ * sensor noise does not change (its coefficient sums and roundings) made once per block of
+ * like content (the same zero mask and coefficient variances) and window position in it,
+ * the rest per window: the same results, bit for bit. For ds 1, 2, 4 or 8 and windows at
+ * multiples of ds; any other window is made afresh. The caller's own (one thread; e must
+ * outlive it). */
+struct jpeg_error_plane_memo {
+	int bx0, by0, bw, bh;  /* the region's blocks of the plane */
+	int gx, gy, nx, npos;  /* pixels a window position, positions a row, a block */
+	int classes, hash_mask;
+	int *block_class;      /* per region block its class, −1 not yet seen */
+	int *hash;             /* the classes by zero mask (open addressing), −1 empty */
+	int *class_block;      /* a block of each class (its index in the plane) */
+	double *terms;         /* per class and position: the plane's variance, zero weight */
+	unsigned char *state;  /* per class and position: 0 not made, else 1 + flat */
+};
+
+struct jpeg_error_windows {
+	const struct jpeg_error *e;
+	int ds, ready;
+	struct jpeg_error_plane_memo plane[3];
+};
+
+/* For the windows of e at ds within the width × height full-resolution pixels from (x, y)
+ * (any window outside it is made afresh). Without the memory the windows are all made
+ * afresh: the same results. */
+void jpeg_error_windows_init(struct jpeg_error_windows *w, const struct jpeg_error *e, int ds,
+			     int x, int y, int width, int height);
+/* jpeg_error_window(w->e, x, y, w->ds, noise, linear, var) */
+void jpeg_error_windows_get(struct jpeg_error_windows *w, int x, int y, const double noise[3],
+			    int linear, double var[3]);
+void jpeg_error_windows_free(struct jpeg_error_windows *w);
+
 /* The 8-point orthonormal DCT-II basis a_u(x) = c(u)/2 cos((2x + 1) u π / 16), c(0) = 1/√2,
  * else 1: the JPEG DCT's, whose 2-D basis is a_u(x) a_v(y). */
 double jpeg_error_basis(int u, int x);

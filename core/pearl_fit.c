@@ -519,7 +519,12 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 		float *y = f->y + (size_t)p * f->npx * 3;
 		float *w = f->w ? f->w + (size_t)p * f->npx * 3 : NULL;
 		const struct jpeg_error *je = in->jpeg_error[f->pat[p]];
+		/* the JPEG's window sums, made once per block content and position */
+		struct jpeg_error_windows jw;
 
+		if (w && je)
+			jpeg_error_windows_init(&jw, je, ds, f->x0 * ds, f->y0 * ds, f->cw * ds,
+						f->ch * ds);
 		for (int j = 0; j < f->ch; j++)
 			for (int i = 0; i < f->cw; i++) {
 				size_t o = ((size_t)j * f->cw + i) * 3;
@@ -543,8 +548,8 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 					for (int c = 0; c < 3; c++)
 						sn[c] = ds * ds * (f->vg * fmax(sum[c] * inv, 0) +
 								   f->vf);
-					jpeg_error_window(je, (f->x0 + i) * ds, (f->y0 + j) * ds,
-							  ds, sn, 1, xv);
+					jpeg_error_windows_get(&jw, (f->x0 + i) * ds,
+							       (f->y0 + j) * ds, sn, 1, xv);
 				}
 				/* (xv 0 without a JPEG: the noise model's variance + 0 is itself) */
 				for (int c = 0; c < 3; c++) {
@@ -557,6 +562,8 @@ static void reduce_frames(struct fit *f, const struct pearl_fit_input *in)
 									  f->vf + xv[c]));
 				}
 			}
+		if (w && je)
+			jpeg_error_windows_free(&jw);
 	}
 }
 

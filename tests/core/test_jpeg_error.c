@@ -1,6 +1,7 @@
 /* JPEG's compression error (core/jpeg_error.c): the DCT basis and the bin moments against
  * their closed forms, the estimate against the measured error of known images encoded at
- * qualities 50, 85 and 95, and unreadable data. */
+ * qualities 50, 85 and 95, the memo of a region's windows (jpeg_error_windows) against the
+ * window's variance made directly from the model, and unreadable data. */
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -14,6 +15,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include <jpeglib.h>
 
 #include "image_cv.h"
 #include "jpeg_error.h"
@@ -240,6 +243,250 @@ static void test_estimate_against_measurement(void **state)
 				assert_true(ratio[s][k][i] > 1 / FACTOR && ratio[s][k][i] < FACTOR);
 }
 
+/* A JPEG of the w × h image px (comps 1: grey, 3: RGB) with libjpeg's defaults at quality,
+ * the luma's sampling factors hs × vs (the chroma's 1 × 1); malloc'd, *len its size */
+static unsigned char *encode_jpeg(const unsigned char *px, int w, int h, int comps, int hs,
+				  int vs, int quality, size_t *len)
+{
+	struct jpeg_compress_struct c;
+	struct jpeg_error_mgr jerr;
+	unsigned char *out = NULL;
+	unsigned long n = 0;
+
+	c.err = jpeg_std_error(&jerr);
+	jpeg_create_compress(&c);
+	jpeg_mem_dest(&c, &out, &n);
+	c.image_width = (JDIMENSION)w;
+	c.image_height = (JDIMENSION)h;
+	c.input_components = comps;
+	c.in_color_space = comps == 1 ? JCS_GRAYSCALE : JCS_RGB;
+	jpeg_set_defaults(&c);
+	jpeg_set_quality(&c, quality, TRUE);
+	if (comps == 3) {
+		c.comp_info[0].h_samp_factor = hs;
+		c.comp_info[0].v_samp_factor = vs;
+		for (int k = 1; k < 3; k++)
+			c.comp_info[k].h_samp_factor = c.comp_info[k].v_samp_factor = 1;
+	}
+	jpeg_start_compress(&c, TRUE);
+	while (c.next_scanline < c.image_height) {
+		JSAMPROW row = (JSAMPROW)(px + (size_t)c.next_scanline * w * comps);
+
+		jpeg_write_scanlines(&c, &row, 1);
+	}
+	jpeg_finish_compress(&c);
+	jpeg_destroy_compress(&c);
+	*len = n;
+	return out;
+}
+
+/* The window's variance made directly from the model (docs/model.md, "JPEG's compression
+ * error"), coefficient by coefficient: each coefficient's weight the mean of its 2-D basis
+ * function over the window's pixels. *scale: the magnitude of the terms summed (for the
+ * tolerance). */
+static void direct_window(const struct jpeg_error *e, int x, int y, int ds, const double *noise,
+			  int linear, double var[3], double *scale)
+{
+	/* JFIF: R, G, B from Y, Cb, Cr; and Y, Cb, Cr from R, G, B */
+	static const double rgb[3][3] = { { 1, 0, 1.402 }, { 1, -0.344136, -0.714136 },
+					  { 1, 1.772, 0 } };
+	static const double ycc[3][3] = { { 0.299, 0.587, 0.114 },
+					  { -0.168736, -0.331264, 0.5 },
+					  { 0.5, -0.418688, -0.081312 } };
+	double n = (double)ds * ds, slope[3] = { 1, 1, 1 }, pv[3] = { 0 }, nv[3] = { 0 };
+	int grey = 1;
+
+	for (int c = 0; linear && c < 3; c++) {
+		double s = 0;
+
+		for (int j = y; j < y + ds; j++)
+			for (int i = x; i < x + ds; i++) {
+				size_t at = (size_t)j * e->width + i;
+
+				s += e->slope[at * 3 + c] *
+				     (e->gain ? e->gain[at * e->gain_channels +
+							(e->gain_channels == 1 ? 0 : c)] : 1.0);
+			}
+		slope[c] = s / n;
+	}
+	*scale = 0;
+	for (int ci = 0; ci < e->components; ci++) {
+		int sx = e->step_x[ci], sy = e->step_y[ci], flat = 1;
+		double v = 0, z = 0, white = 0, sn = 0, r;
+
+		/* the blocks the window touches, each coefficient's weight over its pixels */
+		for (int by = y / sy / 8; by <= (y + ds - 1) / sy / 8; by++)
+			for (int bx = x / sx / 8; bx <= (x + ds - 1) / sx / 8; bx++) {
+				size_t b = (size_t)by * e->blocks_w[ci] + bx;
+
+				flat &= e->zero_mask[ci][b] == ~(uint64_t)0;
+				for (int k = 0; k < 64; k++) {
+					double wk = 0;
+
+					for (int j = y; j < y + ds; j++)
+						for (int i = x; i < x + ds; i++)
+							if (i / sx / 8 == bx && j / sy / 8 == by)
+								wk += jpeg_error_basis(k % 8, i / sx) *
+								      jpeg_error_basis(k / 8, j / sy);
+					wk /= n;
+					v += e->coef_var[ci][b * 64 + k] * wk * wk;
+					if (e->zero_mask[ci][b] >> k & 1)
+						z += wk * wk;
+				}
+			}
+		/* white noise of 1 per plane sample: Σ (the sample's share of the window)² */
+		for (int sj = y / sy; sj <= (y + ds - 1) / sy; sj++)
+			for (int si = x / sx; si <= (x + ds - 1) / sx; si++) {
+				int cnt = 0;
+
+				for (int j = y; j < y + ds; j++)
+					for (int i = x; i < x + ds; i++)
+						cnt += i / sx == si && j / sy == sj;
+				white += (cnt / n) * (cnt / n);
+			}
+		v += (ci == 0 || sx * sy == 1 ? 1.0 : 1.0 + 1.0 / (sx * sy)) / 12 * (white - z);
+		r = jpeg_error_rounded(v / white) * white;
+		*scale += fabs(v) + fabs(r);
+		v = r;
+		if (sx * sy > 1 && !flat)
+			v += 1 / (12 * n);
+		pv[ci] = v;
+		grey &= ci == 0 || flat;
+		for (int c = 0; noise && c < 3; c++)
+			sn += (e->components == 1 ? c == 1 : ycc[ci][c] * ycc[ci][c]) *
+			      (slope[c] > 0 ? noise[c] / (slope[c] * slope[c]) : 0);
+		nv[ci] = 2 * sn / (sx * sy) * z;
+		*scale += fabs(nv[ci]);
+	}
+	for (int c = 0; c < 3; c++) {
+		double v = 0, vn = 0;
+
+		for (int ci = 0; ci < e->components; ci++) {
+			double m = e->components == 1 ? 1 : rgb[c][ci] * rgb[c][ci];
+
+			v += m * pv[ci];
+			vn += m * nv[ci];
+		}
+		if (e->components == 3 && !grey)
+			v += 1 / (12 * n);
+		v = (v - vn) * slope[c] * slope[c];
+		var[c] = v > 0 ? v : 0;
+	}
+	*scale *= 4 * (slope[0] * slope[0] + slope[1] * slope[1] + slope[2] * slope[2]);
+}
+
+#define MW 120
+#define MH 88
+
+/* jpeg_error_windows against jpeg_error_window (bit for bit) and against direct_window
+ * (within rounding) on random windows of a random region, at ds 1, 2 and 4, random sensor
+ * noise (none too), code² and linear (with a gain), for grey, 4:4:4, 4:2:2 and 4:2:0 JPEGs
+ * of a disc on a dark ramp with grain (blocks alike in the background, unlike on the disc).
+ * Windows outside the region, or not at a multiple of ds, are made afresh. */
+static void test_windows_memo(void **state)
+{
+	static const int kinds[4][3] = { { 1, 1, 1 }, { 3, 1, 1 }, { 3, 2, 1 }, { 3, 2, 2 } };
+	static unsigned char px[MW * MH * 3];
+	static float gain[MW * MH];
+	struct rng r;
+	long same = 0, close = 0;
+
+	(void)state;
+	rng_stream(&r, 41, 0);
+	for (int i = 0; i < MW * MH; i++)
+		gain[i] = (float)(0.8 + 0.4 * rng_uniform(&r));
+	for (int k = 0; k < 4; k++) {
+		int comps = kinds[k][0];
+		unsigned char *jpeg;
+		size_t len;
+		struct jpeg_error e;
+		char err[256];
+
+		for (int y = 0; y < MH; y++)
+			for (int x = 0; x < MW; x++) {
+				double dx = x - 70.5, dy = y - 40.2, rr = dx * dx + dy * dy;
+				double v = rr < 900 ? 60 + 150 * sqrt(1 - rr / 900) +
+							      12 * (rng_uniform(&r) - 0.5) :
+						      12 + 0.05 * x;
+
+				for (int c = 0; c < comps; c++)
+					px[((size_t)y * MW + x) * comps + c] =
+						(unsigned char)lround(fmin(255, v * (1 - 0.2 * c)));
+			}
+		jpeg = encode_jpeg(px, MW, MH, comps, kinds[k][1], kinds[k][2], 75, &len);
+		assert_non_null(jpeg);
+		assert_int_equal(jpeg_error_from_memory(jpeg, len, &e, err, sizeof(err)), 0);
+		assert_int_equal(e.components, comps);
+		assert_int_equal(e.step_x[comps - 1], kinds[k][1]);
+		assert_int_equal(e.step_y[comps - 1], kinds[k][2]);
+		for (int ds = 1; ds <= 4; ds *= 2)
+			for (int trial = 0; trial < 3; trial++) {
+				struct jpeg_error_windows w;
+				int rw = ds * (4 + (int)(rng_uniform(&r) * (MW / ds - 4)));
+				int rh = ds * (4 + (int)(rng_uniform(&r) * (MH / ds - 4)));
+				int rx = ds * (int)(rng_uniform(&r) * ((MW - rw) / ds + 1));
+				int ry = ds * (int)(rng_uniform(&r) * ((MH - rh) / ds + 1));
+				int classes = 0, blocks = 0;
+
+				e.gain = trial == 2 ? gain : NULL;
+				e.gain_channels = 1;
+				jpeg_error_windows_init(&w, &e, ds, rx, ry, rw, rh);
+				assert_true(w.ready);
+				for (int i = 0; i < 1500; i++) {
+					/* most in the region, at multiples of ds; some anywhere */
+					int any = i % 10 == 9;
+					int x = any ? (int)(rng_uniform(&r) * (MW - ds + 1)) :
+						      rx + ds * (int)(rng_uniform(&r) * (rw / ds));
+					int y = any ? (int)(rng_uniform(&r) * (MH - ds + 1)) :
+						      ry + ds * (int)(rng_uniform(&r) * (rh / ds));
+					double sn[3], a[3], b[3], d[3], scale;
+					int linear = trial > 0;
+					const double *noise = i % 7 == 3 ? NULL : sn;
+
+					for (int c = 0; c < 3; c++)
+						sn[c] = rng_uniform(&r) *
+							(linear ? 4e-5 : 4.0) * (i % 2 ? 1 : 0.01);
+					jpeg_error_windows_get(&w, x, y, noise, linear, a);
+					jpeg_error_window(&e, x, y, ds, noise, linear, b);
+					direct_window(&e, x, y, ds, noise, linear, d, &scale);
+					assert_memory_equal(a, b, sizeof(a));
+					for (int c = 0; c < 3; c++) {
+						if (!(fabs(a[c] - d[c]) <= 1e-12 * scale))
+							fail_msg("kind %d ds %d (%d, %d) channel %d: "
+								 "%.17g, directly %.17g", k, ds, x, y,
+								 c, a[c], d[c]);
+						same += a[c] == d[c];
+						close++;
+					}
+				}
+				for (int ci = 0; ci < comps; ci++) {
+					classes += w.plane[ci].classes;
+					blocks += w.plane[ci].bw * w.plane[ci].bh;
+				}
+				assert_true(classes > 0 && classes <= blocks);
+				jpeg_error_windows_free(&w);
+				assert_false(w.ready);
+			}
+		/* a ds the memo does not take: every window made afresh, the same */
+		{
+			struct jpeg_error_windows w;
+			double a[3], b[3];
+			const double sn[3] = { 0.5, 0.7, 0.2 };
+
+			jpeg_error_windows_init(&w, &e, 3, 0, 0, MW, MH);
+			assert_false(w.ready);
+			jpeg_error_windows_get(&w, 9, 6, sn, 0, a);
+			jpeg_error_window(&e, 9, 6, 3, sn, 0, b);
+			assert_memory_equal(a, b, sizeof(a));
+			jpeg_error_windows_free(&w);
+		}
+		jpeg_error_free(&e);
+		free(jpeg);
+	}
+	print_message("# jpeg_error_windows: %ld values, %ld equal to the direct sum's\n", close,
+		      same);
+}
+
 static void test_unreadable_data(void **state)
 {
 	unsigned char rgb[16 * 16 * 3], *jpeg = NULL;
@@ -272,6 +519,7 @@ int main(void)
 		cmocka_unit_test(test_basis_orthonormal),
 		cmocka_unit_test(test_bin_moments),
 		cmocka_unit_test(test_estimate_against_measurement),
+		cmocka_unit_test(test_windows_memo),
 		cmocka_unit_test(test_unreadable_data),
 	};
 
