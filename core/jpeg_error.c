@@ -442,34 +442,44 @@ static double plane_white(const struct jpeg_error *e, int ci, int x, int y, int 
 	return s;
 }
 
-/* The part of plane ci's share of the window's variance that the sensor noise does not
- * change: *pv its compression error in code² (the 8-bit roundings in), *pz the sum of the
- * window's weights on the coefficients decoded as zero (plane_window), *flat whether every
- * coefficient of the blocks it covers was zero */
-static void plane_terms(const struct jpeg_error *e, int ci, int x, int y, int ds, double *pv,
-			double *pz, int *flat)
+/* The rest of plane ci's share of the window's variance that the sensor noise does not
+ * change, from plane_window's sum v and zero weight z: its compression error in code² with
+ * the 8-bit roundings */
+static double plane_finish(const struct jpeg_error *e, int ci, int x, int y, int ds, double v,
+			   double z, int flat)
 {
 	int sxy = e->step_x[ci] * e->step_y[ci];
-	double v, white, enc, px;
-
-	*flat = 1; /* every coefficient zero: a chroma plane exactly 128 (grey) */
-	v = plane_window(e, ci, x, y, ds, pz, flat);
 	/* the encoder's 8-bit YCbCr (a chroma sample the rounded mean of rounded pixels,
 	 * 1/12 (1 + 1/(sx sy)) code²) reaches only the coefficients kept: Σ_k non-zero of
 	 * the window's weights, its white noise's share less the zero part */
-	white = plane_white(e, ci, x, y, ds);
-	enc = (1.0 / 12) * (ci == 0 || sxy == 1 ? 1 : 1 + 1.0 / sxy);
-	px = 1.0 / ((double)ds * ds); /* white noise per pixel: its share */
-	v += enc * (white - *pz);
+	double white = plane_white(e, ci, x, y, ds);
+	double enc = (1.0 / 12) * (ci == 0 || sxy == 1 ? 1 : 1 + 1.0 / sxy);
+	double px = 1.0 / ((double)ds * ds); /* white noise per pixel: its share */
+
+	v += enc * (white - z);
 	/* the decoder rounds each sample to 8 bits, of a value the encoder had as 8 bits: an
 	 * error well under half a code rounds back to none (jpeg_error_rounded), the window's
 	 * distinct samples independently */
 	v += (jpeg_error_rounded(v / white) - v / white) * white;
 	/* a subsampled plane's upsampling rounds again, on every pixel, unless it is a
 	 * constant 128 */
-	if (sxy > 1 && !*flat)
+	if (sxy > 1 && !flat)
 		v += px / 12;
-	*pv = v;
+	return v;
+}
+
+/* The part of plane ci's share of the window's variance that the sensor noise does not
+ * change: *pv its compression error in code² (plane_finish), *pz the sum of the window's
+ * weights on the coefficients decoded as zero (plane_window), *flat whether every
+ * coefficient of the blocks it covers was zero */
+static void plane_terms(const struct jpeg_error *e, int ci, int x, int y, int ds, double *pv,
+			double *pz, int *flat)
+{
+	double v;
+
+	*flat = 1; /* every coefficient zero: a chroma plane exactly 128 (grey) */
+	v = plane_window(e, ci, x, y, ds, pz, flat);
+	*pv = plane_finish(e, ci, x, y, ds, v, *pz, *flat);
 }
 
 /* The window's variance per RGB channel from each plane's plane_terms and the sensor noise
@@ -598,6 +608,26 @@ void jpeg_error_windows_init(struct jpeg_error_windows *w, const struct jpeg_err
 		m->gy = ds > sy ? ds : sy;
 		m->nx = 8 * sx / m->gx;
 		m->npos = m->nx * (8 * sy / m->gy);
+		/* plane_window's sums of the basis over a window's columns (squared) and rows
+		 * (over the window's size), at each position in the block */
+		for (int i = 0; i < m->nx; i++) {
+			double asum[8] = { 0 };
+
+			for (int p = 0; p < ds; p++)
+				for (int u = 0; u < 8; u++)
+					asum[u] += basis[u][(i * m->gx + p) / sx];
+			for (int u = 0; u < 8; u++)
+				m->a2[i][u] = asum[u] * asum[u];
+		}
+		for (int j = 0; j < m->npos / m->nx; j++) {
+			double bsum[8] = { 0 };
+
+			for (int p = 0; p < ds; p++)
+				for (int v = 0; v < 8; v++)
+					bsum[v] += basis[v][(j * m->gy + p) / sy];
+			for (int v = 0; v < 8; v++)
+				m->bv[j][v] = bsum[v] * (1.0 / ((double)ds * ds));
+		}
 		blocks = (size_t)m->bw * m->bh;
 		while (hsize < 2 * blocks)
 			hsize *= 2;
@@ -618,6 +648,43 @@ fail:
 	jpeg_error_windows_free(w);
 	w->e = e;
 	w->ds = ds;
+}
+
+/* plane_window's sum and zero weight at every position of a block of coefficient variances
+ * s and zero mask zm, into t (per position: the two), in plane_window's order: a row's sum
+ * over the columns made once for all the positions in that column */
+static void class_sums(const struct jpeg_error_plane_memo *m, const float *s, uint64_t zm,
+		       double *t)
+{
+	double row[8][8], zrow[8][8];
+
+	for (int v = 0; v < 8; v++)
+		for (int i = 0; i < m->nx; i++) {
+			double r = 0, zr = 0;
+
+			for (int u = 0; u < 8; u++) {
+				double a2 = m->a2[i][u];
+
+				r += s[v * 8 + u] * a2;
+				if (zm >> (v * 8 + u) & 1)
+					zr += a2;
+			}
+			row[v][i] = r;
+			zrow[v][i] = zr;
+		}
+	for (int at = 0; at < m->npos; at++) {
+		int i = at % m->nx, j = at / m->nx;
+		double var = 0, z = 0;
+
+		for (int v = 0; v < 8; v++) {
+			double bv = m->bv[j][v];
+
+			var += row[v][i] * bv * bv;
+			z += zrow[v][i] * bv * bv;
+		}
+		t[2 * at] = var;
+		t[2 * at + 1] = z;
+	}
 }
 
 /* The class of plane ci's block (bx, by) of the region: the first block seen with its zero
@@ -641,6 +708,7 @@ static int block_class(const struct jpeg_error *e, int ci, struct jpeg_error_pla
 			k = m->classes++;
 			m->hash[h] = k;
 			m->class_block[k] = b;
+			class_sums(m, v, zm, m->terms + (size_t)k * m->npos * 2);
 			return *c = k;
 		}
 		if (e->zero_mask[ci][m->class_block[k]] == zm &&
@@ -676,9 +744,11 @@ void jpeg_error_windows_get(struct jpeg_error_windows *w, int x, int y, const do
 		at = (size_t)block_class(e, ci, m, bx, by) * m->npos +
 		     (size_t)(x % (8 * sx) / m->gx + m->nx * (y % (8 * sy) / m->gy));
 		if (!m->state[at]) {
-			plane_terms(e, ci, x, y, ds, &m->terms[2 * at], &m->terms[2 * at + 1],
-				    &flat[ci]);
-			m->state[at] = (unsigned char)(1 + flat[ci]);
+			int f = e->zero_mask[ci][(size_t)by * e->blocks_w[ci] + bx] == ~(uint64_t)0;
+
+			m->terms[2 * at] = plane_finish(e, ci, x, y, ds, m->terms[2 * at],
+							m->terms[2 * at + 1], f);
+			m->state[at] = (unsigned char)(1 + f);
 		}
 		pv[ci] = m->terms[2 * at];
 		pz[ci] = m->terms[2 * at + 1];

@@ -58,7 +58,8 @@ struct jpeg_error_plane_memo {
 	int *hash;             /* the classes by zero mask (open addressing), −1 empty */
 	int *class_block;      /* a block of each class (its index in the plane) */
 	double *terms;         /* per class and position: the plane's variance, zero weight */
-	unsigned char *state;  /* per class and position: 0 not made, else 1 + flat */
+	unsigned char *state;  /* per class and position: 0 the sums alone, else 1 + flat */
+	double a2[8][8], bv[8][8]; /* per position the basis' column sums², row means */
 };
 
 struct jpeg_error_windows {
