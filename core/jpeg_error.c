@@ -141,7 +141,10 @@ static int decode_slope(const void *data, size_t len, struct jpeg_error *e, char
 	struct jerr_mgr jerr;
 	unsigned char *volatile row = NULL;
 	volatile int ret = 0;
+	float slope[256]; /* srgb_slope of each code */
 
+	for (int k = 0; k < 256; k++)
+		slope[k] = srgb_slope(k);
 	jerr_init(&cinfo, &jerr);
 	if (setjmp(jerr.jump)) {
 		snprintf(err, err_len, "libjpeg: %s", jerr.message);
@@ -167,9 +170,9 @@ static int decode_slope(const void *data, size_t len, struct jpeg_error *e, char
 		jpeg_read_scanlines(&cinfo, rows, 1);
 		for (int x = 0; x < e->width; x++)
 			for (int c = 0; c < 3; c++)
-				e->slope[((size_t)y * e->width + x) * 3 + c] = srgb_slope(
+				e->slope[((size_t)y * e->width + x) * 3 + c] = slope[
 					row[(size_t)x * cinfo.output_components +
-					    (cinfo.output_components == 1 ? 0 : c)]);
+					    (cinfo.output_components == 1 ? 0 : c)]];
 	}
 	jpeg_finish_decompress(&cinfo);
 out:
