@@ -12,7 +12,8 @@
  *   bench_grade [COUNT [PERTURBATION [SEED [FIRST]]]]   (pearls FIRST .. FIRST + COUNT − 1)
  *
  * PERTURBATION: none (default), jpeg (8-bit JPEG, quality 95, through OpenCV), jpeg85
- * (quality 85 as `evaluate --perturb jpeg:85`, the fit's noise with an 8-bit source's), blur (a
+ * (quality 85 as `evaluate --perturb jpeg:85`: the fit's noise with an 8-bit source's, and each
+ * frame's compression error, core/jpeg_error.h, in its weights), blur (a
  * 1.5 px Gaussian defocus), noise2 (twice the sensor's noise), cast (red × 1.06, blue
  * × 0.94), offcentre (the pearl 5 mm off the axis); smooth (no perturbation, but every
  * pearl a sphere without grain: the model's own family). Prints; never fails on time.
@@ -40,6 +41,7 @@
 #include "cli.h"
 #include "grade_table.h"
 #include "grader.h"
+#include "jpeg_error.h"
 #include "pearl_fit.h"
 #include "render.h"
 #include "render_geometry.h"
@@ -183,9 +185,11 @@ static void blur_image(struct image *img, double sigma)
 }
 
 /* The frames of one pearl, perturbed, and the silhouette (frames[NPAT]); 0 or an error. */
+/* The frames of pearl seq (NPAT patterns and the silhouette); under jpeg85 each pattern's
+ * compression error into jerr[p], as evaluate's jpeg:85 gives the fit. */
 static int make_frames(struct sim_radiance *scratch, const struct sim_pearl_truth *t,
 		       const struct nacre_tables *tab, const char *perturb, uint64_t seq,
-		       struct image *frames)
+		       struct image *frames, struct jpeg_error *jerr)
 {
 	for (int p = 0; p <= NPAT; p++) {
 		struct image rad = { 0 }, raw = { 0 };
@@ -234,7 +238,7 @@ static int make_frames(struct sim_radiance *scratch, const struct sim_pearl_trut
 				frames[p].pixels[3 * i + 2] *= 0.94f;
 			}
 		if (!strcmp(perturb, "jpeg85")) {
-			err = image_jpeg_roundtrip(&frames[p], 85, NULL, 0);
+			err = grader_jpeg_roundtrip_error(&frames[p], 85, p < NPAT ? &jerr[p] : NULL);
 			if (err)
 				return err;
 		}
@@ -367,6 +371,7 @@ int main(int argc, char **argv)
 	static struct nacre_tables bank_tables[PEARL_FIT_MAX_BANK];
 	static struct outcome out[MAXN];
 	static struct image frames[BATCH + 1][NPAT + 1];
+	static struct jpeg_error jerr[BATCH + 1][NPAT];
 	struct sim_radiance scratch;
 	static struct sim_pearl_truth truth[MAXN];
 	static struct pearl_fit_input input[BATCH + 1];
@@ -439,6 +444,7 @@ int main(int argc, char **argv)
 		struct pearl_fit_result r;
 		struct outcome *o = &out[i];
 		struct image *fr = frames[i < BATCH ? i : BATCH];
+		struct jpeg_error *je = jerr[i < BATCH ? i : BATCH];
 		double c0, w0;
 		int e;
 
@@ -460,14 +466,16 @@ int main(int argc, char **argv)
 		}
 		e = (int)lround((truth[i].nacre.aragonite_nm - pop.aragonite_nm_min) /
 				pop.aragonite_nm_step);
-		if (make_frames(&scratch, &truth[i], bank.tables[e], perturb, (uint64_t)i, fr)) {
+		if (make_frames(&scratch, &truth[i], bank.tables[e], perturb, (uint64_t)i, fr, je)) {
 			fprintf(stderr, "bench_grade: cannot make the frames\n");
 			return 1;
 		}
 		memset(in, 0, sizeof(*in));
 		in->frame_count = NPAT;
-		for (int p = 0; p < NPAT; p++)
+		for (int p = 0; p < NPAT; p++) {
 			in->frames[p] = &fr[p];
+			in->jpeg_error[p] = je[p].slope ? &je[p] : NULL;
+		}
 		/* the station's measurement in the silhouette (its threshold half the panel's
 		 * level), as the rig takes it */
 		vision_params_default(&vp);
@@ -522,9 +530,12 @@ int main(int argc, char **argv)
 			       have_gt ? surface_class(&gt, o->b_est) : -1);
 		if (getenv("BENCH_GRADE_DIGEST"))
 			print_digest((int)(first + i), &r);
-		if (i >= BATCH)
+		if (i >= BATCH) {
 			for (int p = 0; p <= NPAT; p++)
 				image_free(&fr[p]);
+			for (int p = 0; p < NPAT; p++)
+				jpeg_error_free(&je[p]);
+		}
 	}
 	/* both cores: pearls side by side, one thread each */
 	omp_set_num_threads(2);
@@ -611,9 +622,12 @@ int main(int argc, char **argv)
 			       clean_n, clean_fp, clean_fp_spots);
 		}
 	}
-	for (int i = 0; i < (count < BATCH ? count : BATCH); i++)
+	for (int i = 0; i < (count < BATCH ? count : BATCH); i++) {
 		for (int p = 0; p <= NPAT; p++)
 			image_free(&frames[i][p]);
+		for (int p = 0; p < NPAT; p++)
+			jpeg_error_free(&jerr[i][p]);
+	}
 	sim_radiance_free(&scratch);
 	for (int e = 0; e < bank.count; e++)
 		nacre_tables_free(&bank_tables[e]);
