@@ -189,8 +189,10 @@ run-main: $(PEARLRIG)
 bench: deps
 	@$(MAKE) --no-print-directory bench-run
 
+# (and the grader again on JPEG frames, as real photos come: their compression error's path)
 bench-run: $(PEARLRIG) $(BENCH_BIN)
 	@for b in $(BENCH_BIN); do $$b || exit 1; done
+	@$(BUILD)/bench/bench_grade 10 jpeg85
 
 # The speed-accuracy charts (issue 4): measures (minutes; converged tables cached in
 # $(BUILD)/chart/cache), then draws docs/speed-accuracy-{render,blur}.png. Not part of test.
