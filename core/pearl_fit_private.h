@@ -336,6 +336,9 @@ void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, dou
 double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out);
 int fit_spd_invert(double *a, int n);
 int fit_curvature(struct fit *f, double *cov, int *npar);
+/* tests: the closing stages as they were (curvature's samples and texture's images rendered
+ * again, not kept; the blemishes' second search run without candidates) */
+extern int fit_post_direct;
 
 /* pearl_fit_texture.c */
 double fit_noise_gradient_rms(void);

@@ -96,12 +96,36 @@ static int render_state(struct fit *f, const struct geom *g, int geometry_change
 	return err;
 }
 
+/* fit_sample_geometry's cache of a geometry's samples, traded with the fit's (cache_swap). */
+struct sample_cache {
+	struct geom g;
+	int ok, n;
+	struct render_sample *smp, *sub;
+	unsigned char *have;
+};
+
+static void cache_swap(struct fit *f, struct sample_cache *c)
+{
+	struct sample_cache t = { f->smp_g, f->smp_g_ok, f->smp_g_n, f->smp_g_smp, f->sub_cache,
+				  f->sub_have };
+
+	f->smp_g = c->g;
+	f->smp_g_ok = c->ok;
+	f->smp_g_n = c->n;
+	f->smp_g_smp = c->smp;
+	f->sub_cache = c->sub;
+	f->sub_have = c->have;
+	*c = t;
+}
+
+int fit_post_direct;
+
 /* Invert a symmetric positive definite n × n matrix in place (Cholesky). 0 or -1. */
 int fit_spd_invert(double *a, int n)
 {
 	double L[NPAR_MAX * NPAR_MAX], inv[NPAR_MAX * NPAR_MAX];
 
-	memset(L, 0, sizeof(L));
+	memset(L, 0, sizeof(double) * n * n); /* L[i * n + j]: the first n² */
 	for (int i = 0; i < n; i++)
 		for (int j = 0; j <= i; j++) {
 			double s = a[i * n + j];
@@ -149,6 +173,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 	const double h[NNL] = { 0.03, 0.08, 0.15 * f->mm_per_px_r, 0.15 * f->mm_per_px_r,
 				0.3 * f->mm_per_px_r };
 	struct value_index vi = { 0 };
+	struct sample_cache kept = { 0 };
 	struct geom g0 = f->g;
 	double ln_m0 = f->ln_m, gr0 = f->growth, A[NPAR_MAX * NPAR_MAX];
 	int n = f->nlin + NNL, err, keep[NPAR_MAX], nk = 0;
@@ -160,6 +185,10 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 		if (!d)
 			err = -ENOMEM;
 	}
+	/* the estimate's cached samples kept through the steps' geometries (each cached apart)
+	 * for its sampling at the end */
+	if (!fit_post_direct)
+		cache_swap(f, &kept);
 	for (int q = 0; q < NNL && !err; q++)
 		for (int sgn = -1; sgn <= 1 && !err; sgn += 2) {
 			struct geom g = g0;
@@ -185,6 +214,12 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 		}
 	f->ln_m = ln_m0;
 	f->growth = gr0;
+	if (!fit_post_direct) {
+		free(f->smp_g_smp);
+		free(f->sub_cache);
+		free(f->sub_have);
+		cache_swap(f, &kept);
+	}
 	if (!err)
 		err = render_state(f, &g0, 1);
 	if (err) {
@@ -195,13 +230,19 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 	memset(A, 0, sizeof(A));
 	for (int v = 0; v < vi.n; v++) {
 		double row[NPAR_MAX], wt = f->w[((size_t)vi.p[v] * f->npx + vi.px[v]) * 3 + vi.c[v]];
+		int nz[NPAR_MAX], nn = 0;
 
 		fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
 		for (int q = 0; q < NNL; q++)
 			row[f->nlin + q] = d[(size_t)v * NNL + q];
+		/* the other channels' albedo columns are 0 (value_row): their terms add +0 to A,
+		 * which is never −0 */
 		for (int j = 0; j < n; j++)
-			for (int k = 0; k <= j; k++)
-				A[j * n + k] += wt * row[j] * row[k];
+			if (j >= 3 || j == vi.c[v])
+				nz[nn++] = j;
+		for (int a = 0; a < nn; a++)
+			for (int b = 0; b <= a; b++)
+				A[nz[a] * n + nz[b]] += wt * row[nz[a]] * row[nz[b]];
 	}
 	value_index_free(&vi);
 	free(d);

@@ -20,6 +20,7 @@
 
 #include "grader.h"
 #include "pearl_fit.h"
+#include "pearl_fit_private.h" /* fit_post_direct */
 #include "render.h"
 #include "render_controls.h"
 #include "sensor_model.h"
@@ -956,6 +957,32 @@ static int spots_facing(const struct render_pearl *pearl, double cos_min)
 	return seen;
 }
 
+/* The closing stages' shortcuts (fit_curvature's cached estimate, the texture directions'
+ * images at the estimate kept, no second blemish search without candidates) against those
+ * stages the direct way (fit_post_direct): the same result bit for bit, on a spotted grainy
+ * pearl (its candidates' tilt refilled and restored) and a clean one. */
+static void test_closing_stages_kept(void **state)
+{
+	const double grain[2] = { 0.4, 0.5 }, density[2] = { 0.1, 0 };
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r, r2;
+
+		pearl_truth(50 - 10 * k, 0.5, grain[k], density[k], &t, &tab);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 30 - 10 * k, true, &r);
+		assert_true(r.grain_tilt_rad > 0);
+		fit_post_direct = 1;
+		fit_truth(&t, &tab, NULL, NULL, NONE, 30 - 10 * k, true, &r2);
+		fit_post_direct = 0;
+		r2.seconds = r.seconds;
+		assert_memory_equal(&r, &r2, sizeof(r));
+		nacre_tables_free(&tab);
+	}
+}
+
 /* Central spots on light bodies under a light grain, against the renderer's truth. The
  * per-pixel tilt, fitted first, takes up part of a spot's dimming (its pixels tilt to darken
  * the lights), which left such spots at β̂ 0.15–0.4, below the coverage floor, and missed
@@ -1619,6 +1646,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
+		cmocka_unit_test(test_closing_stages_kept),
 		cmocka_unit_test_setup_teardown(test_blemish_jpeg, jpeg_rig_setup, jpeg_rig_teardown),
 		cmocka_unit_test(test_blemish_under_highlight),
 		cmocka_unit_test(test_grain_sheen_golden),
