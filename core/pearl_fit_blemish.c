@@ -97,6 +97,13 @@ static void spot_point(const struct fit *f, const double x[3], double out[3])
 		out[k] = x[k] * s;
 }
 
+/* One value's weighted sums over a window (blemish_fit_at): the plane's normal matrix G
+ * ([i][j], j ≤ i), its right sides for X and r, and X·X, X·r, r·r. */
+struct blemish_sums {
+	double G[9], gx[3], gr[3], xx, xr, rr;
+	int used;
+};
+
 /* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
  * the residual's squares under the profile (the planes taken out) that the spot's term
  * explains; with window_chi2 (else NULL) the residual's χ² over the window with the planes
@@ -107,6 +114,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
 	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
+	struct blemish_sums acc[3 * PEARL_FIT_MAX_PATTERNS];
 	int c = cy * f->cw + cx;
 
 	/* the surface's Jacobian per pixel at the centre, by differences */
@@ -163,37 +171,44 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 				}
 			Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = T;
 		}
-	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both */
-	for (int o = 0; o < bd->nv; o++) {
-		double G[9] = { 0 }, gx[3] = { 0 }, gr[3] = { 0 }, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = 0, xr = 0, rr = 0, xx_raw;
-		int used = 0;
+	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
+	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
+	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert reads) */
+	memset(acc, 0, sizeof(acc[0]) * (size_t)bd->nv);
+	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
+		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+			double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
+			const double ph[3] = { 1, dx, dy };
+			size_t q0;
 
-		for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
-			for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
-				double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
-				double ph[3] = { 1, dx, dy }, w, X, r;
-				size_t q;
+			if (T < 0)
+				continue;
+			q0 = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv;
+			for (int o = 0; o < bd->nv; o++) {
+				struct blemish_sums *a = &acc[o];
+				double w = bd->wv[q0 + o], X, r;
 
-				if (T < 0)
-					continue;
-				q = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv + o;
-				w = bd->wv[q];
 				if (!(w > 0))
 					continue;
-				X = T * bd->tv[q];
-				r = bd->rv[q];
+				X = T * bd->tv[q0 + o];
+				r = bd->rv[q0 + o];
 				for (int i = 0; i < 3; i++) {
-					gx[i] += w * ph[i] * X;
-					gr[i] += w * ph[i] * r;
-					for (int j = 0; j < 3; j++)
-						G[i * 3 + j] += w * ph[i] * ph[j];
+					a->gx[i] += w * ph[i] * X;
+					a->gr[i] += w * ph[i] * r;
+					for (int j = 0; j <= i; j++)
+						a->G[i * 3 + j] += w * ph[i] * ph[j];
 				}
-				xx += w * X * X;
-				xr += w * X * r;
-				rr += w * r * r;
-				used++;
+				a->xx += w * X * X;
+				a->xr += w * X * r;
+				a->rr += w * r * r;
+				a->used++;
 			}
+		}
+	for (int o = 0; o < bd->nv; o++) {
+		double *G = acc[o].G, *gx = acc[o].gx, *gr = acc[o].gr, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = acc[o].xx, xr = acc[o].xr, rr = acc[o].rr, xx_raw;
+		int used = acc[o].used;
+
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */
 		if (used < 4 || !(G[0] > 0) || fit_spd_invert(G, 3))
@@ -637,6 +652,13 @@ int fit_estimate_blemishes(struct fit *f, double zone_cos, bool untilt, int *cou
 				   &own.rv, NULL, cand, BLEMISH_CAND_MAX, &nc, area_mm2);
 	if (err)
 		return err;
+	if (untilt && !nc && !fit_post_direct) {
+		/* no candidate: the search that counts, on the same residuals with stricter
+		 * tests, finds none either (and the same zone) */
+		*count = 0;
+		free(own.rv);
+		return 0;
+	}
 	nc = nc < BLEMISH_CAND_MAX ? nc : BLEMISH_CAND_MAX;
 	if (nc) {
 		mask = calloc((size_t)f->npx, 1);
