@@ -113,7 +113,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			  double *window_chi2)
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
-	double Tw[W * W], J[2][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
+	double Tw[W * W], J[2][3], sub[4][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
 	struct blemish_sums acc[3 * PEARL_FIT_MAX_PATTERNS];
 	int c = cy * f->cw + cx;
 
@@ -147,6 +147,11 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			ch *= ra;
 		a2 = ch * ch;
 	}
+	/* the sub-pixels' offsets from a pixel's surface point */
+	for (int sy = -1, s = 0; sy <= 1; sy += 2)
+		for (int sx = -1; sx <= 1; sx += 2, s++)
+			for (int k = 0; k < 3; k++)
+				sub[s][k] = 0.25 * (sx * J[0][k] + sy * J[1][k]);
 	/* the template: the coverage over each pixel's four sub-pixels (−1: no data) */
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
@@ -157,23 +162,21 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 				Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = -1;
 				continue;
 			}
-			for (int sy = -1; sy <= 1; sy += 2)
-				for (int sx = -1; sx <= 1; sx += 2) {
-					double d2 = 0, x[3];
+			for (int s = 0; s < 4; s++) {
+				double d2 = 0, x[3];
 
-					for (int k = 0; k < 3; k++)
-						x[k] = bd->p[3 * q + k] +
-						       0.25 * (sx * J[0][k] + sy * J[1][k]);
-					spot_point(f, x, x);
-					for (int k = 0; k < 3; k++)
-						d2 += (x[k] - pc[k]) * (x[k] - pc[k]);
-					T += 0.25 * blemish_profile(d2 / a2);
-				}
+				for (int k = 0; k < 3; k++)
+					x[k] = bd->p[3 * q + k] + sub[s][k];
+				spot_point(f, x, x);
+				for (int k = 0; k < 3; k++)
+					d2 += (x[k] - pc[k]) * (x[k] - pc[k]);
+				T += 0.25 * blemish_profile(d2 / a2);
+			}
 			Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN] = T;
 		}
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
-	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert reads) */
+	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert3 reads) */
 	memset(acc, 0, sizeof(acc[0]) * (size_t)bd->nv);
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
@@ -186,18 +189,27 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			q0 = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv;
 			for (int o = 0; o < bd->nv; o++) {
 				struct blemish_sums *a = &acc[o];
-				double w = bd->wv[q0 + o], X, r;
+				double w = bd->wv[q0 + o], X, r, wx, wy;
 
 				if (!(w > 0))
 					continue;
 				X = T * bd->tv[q0 + o];
 				r = bd->rv[q0 + o];
-				for (int i = 0; i < 3; i++) {
-					a->gx[i] += w * ph[i] * X;
-					a->gr[i] += w * ph[i] * r;
-					for (int j = 0; j <= i; j++)
-						a->G[i * 3 + j] += w * ph[i] * ph[j];
-				}
+				/* w ph_i ph_j unrolled, ph = (1, dx, dy): × 1 is exact */
+				wx = w * ph[1];
+				wy = w * ph[2];
+				a->gx[0] += w * X;
+				a->gx[1] += wx * X;
+				a->gx[2] += wy * X;
+				a->gr[0] += w * r;
+				a->gr[1] += wx * r;
+				a->gr[2] += wy * r;
+				a->G[0] += w;
+				a->G[3] += wx;
+				a->G[4] += wx * ph[1];
+				a->G[6] += wy;
+				a->G[7] += wy * ph[1];
+				a->G[8] += wy * ph[2];
 				a->xx += w * X * X;
 				a->xr += w * X * r;
 				a->rr += w * r * r;
@@ -211,7 +223,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */
-		if (used < 4 || !(G[0] > 0) || fit_spd_invert(G, 3))
+		if (used < 4 || !(G[0] > 0) || fit_spd_invert3(G))
 			continue;
 		xx_raw = xx;
 		for (int i = 0; i < 3; i++)

@@ -275,6 +275,43 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* fit_spd_invert for n = 3 (the blemish planes' normal matrix, per value and window): its
+ * operations in its order, so bit for bit the same; reads the lower triangle. 0 or -1. */
+static inline int fit_spd_invert3(double a[9])
+{
+	double l00, l10, l11, l20, l21, l22, s;
+
+	s = a[0];
+	if (!(s > 0))
+		return -1;
+	l00 = sqrt(s);
+	l10 = a[3] / l00;
+	s = a[4] - l10 * l10;
+	if (!(s > 0))
+		return -1;
+	l11 = sqrt(s);
+	l20 = a[6] / l00;
+	l21 = (a[7] - l20 * l10) / l11;
+	s = a[8] - l20 * l20 - l21 * l21;
+	if (!(s > 0))
+		return -1;
+	l22 = sqrt(s);
+	/* the columns of L⁻¹ forward, then back through Lᵀ */
+	for (int col = 0; col < 3; col++) {
+		double y0 = (double)(col == 0) / l00;
+		double y1 = ((double)(col == 1) - l10 * y0) / l11;
+		double y2 = ((double)(col == 2) - l20 * y0 - l21 * y1) / l22;
+
+		y2 = y2 / l22;
+		y1 = (y1 - l21 * y2) / l11;
+		y0 = (y0 - l10 * y1 - l20 * y2) / l00;
+		a[col] = y0;
+		a[3 + col] = y1;
+		a[6 + col] = y2;
+	}
+	return 0;
+}
+
 /* ---- the fit's functions, by the file that defines them -------------------------------- */
 
 /* pearl_fit.c */

@@ -957,6 +957,39 @@ static int spots_facing(const struct render_pearl *pearl, double cos_min)
 	return seen;
 }
 
+/* fit_spd_invert3 against fit_spd_invert at n = 3, bit for bit: random B Bᵀ + ε I (ε from
+ * 1 down to 0, rank 1 and 2 with ε = 0, and some not positive definite). */
+static void test_spd_invert3(void **state)
+{
+	uint64_t u = 88172645463325252u;
+
+	(void)state;
+	for (int t = 0; t < 4000; t++) {
+		double b[9], a[9], a3[9], eps = t % 4 == 0 ? 0 : pow(10, -(t % 17));
+		int rank = t % 4 == 0 ? 1 + t % 3 : 3, r, r3;
+
+		for (int k = 0; k < 9; k++) {
+			u ^= u << 13;
+			u ^= u >> 7;
+			u ^= u << 17;
+			b[k] = (double)(u >> 11) / 9007199254740992.0 - 0.5;
+		}
+		for (int i = 0; i < 3; i++)
+			for (int j = 0; j < 3; j++) {
+				a[i * 3 + j] = (i == j) * eps;
+				for (int k = 0; k < rank; k++)
+					a[i * 3 + j] += b[i * 3 + k] * b[j * 3 + k];
+			}
+		if (t % 50 == 7)
+			a[4] = -a[4];
+		memcpy(a3, a, sizeof(a));
+		r = fit_spd_invert(a, 3);
+		r3 = fit_spd_invert3(a3);
+		assert_int_equal(r, r3);
+		assert_memory_equal(a, a3, sizeof(a));
+	}
+}
+
 /* The closing stages' shortcuts (fit_curvature's cached estimate, the texture directions'
  * images at the estimate kept, no second blemish search without candidates) against those
  * stages the direct way (fit_post_direct): the same result bit for bit, on a spotted grainy
@@ -1646,6 +1679,7 @@ int main(void)
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
+		cmocka_unit_test(test_spd_invert3),
 		cmocka_unit_test(test_closing_stages_kept),
 		cmocka_unit_test_setup_teardown(test_blemish_jpeg, jpeg_rig_setup, jpeg_rig_teardown),
 		cmocka_unit_test(test_blemish_under_highlight),
