@@ -6,6 +6,7 @@
 #include <math.h>
 #include <stdbool.h>
 #include <stddef.h>
+#include <string.h>
 
 #include "pearl_fit.h"
 #include "render.h"
@@ -275,6 +276,28 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* The images a static and a specular render write (fit_render_static, fit_render_specular):
+ * their samples' values, per LED group or pattern, to buf (save) or back from it; buf of
+ * fit_images_size floats. */
+static inline size_t fit_images_size(const struct fit *f)
+{
+	return (size_t)(4 * f->G + 1 + 4 * f->P) * f->ns * 3;
+}
+
+static inline void fit_images_keep(struct fit *f, float *buf, int save)
+{
+	float *const img[9] = { f->cd, f->ci, f->chl, f->cb, f->cm, f->pd, f->pi, f->phl, f->pb };
+	const int blocks[9] = { f->G, f->G, f->G, f->G, 1, f->P, f->P, f->P, f->P };
+	size_t n3 = (size_t)f->npx * 3, m = (size_t)f->ns * 3;
+
+	for (int k = 0; k < 9; k++)
+		for (int b = 0; b < blocks[k]; b++, buf += m) {
+			float *a = img[k] + b * n3;
+
+			memcpy(save ? buf : a, save ? a : buf, sizeof(float) * m);
+		}
+}
+
 /* fit_spd_invert for n = 3 (the blemish planes' normal matrix, per value and window): its
  * operations in its order, so bit for bit the same; reads the lower triangle. 0 or -1. */
 static inline int fit_spd_invert3(double a[9])
@@ -373,7 +396,7 @@ void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, dou
 double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out);
 int fit_spd_invert(double *a, int n);
 int fit_curvature(struct fit *f, double *cov, int *npar);
-/* tests: the closing stages as they were (curvature's samples and texture's images rendered
+/* tests: the closing stages as they were (curvature's estimate and texture's images rendered
  * again, not kept; the blemishes' second search run without candidates) */
 extern int fit_post_direct;
 

@@ -97,27 +97,6 @@ static void sheen_direction(struct fit *f, double sigma_t)
 			}
 }
 
-/* The images a static and a specular render write (fit_render_static, fit_render_specular):
- * their samples' values, per LED group or pattern, to buf (save) or back from it. */
-static void texture_images(struct fit *f, float *buf, int save)
-{
-	float *const img[9] = { f->cd, f->ci, f->chl, f->cb, f->cm, f->pd, f->pi, f->phl, f->pb };
-	const int blocks[9] = { f->G, f->G, f->G, f->G, 1, f->P, f->P, f->P, f->P };
-	size_t n3 = (size_t)f->npx * 3, m = (size_t)f->ns * 3;
-
-	for (int k = 0; k < 9; k++)
-		for (int b = 0; b < blocks[k]; b++, buf += m) {
-			float *a = img[k] + b * n3;
-
-			memcpy(save ? buf : a, save ? a : buf, sizeof(float) * m);
-		}
-}
-
-static size_t texture_images_size(const struct fit *f)
-{
-	return (size_t)(4 * f->G + 1 + 4 * f->P) * f->ns * 3;
-}
-
 int fit_texture_directions(struct fit *f, double sigma_t)
 {
 	size_t nv = (size_t)f->P * f->ns * 3, nsub = (size_t)f->nfine * f->ds * f->ds;
@@ -134,13 +113,13 @@ int fit_texture_directions(struct fit *f, double sigma_t)
 	/* the images at the estimate kept, for its render at the end (only where the specular
 	 * ones are the state's; the static ones always are) */
 	if (spec_ok)
-		img = malloc(sizeof(float) * texture_images_size(f));
+		img = malloc(sizeof(float) * fit_images_size(f));
 	if (!m0 || !mp || !mm || !keep || (spec_ok && !img)) {
 		err = -ENOMEM;
 		goto out;
 	}
 	if (img)
-		texture_images(f, img, 1);
+		fit_images_keep(f, img, 1);
 	for (int i = 0; i < f->ns; i++)
 		memcpy(keep[i], f->smp[i].normal, sizeof(keep[i]));
 	for (size_t q = 0; q < nsub; q++)
@@ -177,7 +156,7 @@ int fit_texture_directions(struct fit *f, double sigma_t)
 	}
 	/* the images at the estimate again: the kept ones (the tilted terms dropped) */
 	if (!err && img) {
-		texture_images(f, img, 0);
+		fit_images_keep(f, img, 0);
 		fit_terms_free(f);
 		f->spec_ok = 1;
 	} else if (!err) {

@@ -104,21 +104,139 @@ struct sample_cache {
 	unsigned char *have;
 };
 
+/* x and y swap */
+#define TRADE(x, y)                     \
+	do {                            \
+		__typeof__(x) t_ = (x); \
+		(x) = (y);              \
+		(y) = t_;               \
+	} while (0)
+
 static void cache_swap(struct fit *f, struct sample_cache *c)
 {
-	struct sample_cache t = { f->smp_g, f->smp_g_ok, f->smp_g_n, f->smp_g_smp, f->sub_cache,
-				  f->sub_have };
-
-	f->smp_g = c->g;
-	f->smp_g_ok = c->ok;
-	f->smp_g_n = c->n;
-	f->smp_g_smp = c->smp;
-	f->sub_cache = c->sub;
-	f->sub_have = c->have;
-	*c = t;
+	TRADE(f->smp_g, c->g);
+	TRADE(f->smp_g_ok, c->ok);
+	TRADE(f->smp_g_n, c->n);
+	TRADE(f->smp_g_smp, c->smp);
+	TRADE(f->sub_cache, c->sub);
+	TRADE(f->sub_have, c->have);
 }
 
 int fit_post_direct;
+
+/* The estimate's samples and images at fit_curvature's start, kept through the steps'
+ * geometries and put back where sampling and rendering it again would give the same: the
+ * box-filtered pixels the same (the steps' outlines may add theirs), a whole sampling
+ * (chi2_bg), the specular images the state's. */
+struct estimate {
+	int ok, stashed, ns, nfine, spec_ok, spec_at_entry;
+	long nval_bg;
+	double chi2_bg, spec_at[5];
+	struct render_sample *smp, *fine_sub;
+	float *fine_cov;
+	double *fine_covsum;
+	float (*fine_shade)[RENDER_COMPONENT_COUNT][3];
+	float (*fine_spec)[2][3];
+	int *ints; /* spx, pix_smp, fine_smp: [3][npx] */
+	float *ngeo, *img;
+	unsigned char *fine_px;
+};
+
+static void estimate_free(struct estimate *e)
+{
+	free(e->ints);
+	free(e->ngeo);
+	free(e->img);
+	free(e->fine_px);
+	e->ok = 0;
+}
+
+static void estimate_keep(struct fit *f, struct estimate *e)
+{
+	size_t npx = (size_t)f->npx;
+
+	memset(e, 0, sizeof(*e));
+	if (fit_post_direct || !fit_spec_current(f) || isnan(f->chi2_bg))
+		return;
+	e->ints = malloc(sizeof(int) * 3 * npx);
+	e->ngeo = malloc(sizeof(float) * 3 * npx);
+	e->img = malloc(sizeof(float) * fit_images_size(f));
+	e->fine_px = malloc(npx);
+	if (!e->ints || !e->ngeo || !e->img || !e->fine_px) {
+		estimate_free(e); /* rendered again instead */
+		return;
+	}
+	memcpy(e->ints, f->spx, sizeof(int) * npx);
+	memcpy(e->ints + npx, f->pix_smp, sizeof(int) * npx);
+	memcpy(e->ints + 2 * npx, f->fine_smp, sizeof(int) * npx);
+	memcpy(e->ngeo, f->ngeo, sizeof(float) * 3 * (size_t)f->ns);
+	memcpy(e->fine_px, f->fine_px, npx);
+	fit_images_keep(f, e->img, 1);
+	e->ns = f->ns;
+	e->nfine = f->nfine;
+	e->chi2_bg = f->chi2_bg;
+	e->nval_bg = f->nval_bg;
+	e->spec_ok = f->spec_ok;
+	e->spec_at_entry = f->spec_at_entry;
+	memcpy(e->spec_at, f->spec_at, sizeof(e->spec_at));
+	e->ok = 1;
+}
+
+/* The samples' arrays of f and e trade places. */
+static void estimate_trade(struct fit *f, struct estimate *e)
+{
+	TRADE(f->smp, e->smp);
+	TRADE(f->fine_sub, e->fine_sub);
+	TRADE(f->fine_cov, e->fine_cov);
+	TRADE(f->fine_covsum, e->fine_covsum);
+	TRADE(f->fine_shade, e->fine_shade);
+	TRADE(f->fine_spec, e->fine_spec);
+}
+
+/* The estimate's samples taken from f (which then has none) before a new geometry frees
+ * them. */
+static void estimate_stash(struct fit *f, struct estimate *e)
+{
+	if (!e->ok || e->stashed)
+		return;
+	estimate_trade(f, e);
+	e->stashed = 1;
+}
+
+/* The estimate back into f at geometry g0 (1), or not (0: to be sampled and rendered again,
+ * the stash freed). */
+static int estimate_put_back(struct fit *f, struct estimate *e, const struct geom *g0, int use)
+{
+	size_t npx = (size_t)f->npx;
+
+	use = use && e->ok && e->stashed && !memcmp(e->fine_px, f->fine_px, npx);
+	if (use) {
+		estimate_trade(f, e); /* e then holds the last step's, freed below */
+		f->ns = e->ns;
+		f->nfine = e->nfine;
+		memcpy(f->spx, e->ints, sizeof(int) * npx);
+		memcpy(f->pix_smp, e->ints + npx, sizeof(int) * npx);
+		memcpy(f->fine_smp, e->ints + 2 * npx, sizeof(int) * npx);
+		memcpy(f->ngeo, e->ngeo, sizeof(float) * 3 * (size_t)f->ns);
+		f->chi2_bg = e->chi2_bg;
+		f->nval_bg = e->nval_bg;
+		f->g = *g0;
+		fit_terms_drop(f); /* the steps' terms and specular context */
+		f->static_gen++;
+		fit_images_keep(f, e->img, 0);
+		f->spec_ok = e->spec_ok;
+		f->spec_at_entry = e->spec_at_entry;
+		memcpy(f->spec_at, e->spec_at, sizeof(f->spec_at));
+	}
+	free(e->smp);
+	free(e->fine_sub);
+	free(e->fine_cov);
+	free(e->fine_covsum);
+	free(e->fine_shade);
+	free(e->fine_spec);
+	estimate_free(e);
+	return use;
+}
 
 /* Invert a symmetric positive definite n × n matrix in place (Cholesky). 0 or -1. */
 int fit_spd_invert(double *a, int n)
@@ -174,6 +292,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 				0.3 * f->mm_per_px_r };
 	struct value_index vi = { 0 };
 	struct sample_cache kept = { 0 };
+	struct estimate est;
 	struct geom g0 = f->g;
 	double ln_m0 = f->ln_m, gr0 = f->growth, A[NPAR_MAX * NPAR_MAX];
 	int n = f->nlin + NNL, err, keep[NPAR_MAX], nk = 0;
@@ -185,8 +304,9 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 		if (!d)
 			err = -ENOMEM;
 	}
-	/* the estimate's cached samples kept through the steps' geometries (each cached apart)
-	 * for its sampling at the end */
+	/* the estimate kept through the steps' geometries, and its cached samples (each step's
+	 * cached apart) for its sampling at the end where it is not put back */
+	estimate_keep(f, &est);
 	if (!fit_post_direct)
 		cache_swap(f, &kept);
 	for (int q = 0; q < NNL && !err; q++)
@@ -201,9 +321,11 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 
 			f->ln_m = ln_m0 + (q == 0 ? step : 0);
 			f->growth = gr0 + (q == 1 ? step : 0);
-			if (q >= 2)
+			if (q >= 2) {
 				fit_geom_at(f, &g0, q == 2 ? step : 0, q == 3 ? step : 0,
 					g0.diameter + (q == 4 ? step : 0), &g);
+				estimate_stash(f, &est);
+			}
 			err = render_state(f, &g, q >= 2);
 			for (int v = 0; v < vi.n && !err; v++) {
 				double m = fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
@@ -220,7 +342,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 		free(f->sub_have);
 		cache_swap(f, &kept);
 	}
-	if (!err)
+	if (!estimate_put_back(f, &est, &g0, !err) && !err)
 		err = render_state(f, &g0, 1);
 	if (err) {
 		value_index_free(&vi);
