@@ -6,6 +6,7 @@
 #include <math.h>
 #include <stdbool.h>
 #include <stddef.h>
+#include <string.h>
 
 #include "pearl_fit.h"
 #include "render.h"
@@ -275,6 +276,65 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* The images a static and a specular render write (fit_render_static, fit_render_specular):
+ * their samples' values, per LED group or pattern, to buf (save) or back from it; buf of
+ * fit_images_size floats. */
+static inline size_t fit_images_size(const struct fit *f)
+{
+	return (size_t)(4 * f->G + 1 + 4 * f->P) * f->ns * 3;
+}
+
+static inline void fit_images_keep(struct fit *f, float *buf, int save)
+{
+	float *const img[9] = { f->cd, f->ci, f->chl, f->cb, f->cm, f->pd, f->pi, f->phl, f->pb };
+	const int blocks[9] = { f->G, f->G, f->G, f->G, 1, f->P, f->P, f->P, f->P };
+	size_t n3 = (size_t)f->npx * 3, m = (size_t)f->ns * 3;
+
+	for (int k = 0; k < 9; k++)
+		for (int b = 0; b < blocks[k]; b++, buf += m) {
+			float *a = img[k] + b * n3;
+
+			memcpy(save ? buf : a, save ? a : buf, sizeof(float) * m);
+		}
+}
+
+/* fit_spd_invert for n = 3 (the blemish planes' normal matrix, per value and window): its
+ * operations in its order, so bit for bit the same; reads the lower triangle. 0 or -1. */
+static inline int fit_spd_invert3(double a[9])
+{
+	double l00, l10, l11, l20, l21, l22, s;
+
+	s = a[0];
+	if (!(s > 0))
+		return -1;
+	l00 = sqrt(s);
+	l10 = a[3] / l00;
+	s = a[4] - l10 * l10;
+	if (!(s > 0))
+		return -1;
+	l11 = sqrt(s);
+	l20 = a[6] / l00;
+	l21 = (a[7] - l20 * l10) / l11;
+	s = a[8] - l20 * l20 - l21 * l21;
+	if (!(s > 0))
+		return -1;
+	l22 = sqrt(s);
+	/* the columns of L⁻¹ forward, then back through Lᵀ */
+	for (int col = 0; col < 3; col++) {
+		double y0 = (double)(col == 0) / l00;
+		double y1 = ((double)(col == 1) - l10 * y0) / l11;
+		double y2 = ((double)(col == 2) - l20 * y0 - l21 * y1) / l22;
+
+		y2 = y2 / l22;
+		y1 = (y1 - l21 * y2) / l11;
+		y0 = (y0 - l10 * y1 - l20 * y2) / l00;
+		a[col] = y0;
+		a[3 + col] = y1;
+		a[6 + col] = y2;
+	}
+	return 0;
+}
+
 /* ---- the fit's functions, by the file that defines them -------------------------------- */
 
 /* pearl_fit.c */
@@ -336,6 +396,9 @@ void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, dou
 double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out);
 int fit_spd_invert(double *a, int n);
 int fit_curvature(struct fit *f, double *cov, int *npar);
+/* tests: the closing stages as they were (curvature's estimate and texture's images rendered
+ * again, not kept; the blemishes' second search run without candidates) */
+extern int fit_post_direct;
 
 /* pearl_fit_texture.c */
 double fit_noise_gradient_rms(void);
