@@ -286,12 +286,7 @@ static void fit_free_arrays(struct fit *f)
 	free(f->tilt);
 	free(f->tex_dir);
 	free(f->ngeo);
-	free(f->smp_g_smp);
-	free(f->sub_cache);
-	free(f->sub_have);
-	f->smp_g_smp = f->sub_cache = NULL;
-	f->sub_have = NULL;
-	f->smp_g_ok = 0;
+	fit_sample_cache_free(f);
 	for (int k = 0; k < 4; k++) {
 		free(f->best_img[k]);
 		f->best_img[k] = NULL;

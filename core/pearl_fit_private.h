@@ -351,6 +351,7 @@ int fit_bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_
 
 /* pearl_fit_render.c */
 int fit_sample_geometry(struct fit *f, const struct geom *g);
+void fit_sample_cache_free(struct fit *f);
 int fit_sample_geometry_in(struct fit *f, const struct geom *g, const unsigned char *only);
 int fit_fine_flag(struct fit *f);
 int fit_render_static(struct fit *f);

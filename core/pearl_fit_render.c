@@ -150,6 +150,17 @@ static int fine_build(struct fit *f)
 	return 0;
 }
 
+/* fit_sample_geometry's cache freed (it is then empty). */
+void fit_sample_cache_free(struct fit *f)
+{
+	free(f->smp_g_smp);
+	free(f->sub_cache);
+	free(f->sub_have);
+	f->smp_g_smp = f->sub_cache = NULL;
+	f->sub_have = NULL;
+	f->smp_g_ok = 0;
+}
+
 /* Sample the geometry g: the covered pixels of the crop and the background-only residual of
  * the region's other pixels. */
 

@@ -337,9 +337,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 	f->ln_m = ln_m0;
 	f->growth = gr0;
 	if (!fit_post_direct) {
-		free(f->smp_g_smp);
-		free(f->sub_cache);
-		free(f->sub_have);
+		fit_sample_cache_free(f); /* the steps' */
 		cache_swap(f, &kept);
 	}
 	if (!estimate_put_back(f, &est, &g0, !err) && !err)
