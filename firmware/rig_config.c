@@ -898,27 +898,44 @@ static int apply_key(struct parse_file *pf, const struct rig_key *k, const char 
 	return fail_file(pf, "internal error at '%s'", name);
 }
 
+/* The names of section sec's keys into buf, comma-separated; returns their length (at most
+ * len − 1). */
+static size_t section_keys(enum section sec, char *buf, size_t len)
+{
+	size_t n = 0;
+
+	buf[0] = '\0';
+	for (size_t i = 0; i < KEY_COUNT; i++)
+		if (rig_keys[i].section == sec && n < len)
+			n += (size_t)snprintf(buf + n, len - n, "%s%s", n ? ", " : "",
+					      rig_keys[i].name);
+	return n < len ? n : len - 1;
+}
+
+/* The grain's κ keys of the fitter's options, which a rig sets in [plan], not [grading]. */
+static bool plan_kappa_key(const char *name)
+{
+	return !strncasecmp(name, "grain_kappa", 11);
+}
+
 /* A [grading] key that is none of the grader's own: one of the fitter's options
  * (pearl_fit_option_set), but not the grain's κ, which is the plan's ([plan]). */
 static int grading_fit_key(struct parse_file *pf, const char *name, const char *value)
 {
-	char why[256], known[1024] = "";
-	size_t n = 0;
+	char why[256], known[1024];
+	size_t n;
 	int ret;
 
-	if (!strncasecmp(name, "grain_kappa", 11))
+	if (plan_kappa_key(name))
 		return fail_file(pf, "%s belongs in [plan]: the grain's kappa is the plan's", name);
 	ret = pearl_fit_option_set(&pf->ctx->cfg->grading.fit, name, value, why, sizeof(why));
 	if (!ret)
 		return 1;
 	if (ret != -ENOENT)
 		return fail_file(pf, "%s", why);
-	for (size_t i = 0; i < KEY_COUNT; i++)
-		if (rig_keys[i].section == SEC_GRADING && n < sizeof(known))
-			n += (size_t)snprintf(known + n, sizeof(known) - n, "%s%s", n ? ", " : "",
-					      rig_keys[i].name);
+	n = section_keys(SEC_GRADING, known, sizeof(known));
 	for (int i = 0; pearl_fit_option_name(i) && n < sizeof(known); i++)
-		if (strncmp(pearl_fit_option_name(i), "grain_kappa", 11))
+		if (!plan_kappa_key(pearl_fit_option_name(i)))
 			n += (size_t)snprintf(known + n, sizeof(known) - n, ", %s",
 					      pearl_fit_option_name(i));
 	return fail_file(pf, "unknown key '%s' in [grading] (known: %s)", name, known);
@@ -966,13 +983,9 @@ static int on_key(void *user, const char *section, const char *name, const char 
 	if (!k && sec == SEC_GRADING)
 		return grading_fit_key(pf, name, value);
 	if (!k) {
-		char known[512] = "";
-		size_t n = 0;
+		char known[512];
 
-		for (size_t i = 0; i < KEY_COUNT; i++)
-			if (rig_keys[i].section == sec && n < sizeof(known))
-				n += (size_t)snprintf(known + n, sizeof(known) - n, "%s%s",
-						      n ? ", " : "", rig_keys[i].name);
+		section_keys(sec, known, sizeof(known));
 		return fail_file(pf, "unknown key '%s' in [%s] (known: %s%s)", name, section,
 				 known, sec == SEC_GEOMETRY ? ", led.N" : "");
 	}
