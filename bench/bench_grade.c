@@ -385,8 +385,8 @@ int main(int argc, char **argv)
 	char gt_err[512];
 	int have_gt, spots_print = getenv("BENCH_GRADE_SPOTS") != NULL;
 	struct pearl_fit_options fopt;
-	const char *fit_list = getenv("BENCH_GRADE_FIT") && *getenv("BENCH_GRADE_FIT") ?
-			       getenv("BENCH_GRADE_FIT") : NULL;
+	const char *fit_env = getenv("BENCH_GRADE_FIT");
+	const char *fit_list = fit_env && *fit_env ? fit_env : NULL;
 
 	if (count < 1 || count > MAXN) {
 		fprintf(stderr, "bench_grade: COUNT must be 1..%d\n", MAXN);
