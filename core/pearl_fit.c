@@ -39,9 +39,13 @@
  * rendered at the reduced size with the same optics (pitch × downsample) in a crop window
  * around the pearl (principal-point offset). A point-sampled model is not a box average
  * where the image curves within a pixel — a highlight's tail, the luminous body's rings
- * crowding toward the limb, the outline — so there (fit_fine_flag) a pixel's model is the box
- * average of its full-resolution pixels, sampled as the renderer samples them (coverage and
- * all). Without it a lustrous pearl's roughness came out 14 % high.
+ * crowding toward the limb, the outline. The highlight and blur of every pixel are shaded
+ * with the lobes widened by the spread of its geometric normal over its full-resolution
+ * pixels (Toksvig: m'² = m² + var, render_specular_terms_widen), which is their mean; where
+ * the rest curves (fit_fine_flag) and on the outline a pixel's model is the box average of
+ * its full-resolution pixels, sampled as the renderer samples them (coverage and all), and
+ * the outline's highlight too. Without either a lustrous pearl's roughness came out 14 %
+ * high.
  *
  * What an evaluation renders: the components that do not depend on the roughness or the blur
  * (diffuse, interference, mirror: fit_render_static) once per geometry and tilt; per (ln m,
@@ -276,6 +280,9 @@ static void fit_free_arrays(struct fit *f)
 	free(f->phl);
 	free(f->pb);
 	free(f->fine_px);
+	free(f->curved_px);
+	f->curved_px = NULL;
+	f->curved_ok = false;
 	free(f->fine_smp);
 	free(f->fine_sub);
 	free(f->fine_cov);
@@ -297,9 +304,16 @@ static void fit_free_arrays(struct fit *f)
 	fit_rows_static_free(f);
 	free(f->plain_idx);
 	free(f->plain_smp);
+	free(f->plain_var);
 	f->plain_idx = NULL;
 	f->plain_smp = NULL;
+	f->plain_var = NULL;
 	f->plain_cap = 0;
+	free(f->edge_k);
+	free(f->edge_sub);
+	f->edge_k = NULL;
+	f->edge_sub = NULL;
+	f->edge_cap = f->nedge = 0;
 	f->y = f->w = NULL;
 	f->region = f->excl = f->fine_px = NULL;
 	f->spx = f->pix_smp = f->fine_smp = NULL;
@@ -437,13 +451,14 @@ static int alloc_arrays(struct fit *f)
 	f->phl = calloc((size_t)f->P * n3, sizeof(float));
 	f->pb = calloc((size_t)f->P * n3, sizeof(float));
 	f->fine_px = calloc((size_t)f->npx, 1);
+	f->curved_px = calloc((size_t)f->npx, 1);
 	f->tilt = calloc(n3, sizeof(float));
 	f->tex_dir = calloc((size_t)f->P * n3 * TEX_DIRS, sizeof(float));
 	f->ngeo = calloc(n3, sizeof(float));
 	if (!f->tilt || !f->tex_dir || !f->ngeo)
 		return -ENOMEM;
 	f->fine_smp = calloc((size_t)f->npx, sizeof(int));
-	if (!f->fine_px || !f->fine_smp)
+	if (!f->fine_px || !f->curved_px || !f->fine_smp)
 		return -ENOMEM;
 	if (!f->y || !f->w || !f->region || !f->spx || !f->pix_smp || !f->shade || !f->cd ||
 	    !f->ci || !f->chl || !f->cb || !f->cm || !f->pd || !f->pi || !f->phl || !f->pb)

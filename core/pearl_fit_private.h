@@ -176,6 +176,10 @@ struct fit {
 	 * ≈ 13 % brighter averaged over a pixel of σ/2), so there the highlight and blur are
 	 * the mean of ds² sub-samples at the full-resolution pixel centres */
 	unsigned char *fine_px;             /* [npx] */
+	/* the pixels the untilted model of geometry curved_g curves within (fit_fine_flag) */
+	unsigned char *curved_px;           /* [npx] */
+	struct geom curved_g;
+	bool curved_ok;
 	int nfine;
 	int *fine_smp;                      /* [npx] the flagged samples */
 	struct render_sample *fine_sub;     /* [nfine * ds²] */
@@ -221,7 +225,12 @@ struct fit {
 	float *row_y;                       /* [3][cap] the frame's value */
 	int *plain_idx;                     /* shade_leds: the samples shaded at their centre */
 	struct render_sample *plain_smp;
+	float *plain_var;                   /* their normals' variance over the pixel (rad²) */
 	int plain_cap;
+	/* shade_leds: the box-filtered pixels whose highlight and blur are still their
+	 * sub-samples' mean, the outline's (k into the fine_ arrays), and those sub-samples */
+	int *edge_k, nedge, edge_cap;
+	struct render_sample *edge_sub;
 	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
 	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
 	 * by the first specular render after the samples change, freed where they change

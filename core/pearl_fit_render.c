@@ -404,7 +404,9 @@ specular_mean(const float *cv, const float (*sh)[2][3], int d2, double cov, floa
 		}
 }
 
-/* As shade_group for the highlight and blur alone, from the samples' terms. */
+/* As shade_group for the highlight and blur alone, from the samples' terms: the outline's
+ * box-filtered pixels by their sub-samples, the others at their centre with the lobes
+ * widened by their normals' spread (shade_leds). */
 static int shade_group_specular(struct fit *f, const struct render_context *ctx, int g, int np,
 				float *hl, float *bl)
 {
@@ -415,17 +417,16 @@ static int shade_group_specular(struct fit *f, const struct render_context *ctx,
 		return err;
 	for (int k = 0; k < np; k++)
 		specular_put(f, g, f->plain_idx[k], (const float(*)[3])f->spec_shade[k], hl, bl);
-	if (f->nfine <= 0)
+	if (f->nedge <= 0)
 		return 0;
 	err = render_shade_specular_pair(ctx, f->terms[g][1], f->fine_spec);
-	for (int k = 0; k < f->nfine && !err; k++) {
+	for (int e = 0; e < f->nedge && !err; e++) {
+		int k = f->edge_k[e];
 		float mean[2][3];
 		const float *cv = f->fine_cov + (size_t)k * d2;
-		const float(*sh)[2][3] = f->fine_spec + (size_t)k * d2;
+		const float(*sh)[2][3] = f->fine_spec + (size_t)e * d2;
 		double cov = f->fine_covsum[k];
 
-		if (!(cov > 0))
-			continue;
 		/* the fit's downsample 2 with its 4 sub-samples unrolled */
 		if (d2 == 4)
 			specular_mean(cv, sh, 4, cov, mean);
@@ -436,38 +437,116 @@ static int shade_group_specular(struct fit *f, const struct render_context *ctx,
 	return err;
 }
 
-/* Shade the samples with each LED group alone; copy the asked components per group. A
- * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
- * (unless none of its sub-samples is covered). The highlight and blur alone (a new
- * roughness, blur or nacre entry) from the samples' terms (the same values). */
-static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
-		      float *hl, float *bl, float *mirror)
+/* The variance of sample i's geometric normal over the ds² full-resolution pixel centres
+ * its pixel averages (rad², the two tangent axes summed): their offsets from the centre
+ * have (ds² − 1)/(12 ds²) reduced px² per axis, and the normal's change per reduced pixel
+ * J_x, J_y is the difference of the neighbours' (central where both are whole samples,
+ * else one-sided; 0 with neither): var = (ds² − 1)/(12 ds²) (|J_x|² + |J_y|²). */
+static float normal_var(const struct fit *f, int i)
 {
-	struct render_context *ctx;
-	int err, d2 = f->ds * f->ds, np = 0;
-	int specular = !(s->mask & ~(RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR)));
+	const float *n0 = f->ngeo + (size_t)i * 3;
+	int px = f->spx[i], x = px % f->cw, y = px / f->cw, d2 = f->ds * f->ds;
+	double sum = 0;
+
+	for (int axis = 0; axis < 2; axis++) {
+		int step = axis ? f->cw : 1, at = axis ? y : x, len = axis ? f->ch : f->cw;
+		int nb[2] = { at > 0 ? f->pix_smp[px - step] : -1,
+			      at < len - 1 ? f->pix_smp[px + step] : -1 };
+		const float *lo = n0, *hi = n0;
+		double h = 0;
+
+		for (int s = 0; s < 2; s++)
+			if (nb[s] >= 0 && !(f->smp[nb[s]].coverage >= 1))
+				nb[s] = -1; /* an outline sample is shaded off its centre */
+		if (nb[0] >= 0) {
+			lo = f->ngeo + (size_t)nb[0] * 3;
+			h += 1;
+		}
+		if (nb[1] >= 0) {
+			hi = f->ngeo + (size_t)nb[1] * 3;
+			h += 1;
+		}
+		if (h == 0)
+			continue;
+		for (int k = 0; k < 3; k++) {
+			double j = (hi[k] - lo[k]) / h;
+
+			sum += j * j;
+		}
+	}
+	return (float)((d2 - 1) / (12.0 * d2) * sum);
+}
+
+/* The scratch lists of shade_leds for ns samples and nedge outline pixels. */
+static int shade_lists_alloc(struct fit *f, int nedge)
+{
+	int d2 = f->ds * f->ds;
 
 	if (f->ns > f->plain_cap) {
 		free(f->plain_idx);
 		free(f->plain_smp);
+		free(f->plain_var);
 		f->plain_idx = malloc(sizeof(int) * (size_t)f->ns);
 		f->plain_smp = malloc(sizeof(*f->plain_smp) * (size_t)f->ns);
-		f->plain_cap = f->plain_idx && f->plain_smp ? f->ns : 0;
+		f->plain_var = malloc(sizeof(float) * (size_t)f->ns);
+		f->plain_cap = f->plain_idx && f->plain_smp && f->plain_var ? f->ns : 0;
 		if (!f->plain_cap)
 			return -ENOMEM;
 	}
-	/* the samples shaded at their centre: mark the box-filtered ones */
+	if (nedge > f->edge_cap) {
+		free(f->edge_k);
+		free(f->edge_sub);
+		f->edge_k = malloc(sizeof(int) * (size_t)nedge);
+		f->edge_sub = malloc(sizeof(*f->edge_sub) * (size_t)nedge * d2);
+		f->edge_cap = f->edge_k && f->edge_sub ? nedge : 0;
+		if (!f->edge_cap)
+			return -ENOMEM;
+	}
+	return 0;
+}
+
+/* Shade the samples with each LED group alone; copy the asked components per group. A
+ * flagged pixel's model is the mean over its sub-samples, so its own sample is not shaded
+ * (unless none of its sub-samples is covered). The highlight and blur alone (a new
+ * roughness, blur or nacre entry) from the samples' terms (the same values), where the
+ * box filter is the outline's sub-samples alone: elsewhere a pixel's sub-samples differ
+ * only in their geometric normal (its tilt is one), and the lobes widened by that normal's
+ * spread (render_specular_terms_widen, normal_var) are their mean to second order in the
+ * spread over the lobe's width, for a quarter of the work. */
+static int shade_leds(struct fit *f, const struct render_scene *s, float *d, float *it,
+		      float *hl, float *bl, float *mirror)
+{
+	struct render_context *ctx;
+	int err, d2 = f->ds * f->ds, np = 0, nedge = 0;
+	int specular = !(s->mask & ~(RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR)));
+
+	for (int k = 0; k < f->nfine; k++)
+		nedge += f->fine_covsum[k] > 0 && f->fine_covsum[k] < d2;
+	err = shade_lists_alloc(f, nedge);
+	if (err)
+		return err;
+	/* the samples shaded at their centre: mark the box-filtered ones (for the highlight
+	 * and blur the outline's alone) */
 	for (int i = 0; i < f->ns; i++)
 		f->plain_idx[i] = 1;
-	for (int k = 0; k < f->nfine; k++)
-		if (f->fine_covsum[k] > 0)
-			f->plain_idx[f->fine_smp[k]] = 0;
+	f->nedge = 0;
+	for (int k = 0; k < f->nfine; k++) {
+		double cov = f->fine_covsum[k];
+
+		if (!(cov > 0) || (specular && !(cov < d2)))
+			continue;
+		f->plain_idx[f->fine_smp[k]] = 0;
+		if (specular)
+			f->edge_k[f->nedge++] = k;
+	}
 	/* (the samples themselves only for a render of their own or new terms) */
 	for (int i = 0; i < f->ns; i++)
 		if (f->plain_idx[i]) {
 			f->plain_idx[np] = i;
 			if (!specular || !f->terms_ok)
 				f->plain_smp[np] = f->smp[i];
+			if (specular && !f->terms_ok)
+				f->plain_var[np] = normal_var(f, i);
 			np++;
 		}
 	if (specular && f->spec_ctx && f->spec_entry == f->entry) {
@@ -489,11 +568,16 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		ctx = f->spec_ctx;
 	if (specular && !f->terms_ok) {
 		fit_terms_free(f);
+		for (int e = 0; e < f->nedge; e++)
+			memcpy(f->edge_sub + (size_t)e * d2, f->fine_sub + (size_t)f->edge_k[e] * d2,
+			       sizeof(*f->edge_sub) * d2);
 		for (int g = 0; g < f->G && !err; g++) {
 			err = render_specular_terms(ctx, f->plain_smp, np, f->gmask[g],
 						    &f->terms[g][0]);
 			if (!err)
-				err = render_specular_terms(ctx, f->fine_sub, f->nfine * d2,
+				err = render_specular_terms_widen(f->terms[g][0], f->plain_var);
+			if (!err)
+				err = render_specular_terms(ctx, f->edge_sub, f->nedge * d2,
 							    f->gmask[g], &f->terms[g][1]);
 		}
 		f->terms_ok = !err;
@@ -533,35 +617,47 @@ static void combine(const struct fit *f, const float *comp, float *out)
 	}
 }
 
-/* Flag the pixels whose box filter matters: where the model of some frame curves enough
- * within a pixel that its box average differs from its centre by FINE_NOISE_SHARE of the
- * noise —
+/* The model of value (p, px, c) without its highlight and blur: what the box filter's
+ * sub-samples are for away from the outline (shade_leds widens the lobes instead). */
+static double model_static_value(const struct fit *f, int p, int px, int c)
+{
+	int i = f->pix_smp[px];
+	double m = fit_model_value(f, p, px, c, NULL), fa;
+	size_t o;
+
+	if (i < 0)
+		return m;
+	o = ((size_t)p * f->npx + i) * 3 + c;
+	fa = f->F[p] * f->smp[i].coverage;
+	return m - fa * (f->pb[o] * f->x[4] + f->phl[o] * (f->nlin > 5 ? f->x[5] : 1));
+}
+
+/* Flag the pixels whose box filter matters: where the model of some frame without its
+ * highlight and blur curves enough within a pixel that its box average differs from its
+ * centre by FINE_NOISE_SHARE of the noise —
  * f + h²/24 ∇²f for a box of side h, ∇²f by the 5-point Laplacian (h = 1 reduced pixel):
- * highlights, and the luminous body's rings where they crowd toward the limb — and their
- * neighbours. Then their sub-samples, and the components that do not depend on the
+ * the luminous body's rings where they crowd toward the limb — and their neighbours; and
+ * the outline. Then their sub-samples, and the components that do not depend on the
  * roughness anew (the caller renders the specular ones). */
 
-int fit_fine_flag(struct fit *f)
+/* Whether any pixel's normal carries a tilt (fit_tilt_step's). */
+static bool tilt_any(const struct fit *f)
 {
-	unsigned char *flag;
-	int err;
+	for (size_t q = 0; q < (size_t)f->npx * 3; q++)
+		if (f->tilt[q] != 0)
+			return true;
+	return false;
+}
 
-	if (f->ds < 2)
-		return 0;
-	flag = calloc((size_t)f->npx, 1);
-	if (!flag)
-		return -ENOMEM;
+/* The pixels whose static model curves within them (fit_fine_flag's test) into flag. */
+static void flag_curved(const struct fit *f, unsigned char *flag)
+{
 	for (int i = 0; i < f->ns; i++) {
 		int px = f->spx[i], x = f->smp[i].x, y = f->smp[i].y, ok = 1;
 		const int nb[4] = { px - 1, px + 1, px - f->cw, px + f->cw };
 
-		if (!f->region[px])
+		if (!f->region[px] || f->smp[i].coverage < 1)
 			continue;
-		if (f->smp[i].coverage < 1) {
-			/* the outline: always (the limb's shading is steep) */
-			flag[px] = 1;
-			continue;
-		}
 		if (x < 1 || y < 1 || x >= f->cw - 1 || y >= f->ch - 1)
 			continue;
 		for (int k = 0; k < 4; k++)
@@ -572,14 +668,47 @@ int fit_fine_flag(struct fit *f)
 			for (int c = 0; c < 3 && !flag[px]; c++) {
 				double y0 = f->y[((size_t)p * f->npx + px) * 3 + c], sd, lap;
 
-				lap = -4 * fit_model_value(f, p, px, c, NULL);
+				lap = -4 * model_static_value(f, p, px, c);
 				for (int k = 0; k < 4; k++)
-					lap += fit_model_value(f, p, nb[k], c, NULL);
+					lap += model_static_value(f, p, nb[k], c);
 				sd = sqrt(f->vg * fmax(y0, 0) + f->vf);
 				if (fabs(lap / 24) > FINE_NOISE_SHARE * sd)
 					flag[px] = 1;
 			}
 	}
+}
+
+/* Within a pixel only the geometric normal varies (the tilt is one per pixel), but the tilt
+ * makes the static model differ from pixel to pixel, which the Laplacian takes for
+ * curvature: so once tilted, a geometry keeps the pixels its untilted model flagged
+ * (curved_px, of the geometry curved_g), and only a new geometry is judged on its tilted
+ * model. */
+int fit_fine_flag(struct fit *f)
+{
+	unsigned char *flag;
+	bool tilted;
+	int err;
+
+	if (f->ds < 2)
+		return 0;
+	flag = calloc((size_t)f->npx, 1);
+	if (!flag)
+		return -ENOMEM;
+	tilted = tilt_any(f);
+	if (tilted && f->curved_ok && geom_same(&f->curved_g, &f->g)) {
+		memcpy(flag, f->curved_px, (size_t)f->npx);
+	} else {
+		flag_curved(f, flag);
+		f->curved_ok = !tilted;
+		if (!tilted) {
+			memcpy(f->curved_px, flag, (size_t)f->npx);
+			f->curved_g = f->g;
+		}
+	}
+	/* the outline: always (the limb's shading and the coverage are steep) */
+	for (int i = 0; i < f->ns; i++)
+		if (f->region[f->spx[i]] && f->smp[i].coverage < 1)
+			flag[f->spx[i]] = 1;
 	memset(f->fine_px, 0, (size_t)f->npx);
 	for (int j = 0; j < f->ch; j++)
 		for (int i = 0; i < f->cw; i++)

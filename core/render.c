@@ -2294,6 +2294,21 @@ int render_specular_terms(const struct render_context *ctx, const struct render_
 	return 0;
 }
 
+/* The lobes of each sample widened by the spread of its normal over its footprint (var[i]:
+ * the normal's variance, rad², the two tangent axes summed). Beckmann's slopes are Gaussian,
+ * m²/2 per axis; a Gaussian spread of the normal shifts the half vector's slope by as much,
+ * and the variances add: m'² = m² + var (Toksvig 2005's filtering of a normal map, the disc's
+ * moment matching of light_general). The disc's term is m'² = m² + tan²α/8, so var joins
+ * its tan²α as 8 var. */
+int render_specular_terms_widen(struct render_specular_terms *t, const float *var_rad2)
+{
+	if (!t || (t->count > 0 && !var_rad2))
+		return -EINVAL;
+	for (int q = 0; q < t->pairs[t->light_count]; q++)
+		t->t2[q] += 8 * var_rad2[t->smp[q]];
+	return 0;
+}
+
 /* A disc's narrowing of the lobes, 1/k = 1/√(1 + tan²α w) (light_general), for n values of
  * tan²α: four at a time (SSE's square root and division are IEEE's, as sqrtf's). */
 static void lobe_narrowing(const float *t2, int n, float w, float *ik)

@@ -327,6 +327,12 @@ int render_shade_specular(const struct render_context *ctx, const struct render_
  * the same values in a sixth of the memory, for a caller that takes nothing else. */
 int render_shade_specular_pair(const struct render_context *ctx,
 			       const struct render_specular_terms *t, float (*out)[2][3]);
+/* The terms' lobes of sample i widened as by a Gaussian spread of its normal of variance
+ * var_rad2[i] (rad², the two tangent axes summed) over the sample's footprint: m'² = m² +
+ * var for the highlight and for the blur's narrowest lobe (the disc's widening is added to).
+ * A pixel's box average of the highlight where its normal curves within the pixel, without
+ * sub-samples. 0, -EINVAL. */
+int render_specular_terms_widen(struct render_specular_terms *t, const float *var_rad2);
 void render_specular_terms_free(struct render_specular_terms *t);
 /* ctx made over for a scene that differs from the one it was prepared for in
  * pearl.roughness_m, pearl.body_rgb, blur (layered) and mask alone: only the lobes' tables

@@ -511,6 +511,19 @@ static void test_samples_match_components(void **state)
 }
 
 
+/* small_scene without grain or spots (the specular terms' scene), its context and samples. */
+static void smooth_samples(struct render_scene *s, struct render_context **ctx,
+			   struct render_sample **smp, int *n)
+{
+	small_scene(s, &bank_tables[1]);
+	s->pearl.grain_strength = 0;
+	s->pearl.blemish_density_per_mm2 = 0;
+	s->flags = RENDER_FLAG_MEAN_TEXTURE;
+	s->mask = RENDER_MASK(RENDER_DIFFUSE);
+	assert_int_equal(render_prepare(s, ctx), 0);
+	assert_int_equal(render_samples(*ctx, smp, n), 0);
+}
+
 /* The highlight and blur from render_specular_terms are render_shade_samples', bit for bit,
  * for another roughness, blur, body and nacre table, tilted normals and a light mask; and so
  * are a context's made over by render_context_respecular. */
@@ -524,13 +537,7 @@ static void test_specular_terms_match_samples(void **state)
 	float (*a)[RENDER_COMPONENT_COUNT][3], (*b)[RENDER_COMPONENT_COUNT][3];
 
 	(void)state;
-	small_scene(&s, &bank_tables[1]);
-	s.pearl.grain_strength = 0;
-	s.pearl.blemish_density_per_mm2 = 0;
-	s.flags = RENDER_FLAG_MEAN_TEXTURE;
-	s.mask = RENDER_MASK(RENDER_DIFFUSE);
-	assert_int_equal(render_prepare(&s, &ctx), 0);
-	assert_int_equal(render_samples(ctx, &smp, &n), 0);
+	smooth_samples(&s, &ctx, &smp, &n);
 	assert_true(n > 100);
 	for (int i = 0; i < n; i += 7) {
 		/* a grain-like tilt, renormalised */
@@ -597,6 +604,127 @@ static void test_specular_terms_match_samples(void **state)
 	free(smp);
 	render_context_free(ctx);
 }
+/* render_specular_terms_widen is the mean over a Gaussian spread of the normal (Toksvig):
+ * each sample's highlight and blur with the lobes widened by var against the weighted mean
+ * of the sample shaded at normals spread by var/2 per tangent axis (a 33 × 33 grid to ±4σ);
+ * within 3 % of the brightest value where the point value is up to a quarter off; a
+ * variance of 0 changes nothing, bit for bit. */
+static void test_specular_terms_widen(void **state)
+{
+	enum { GRID = 33, MAX_PICK = 160 };
+	const double m = 0.06, var = 0.03 * 0.03, sd = sqrt(var / 2);
+	struct render_scene s, s2;
+	struct render_context *ctx, *c2;
+	struct render_specular_terms *t;
+	struct render_sample *smp, *spread;
+	float (*plain)[RENDER_COMPONENT_COUNT][3], (*wide)[RENDER_COMPONENT_COUNT][3];
+	float (*sh)[RENDER_COMPONENT_COUNT][3], *v0, *vw;
+	double w[GRID], wsum = 0, peak = 0, worst = 0, point_off = 0;
+	int n, pick[MAX_PICK], np = 0;
+
+	(void)state;
+	smooth_samples(&s, &ctx, &smp, &n);
+	s2 = s;
+	s2.pearl.roughness_m = m;
+	s2.mask = RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR);
+	assert_int_equal(render_prepare(&s2, &c2), 0);
+	plain = malloc(sizeof(*plain) * (size_t)n);
+	wide = malloc(sizeof(*wide) * (size_t)n);
+	v0 = calloc((size_t)n, sizeof(float));
+	vw = malloc(sizeof(float) * (size_t)n);
+	assert_true(plain && wide && v0 && vw);
+	for (int i = 0; i < n; i++)
+		vw[i] = (float)var;
+	/* no widening: the same values */
+	assert_int_equal(render_specular_terms(ctx, smp, n, 1u, &t), 0);
+	assert_int_equal(render_shade_specular(c2, t, plain), 0);
+	assert_int_equal(render_specular_terms_widen(t, v0), 0);
+	assert_int_equal(render_shade_specular(c2, t, wide), 0);
+	for (int i = 0; i < n; i++)
+		assert_memory_equal(plain[i][RENDER_HIGHLIGHT], wide[i][RENDER_HIGHLIGHT],
+				    sizeof(float) * 3);
+	assert_int_equal(render_specular_terms_widen(t, vw), 0);
+	assert_int_equal(render_shade_specular(c2, t, wide), 0);
+	render_specular_terms_free(t);
+	for (int i = 0; i < n; i++)
+		peak = fmax(peak, plain[i][RENDER_HIGHLIGHT][1]);
+	assert_true(peak > 0);
+	/* the highlight's samples, every few */
+	for (int i = 0; i < n && np < MAX_PICK; i++)
+		if (plain[i][RENDER_HIGHLIGHT][1] > 0.02 * peak && i % 3 == 0)
+			pick[np++] = i;
+	assert_true(np > 30);
+	for (int u = 0; u < GRID; u++) {
+		double z = -4 + 8.0 * u / (GRID - 1);
+
+		w[u] = exp(-0.5 * z * z);
+		wsum += w[u];
+	}
+	spread = malloc(sizeof(*spread) * (size_t)np * GRID * GRID);
+	sh = malloc(sizeof(*sh) * (size_t)np * GRID * GRID);
+	assert_true(spread && sh);
+	for (int k = 0; k < np; k++) {
+		const float *nv = smp[pick[k]].normal;
+		double e1[3] = { 1, 0, 0 }, e2[3], nd[3] = { nv[0], nv[1], nv[2] }, r = nd[0];
+
+		/* a tangent basis at the normal */
+		for (int c = 0; c < 3; c++)
+			e1[c] -= r * nd[c];
+		r = sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]);
+		for (int c = 0; c < 3; c++)
+			e1[c] /= r;
+		e2[0] = nd[1] * e1[2] - nd[2] * e1[1];
+		e2[1] = nd[2] * e1[0] - nd[0] * e1[2];
+		e2[2] = nd[0] * e1[1] - nd[1] * e1[0];
+		for (int u = 0; u < GRID; u++)
+			for (int v = 0; v < GRID; v++) {
+				struct render_sample *q = &spread[((size_t)k * GRID + u) * GRID + v];
+				double a = sd * (-4 + 8.0 * u / (GRID - 1));
+				double b = sd * (-4 + 8.0 * v / (GRID - 1)), len = 0, nn[3];
+
+				*q = smp[pick[k]];
+				for (int c = 0; c < 3; c++) {
+					nn[c] = nd[c] + a * e1[c] + b * e2[c];
+					len += nn[c] * nn[c];
+				}
+				for (int c = 0; c < 3; c++)
+					q->normal[c] = (float)(nn[c] / sqrt(len));
+			}
+	}
+	assert_int_equal(render_specular_terms(ctx, spread, np * GRID * GRID, 1u, &t), 0);
+	assert_int_equal(render_shade_specular(c2, t, sh), 0);
+	render_specular_terms_free(t);
+	for (int k = 0; k < np; k++) {
+		int i = pick[k];
+
+		for (int j = RENDER_HIGHLIGHT; j <= RENDER_BLUR; j++) {
+			double mean = 0;
+
+			for (int u = 0; u < GRID; u++)
+				for (int v = 0; v < GRID; v++)
+					mean += w[u] * w[v] *
+						sh[((size_t)k * GRID + u) * GRID + v][j][1];
+			mean /= wsum * wsum;
+			worst = fmax(worst, fabs(wide[i][j][1] - mean));
+			point_off = fmax(point_off, fabs(plain[i][j][1] - mean));
+		}
+	}
+	print_message("widen: worst %.4f, point %.4f of the peak (%d samples)\n", worst / peak,
+		      point_off / peak, np);
+	assert_true(worst < 0.03 * peak);
+	assert_true(point_off > 0.1 * peak); /* the spread matters here */
+	assert_int_equal(render_specular_terms_widen(NULL, vw), -EINVAL);
+	free(spread);
+	free(sh);
+	free(plain);
+	free(wide);
+	free(v0);
+	free(vw);
+	free(smp);
+	render_context_free(c2);
+	render_context_free(ctx);
+}
+
 /* A crop rendered with the principal point offset is the full frame's window. */
 static void test_principal_offset_crop(void **state)
 {
@@ -1667,6 +1795,7 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_samples_match_components),
 		cmocka_unit_test(test_specular_terms_match_samples),
+		cmocka_unit_test(test_specular_terms_widen),
 		cmocka_unit_test(test_principal_offset_crop),
 		cmocka_unit_test(test_blemish_centres),
 		cmocka_unit_test(test_bad_input),
