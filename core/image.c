@@ -347,7 +347,18 @@ enum image_file_kind image_file_kind(const char *path)
 	return IMAGE_FILE_UNKNOWN;
 }
 
+static int jpeg_quality_valid(int quality)
+{
+	return quality >= IMAGE_JPEG_QUALITY_MIN && quality <= IMAGE_JPEG_QUALITY_MAX;
+}
+
 int image_write_8bit(const struct image *img, const char *path, char *err, size_t err_len)
+{
+	return image_write_8bit_quality(img, path, IMAGE_JPEG_QUALITY_DEFAULT, err, err_len);
+}
+
+int image_write_8bit_quality(const struct image *img, const char *path, int jpeg_quality,
+			     char *err, size_t err_len)
 {
 	const enum image_file_kind kind = image_file_kind(path);
 	char why[256] = "";
@@ -364,6 +375,11 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
 		image_err(err, err_len, "write", path, "empty or malformed buffer");
 		return -EINVAL;
 	}
+	if (!jpeg_quality_valid(jpeg_quality)) {
+		image_err(err, err_len, "write", path, "JPEG quality %d not in %d..%d",
+			  jpeg_quality, IMAGE_JPEG_QUALITY_MIN, IMAGE_JPEG_QUALITY_MAX);
+		return -EINVAL;
+	}
 	out_channels = kind == IMAGE_FILE_JPEG && img->channels == 4 ? 3 : img->channels;
 	pixel_count = (size_t)img->width * (size_t)img->height;
 	bytes = malloc(pixel_count * (size_t)out_channels);
@@ -372,8 +388,8 @@ int image_write_8bit(const struct image *img, const char *path, char *err, size_
 		return -ENOMEM;
 	}
 	image_to_u8(img, bytes, out_channels);
-	ret = image_cv_write_u8(bytes, img->width, img->height, out_channels, path, why,
-				sizeof(why));
+	ret = image_cv_write_u8(bytes, img->width, img->height, out_channels, path, jpeg_quality,
+				why, sizeof(why));
 	if (ret)
 		image_err(err, err_len, "write", path, "%s", why);
 	free(bytes);
@@ -395,7 +411,7 @@ int image_jpeg_roundtrip_keep(struct image *img, int quality, void **jpeg, size_
 	if (jpeg)
 		*jpeg = NULL;
 
-	if (!image_valid(img) || img->channels == 1 || quality < 1 || quality > 100) {
+	if (!image_valid(img) || img->channels == 1 || !jpeg_quality_valid(quality)) {
 		if (err && err_len)
 			snprintf(err, err_len, "JPEG round trip: %s", !image_valid(img) ?
 				 "empty or malformed buffer" : img->channels == 1 ?

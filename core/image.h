@@ -46,17 +46,29 @@ int image_write_pfm(const struct image *img, const char *path);
  * Every reader's and writer's message names the file: "cannot read image FILE: what". */
 int image_read_pfm(struct image *img, const char *path, char *err, size_t err_len);
 
+/* JPEG quality (libjpeg's scaling of the IJG tables): the range accepted, and the one
+ * image_write_8bit writes at. */
+#define IMAGE_JPEG_QUALITY_MIN 1
+#define IMAGE_JPEG_QUALITY_MAX 100
+#define IMAGE_JPEG_QUALITY_DEFAULT 95
+
 /* Write 8-bit sRGB PNG (".png") or JPEG (".jpg", ".jpeg"; any case) by the file's extension.
  * Colour channels are sRGB-encoded (colour_srgb_encode: clamped to [0, 1], NaN as 0); alpha
- * is written linearly and straight to PNG, and dropped for JPEG (quality 95). Returns 0,
- * -EINVAL (unknown extension, bad image), -EIO (the encoder or the file failed), -ENOMEM. */
+ * is written linearly and straight to PNG, and dropped for JPEG (quality
+ * IMAGE_JPEG_QUALITY_DEFAULT, 95). Returns 0, -EINVAL (unknown extension, bad image), -EIO
+ * (the encoder or the file failed), -ENOMEM. */
 int image_write_8bit(const struct image *img, const char *path, char *err, size_t err_len);
+/* The same with the JPEG quality chosen: jpeg_quality in IMAGE_JPEG_QUALITY_MIN..MAX (1..100;
+ * checked for PNG too, where it has no effect). -EINVAL, writing nothing, for a quality out of
+ * range; otherwise as image_write_8bit, which is this at IMAGE_JPEG_QUALITY_DEFAULT. */
+int image_write_8bit_quality(const struct image *img, const char *path, int jpeg_quality,
+			     char *err, size_t err_len);
 
 /* Put an RGB or RGBA image through JPEG at `quality` (1..100; libjpeg's scaling of the IJG
  * tables, 4:2:0 chroma) and back, in memory, in place: colour to 8-bit sRGB codes as
  * image_write_8bit does, OpenCV's encoder and decoder, back to linear as image_read_8bit
- * does. Alpha is left as it was. At quality 95 the result is what image_write_8bit's .jpg
- * gives read back with image_read_8bit. Returns 0, -EINVAL (bad image, grey, quality out of
+ * does. Alpha is left as it was. The result is what image_write_8bit_quality's .jpg at the
+ * same quality (image_write_8bit's at 95) gives read back with image_read_8bit. Returns 0, -EINVAL (bad image, grey, quality out of
  * range), -EIO (the encoder or decoder failed), -ENOMEM; err (may be NULL) says why. */
 int image_jpeg_roundtrip(struct image *img, int quality, char *err, size_t err_len);
 /* The same, and *jpeg (when not NULL) gets the encoded file, malloc'd here (the caller frees

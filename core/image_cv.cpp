@@ -28,11 +28,12 @@ void set_err(char *err, size_t err_len, const char *what, const char *detail = n
 }
 
 int write_u8(const unsigned char *pixels, int w, int h, int channels, const char *path,
-	     char *err, size_t err_len)
+	     int jpeg_quality, char *err, size_t err_len)
 {
 	if (!pixels || !path || w <= 0 || h <= 0 ||
-	    (channels != 1 && channels != 3 && channels != 4)) {
-		set_err(err, err_len, "bad image for the encoder");
+	    (channels != 1 && channels != 3 && channels != 4) || jpeg_quality < 1 ||
+	    jpeg_quality > 100) {
+		set_err(err, err_len, "bad image or JPEG quality (1..100) for the encoder");
 		return -EINVAL;
 	}
 	// OpenCV only reads the buffer here; the const_cast does not let it write.
@@ -44,7 +45,8 @@ int write_u8(const unsigned char *pixels, int w, int h, int channels, const char
 		cv::cvtColor(src, bgr, cv::COLOR_RGBA2BGRA);
 	else
 		bgr = src;
-	const std::vector<int> params = { cv::IMWRITE_JPEG_QUALITY, 95 };
+	// imwrite reads only the parameters of the format it writes: PNG ignores this one.
+	const std::vector<int> params = { cv::IMWRITE_JPEG_QUALITY, jpeg_quality };
 	if (!cv::imwrite(path, bgr, params)) {
 		set_err(err, err_len, "the encoder failed (missing directory, no permission, "
 				      "or a full disk?)");
@@ -206,11 +208,11 @@ int without_exceptions(Body body, int failure, const char *stage, char *err, siz
 } // namespace
 
 extern "C" int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels,
-				 const char *path, char *err, size_t err_len)
+				 const char *path, int jpeg_quality, char *err, size_t err_len)
 {
 	return without_exceptions(
-		[&] { return write_u8(pixels, w, h, channels, path, err, err_len); }, -EIO,
-		"unknown exception in the encoder", err, err_len);
+		[&] { return write_u8(pixels, w, h, channels, path, jpeg_quality, err, err_len); },
+		-EIO, "unknown exception in the encoder", err, err_len);
 }
 
 extern "C" int image_cv_read(const char *path, int want_float, float **pixels_out, int *w,

@@ -10,10 +10,11 @@ extern "C" {
 #endif
 
 /* Encode w x h pixels of `channels` (1, 3 or 4) bytes to `path`, the format chosen by its
- * extension (OpenCV's imwrite). JPEG is written at quality 95. Returns 0, -EINVAL (bad
- * arguments), -EIO (encoder or file failure), -ENOMEM; messages go to err. */
+ * extension (OpenCV's imwrite). JPEG is written at jpeg_quality (1..100, IMWRITE_JPEG_QUALITY;
+ * other formats ignore it). Returns 0, -EINVAL (bad arguments), -EIO (encoder or file
+ * failure), -ENOMEM; messages go to err. */
 int image_cv_write_u8(const unsigned char *pixels, int w, int h, int channels, const char *path,
-		      char *err, size_t err_len);
+		      int jpeg_quality, char *err, size_t err_len);
 
 /* Decode `path` to 3-channel RGB floats in a buffer malloc'd here (the caller frees it).
  * want_float = 0: an 8- or 16-bit image, values scaled to [0, 1] (still encoded).

@@ -10,6 +10,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include "colour.h"
@@ -462,6 +463,132 @@ static void test_jpeg_roundtrip_matches_file(void **state)
 	test_remove_temp_dir(dir);
 }
 
+/* A photo-like frame for the quality tests: smooth colour ramps under a fixed pseudo-random
+ * grey texture (a 32-bit LCG, so every run is the same; grey, so that it is detail in the
+ * luma JPEG keeps at full resolution), in linear values within [0, 1]. */
+static void fill_textured(struct image *img)
+{
+	uint32_t lcg = 12345;
+
+	for (int y = 0; y < img->height; y++)
+		for (int x = 0; x < img->width; x++) {
+			double grain;
+
+			lcg = lcg * 1664525u + 1013904223u;
+			grain = (lcg >> 8) / 16777216.0;
+			for (int c = 0; c < 3; c++) {
+				double ramp = (double)(x + y + 20 * c) / (img->width + img->height + 40);
+
+				image_at(img, x, y)[c] = (float)(0.8 * ramp + 0.2 * grain);
+			}
+		}
+}
+
+/* Root-mean-square difference of two RGB images in 8-bit sRGB codes (what JPEG stores). */
+static double rms_error_codes(const struct image *a, const struct image *b)
+{
+	const size_t samples = (size_t)a->width * (size_t)a->height * 3;
+	double sum_sq = 0;
+
+	assert_int_equal(b->width, a->width);
+	assert_int_equal(b->height, a->height);
+	assert_int_equal(b->channels, 3);
+	for (size_t i = 0; i < samples; i++) {
+		double d = 255.0 * (colour_srgb_encode(a->pixels[i]) -
+				    colour_srgb_encode(b->pixels[i]));
+
+		sum_sq += d * d;
+	}
+	return sqrt(sum_sq / (double)samples);
+}
+
+/* Write `img` to dir/name at `quality`, read it back: *bytes the file's size, the result its
+ * RMS error against img in sRGB codes. */
+static double jpeg_at_quality(const struct image *img, const char *dir, const char *name,
+			      int quality, long *bytes)
+{
+	char path[512], err[256] = "";
+	struct image back;
+	struct stat st;
+	double rms;
+
+	path_in(path, sizeof(path), dir, name);
+	assert_int_equal(image_write_8bit_quality(img, path, quality, err, sizeof(err)), 0);
+	assert_int_equal(stat(path, &st), 0);
+	*bytes = (long)st.st_size;
+	assert_int_equal(image_read_8bit(&back, path, err, sizeof(err)), 0);
+	rms = rms_error_codes(img, &back);
+	image_free(&back);
+	return rms;
+}
+
+/* A lower JPEG quality gives a smaller file that decodes further from the original; quality 95
+ * is image_write_8bit's own file, byte for byte. */
+static void test_jpeg_quality_trades_size_for_error(void **state)
+{
+	char *dir = test_make_temp_dir();
+	char path[512], err[256] = "";
+	unsigned char *plain, *at95;
+	size_t plain_len, at95_len;
+	long bytes_q50, bytes_q95;
+	double rms_q50, rms_q95;
+	struct image a;
+
+	(void)state;
+	assert_int_equal(image_init(&a, 64, 48, 3), 0);
+	fill_textured(&a);
+	rms_q95 = jpeg_at_quality(&a, dir, "q95.jpg", 95, &bytes_q95);
+	rms_q50 = jpeg_at_quality(&a, dir, "q50.jpg", 50, &bytes_q50);
+	print_message("# quality 95: %ld bytes, RMS error %.3f codes; quality 50: %ld bytes, "
+		      "%.3f codes\n", bytes_q95, rms_q95, bytes_q50, rms_q50);
+	assert_true(bytes_q50 < bytes_q95);
+	assert_true(rms_q50 > rms_q95);
+	assert_true(rms_q95 > 0); /* the texture is not stored losslessly at 95 either */
+
+	path_in(path, sizeof(path), dir, "plain.jpg");
+	assert_int_equal(image_write_8bit(&a, path, err, sizeof(err)), 0);
+	plain = read_bytes(path, &plain_len);
+	path_in(path, sizeof(path), dir, "q95.jpg");
+	at95 = read_bytes(path, &at95_len);
+	assert_int_equal(plain_len, at95_len);
+	assert_memory_equal(plain, at95, plain_len);
+	free(plain);
+	free(at95);
+	image_free(&a);
+	test_remove_temp_dir(dir);
+}
+
+/* A quality outside 1..100 is refused with a message naming the file and the quality, and
+ * nothing is written, whatever the extension. */
+static void test_jpeg_quality_out_of_range_refused(void **state)
+{
+	static const int bad[] = { 0, -5, 101, 1000 };
+	static const char *const names[] = { "out.jpg", "out.png" };
+	char *dir = test_make_temp_dir();
+	char path[512], err[256], want[32];
+	struct image img;
+
+	(void)state;
+	assert_int_equal(image_init(&img, 8, 8, 3), 0);
+	for (size_t n = 0; n < sizeof(names) / sizeof(names[0]); n++) {
+		path_in(path, sizeof(path), dir, names[n]);
+		for (size_t i = 0; i < sizeof(bad) / sizeof(bad[0]); i++) {
+			err[0] = '\0';
+			assert_int_equal(image_write_8bit_quality(&img, path, bad[i], err,
+								  sizeof(err)),
+					 -EINVAL);
+			assert_mentions(err, path);
+			snprintf(want, sizeof(want), "JPEG quality %d not in 1..100", bad[i]);
+			assert_mentions(err, want);
+			assert_int_equal(access(path, F_OK), -1);
+		}
+		assert_int_equal(image_write_8bit_quality(&img, path, 1, err, sizeof(err)), 0);
+		assert_int_equal(image_write_8bit_quality(&img, path, 100, err, sizeof(err)), 0);
+	}
+	image_free(&img);
+	test_remove_temp_dir(dir);
+}
+
 static void test_missing_file_rejected(void **state)
 {
 	char *dir = test_make_temp_dir();
@@ -596,6 +723,8 @@ int main(void)
 		cmocka_unit_test(test_png_alpha_is_straight),
 		cmocka_unit_test(test_jpeg_flat_colour),
 		cmocka_unit_test(test_jpeg_roundtrip_matches_file),
+		cmocka_unit_test(test_jpeg_quality_trades_size_for_error),
+		cmocka_unit_test(test_jpeg_quality_out_of_range_refused),
 		cmocka_unit_test(test_missing_file_rejected),
 		cmocka_unit_test(test_text_file_rejected),
 		cmocka_unit_test(test_unknown_extension_rejected),
