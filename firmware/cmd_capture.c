@@ -13,10 +13,10 @@
 
 static const char capture_usage[] =
 	"Usage: pearlrig capture --rig FILE --pattern NAME --out FILE.png|FILE.jpg|FILE.pfm\n"
-	"                        [--exposure-us X] [--gain G] [--raw]\n"
+	"                        [--exposure-us X] [--gain G] [--raw] [--jpeg-quality Q]\n"
 	"\n"
 	"Sets the lights to the pattern, grabs one frame and writes it by the extension, in any\n"
-	"case: .png as 8-bit sRGB, .jpg or .jpeg as 8-bit sRGB JPEG (quality 95), .pfm as\n"
+	"case: .png as 8-bit sRGB, .jpg or .jpeg as 8-bit sRGB JPEG (quality 95, or Q), .pfm as\n"
 	"linear float. With a simulated feeder the next pearl of the\n"
 	"population is seated first (a real rig captures whatever is on the seat). The lights are\n"
 	"off again when it exits.\n"
@@ -27,11 +27,33 @@ static const char capture_usage[] =
 	"  --exposure-us X   exposure (default: the plan step using the pattern, else 10000)\n"
 	"  --gain G          analogue gain (default: that step's, else 1)\n"
 	"  --raw             do not apply the calibration's flat field\n"
+	"  --jpeg-quality Q  JPEG quality, an integer 1..100 (default 95; lower is smaller and\n"
+	"                    coarser); only with a .jpg or .jpeg --out\n"
 	"Exit: 0 done, 2 bad options/config, 3 the rig failed.\n";
+
+/* The image type of --out, by its extension; -EINVAL after the message for an unknown one, or
+ * for --jpeg-quality (its text, NULL when not given) with an --out that is not a JPEG. Both
+ * are refused before the rig is opened. */
+static int capture_out_kind(const char *out, const char *jpeg_quality_text,
+			    enum image_file_kind *kind)
+{
+	*kind = image_file_kind(out);
+	if (*kind == IMAGE_FILE_UNKNOWN) {
+		cli_error("capture", "--out %s: unknown image type (use .png, .jpg, .jpeg or .pfm)",
+			  out);
+		return -EINVAL;
+	}
+	if (jpeg_quality_text && *kind != IMAGE_FILE_JPEG) {
+		cli_error("capture", "--jpeg-quality %s: --out %s is not a JPEG (use .jpg or .jpeg)",
+			  jpeg_quality_text, out);
+		return -EINVAL;
+	}
+	return 0;
+}
 
 int cmd_capture(int argc, char **argv)
 {
-	enum { O_RIG = 256, O_PATTERN, O_OUT, O_EXPOSURE, O_GAIN, O_RAW };
+	enum { O_RIG = 256, O_PATTERN, O_OUT, O_EXPOSURE, O_GAIN, O_RAW, O_JPEG_QUALITY };
 	static const struct option longopts[] = {
 		{ "rig", required_argument, NULL, O_RIG },
 		{ "pattern", required_argument, NULL, O_PATTERN },
@@ -39,10 +61,12 @@ int cmd_capture(int argc, char **argv)
 		{ "exposure-us", required_argument, NULL, O_EXPOSURE },
 		{ "gain", required_argument, NULL, O_GAIN },
 		{ "raw", no_argument, NULL, O_RAW },
+		{ "jpeg-quality", required_argument, NULL, O_JPEG_QUALITY },
 		{ "help", no_argument, NULL, 'h' },
 		{ NULL, 0, NULL, 0 },
 	};
 	const char *rig_path = NULL, *pattern_name = NULL, *out = NULL;
+	const char *jpeg_quality_text = NULL; /* as given, for the messages; NULL: not given */
 	double exposure_us = 0, gain = 0;
 	struct camera_frame frame = { 0 };
 	struct rig_config *cfg;
@@ -50,6 +74,7 @@ int cmd_capture(int argc, char **argv)
 	struct rig_step step;
 	char err[1024], cache_buf[4096];
 	int c, ret, raw = 0, attempts = 0, exit_code = PEARLRIG_EXIT_OK;
+	int jpeg_quality = IMAGE_JPEG_QUALITY_DEFAULT;
 	unsigned parts = RIG_LIGHTS | RIG_CAMERA;
 	enum image_file_kind out_kind;
 
@@ -79,6 +104,12 @@ int cmd_capture(int argc, char **argv)
 		case O_RAW:
 			raw = 1;
 			break;
+		case O_JPEG_QUALITY:
+			if (cli_parse_int("capture", "--jpeg-quality", optarg, IMAGE_JPEG_QUALITY_MIN,
+					  IMAGE_JPEG_QUALITY_MAX, &jpeg_quality))
+				return PEARLRIG_EXIT_BAD_INPUT;
+			jpeg_quality_text = optarg;
+			break;
 		default:
 			return PEARLRIG_EXIT_BAD_INPUT;
 		}
@@ -92,12 +123,8 @@ int cmd_capture(int argc, char **argv)
 			  !rig_path ? "--rig FILE" : !pattern_name ? "--pattern NAME" : "--out FILE");
 		return PEARLRIG_EXIT_BAD_INPUT;
 	}
-	out_kind = image_file_kind(out);
-	if (out_kind == IMAGE_FILE_UNKNOWN) {
-		cli_error("capture", "--out %s: unknown image type (use .png, .jpg, .jpeg or .pfm)",
-			  out);
+	if (capture_out_kind(out, jpeg_quality_text, &out_kind))
 		return PEARLRIG_EXIT_BAD_INPUT;
-	}
 	ret = station_load_config("capture", rig_path, &cfg);
 	if (ret)
 		return ret;
@@ -150,7 +177,7 @@ int cmd_capture(int argc, char **argv)
 	if (!raw && rig.flat_field.pixels)
 		vision_apply_flat_field(&frame.rgb, &rig.flat_field);
 	if (out_kind != IMAGE_FILE_PFM)
-		ret = image_write_8bit(&frame.rgb, out, err, sizeof(err));
+		ret = image_write_8bit_quality(&frame.rgb, out, jpeg_quality, err, sizeof(err));
 	else if ((ret = image_write_pfm(&frame.rgb, out)))
 		snprintf(err, sizeof(err), "%s: %s", out, strerror(-ret));
 	if (ret) {

@@ -166,6 +166,24 @@ png_size() { # FILE
 			      v[4] * 16777216 + v[5] * 65536 + v[6] * 256 + v[7] }'
 }
 
+# "W H" of a JPEG from its frame header (SOF0..SOF2), walking the marker segments from SOI;
+# empty, and status 1, when FILE is no JPEG (no SOI, no frame header, or no EOI at its end).
+jpeg_size() { # FILE
+	[ "$(magic_bytes "$1" 3)" = "ff d8 ff" ] || return 1
+	[ "$(od -An -tx1 -j"$(($(file_bytes "$1") - 2))" "$1" | tr -d ' \n')" = "ffd9" ] || return 1
+	od -An -tu1 -v "$1" | awk '{ for (i = 1; i <= NF; i++) b[n++] = $i }
+		END { at = 2
+			while (at + 8 < n && b[at] == 255) {
+				m = b[at + 1]
+				if (m >= 192 && m <= 194) {
+					print b[at + 7] * 256 + b[at + 8], b[at + 5] * 256 + b[at + 6]
+					exit 0
+				}
+				at += 2 + b[at + 2] * 256 + b[at + 3]
+			}
+			exit 1 }'
+}
+
 # The size of FILE in bytes.
 file_bytes() { # FILE
 	wc -c < "$1" | tr -d ' '

@@ -236,6 +236,43 @@ pr capture --rig "$rig" --pattern right --out "$tmp/frame.tiff"
 [ "$status" -eq 2 ] && grep -qF -- "$tmp/frame.tiff" "$tmp/err" && [ ! -e "$tmp/frame.tiff" ]
 result "capture --out with an unknown extension exits 2 naming the file, writes nothing" $? \
 	"status $status; $(cat "$tmp/err")"
+pr capture --help
+grep -qF -- "--jpeg-quality Q  JPEG quality, an integer 1..100 (default 95" "$tmp/out"
+result "capture --help documents --jpeg-quality" $?
+# --jpeg-quality: every capture opens the rig afresh, so the sim feeder seats the first pearl of
+# its seeded population ([feeder] seed = 5) and the camera grabs frame 0 of seed 3: the same
+# frame each run, which quality 95 writing the default's bytes shows.
+pr capture --rig "$rig" --pattern right --out "$tmp/default.jpg"
+status_default=$status
+pr capture --rig "$rig" --pattern right --out "$tmp/q95.jpg" --jpeg-quality 95
+[ "$status_default" -eq 0 ] && [ "$status" -eq 0 ] && cmp -s "$tmp/default.jpg" "$tmp/q95.jpg"
+result "capture --jpeg-quality 95 writes the default's file byte for byte (the same frame)" $? \
+	"status $status_default, $status"
+pr capture --rig "$rig" --pattern right --out "$tmp/q50.jpeg" --jpeg-quality 50
+bytes_q50=$(file_bytes "$tmp/q50.jpeg" 2> /dev/null || echo none)
+bytes_default=$(file_bytes "$tmp/default.jpg" 2> /dev/null || echo none)
+[ "$status" -eq 0 ] && [ "$(jpeg_size "$tmp/q50.jpeg")" = "160 120" ] &&
+	[ "$bytes_q50" -lt "$bytes_default" ] && lights_off_last "$tmp/lights.log"
+result "capture --jpeg-quality 50 writes a valid JPEG smaller than the default quality's" $? \
+	"status $status; $bytes_q50 bytes against $bytes_default; $(cat "$tmp/err")"
+echo "# the same frame as JPEG: $bytes_default bytes at the default 95, $bytes_q50 at 50"
+for bad in "0:0 is out of range [1, 100]" "101:101 is out of range [1, 100]" \
+	"abc:'abc' is not an integer" "50x:'50x' is not an integer" "7.5:'7.5' is not an integer" \
+	":'' is not an integer"; do
+	value=${bad%%:*}
+	rm -f "$tmp/bad-q.jpg"
+	expect_error 2 "capture: --jpeg-quality: ${bad#*:}" \
+		"capture --jpeg-quality '$value' exits 2 naming the option and the value" \
+		capture --rig "$rig" --pattern right --out "$tmp/bad-q.jpg" --jpeg-quality "$value"
+	[ ! -e "$tmp/bad-q.jpg" ]
+	result "capture --jpeg-quality '$value' writes nothing" $?
+done
+reset_run
+expect_error 2 "--jpeg-quality 50: --out $tmp/q50.png is not a JPEG" \
+	"capture --jpeg-quality with a .png --out exits 2 naming both" \
+	capture --rig "$rig" --pattern right --out "$tmp/q50.png" --jpeg-quality 50
+[ ! -e "$tmp/q50.png" ] && [ ! -e "$tmp/lights.log" ]
+result "capture --jpeg-quality with .png refuses before the rig is opened, writes nothing" $?
 
 # --- calibration: diameters against the truth -----------------------------------------------
 
