@@ -1266,6 +1266,33 @@ int fit_bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_
 
 /* The fit (pearl_fit.h): set-up, the smooth fit (robust while the grain is unknown), the
  * grain's tilt and the roughness with it, the curvature, the spots, and the verdict. */
+/* A pearl called smooth (the first tilt step explained nothing) keeps its smooth fit's
+ * roughness, which spots on or about the highlight bias: they dim it unevenly, and Huber's
+ * weights take only part of that out (seed 15015's pearl 26, one spot: m 0.147 for 0.131,
+ * ln m's standard error 0.001). On a grainy pearl the tilt stage's per-pixel tilt takes a
+ * spot's dimming up. So with spots found and no tilt: the roughness search again with the
+ * spots' pixels left out (f->excl), robust as the smooth fit was, then the misfit and the
+ * curvature at the new estimate. */
+static int refit_without_spots(struct fit *f, double *cov, int *npar)
+{
+	double chi;
+	int err;
+
+	stage_to(f, FIT_STAGE_SPECULAR);
+	f->robust = f->opt->grain_normals;
+	f->hold_x = 0;
+	err = fit_search_specular(f, f->ln_m, f->growth, f->opt->max_evaluations / 3, 1, &chi);
+	f->robust = 0;
+	f->hold_x = 1;
+	if (err)
+		return err;
+	fit_solve_linear(f);
+	stage_to(f, FIT_STAGE_CURVATURE);
+	err = fit_curvature(f, cov, npar);
+	stage_to(f, FIT_STAGE_REST);
+	return err;
+}
+
 static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pearl_fit_result *r)
 {
 	const struct pearl_fit_options *opt = f->opt;
@@ -1365,6 +1392,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		err = fit_estimate_blemishes(f, cos(opt->zone_deg * M_PI / 180), sigma_t > 0,
 					     &spots, &zone_area);
 	stage_to(f, FIT_STAGE_REST);
+	if (!err && spots > 0 && !(tilt_var > 0))
+		err = refit_without_spots(f, cov, &npar);
 	if (err)
 		return err;
 	if (spots > 0)

@@ -1228,6 +1228,38 @@ static void test_blemish_under_highlight(void **state)
 	nacre_tables_free(&tab);
 }
 
+/* Smooth pearls with spots: the first tilt step explains nothing, so a pearl is called smooth
+ * and keeps its smooth fit's roughness, which spots on or about the highlight bias (Huber's
+ * weights take only part of it out); with spots found, the roughness is searched again
+ * without their pixels. Three spheres of m 0.1323, no grain, 0.1 spots/mm² (pearl_truth 24,
+ * 25, 29; their 6–9 spots), whose smooth fits were the most biased of 40: ln m 0.0083, 0.021,
+ * 0.017 off without the refit, 0.0008, 0.0008, 0.0015 with it. (Seed
+ * 15015's pearl 26 under config/sim.ini, one spot: m 0.147 for 0.131, then 0.135.) */
+static void test_spot_on_smooth_highlight(void **state)
+{
+	const int index[3] = { 24, 25, 29 };
+
+	(void)state;
+	for (int k = 0; k < 3; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r;
+		double err_ln_m;
+
+		pearl_truth((uint64_t)index[k], 0.5, 0.0, 0.1, &t, &tab);
+		fit_truth(&t, &tab, NULL, NULL, NONE, 26, false, &r);
+		err_ln_m = log(r.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m);
+		assert_int_equal(r.status, FIT_OK);
+		assert_true(r.blemish_count >= 1);
+		assert_true(r.grain_tilt_rad == 0); /* called smooth */
+		if (!(fabs(err_ln_m) < 0.005))
+			fail_msg("pearl %d: m %.4f for %.4f (ln m %+.4f off, %d spots)", index[k],
+				 r.param[FIT_ROUGHNESS_M].value, t.pearl.roughness_m, err_ln_m,
+				 r.blemish_count);
+		nacre_tables_free(&tab);
+	}
+}
+
 /* The fit's noise of an 8-bit source for one test, the sensor's back after it. */
 static struct pearl_fit_rig sensor_rig;
 
@@ -1812,6 +1844,7 @@ int main(void)
 		cmocka_unit_test(test_closing_stages_kept),
 		cmocka_unit_test_setup_teardown(test_blemish_jpeg, jpeg_rig_setup, jpeg_rig_teardown),
 		cmocka_unit_test(test_blemish_under_highlight),
+		cmocka_unit_test(test_spot_on_smooth_highlight),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
