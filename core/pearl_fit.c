@@ -1264,8 +1264,6 @@ int fit_bank_by_texture(struct fit *f, double tilt_var, double *t_nm, double *t_
 	return err;
 }
 
-/* The fit (pearl_fit.h): set-up, the smooth fit (robust while the grain is unknown), the
- * grain's tilt and the roughness with it, the curvature, the spots, and the verdict. */
 /* A pearl called smooth (the first tilt step explained nothing) keeps its smooth fit's
  * roughness, which spots on or about the highlight bias: they dim it unevenly, and Huber's
  * weights take only part of that out (seed 15015's pearl 26, one spot: m 0.147 for 0.131,
@@ -1293,6 +1291,8 @@ static int refit_without_spots(struct fit *f, double *cov, int *npar)
 	return err;
 }
 
+/* The fit (pearl_fit.h): set-up, the smooth fit (robust while the grain is unknown), the
+ * grain's tilt and the roughness with it, the curvature, the spots, and the verdict. */
 static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pearl_fit_result *r)
 {
 	const struct pearl_fit_options *opt = f->opt;

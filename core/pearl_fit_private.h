@@ -171,10 +171,11 @@ struct fit {
 	float *ngeo;                        /* [npx][3] each sample's geometric (untilted) normal */
 	float *cd, *ci, *chl, *cb, *cm;     /* per LED group [G][npx*3]; mirror [npx*3] */
 	float *pd, *pi, *phl, *pb;          /* per fitted pattern [P][npx*3] */
-	/* box-filtered specular: where the highlight curves within a pixel, the point-sampled
-	 * model differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f''
-	 * ≈ 13 % brighter averaged over a pixel of σ/2), so there the highlight and blur are
-	 * the mean of ds² sub-samples at the full-resolution pixel centres */
+	/* box-filtered pixels: where the model curves within a pixel, the point-sampled model
+	 * differs from the box-averaged frames (a Gaussian's tail at 2σ is 1/24 h² f'' ≈ 13 %
+	 * brighter averaged over a pixel of σ/2), so there the static components are the mean
+	 * of ds² sub-samples at the full-resolution pixel centres, and on the outline the
+	 * highlight and blur too (elsewhere their lobes are widened instead: shade_leds) */
 	unsigned char *fine_px;             /* [npx] */
 	/* the pixels the untilted model of geometry curved_g curves within (fit_fine_flag) */
 	unsigned char *curved_px;           /* [npx] */
@@ -232,7 +233,7 @@ struct fit {
 	int *edge_k, nedge, edge_cap;
 	struct render_sample *edge_sub;
 	/* the highlight's and blur's terms of the samples as they are (render_specular_terms),
-	 * per LED group, of the plain samples [0] and the flagged pixels' sub-samples [1]: made
+	 * per LED group, of the plain samples [0] and the outline's sub-samples [1]: made
 	 * by the first specular render after the samples change, freed where they change
 	 * (fit_sample_geometry_in, fine_build) and by fit_render_static, which follows every
 	 * change of their normals (fit_tilt_samples, fit_texture_directions) */

@@ -477,10 +477,10 @@ static float normal_var(const struct fit *f, int i)
 	return (float)((d2 - 1) / (12.0 * d2) * sum);
 }
 
-/* The scratch lists of shade_leds for ns samples and nedge outline pixels. */
-static int shade_lists_alloc(struct fit *f, int nedge)
+/* The scratch lists of shade_leds for ns samples and up to nfine outline pixels. */
+static int shade_lists_alloc(struct fit *f)
 {
-	int d2 = f->ds * f->ds;
+	int d2 = f->ds * f->ds, nedge = f->nfine;
 
 	if (f->ns > f->plain_cap) {
 		free(f->plain_idx);
@@ -517,12 +517,10 @@ static int shade_leds(struct fit *f, const struct render_scene *s, float *d, flo
 		      float *hl, float *bl, float *mirror)
 {
 	struct render_context *ctx;
-	int err, d2 = f->ds * f->ds, np = 0, nedge = 0;
+	int err, d2 = f->ds * f->ds, np = 0;
 	int specular = !(s->mask & ~(RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR)));
 
-	for (int k = 0; k < f->nfine; k++)
-		nedge += f->fine_covsum[k] > 0 && f->fine_covsum[k] < d2;
-	err = shade_lists_alloc(f, nedge);
+	err = shade_lists_alloc(f);
 	if (err)
 		return err;
 	/* the samples shaded at their centre: mark the box-filtered ones (for the highlight
@@ -699,10 +697,10 @@ int fit_fine_flag(struct fit *f)
 		memcpy(flag, f->curved_px, (size_t)f->npx);
 	} else {
 		flag_curved(f, flag);
-		f->curved_ok = !tilted;
 		if (!tilted) {
 			memcpy(f->curved_px, flag, (size_t)f->npx);
 			f->curved_g = f->g;
+			f->curved_ok = true;
 		}
 	}
 	/* the outline: always (the limb's shading and the coverage are steep) */
