@@ -1300,12 +1300,16 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	double t_nm = NAN, t_sd = INFINITY, cov[NPAR_MAX * NPAR_MAX], dof, tilt_var = 0, sigma_t = 0;
 	double m, scale, zone_area = 0, chi2_tex, ln_m_sd, shape_limit;
 	int err, npar, spots = 0;
+	bool jpeg = false;
 
 	err = fit_setup(f, input, &g0);
 	if (!err)
 		err = fit_sample_geometry(f, &g0);
 	if (err)
 		return err;
+	for (int p = 0; p < f->P; p++)
+		jpeg = jpeg || input->jpeg_error[f->pat[p]];
+	r->jpeg_frames = jpeg;
 	if (input->measurement.shape == SHAPE_SEMI_BAROQUE ||
 	    input->measurement.shape == SHAPE_BAROQUE) {
 		set_status(r, FIT_SHAPE_NOT_MODELLED,
@@ -1359,8 +1363,11 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	/* the grain's tilt and the roughness again at full resolution (grain_full_res) where the
 	 * grain's broadening is a part of the highlight's width that can move the roughness
 	 * (pearl_fit_options.full_res_min_broadening); the rest of the fit keeps its
-	 * resolution */
-	if (!err && opt->grain_full_res && tilt_var > 0 &&
+	 * resolution. Not on JPEG frames: the detail within a block of the downsample that
+	 * the refit reads is what the compression quantised away (seed 14014's pearl 10 under
+	 * JPEG 85: m 0.060 at the downsample, 0.045 or 0.034 after the refit as the frames'
+	 * last bits differ, truth 0.059) */
+	if (!err && opt->grain_full_res && !jpeg && tilt_var > 0 &&
 	    grain_broadening(sigma_t, f->ln_m) >= opt->full_res_min_broadening) {
 		double ln_m_full, growth_full;
 		int done;
@@ -1413,7 +1420,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		 * of the grain's tilt the highlight sees unexplained (the tilt estimate leaves
 		 * out the highlight's own pixels); so m² = m_fit² − 2 (κ σ_t)², floored at
 		 * (m_fit / 4)², and the spread of κ counts as a standard error of ln m */
-		double k = opt->grain_kappa, k_sd = opt->grain_kappa_sd;
+		double k = jpeg ? opt->grain_kappa_jpeg : opt->grain_kappa;
+		double k_sd = jpeg ? opt->grain_kappa_jpeg_sd : opt->grain_kappa_sd;
 		double m_lo = roughness_less_grain(m, sigma_t, k + k_sd);
 		double m_hi = roughness_less_grain(m, sigma_t, fmax(0, k - k_sd));
 		double sys = 0.5 * log(m_hi / m_lo);

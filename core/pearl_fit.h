@@ -123,9 +123,16 @@ struct pearl_fit_options {
 	 * grain_kappa_sd). */
 	double grain_kappa;
 	double grain_kappa_sd;
+	/* κ for frames that were JPEGs (pearl_fit_input.jpeg_error): the compression
+	 * quantises away the sub-pixel detail of the grain's glints that the tilt explains
+	 * elsewhere, and the full-resolution refit (grain_full_res) is not run on them, as
+	 * its pixels' detail is what the quantisation removed; default JPEG 85's, measured on
+	 * the sim's pearls under config/sim.ini's plan (docs/model.md, "JPEG and the grain") */
+	double grain_kappa_jpeg;
+	double grain_kappa_jpeg_sd;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
-	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c); default true. grain_kappa
-	 * is κ with it; without it κ is larger (docs/model.md) */
+	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
+	 * default true. grain_kappa is κ with it; without it κ is larger (docs/model.md) */
 	bool grain_full_res;
 	/* ... only where the grain broadens the highlight by at least this share of its squared
 	 * width, (σ_t / m)² at the downsample's fit: below it the refit moved ln m by at most
@@ -218,6 +225,8 @@ struct pearl_fit_result {
 					   * taken out (param[FIT_ROUGHNESS_M] is after) */
 	bool roughness_full_res;          /* roughness_fit_m is the full-resolution refit's
 					   * (pearl_fit_options.grain_full_res) */
+	bool jpeg_frames;                 /* a frame was a JPEG: the grain's part taken out
+					   * with grain_kappa_jpeg, and no refit */
 	double centre_mm[3];              /* the fitted centre, rig frame */
 	double background[PEARL_FIT_MAX_PATTERNS][3]; /* each frame's background, frame units */
 	double saturated_share;           /* the largest share of the pearl clipped in a frame */

@@ -25,6 +25,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->model_error_rel = 0.02;
 	opt->grain_kappa = GRAIN_KAPPA;
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
+	opt->grain_kappa_jpeg = GRAIN_KAPPA_JPEG;
+	opt->grain_kappa_jpeg_sd = GRAIN_KAPPA_JPEG_SD;
 	opt->grain_full_res = true;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
@@ -67,6 +69,8 @@ static const struct option_key option_keys[] = {
 	OPT(model_error_rel, OPT_DOUBLE, 0, 1),
 	OPT(grain_kappa, OPT_DOUBLE, 0, 10),
 	OPT(grain_kappa_sd, OPT_DOUBLE, 0, 10),
+	OPT(grain_kappa_jpeg, OPT_DOUBLE, 0, 10),
+	OPT(grain_kappa_jpeg_sd, OPT_DOUBLE, 0, 10),
 	OPT(grain_full_res, OPT_BOOL, 0, 1),
 	OPT(full_res_min_broadening, OPT_DOUBLE, 0, 1e9),
 	OPT(drop_min_asymmetry, OPT_DOUBLE, 0, 1),

@@ -19,6 +19,11 @@
  * tilt unexplained) */
 #define GRAIN_KAPPA 0.4
 #define GRAIN_KAPPA_SD 0.3
+/* ... and on JPEG frames (no refit): 0.65, 0.83, 0.69, 0.84 rms, sd 0.39, 0.38, 0.37, 0.36
+ * (evaluate --count 60 --perturb jpeg:85, seeds 14014, 3003, 2024, 1001), a tail to 1.5; the
+ * spread widened to 0.45 for it (docs/model.md, "JPEG and the grain") */
+#define GRAIN_KAPPA_JPEG 0.8
+#define GRAIN_KAPPA_JPEG_SD 0.45
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)

@@ -143,6 +143,16 @@ static void print_number_json(double v)
 		fputs("null", stdout);
 }
 
+/* The κ the fitter took the grain's part out with: JPEG's under a jpeg:Q perturbation. */
+static void fitter_kappa(const struct grader *g, const struct grader_perturb *p, double *k,
+			 double *k_sd)
+{
+	bool jpeg = p->jpeg_quality > 0;
+
+	*k = jpeg ? g->fit_options.grain_kappa_jpeg : g->fit_options.grain_kappa;
+	*k_sd = jpeg ? g->fit_options.grain_kappa_jpeg_sd : g->fit_options.grain_kappa_sd;
+}
+
 static void report(const struct grader *g, const struct evaluation_row *rows, int n,
 		   uint64_t seed, const struct grader_perturb *p, int threads,
 		   double seconds, bool json, const char *perturb_text)
@@ -241,10 +251,12 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 		}
 		{
 			struct evaluation_kappa ks = evaluation_kappa(rows, n);
+			double k, k_sd;
 
+			fitter_kappa(g, p, &k, &k_sd);
 			printf("grain kappa implied %.3f rms, sd %.3f (n %d fitted pearls with grain; "
-			       "the fitter's %.2f +- %.2f)\n", ks.rms, ks.sd, ks.n,
-			       g->fit_options.grain_kappa, g->fit_options.grain_kappa_sd);
+			       "the fitter's %.2f +- %.2f%s)\n", ks.rms, ks.sd, ks.n, k, k_sd,
+			       p->jpeg_quality > 0 ? ", JPEG's" : "");
 		}
 		printf("ungradable %d", captured - graded);
 		for (int k = 0; k < reasons_n; k++)
@@ -301,13 +313,14 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 	}
 	{
 		struct evaluation_kappa ks = evaluation_kappa(rows, n);
+		double k, k_sd;
 
+		fitter_kappa(g, p, &k, &k_sd);
 		printf("},\"grain_kappa\":{\"n\":%d,\"rms\":", ks.n);
 		print_number_json(ks.rms);
 		printf(",\"sd\":");
 		print_number_json(ks.sd);
-		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", g->fit_options.grain_kappa,
-		       g->fit_options.grain_kappa_sd);
+		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", k, k_sd);
 	}
 	printf("},\"confusion\":{");
 	for (int f = 0; f < 6; f++) {

@@ -150,6 +150,8 @@ static const struct rig_key rig_keys[] = {
 	{ SEC_PLAN, "measure", K_MEASURE, NOF, 0, 0, NULL },
 	{ SEC_PLAN, "grain_kappa", K_DOUBLE, F(grain_kappa), 0.01, 2, NULL },
 	{ SEC_PLAN, "grain_kappa_sd", K_DOUBLE, F(grain_kappa_sd), 0.001, 2, NULL },
+	{ SEC_PLAN, "grain_kappa_jpeg", K_DOUBLE, F(grain_kappa_jpeg), 0.01, 2, NULL },
+	{ SEC_PLAN, "grain_kappa_jpeg_sd", K_DOUBLE, F(grain_kappa_jpeg_sd), 0.001, 2, NULL },
 	{ SEC_STORAGE, "db", K_PATH, F(db_path), 0, 0, NULL },
 	{ SEC_STORAGE, "frames_dir", K_PATH, F(frames_dir), 0, 0, NULL },
 	{ SEC_CALIBRATION, "file", K_CAL_FILE, F(calibration_path), 0, 0, NULL },

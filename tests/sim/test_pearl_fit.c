@@ -19,6 +19,8 @@
 #include <string.h>
 
 #include "grader.h"
+#include "image.h"
+#include "jpeg_error.h"
 #include "pearl_fit.h"
 #include "pearl_fit_private.h" /* fit_post_direct */
 #include "render.h"
@@ -1379,6 +1381,66 @@ static void test_grain_hides_roughness(void **state)
 	}
 }
 
+/* Photos as JPEG, with the compression error the grader reads from the file (jpeg_error.h).
+ * The quantisation takes the fine detail of a grainy highlight, its glints, which the
+ * grain's tilt explains on an uncompressed frame, so the highlight reads broader (seed 14014's
+ * heavy-grain pearls under `evaluate --perturb jpeg:85`: m 0.072 read 0.155 with ln m's
+ * standard error 0.06), and the full-resolution refit, whose detail within a block is what
+ * the quantisation took, read a sharp highlight sharper still (that seed's pearl 10, grain
+ * 0.14: m 0.059 read 0.034, standard error 0.045). So JPEG frames get no refit and the
+ * grain's part is taken out with JPEG's κ (grain_kappa_jpeg). Lustrous spheres from slight
+ * to heavy grain: a graded luster within 3 standard errors (before: grain 0.15 read 3.9
+ * standard errors smooth after its refit), or the roughness not identifiable; the result
+ * says the frames were JPEGs and were not refitted. */
+static void test_jpeg_grain_roughness(void **state)
+{
+	const double grain[4] = { 0.15, 0.3, 0.6, 0.9 };
+
+	(void)state;
+	for (int k = 0; k < 4; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_result r;
+		struct image fr[NPAT];
+		struct jpeg_error je[NPAT];
+		struct pearl_fit_input in;
+		double l_err, l_sd;
+
+		pearl_truth(70 + k, 0.8, grain[k], 0, &t, &tab);
+		make_frames(&t, &tab, NULL, NULL, NONE, 320 + k, fr);
+		for (int p = 0; p < NPAT; p++) {
+			void *jpeg = NULL;
+			size_t len = 0;
+
+			assert_int_equal(image_jpeg_roundtrip_keep(&fr[p], 85, &jpeg, &len, NULL, 0), 0);
+			assert_int_equal(jpeg_error_from_memory(jpeg, len, &je[p], NULL, 0), 0);
+			free(jpeg);
+		}
+		make_input(fr, &in);
+		for (int p = 0; p < NPAT; p++)
+			in.jpeg_error[p] = &je[p];
+		assert_int_equal(pearl_fit(&rig, &bank, &in, NULL, &r), 0);
+		l_err = luster_of(r.param[FIT_ROUGHNESS_M].value) - t.luster;
+		l_sd = r.ln_roughness_stderr / log(7.0);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "jpeg grain %.2f: %s l %+.3f +- %.3f (m %.4f / %.4f, fit %.4f, "
+				"tilt %.3f) %s\n", grain[k], pearl_fit_status_name(r.status), l_err,
+				l_sd, r.param[FIT_ROUGHNESS_M].value, t.pearl.roughness_m,
+				r.roughness_fit_m, r.grain_tilt_rad, r.reason);
+		assert_true(r.jpeg_frames);
+		assert_false(r.roughness_full_res);
+		if (r.status == FIT_OK && !(fabs(l_err) <= 3 * l_sd))
+			fail_msg("grain %.2f: luster off by %.3f with stderr %.3f under JPEG", grain[k],
+				 l_err, l_sd);
+		if (r.status == FIT_NOT_IDENTIFIABLE)
+			assert_false(r.param[FIT_ROUGHNESS_M].identifiable);
+		for (int p = 0; p < NPAT; p++)
+			jpeg_error_free(&je[p]);
+		free_frames(fr);
+		nacre_tables_free(&tab);
+	}
+}
+
 /* The grain's tilt over a highlight it resolves. A grain whose features (2 mm) are several
  * times the highlight's width (≈ 0.6 mm on this 8 mm pearl at m ≈ 0.08) tilts a highlight's
  * pixels nearly alike: it moves and bends the lobe but hardly broadens it, so in that limit
@@ -1847,6 +1909,8 @@ int main(void)
 		cmocka_unit_test(test_spot_on_smooth_highlight),
 		cmocka_unit_test(test_grain_sheen_golden),
 		cmocka_unit_test(test_grain_hides_roughness),
+		cmocka_unit_test_setup_teardown(test_jpeg_grain_roughness, jpeg_rig_setup,
+						jpeg_rig_teardown),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
 		cmocka_unit_test(test_grain_full_res),
 		cmocka_unit_test(test_perturbed_frames),
