@@ -1329,12 +1329,15 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	/* the smooth fit is robust (Huber) while the grain is unknown: its glints are outliers
 	 * to a smooth highlight; then the grain's tilt per pixel and the roughness with it, the
 	 * first tilt step from the diffuse shading alone (is there grain?), the rest with the
-	 * highlight's own values too (fit_tilt_step) */
+	 * highlight's own values too (fit_tilt_step), until a roughness search moves ln m by
+	 * less than TILT_CONVERGED_LN_M: on a lustrous grainy pearl each step's tilt sharpens the
+	 * highlight and the sharper highlight needs more tilt, and five steps had left seed
+	 * 17017's pearl 14 (m 0.061) at 0.088, still falling 5 % a step (ten: 0.078) */
 	f->robust = opt->grain_normals;
 	r->roughness_full_res = f->ds < 2;
 	err = fit_smooth(f, &g0, &t_nm, &t_sd);
-	for (int it = 0; !err && opt->grain_normals && it < TILT_STEPS; it++) {
-		double chi0 = f->chi2, chi;
+	for (int it = 0; !err && opt->grain_normals && it < TILT_STEPS_MAX; it++) {
+		double chi0 = f->chi2, ln_m0 = f->ln_m, chi;
 		long npx = 0;
 
 		stage_to(f, FIT_STAGE_TILT);
@@ -1355,6 +1358,8 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		err = fit_search_specular(f, f->ln_m, f->growth, opt->max_evaluations / 3, 1, &chi);
 		if (!err && it == 0)
 			err = fit_bank_by_texture(f, tilt_var, &t_nm, &t_sd);
+		if (it + 1 >= TILT_STEPS_MIN && fabs(f->ln_m - ln_m0) < TILT_CONVERGED_LN_M)
+			break;
 	}
 	/* the grain is the tilt's fine part; a smooth part is a shape the model lacks (the
 	 * full-resolution refit below leaves f's tilt as it is) */

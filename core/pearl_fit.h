@@ -117,9 +117,9 @@ struct pearl_fit_options {
 	/* The grain's broadening of the highlight the roughness is corrected for: m² = m_fit² −
 	 * 2 (κ σ_t)², κ the share of the grain's rms tilt σ_t the highlight still sees, a
 	 * property of the plan (how well its lights pin down the per-pixel tilt); its spread
-	 * counts as a standard error of ln m. Default 0.4 ± 0.3, measured on the sim's pearls
-	 * under config/sim.ini's plan with grain_full_res; `pearlrig evaluate` reports the κ
-	 * its graded pearls imply, to set for another plan ([plan] grain_kappa,
+	 * counts as a standard error of ln m. Default 0.5 ± 0.3, measured on the sim's pearls
+	 * under config/sim.ini's plan (0.4 ± 0.3 with grain_full_res); `pearlrig evaluate`
+	 * reports the κ its graded pearls imply, to set for another plan ([plan] grain_kappa,
 	 * grain_kappa_sd). */
 	double grain_kappa;
 	double grain_kappa_sd;
@@ -132,7 +132,9 @@ struct pearl_fit_options {
 	double grain_kappa_jpeg_sd;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
-	 * default true. grain_kappa is κ with it; without it κ is larger (docs/model.md) */
+	 * default false: the tilt steps at the downsample, run until the roughness settles, read
+	 * the luster as well for about a fifth less CPU (docs/model.md, "The tilt steps until the
+	 * roughness settles"). With it set, grain_kappa should be 0.4 */
 	bool grain_full_res;
 	/* ... only where the grain broadens the highlight by at least this share of its squared
 	 * width, (σ_t / m)² at the downsample's fit: below it the refit moved ln m by at most

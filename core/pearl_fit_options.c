@@ -27,7 +27,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
 	opt->grain_kappa_jpeg = GRAIN_KAPPA_JPEG;
 	opt->grain_kappa_jpeg_sd = GRAIN_KAPPA_JPEG_SD;
-	opt->grain_full_res = true;
+	opt->grain_full_res = false;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
 	opt->free_highlight = false;

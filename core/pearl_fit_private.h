@@ -12,16 +12,17 @@
 #include "render.h"
 
 /* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies with the
- * tilt and the roughness refitted at full resolution (grain_full_res): 0.40, 0.34, 0.42, sd
- * 0.29, 0.24, 0.30 (evaluate --count 80, seeds 3003, 2024, 1001; 175 fitted grainy pearls).
- * At the downsample alone it was 0.55–0.61, sd 0.3 (the same seeds); 0.9 ± 0.3 when the
- * highlight's values were left out of the tilt (the theory's 1 were the highlight's whole
- * tilt unexplained) */
-#define GRAIN_KAPPA 0.4
+ * tilt steps run until the roughness settles (TILT_STEPS_MIN..MAX) at the downsample: 0.54,
+ * 0.53, 0.55, 0.45, sd 0.27, 0.29, 0.27, 0.25 (evaluate --count 60, seeds 3003, 2024, 1001,
+ * 14014). With five steps and the refit at full resolution (grain_full_res) it was 0.40,
+ * 0.34, 0.42, sd 0.29, 0.24, 0.30 (--count 80, seeds 3003, 2024, 1001), with five steps
+ * alone 0.55–0.61; 0.9 ± 0.3 when the highlight's values were left out of the tilt (the
+ * theory's 1 were the highlight's whole tilt unexplained) */
+#define GRAIN_KAPPA 0.5
 #define GRAIN_KAPPA_SD 0.3
-/* ... and on JPEG frames (no refit): 0.65, 0.83, 0.69, 0.84 rms, sd 0.39, 0.38, 0.37, 0.36
- * (evaluate --count 60 --perturb jpeg:85, seeds 14014, 3003, 2024, 1001), a tail to 1.5; the
- * spread widened to 0.45 for it (docs/model.md, "JPEG and the grain") */
+/* ... and on JPEG frames (never refitted): 0.63, 0.76, 0.67, 0.84 rms, sd 0.39, 0.39, 0.35,
+ * 0.42 (evaluate --count 60 --perturb jpeg:85, seeds 14014, 3003, 2024, 1001), a tail to 1.5;
+ * the spread widened to 0.45 for it (docs/model.md, "JPEG and the grain") */
 #define GRAIN_KAPPA_JPEG 0.8
 #define GRAIN_KAPPA_JPEG_SD 0.45
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
@@ -57,7 +58,12 @@
 #define END_ON_TILT_MAX 0.5
 #define END_ON_XTOL 0.002
 #define END_ON_EVALUATIONS 30
-#define TILT_STEPS 5            /* tilt steps, each followed by the roughness search */
+/* tilt steps, each followed by the roughness search: at least TILT_STEPS_MIN, then until a
+ * search moves ln m by less than TILT_CONVERGED_LN_M, at most TILT_STEPS_MAX (the tilt and
+ * the roughness converge together: a sharper highlight needs more tilt, which sharpens it) */
+#define TILT_STEPS_MIN 3
+#define TILT_STEPS_MAX 10
+#define TILT_CONVERGED_LN_M 0.01
 
 /* ---- small vector helpers --------------------------------------------------------------- */
 

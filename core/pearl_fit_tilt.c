@@ -80,7 +80,7 @@ void fit_tilt_samples(struct fit *f, int a, double eps)
  * down the tilt of the highlight's pixels, where the other frames' diffuse shading sees it
  * poorly (under the shipped plan two of its three independent lights), and the steps converge
  * to a highlight the grain's tilt explains rather than broadens (docs/model.md: the κ the
- * truth implies 0.9 → 0.5 with TILT_STEPS 5; left out, the rest of the grain broadened the
+ * truth implies 0.9 → 0.5 with five steps; left out, the rest of the grain broadened the
  * lobe). Without with_highlight those values are left out: the first step's, which decides
  * whether the pearl has grain at all (fit_run) — a smooth pearl's highlight misfit would pass
  * for a tilt, and the later steps would take up its spots. The tilt goes into f->tilt;

@@ -18,11 +18,11 @@ dat=$out/grade.dat
 : > "$dat"
 
 # label|options: the default first; each other changes one thing (κ set where the grain's
-# correction depends on it: without the refit κ is 0.5, docs/model.md), the last two the
-# cheapest changes that kept the accuracy together
+# correction depends on it: with the full-resolution refit κ is 0.4, docs/model.md), the
+# last two the cheapest changes that kept the accuracy together
 settings='default|
-refit-every-grainy|full_res_min_broadening=0
-no-full-res-refit|grain_full_res=0,grain_kappa=0.5
+full-res-refit|grain_full_res=1,grain_kappa=0.4
+refit-every-grainy|grain_full_res=1,grain_kappa=0.4,full_res_min_broadening=0
 no-grain-tilt|grain_normals=0
 evals-30|max_evaluations=30
 evals-120|max_evaluations=120
@@ -30,8 +30,8 @@ one-start|starts=1
 no-lean|fit_lean=0
 downsample-3|downsample=3
 downsample-4|downsample=4
-fast|max_evaluations=30,grain_full_res=0,grain_kappa=0.5
-fast-ds3-one-start|max_evaluations=30,grain_full_res=0,grain_kappa=0.5,starts=1,downsample=3'
+fast|max_evaluations=30
+fast-ds3-one-start|max_evaluations=30,starts=1,downsample=3'
 
 printf '%-20s %9s %6s %9s %7s %8s %8s %8s  %s\n' setting "CPU ms" evals gradable luster \
 	"|dl| med" "|dl| max" surface options

@@ -1481,14 +1481,15 @@ static void test_grain_tilt_on_highlight(void **state)
 	}
 }
 
-/* The grain's tilt at the frames' full resolution (grain_full_res). At the fit's downsample
- * the tilt is one value a 2 × 2 block and what it leaves there broadens the highlight, so the
- * smooth roughness (before the grain's part is taken out) reads high: m_fit² = m² +
- * 2 (κ σ_t)². With the tilt refitted at full resolution less is left: the broadening the
- * truth implies, ln(m_fit / m), must come out smaller than at the downsample on the pearls
- * together, and each pearl's corrected roughness within 0.1 in ln m of the truth (a quarter
- * of a luster class, 0.39 in ln m) where it is identifiable, within 2.5 of its standard
- * errors always. Grainy spheres of the sim's grain size. */
+/* The grain's tilt at the frames' full resolution (grain_full_res, off by default). At the
+ * fit's downsample the tilt is one value a 2 × 2 block and what it leaves there broadens the
+ * highlight, so the smooth roughness (before the grain's part is taken out) reads high:
+ * m_fit² = m² + 2 (κ σ_t)². With the tilt refitted at full resolution less is left: the
+ * broadening the truth implies, ln(m_fit / m), must come out smaller than at the downsample
+ * on the pearls together, and each pearl's corrected roughness within 0.1 in ln m of the
+ * truth (a quarter of a luster class, 0.39 in ln m) where it is identifiable. Either way
+ * (the default too, whose κ's spread must cover what the downsample leaves) within 2.5 of
+ * its standard errors. Grainy spheres of the sim's grain size. */
 static void test_grain_full_res(void **state)
 {
 	const uint64_t index[3] = { 70, 71, 72 };
@@ -1514,15 +1515,16 @@ static void test_grain_full_res(void **state)
 			err = log(r.param[FIT_ROUGHNESS_M].value / m);
 			if (getenv("FIT_DEBUG"))
 				fprintf(stderr, "full res %d: %s m %.4f fit %.4f corrected %.4f tilt "
-					"%.3f: ln %+.3f\n", full, pearl_fit_status_name(r.status),
-					m, r.roughness_fit_m, r.param[FIT_ROUGHNESS_M].value,
-					r.grain_tilt_rad, err);
+					"%.3f: ln %+.3f stderr %.3f\n", full,
+					pearl_fit_status_name(r.status), m, r.roughness_fit_m,
+					r.param[FIT_ROUGHNESS_M].value, r.grain_tilt_rad, err,
+					r.ln_roughness_stderr);
 			assert_true(r.grain_tilt_rad > 0.03); /* the grain is there, and seen */
 			broad[full] += log(r.roughness_fit_m / m);
 			/* identifiable: within a quarter class; else the stderr covers it */
 			if (full && r.param[FIT_ROUGHNESS_M].identifiable && !(fabs(err) < 0.1))
 				fail_msg("pearl %d: ln m off by %+.3f at full resolution", k, err);
-			if (full && !(fabs(err) <= 2.5 * r.ln_roughness_stderr))
+			if (!(fabs(err) <= 2.5 * r.ln_roughness_stderr))
 				fail_msg("pearl %d: ln m off by %+.3f, stderr %.3f", k, err,
 					 r.ln_roughness_stderr);
 		}
