@@ -184,6 +184,37 @@ out:
 /* blocks pooled by how many AC coefficients are non-zero: 0, 1-2, 3-9, 10 or more */
 #define POOLS 4
 
+/* ITU-T T.81 Annex K.1: the luminance table, natural order (libjpeg's quantval order) */
+static const unsigned char annex_k_luma[DCTSIZE2] = {
+	16, 11, 10, 16, 24, 40, 51, 61,		12, 12, 14, 19, 26, 58, 60, 55,
+	14, 13, 16, 24, 40, 57, 69, 56,		14, 17, 22, 29, 51, 87, 80, 62,
+	18, 22, 37, 56, 68, 109, 103, 77,	24, 35, 55, 64, 81, 104, 113, 92,
+	49, 64, 78, 87, 103, 121, 120, 101,	72, 92, 95, 98, 112, 100, 103, 99
+};
+
+static int cmp_double(const void *a, const void *b)
+{
+	double x = *(const double *)a, y = *(const double *)b;
+
+	return (x > y) - (x < y);
+}
+
+double jpeg_error_ijg_scale(int quality)
+{
+	return quality < 50 ? 50.0 / quality : 2 - quality / 50.0;
+}
+
+/* jpeg_error.luma_scale of a luma table: the median of its 64 steps over Annex K's */
+static double table_scale(const UINT16 *quant)
+{
+	double r[DCTSIZE2];
+
+	for (int k = 0; k < DCTSIZE2; k++)
+		r[k] = quant[k] / (double)annex_k_luma[k];
+	qsort(r, DCTSIZE2, sizeof(r[0]), cmp_double);
+	return 0.5 * (r[DCTSIZE2 / 2 - 1] + r[DCTSIZE2 / 2]);
+}
+
 /* The Laplacian scale b of each AC frequency of one pool of n blocks, nz[k] of which had it
  * non-zero: the maximum-likelihood value from P(|c| > q/2) = exp(−q/(2b)),
  * b = q / (2 ln(n/nz)); none non-zero gives b = 0 (the coefficient taken as zero: no error),
@@ -281,6 +312,8 @@ static int read_coefficients(const void *data, size_t len, struct jpeg_error *e,
 			ret = -EINVAL;
 			goto out;
 		}
+		if (ci == 0)
+			e->luma_scale = table_scale(qt->quantval);
 		e->step_x[ci] = hmax / comp->h_samp_factor;
 		e->step_y[ci] = vmax / comp->v_samp_factor;
 		e->blocks_w[ci] = bw;

@@ -23,6 +23,10 @@ struct jpeg_error {
 	 * field: 1 or 3 channels, the image's size; not owned; NULL = none) */
 	const float *gain;
 	int gain_channels;
+	/* how coarse the compression is: the luma table's steps over the JPEG standard's example
+	 * table (ITU-T T.81, Annex K.1), their median; IJG's quality Q scales that table by
+	 * 5000 / Q % below 50 and (200 − 2 Q) % from 50, so 1 at Q 50, 0.3 at 85, 0.1 at 95 */
+	double luma_scale;
 };
 
 /* Estimate the error of the JPEG of `len` bytes at `data`. Returns 0, -EINVAL (not a JPEG
@@ -31,6 +35,10 @@ struct jpeg_error {
 int jpeg_error_from_memory(const void *data, size_t len, struct jpeg_error *e, char *err,
 			   size_t err_len);
 void jpeg_error_free(struct jpeg_error *e);
+
+/* The luma_scale IJG's libjpeg (and so OpenCV's encoder) gives quality q in 1..100: 50 / q
+ * below 50, 2 − q / 50 from 50 (before its steps are rounded). */
+double jpeg_error_ijg_scale(int quality);
 
 /* The variance of the compression error of the mean over the ds × ds full-resolution pixels
  * from (x, y), per RGB channel, in linear frame units² (times the gain²) when `linear`, else

@@ -1301,15 +1301,23 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	double m, scale, zone_area = 0, chi2_tex, ln_m_sd, shape_limit;
 	int err, npar, spots = 0;
 	bool jpeg = false;
+	double luma_scale = 0;
 
 	err = fit_setup(f, input, &g0);
 	if (!err)
 		err = fit_sample_geometry(f, &g0);
 	if (err)
 		return err;
-	for (int p = 0; p < f->P; p++)
-		jpeg = jpeg || input->jpeg_error[f->pat[p]];
+	for (int p = 0; p < f->P; p++) {
+		const struct jpeg_error *je = input->jpeg_error[f->pat[p]];
+
+		if (je) {
+			jpeg = true;
+			luma_scale = fmax(luma_scale, je->luma_scale);
+		}
+	}
 	r->jpeg_frames = jpeg;
+	r->jpeg_luma_scale = luma_scale;
 	if (input->measurement.shape == SHAPE_SEMI_BAROQUE ||
 	    input->measurement.shape == SHAPE_BAROQUE) {
 		set_status(r, FIT_SHAPE_NOT_MODELLED,
@@ -1425,11 +1433,14 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		 * of the grain's tilt the highlight sees unexplained (the tilt estimate leaves
 		 * out the highlight's own pixels); so m² = m_fit² − 2 (κ σ_t)², floored at
 		 * (m_fit / 4)², and the spread of κ counts as a standard error of ln m */
-		double k = jpeg ? opt->grain_kappa_jpeg : opt->grain_kappa;
-		double k_sd = jpeg ? opt->grain_kappa_jpeg_sd : opt->grain_kappa_sd;
-		double m_lo = roughness_less_grain(m, sigma_t, k + k_sd);
-		double m_hi = roughness_less_grain(m, sigma_t, fmax(0, k - k_sd));
-		double sys = 0.5 * log(m_hi / m_lo);
+		double k, k_sd, m_lo, m_hi, sys;
+
+		pearl_fit_grain_kappa(opt, luma_scale, &k, &k_sd);
+		r->grain_kappa = k;
+		r->grain_kappa_sd = k_sd;
+		m_lo = roughness_less_grain(m, sigma_t, k + k_sd);
+		m_hi = roughness_less_grain(m, sigma_t, fmax(0, k - k_sd));
+		sys = 0.5 * log(m_hi / m_lo);
 
 		/* the grain's broadening the whole of the highlight's width (the floor): no
 		 * roughness is left to tell, so none is identifiable (κ's spread, floored at

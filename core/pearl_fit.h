@@ -124,12 +124,15 @@ struct pearl_fit_options {
 	double grain_kappa;
 	double grain_kappa_sd;
 	/* κ for frames that were JPEGs (pearl_fit_input.jpeg_error): the compression
-	 * quantises away the sub-pixel detail of the grain's glints that the tilt explains
-	 * elsewhere, and the full-resolution refit (grain_full_res) is not run on them, as
-	 * its pixels' detail is what the quantisation removed; default JPEG 85's, measured on
-	 * the sim's pearls under config/sim.ini's plan (docs/model.md, "JPEG and the grain") */
-	double grain_kappa_jpeg;
-	double grain_kappa_jpeg_sd;
+	 * quantises away the detail of the grain's glints that the tilt explains elsewhere, so
+	 * more of the grain broadens the highlight: κ² + gain × (s − onset) for the coarsest
+	 * frame's luma table scale s above onset (jpeg_error.luma_scale; 0.1 at IJG quality
+	 * 95, 0.3 at 85, 0.8 at 60), κ's spread in proportion (pearl_fit_grain_kappa). The
+	 * full-resolution refit (grain_full_res) is not run on them, as its pixels' detail is
+	 * what the quantisation removed. Defaults 1.2 and 0.1, measured on the sim's pearls under
+	 * config/sim.ini's plan (docs/model.md, "JPEG and the grain") */
+	double grain_kappa_jpeg_gain;
+	double grain_kappa_jpeg_onset;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
 	 * default false: the tilt steps at the downsample, run until the roughness settles, read
@@ -160,6 +163,13 @@ int pearl_fit_option_set(struct pearl_fit_options *opt, const char *name, const 
 const char *pearl_fit_option_name(int i);
 /* "NAME=VALUE,NAME=VALUE ..." (commas or spaces between), each by pearl_fit_option_set.
  * Returns 0 or -EINVAL (err says which). */
+/* The κ ± sd the grain's part of the roughness is taken out with on frames whose coarsest
+ * JPEG luma table has scale luma_scale (jpeg_error.luma_scale; ≤ 0: no JPEG, the plain
+ * κ): κ² + grain_kappa_jpeg_gain × (luma_scale − grain_kappa_jpeg_onset) where that is
+ * positive, the spread scaled with κ. */
+void pearl_fit_grain_kappa(const struct pearl_fit_options *opt, double luma_scale, double *kappa,
+			   double *kappa_sd);
+
 int pearl_fit_options_parse(struct pearl_fit_options *opt, const char *list, char *err,
 			    size_t err_len);
 
@@ -227,8 +237,9 @@ struct pearl_fit_result {
 					   * taken out (param[FIT_ROUGHNESS_M] is after) */
 	bool roughness_full_res;          /* roughness_fit_m is the full-resolution refit's
 					   * (pearl_fit_options.grain_full_res) */
-	bool jpeg_frames;                 /* a frame was a JPEG: the grain's part taken out
-					   * with grain_kappa_jpeg, and no refit */
+	bool jpeg_frames;                 /* a frame was a JPEG: no refit, and JPEG's κ */
+	double jpeg_luma_scale;           /* the coarsest JPEG frame's (0: none) */
+	double grain_kappa, grain_kappa_sd; /* the κ the grain's part was taken out with */
 	double centre_mm[3];              /* the fitted centre, rig frame */
 	double background[PEARL_FIT_MAX_PATTERNS][3]; /* each frame's background, frame units */
 	double saturated_share;           /* the largest share of the pearl clipped in a frame */

@@ -25,8 +25,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->model_error_rel = 0.02;
 	opt->grain_kappa = GRAIN_KAPPA;
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
-	opt->grain_kappa_jpeg = GRAIN_KAPPA_JPEG;
-	opt->grain_kappa_jpeg_sd = GRAIN_KAPPA_JPEG_SD;
+	opt->grain_kappa_jpeg_gain = GRAIN_KAPPA_JPEG_GAIN;
+	opt->grain_kappa_jpeg_onset = GRAIN_KAPPA_JPEG_ONSET;
 	opt->grain_full_res = false;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
@@ -36,6 +36,19 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_normals = true;
 	opt->zone_deg = 60;
 	opt->blemish_min_area_mm2 = 10;
+}
+
+/* κ_JPEG² = κ² + gain (s − onset)⁺: the grain broadening the compression adds grows with its
+ * steps (docs/model.md, "JPEG and the grain"); the spread keeps its share of κ */
+void pearl_fit_grain_kappa(const struct pearl_fit_options *opt, double luma_scale, double *kappa,
+			   double *kappa_sd)
+{
+	double k = opt->grain_kappa, extra = 0;
+
+	if (luma_scale > 0)
+		extra = opt->grain_kappa_jpeg_gain * fmax(0, luma_scale - opt->grain_kappa_jpeg_onset);
+	*kappa = sqrt(k * k + extra);
+	*kappa_sd = k > 0 ? opt->grain_kappa_sd * *kappa / k : opt->grain_kappa_sd;
 }
 
 enum option_kind { OPT_INT, OPT_DOUBLE, OPT_BOOL };
@@ -69,8 +82,8 @@ static const struct option_key option_keys[] = {
 	OPT(model_error_rel, OPT_DOUBLE, 0, 1),
 	OPT(grain_kappa, OPT_DOUBLE, 0, 10),
 	OPT(grain_kappa_sd, OPT_DOUBLE, 0, 10),
-	OPT(grain_kappa_jpeg, OPT_DOUBLE, 0, 10),
-	OPT(grain_kappa_jpeg_sd, OPT_DOUBLE, 0, 10),
+	OPT(grain_kappa_jpeg_gain, OPT_DOUBLE, 0, 100),
+	OPT(grain_kappa_jpeg_onset, OPT_DOUBLE, 0, 100),
 	OPT(grain_full_res, OPT_BOOL, 0, 1),
 	OPT(full_res_min_broadening, OPT_DOUBLE, 0, 1e9),
 	OPT(drop_min_asymmetry, OPT_DOUBLE, 0, 1),

@@ -20,11 +20,14 @@
  * theory's 1 were the highlight's whole tilt unexplained) */
 #define GRAIN_KAPPA 0.5
 #define GRAIN_KAPPA_SD 0.3
-/* ... and on JPEG frames (never refitted): 0.63, 0.76, 0.67, 0.84 rms, sd 0.39, 0.39, 0.35,
- * 0.42 (evaluate --count 60 --perturb jpeg:85, seeds 14014, 3003, 2024, 1001), a tail to 1.5;
- * the spread widened to 0.45 for it (docs/model.md, "JPEG and the grain") */
-#define GRAIN_KAPPA_JPEG 0.8
-#define GRAIN_KAPPA_JPEG_SD 0.45
+/* ... and on JPEG frames (never refitted) κ² grows by GRAIN_KAPPA_JPEG_GAIN per unit of the
+ * luma table's scale beyond GRAIN_KAPPA_JPEG_ONSET (jpeg_error.luma_scale: 0.1 at IJG quality
+ * 95, 0.3 at 85, 0.5 at 75, 0.8 at 60), its spread in proportion: the rms the truth implies on
+ * seeds 14014 and 16016 (evaluate --count 60) 0.45, 0.53 plain; 0.51, 0.50 at jpeg:95; 0.63,
+ * 0.65 at 85; 0.76 (14014) at 75; 0.95, 1.00 at 60; at 85 also 0.76, 0.67, 0.84, 0.84 on seeds
+ * 3003, 2024, 1001, 17017 (docs/model.md, "JPEG and the grain") */
+#define GRAIN_KAPPA_JPEG_GAIN 1.2
+#define GRAIN_KAPPA_JPEG_ONSET 0.1
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)

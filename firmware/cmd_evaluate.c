@@ -11,6 +11,8 @@
 #include "commands.h"
 #include "evaluation.h"
 #include "grader.h"
+#include "jpeg_error.h"
+#include "pearl_fit.h"
 #include "signals.h"
 #include "station.h"
 
@@ -143,14 +145,14 @@ static void print_number_json(double v)
 		fputs("null", stdout);
 }
 
-/* The κ the fitter took the grain's part out with: JPEG's under a jpeg:Q perturbation. */
+/* The κ the fitter took the grain's part out with: under a jpeg:Q perturbation JPEG's at
+ * the scale of Q's luma table (the encoder's, IJG's). */
 static void fitter_kappa(const struct grader *g, const struct grader_perturb *p, double *k,
 			 double *k_sd)
 {
-	bool jpeg = p->jpeg_quality > 0;
+	double scale = p->jpeg_quality > 0 ? jpeg_error_ijg_scale(p->jpeg_quality) : 0;
 
-	*k = jpeg ? g->fit_options.grain_kappa_jpeg : g->fit_options.grain_kappa;
-	*k_sd = jpeg ? g->fit_options.grain_kappa_jpeg_sd : g->fit_options.grain_kappa_sd;
+	pearl_fit_grain_kappa(&g->fit_options, scale, k, k_sd);
 }
 
 static void report(const struct grader *g, const struct evaluation_row *rows, int n,

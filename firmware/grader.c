@@ -386,10 +386,10 @@ int grader_open(struct grader **out, const struct rig_config *cfg, const char *c
 		g->fit_options.grain_kappa = cfg->grain_kappa;
 	if (cfg->grain_kappa_sd > 0)
 		g->fit_options.grain_kappa_sd = cfg->grain_kappa_sd;
-	if (cfg->grain_kappa_jpeg > 0)
-		g->fit_options.grain_kappa_jpeg = cfg->grain_kappa_jpeg;
-	if (cfg->grain_kappa_jpeg_sd > 0)
-		g->fit_options.grain_kappa_jpeg_sd = cfg->grain_kappa_jpeg_sd;
+	if (cfg->grain_kappa_jpeg_gain > 0)
+		g->fit_options.grain_kappa_jpeg_gain = cfg->grain_kappa_jpeg_gain;
+	if (cfg->grain_kappa_jpeg_onset > 0)
+		g->fit_options.grain_kappa_jpeg_onset = cfg->grain_kappa_jpeg_onset;
 
 	vision_params_default(&g->vision);
 	g->mm_per_px_calibrated = cfg->mm_per_px > 0 ? cfg->mm_per_px : 0;

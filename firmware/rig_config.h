@@ -33,7 +33,8 @@
  *                 grain correction under this plan (pearl_fit_options; 0 = the fitter's
  *                 default, measured under config/sim.ini's plan; `pearlrig evaluate`
  *                 prints what its fitted pearls imply), so an included plan carries it;
- *                 grain_kappa_jpeg, grain_kappa_jpeg_sd: the same for JPEG frames.
+ *                 grain_kappa_jpeg_gain, grain_kappa_jpeg_onset: how κ grows on JPEG
+ *                 frames with their compression (pearl_fit_options).
  *   [storage]     db = FILE, frames_dir = DIR
  *   [calibration] file = FILE (written by pearlrig calibrate: mm_per_px and flat_field),
  *                 mm_per_px, flat_field = FILE.pfm, outline = NAME (the pattern whose frame
@@ -101,7 +102,7 @@ struct rig_config {
 	struct rig_step steps[RIG_MAX_STEPS];
 	int settle_ms;
 	double grain_kappa, grain_kappa_sd; /* [plan]: the fitter's grain κ; 0 = its default */
-	double grain_kappa_jpeg, grain_kappa_jpeg_sd; /* [plan]: the same for JPEG frames */
+	double grain_kappa_jpeg_gain, grain_kappa_jpeg_onset; /* [plan]: κ on JPEG frames */
 	char plan_path[RIG_PATH_LEN];     /* the included plan file, "" when none */
 	char db_path[RIG_PATH_LEN];       /* "" = pearlrig.db in the working directory */
 	char frames_dir[RIG_PATH_LEN];    /* "" = frames are not saved unless asked */

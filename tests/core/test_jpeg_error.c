@@ -513,6 +513,37 @@ static void test_unreadable_data(void **state)
 	free(jpeg);
 }
 
+/* The luma table's coarseness against IJG's quality scaling of Annex K's table (5000 / Q %
+ * below 50, 200 − 2 Q % from 50, each step rounded and at least 1): the median ratio is the
+ * scale within the rounding's half step over the median step (about 1 / 50 of the scale's
+ * unit, and under a tenth of the scale). */
+static void test_luma_scale(void **state)
+{
+	const int quality[5] = { 30, 50, 60, 85, 95 };
+	unsigned char rgb[16 * 16 * 3];
+
+	(void)state;
+	for (int i = 0; i < 16 * 16 * 3; i++)
+		rgb[i] = (unsigned char)(i * 37 % 251);
+	assert_double_equal(jpeg_error_ijg_scale(25), 2, 1e-12);
+	assert_double_equal(jpeg_error_ijg_scale(85), 0.3, 1e-12);
+	assert_double_equal(jpeg_error_ijg_scale(95), 0.1, 1e-12);
+	for (int k = 0; k < 5; k++) {
+		int q = quality[k];
+		double want = jpeg_error_ijg_scale(q);
+		unsigned char *jpeg = NULL;
+		size_t len = 0;
+		struct jpeg_error e;
+
+		assert_int_equal(image_cv_jpeg_roundtrip_u8(rgb, 16, 16, q, &jpeg, &len, NULL, 0), 0);
+		assert_int_equal(jpeg_error_from_memory(jpeg, len, &e, NULL, 0), 0);
+		if (!(fabs(e.luma_scale - want) <= 0.02 + 0.05 * want))
+			fail_msg("quality %d: luma scale %.4f, IJG's %.4f", q, e.luma_scale, want);
+		jpeg_error_free(&e);
+		free(jpeg);
+	}
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -521,6 +552,7 @@ int main(void)
 		cmocka_unit_test(test_estimate_against_measurement),
 		cmocka_unit_test(test_windows_memo),
 		cmocka_unit_test(test_unreadable_data),
+		cmocka_unit_test(test_luma_scale),
 	};
 
 	return cmocka_run_group_tests(tests, NULL, NULL);

@@ -663,8 +663,8 @@ static void test_open_errors(void **state)
 	free(c);
 }
 
-/* The plan's grain kappa ([plan] grain_kappa, and JPEG's grain_kappa_jpeg) reaches the
- * fitter; unset, the fitter's default. */
+/* The plan's grain kappa ([plan] grain_kappa, and JPEG's grain_kappa_jpeg_gain and _onset)
+ * reaches the fitter; unset, the fitter's default. */
 static void test_grain_kappa_option(void **state)
 {
 	struct rig_config *c = malloc(sizeof(*c));
@@ -676,18 +676,19 @@ static void test_grain_kappa_option(void **state)
 	pearl_fit_options_default(&def);
 	assert_double_equal(grader->fit_options.grain_kappa, def.grain_kappa, 0);
 	assert_double_equal(grader->fit_options.grain_kappa_sd, def.grain_kappa_sd, 0);
-	assert_double_equal(grader->fit_options.grain_kappa_jpeg, def.grain_kappa_jpeg, 0);
-	assert_double_equal(grader->fit_options.grain_kappa_jpeg_sd, def.grain_kappa_jpeg_sd, 0);
+	assert_double_equal(grader->fit_options.grain_kappa_jpeg_gain, def.grain_kappa_jpeg_gain, 0);
+	assert_double_equal(grader->fit_options.grain_kappa_jpeg_onset, def.grain_kappa_jpeg_onset,
+			    0);
 	*c = cfg;
 	c->grain_kappa = 0.6;
 	c->grain_kappa_sd = 0.1;
-	c->grain_kappa_jpeg = 0.9;
-	c->grain_kappa_jpeg_sd = 0.2;
+	c->grain_kappa_jpeg_gain = 0.9;
+	c->grain_kappa_jpeg_onset = 0.2;
 	assert_int_equal(grader_open(&g, c, NULL, err, sizeof(err)), 0);
 	assert_double_equal(g->fit_options.grain_kappa, 0.6, 0);
 	assert_double_equal(g->fit_options.grain_kappa_sd, 0.1, 0);
-	assert_double_equal(g->fit_options.grain_kappa_jpeg, 0.9, 0);
-	assert_double_equal(g->fit_options.grain_kappa_jpeg_sd, 0.2, 0);
+	assert_double_equal(g->fit_options.grain_kappa_jpeg_gain, 0.9, 0);
+	assert_double_equal(g->fit_options.grain_kappa_jpeg_onset, 0.2, 0);
 	grader_close(g);
 	free(c);
 }

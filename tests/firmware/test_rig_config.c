@@ -77,7 +77,8 @@ static void expect_error_at(const char *text, int line, const char *what)
 }
 
 /* The grain correction's kappa per plan ([plan] grain_kappa, grain_kappa_sd, and
- * grain_kappa_jpeg, grain_kappa_jpeg_sd for JPEG frames, so an included plan file carries it): read when given, 0 (the fitter's default) when not, refused out of
+ * grain_kappa_jpeg_gain, grain_kappa_jpeg_onset for JPEG frames, so an included plan file
+ * carries it): read when given, 0 (the fitter's default) when not, refused out of
  * range. */
 static void test_grain_kappa_keys(void **state)
 {
@@ -94,11 +95,12 @@ static void test_grain_kappa_keys(void **state)
 	expect_error_at("[plan]\ngrain_kappa = 3\n", 2, "grain_kappa");
 	expect_error_at("[plan]\ngrain_kappa_sd = -1\n", 2, "grain_kappa_sd");
 	/* JPEG frames' κ beside it */
-	assert_int_equal(load("[plan]\ngrain_kappa_jpeg = 0.9\ngrain_kappa_jpeg_sd = 0.2\n"), 0);
-	assert_double_equal(cfg.grain_kappa_jpeg, 0.9, 0);
-	assert_double_equal(cfg.grain_kappa_jpeg_sd, 0.2, 0);
+	assert_int_equal(load("[plan]\ngrain_kappa_jpeg_gain = 0.9\ngrain_kappa_jpeg_onset = 0.2\n"),
+			 0);
+	assert_double_equal(cfg.grain_kappa_jpeg_gain, 0.9, 0);
+	assert_double_equal(cfg.grain_kappa_jpeg_onset, 0.2, 0);
 	assert_double_equal(cfg.grain_kappa, 0, 0);
-	expect_error_at("[plan]\ngrain_kappa_jpeg = 0\n", 2, "grain_kappa_jpeg");
+	expect_error_at("[plan]\ngrain_kappa_jpeg_gain = 0\n", 2, "grain_kappa_jpeg_gain");
 }
 
 /* [grading]'s fitter options (pearl_fit_option_set): the fitter's defaults unless given, each

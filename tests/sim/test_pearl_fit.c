@@ -1429,6 +1429,17 @@ static void test_jpeg_grain_roughness(void **state)
 				r.roughness_fit_m, r.grain_tilt_rad, r.reason);
 		assert_true(r.jpeg_frames);
 		assert_false(r.roughness_full_res);
+		assert_double_equal(r.jpeg_luma_scale, 0.3, 0.02); /* quality 85's table */
+		{
+			struct pearl_fit_options o;
+			double kj, kj_sd;
+
+			pearl_fit_options_default(&o);
+			pearl_fit_grain_kappa(&o, r.jpeg_luma_scale, &kj, &kj_sd);
+			assert_double_equal(r.grain_kappa, kj, 0);
+			assert_double_equal(r.grain_kappa_sd, kj_sd, 0);
+			assert_true(kj > o.grain_kappa);
+		}
 		if (r.status == FIT_OK && !(fabs(l_err) <= 3 * l_sd))
 			fail_msg("grain %.2f: luster off by %.3f with stderr %.3f under JPEG", grain[k],
 				 l_err, l_sd);
@@ -1439,6 +1450,30 @@ static void test_jpeg_grain_roughness(void **state)
 		free_frames(fr);
 		nacre_tables_free(&tab);
 	}
+}
+
+/* JPEG's κ: the plain κ without a JPEG or at a table no coarser than the onset; beyond it
+ * κ² grows by the gain per unit of scale, the spread with κ (κ_sd / κ kept). */
+static void test_grain_kappa_jpeg(void **state)
+{
+	struct pearl_fit_options o;
+	double k, k_sd, s;
+
+	(void)state;
+	pearl_fit_options_default(&o);
+	o.grain_kappa = 0.5;
+	o.grain_kappa_sd = 0.3;
+	o.grain_kappa_jpeg_gain = 1.2;
+	o.grain_kappa_jpeg_onset = 0.1;
+	pearl_fit_grain_kappa(&o, 0, &k, &k_sd);
+	assert_double_equal(k, 0.5, 1e-15);
+	assert_double_equal(k_sd, 0.3, 1e-15);
+	pearl_fit_grain_kappa(&o, 0.1, &k, &k_sd);
+	assert_double_equal(k, 0.5, 1e-15);
+	s = 0.8;
+	pearl_fit_grain_kappa(&o, s, &k, &k_sd);
+	assert_double_equal(k * k, 0.25 + 1.2 * (s - 0.1), 1e-12);
+	assert_double_equal(k_sd / k, 0.6, 1e-12);
 }
 
 /* The grain's tilt over a highlight it resolves. A grain whose features (2 mm) are several
@@ -1913,6 +1948,7 @@ int main(void)
 		cmocka_unit_test(test_grain_hides_roughness),
 		cmocka_unit_test_setup_teardown(test_jpeg_grain_roughness, jpeg_rig_setup,
 						jpeg_rig_teardown),
+		cmocka_unit_test(test_grain_kappa_jpeg),
 		cmocka_unit_test(test_grain_tilt_on_highlight),
 		cmocka_unit_test(test_grain_full_res),
 		cmocka_unit_test(test_perturbed_frames),
