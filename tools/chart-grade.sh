@@ -30,8 +30,8 @@ one-start|starts=1
 no-lean|fit_lean=0
 downsample-3|downsample=3
 downsample-4|downsample=4
-fast|max_evaluations=30
-fast-ds3-one-start|max_evaluations=30,starts=1,downsample=3'
+evals-30-one-start|max_evaluations=30,starts=1
+evals-30-one-start-ds3|max_evaluations=30,starts=1,downsample=3'
 
 printf '%-20s %9s %6s %9s %7s %8s %8s %8s  %s\n' setting "CPU ms" evals gradable luster \
 	"|dl| med" "|dl| max" surface options
