@@ -51,8 +51,8 @@ static int colour_index(const struct grade_colour *list, int count, const char *
  * implies: m_fit² = m² + 2 (κ σ_t)², from the fit's raw roughness and grain tilt, for a fit
  * that explains the frames (graded or not identifiable) with grain enough to tell (σ_t ≥
  * 0.02 rad) and its roughness at the resolution κ is for (full_res: the full-resolution
- * refit's, never on JPEG frames, whose κ is grain_kappa_jpeg; a pearl whose grain is too
- * slight to refit says little of κ); NAN otherwise. */
+ * refit's, never on JPEG frames, whose κ is JPEG's, pearl_fit_grain_kappa; a pearl whose
+ * grain is too slight to refit says little of κ); NAN otherwise. */
 #define KAPPA_MIN_TILT_RAD 0.02
 
 static double implied_kappa(const struct pearl_fit_result *fit, double m_true, bool full_res)

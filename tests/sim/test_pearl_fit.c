@@ -1388,8 +1388,8 @@ static void test_grain_hides_roughness(void **state)
  * standard error 0.06), and the full-resolution refit, whose detail within a block is what
  * the quantisation took, read a sharp highlight sharper still (that seed's pearl 10, grain
  * 0.14: m 0.059 read 0.034, standard error 0.045). So JPEG frames get no refit and the
- * grain's part is taken out with JPEG's κ (grain_kappa_jpeg). Lustrous spheres from slight
- * to heavy grain: a graded luster within 3 standard errors (before: grain 0.15 read 3.9
+ * grain's part is taken out with JPEG's κ (pearl_fit_grain_kappa). Lustrous spheres from
+ * slight to heavy grain: a graded luster within 3 standard errors (before: grain 0.15 read 3.9
  * standard errors smooth after its refit), or the roughness not identifiable; the result
  * says the frames were JPEGs and were not refitted. */
 static void test_jpeg_grain_roughness(void **state)
