@@ -163,15 +163,14 @@ int pearl_fit_option_set(struct pearl_fit_options *opt, const char *name, const 
 const char *pearl_fit_option_name(int i);
 /* "NAME=VALUE,NAME=VALUE ..." (commas or spaces between), each by pearl_fit_option_set.
  * Returns 0 or -EINVAL (err says which). */
+int pearl_fit_options_parse(struct pearl_fit_options *opt, const char *list, char *err,
+			    size_t err_len);
 /* The κ ± sd the grain's part of the roughness is taken out with on frames whose coarsest
  * JPEG luma table has scale luma_scale (jpeg_error.luma_scale; ≤ 0: no JPEG, the plain
  * κ): κ² + grain_kappa_jpeg_gain × (luma_scale − grain_kappa_jpeg_onset) where that is
  * positive, the spread scaled with κ. */
 void pearl_fit_grain_kappa(const struct pearl_fit_options *opt, double luma_scale, double *kappa,
 			   double *kappa_sd);
-
-int pearl_fit_options_parse(struct pearl_fit_options *opt, const char *list, char *err,
-			    size_t err_len);
 
 enum pearl_fit_param_id {
 	FIT_DIAMETER_MM,
