@@ -1009,7 +1009,7 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->shape_tilt_limit_rad > 0 && o->model_error_rel >= 0 &&
 	       o->grain_kappa >= 0 && o->grain_kappa <= 2 && o->grain_kappa_sd >= 0 &&
 	       o->grain_kappa_sd <= 2 && o->full_res_min_broadening >= 0 &&
-	       o->drop_min_asymmetry >= 0 &&
+	       o->drop_min_asymmetry >= 0 && o->ln_roughness_model_sd >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -1460,8 +1460,10 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		r->param[FIT_BLUR_STRENGTH].stderr_ = scale * sqrt(cov[4 * npar + 4]);
 		r->param[FIT_ARAGONITE_NM].value = t_nm;
 		r->param[FIT_ARAGONITE_NM].stderr_ = scale * t_sd;
+		/* the curvature's, κ's spread and the model's error, independent */
 		ln_m_sd = scale * sqrt(cov[nl * npar + nl]);
-		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys);
+		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys +
+					      opt->ln_roughness_model_sd * opt->ln_roughness_model_sd);
 		r->roughness_fit_m = exp(f->ln_m);
 		r->param[FIT_ROUGHNESS_M].value = m;
 		r->param[FIT_ROUGHNESS_M].stderr_ = m * r->ln_roughness_stderr;

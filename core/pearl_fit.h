@@ -133,6 +133,13 @@ struct pearl_fit_options {
 	 * config/sim.ini's plan (docs/model.md, "JPEG and the grain") */
 	double grain_kappa_jpeg_gain;
 	double grain_kappa_jpeg_onset;
+	/* the roughness' model error: a standard error of ln m added in quadrature to the
+	 * curvature's and κ's (pearl_fit_result.ln_roughness_stderr), what the model gets wrong
+	 * on a pearl whatever the noise (the blur against the highlight's tail, the bank's
+	 * steps); without it a smooth pearl's highlight claims errors near 0 and a pearl on a
+	 * class bound a confidence near 1. Default 0.015, measured on the sim's pearls under
+	 * config/sim.ini's plan (docs/model.md, "The roughness' model error") */
+	double ln_roughness_model_sd;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
 	 * default false: the tilt steps at the downsample, run until the roughness settles, read
@@ -231,7 +238,9 @@ struct pearl_fit_result {
 	int evaluations;                  /* model evaluations made */
 	double seconds;                   /* wall time */
 	/* added */
-	double ln_roughness_stderr;       /* stderr of ln m (what grade_confidence takes) */
+	double ln_roughness_stderr;       /* stderr of ln m: the curvature's, κ's spread and
+					   * ln_roughness_model_sd in quadrature (what
+					   * grade_confidence takes) */
 	double roughness_fit_m;           /* the smooth model's m before the grain's broadening is
 					   * taken out (param[FIT_ROUGHNESS_M] is after) */
 	bool roughness_full_res;          /* roughness_fit_m is the full-resolution refit's

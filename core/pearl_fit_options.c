@@ -27,6 +27,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_kappa_sd = GRAIN_KAPPA_SD;
 	opt->grain_kappa_jpeg_gain = GRAIN_KAPPA_JPEG_GAIN;
 	opt->grain_kappa_jpeg_onset = GRAIN_KAPPA_JPEG_ONSET;
+	opt->ln_roughness_model_sd = LN_ROUGHNESS_MODEL_SD;
 	opt->grain_full_res = false;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
@@ -84,6 +85,7 @@ static const struct option_key option_keys[] = {
 	OPT(grain_kappa_sd, OPT_DOUBLE, 0, 10),
 	OPT(grain_kappa_jpeg_gain, OPT_DOUBLE, 0, 100),
 	OPT(grain_kappa_jpeg_onset, OPT_DOUBLE, 0, 100),
+	OPT(ln_roughness_model_sd, OPT_DOUBLE, 0, 1),
 	OPT(grain_full_res, OPT_BOOL, 0, 1),
 	OPT(full_res_min_broadening, OPT_DOUBLE, 0, 1e9),
 	OPT(drop_min_asymmetry, OPT_DOUBLE, 0, 1),

@@ -28,6 +28,12 @@
  * 3003, 2024, 1001, 17017 (docs/model.md, "JPEG and the grain") */
 #define GRAIN_KAPPA_JPEG_GAIN 1.2
 #define GRAIN_KAPPA_JPEG_ONSET 0.1
+/* The roughness' model error: the standard error of ln m that the curvature and κ's spread do
+ * not hold, added in quadrature. Its maximum likelihood over the 182 graded pearls of evaluate
+ * --count 60, seeds 3003, 2024, 1001, 14014 (ln m's error against the stderr reported without
+ * it): 0.015, 95 % interval 0.013-0.018. Without it a fifth of them claimed stderrs below
+ * 0.005, some 1e-5, for errors of 0.01-0.07 (docs/model.md, "The roughness' model error") */
+#define LN_ROUGHNESS_MODEL_SD 0.015
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)

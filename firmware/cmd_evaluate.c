@@ -28,8 +28,10 @@ static const char evaluate_usage[] =
 	"prints: overall grade exact accuracy, the share more than one grade off, each factor's\n"
 	"exact accuracy and confusion matrix (rows truth, columns graded), the parameter errors\n"
 	"(diameter mm, aragonite nm, ln m, blemish density per mm2: mean and 95th percentile of\n"
-	"|fit - truth|, and the mean signed error), the ungradable count by reason, and pearls\n"
-	"per second. Accuracy is over the graded pearls; ungradable ones are counted apart.\n"
+	"|fit - truth|, and the mean signed error), whether the reported uncertainties hold (ln\n"
+	"m's error over its stderr: rms and how many beyond 2; the mean grade confidence against\n"
+	"the share graded exactly), the ungradable count by reason, and pearls per second.\n"
+	"Accuracy is over the graded pearls; ungradable ones are counted apart.\n"
 	"\n"
 	"Perturbations the fitting model does not contain (the robustness study; may repeat):\n"
 	"  jpeg:Q           baseline JPEG at quality Q (1..100) of every frame\n"
@@ -260,6 +262,13 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 			       "the fitter's %.2f +- %.2f%s)\n", ks.rms, ks.sd, ks.n, k, k_sd,
 			       p->jpeg_quality > 0 ? ", JPEG's" : "");
 		}
+		{
+			struct evaluation_calibration cal = evaluation_calibration(rows, n);
+
+			printf("ln_m error over its stderr: rms %.2f, |z| > 2 on %d of %d (a normal's "
+			       "4.6 %%); grade confidence mean %.3f against %.3f graded exactly\n",
+			       cal.z_rms, cal.z_over_2, cal.n, cal.confidence_mean, cal.exact_share);
+		}
 		printf("ungradable %d", captured - graded);
 		for (int k = 0; k < reasons_n; k++)
 			printf("%s %s %d", k ? "," : ":", reasons[k], reason_count[k]);
@@ -323,6 +332,16 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 		printf(",\"sd\":");
 		print_number_json(ks.sd);
 		printf(",\"fitter\":%.6g,\"fitter_sd\":%.6g", k, k_sd);
+	}
+	{
+		struct evaluation_calibration cal = evaluation_calibration(rows, n);
+
+		printf("},\"calibration\":{\"n\":%d,\"ln_m_z_rms\":", cal.n);
+		print_number_json(cal.z_rms);
+		printf(",\"ln_m_z_over_2\":%d,\"confidence_mean\":", cal.z_over_2);
+		print_number_json(cal.confidence_mean);
+		printf(",\"exact_share\":");
+		print_number_json(cal.exact_share);
 	}
 	printf("},\"confusion\":{");
 	for (int f = 0; f < 6; f++) {

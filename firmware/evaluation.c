@@ -440,6 +440,36 @@ struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int 
 	return ks;
 }
 
+struct evaluation_calibration evaluation_calibration(const struct evaluation_row *rows, int n)
+{
+	struct evaluation_calibration c = { 0, NAN, 0, 0, NAN, NAN };
+	double z2 = 0, conf = 0;
+	int exact = 0;
+
+	for (int i = 0; i < n; i++) {
+		const struct evaluation_row *r = &rows[i];
+
+		if (!r->done || !r->graded)
+			continue;
+		c.graded++;
+		conf += r->confidence;
+		exact += r->grade[0] == r->grade[1];
+		if (isfinite(r->err_ln_m) && r->ln_m_stderr > 0 && isfinite(r->ln_m_stderr)) {
+			double z = r->err_ln_m / r->ln_m_stderr;
+
+			z2 += z * z;
+			c.z_over_2 += fabs(z) > 2;
+			c.n++;
+		}
+	}
+	if (c.n > 0)
+		c.z_rms = sqrt(z2 / c.n);
+	if (c.graded > 0) {
+		c.confidence_mean = conf / c.graded;
+		c.exact_share = (double)exact / c.graded;
+	}
+	return c;
+}
 
 int evaluation_default_threads(void)
 {

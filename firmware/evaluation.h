@@ -53,6 +53,21 @@ int evaluation_run(const struct grader *g, struct rig *rig, const struct grader_
 
 struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int count);
 
+/* Whether the uncertainties the grader reports hold, over the graded pearls: z = ln m's error
+ * against the truth over its reported stderr, its rms (1 where the stderrs hold) and how many
+ * |z| > 2 (4.6 % of a normal's); and the mean grade confidence against the share graded
+ * exactly (equal where the confidence holds). */
+struct evaluation_calibration {
+	int n;                  /* graded pearls with a finite ln m error and a stderr > 0 */
+	double z_rms;
+	int z_over_2;
+	int graded;
+	double confidence_mean, exact_share;
+};
+
+struct evaluation_calibration evaluation_calibration(const struct evaluation_row *rows,
+						     int count);
+
 /* Grading threads by default: the online CPUs, 1..EVALUATION_MAX_THREADS. */
 int evaluation_default_threads(void);
 

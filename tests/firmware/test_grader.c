@@ -11,6 +11,7 @@
 
 #include "../core/test_util.h"
 
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,6 +19,7 @@
 #include <unistd.h>
 
 #include "colour.h"
+#include "evaluation.h"
 #include "grader.h"
 #include "rng.h"
 #include "sensor_model.h"
@@ -695,6 +697,38 @@ static void test_grain_kappa_option(void **state)
 
 /* ---- perturbations ------------------------------------------------------------------------- */
 
+/* evaluate's check of the reported uncertainties: z = ln m's error over its stderr over the
+ * graded pearls with a stderr, and the confidence against the exact share over all graded. */
+static void test_evaluation_calibration(void **state)
+{
+	struct evaluation_row rows[6];
+	const double ln_m_err[6] = { 0.02, -0.01, 0.05, 0, 0.3, 0.01 };
+	const double sd[6] = { 0.01, 0.01, 0.01, 0.02, 0.01, 0 };
+	struct evaluation_calibration c;
+
+	(void)state;
+	memset(rows, 0, sizeof(rows));
+	for (int i = 0; i < 6; i++) {
+		rows[i].done = rows[i].captured = true;
+		rows[i].graded = i != 4; /* row 4 ungradable: left out */
+		rows[i].err_ln_m = ln_m_err[i];
+		rows[i].ln_m_stderr = sd[i]; /* row 5: no stderr, no z */
+		rows[i].confidence = 0.5 + 0.1 * i;
+		rows[i].grade[0] = 1;
+		rows[i].grade[1] = i % 2 ? 2 : 1;
+	}
+	c = evaluation_calibration(rows, 6);
+	assert_int_equal(c.n, 4);
+	assert_double_equal(c.z_rms, sqrt((4.0 + 1 + 25 + 0) / 4), 1e-12);
+	assert_int_equal(c.z_over_2, 1); /* |z| 2 is not over 2 */
+	assert_int_equal(c.graded, 5);
+	assert_double_equal(c.confidence_mean, (0.5 + 0.6 + 0.7 + 0.8 + 1.0) / 5, 1e-12);
+	assert_double_equal(c.exact_share, 2.0 / 5, 1e-12); /* rows 0 and 2 (4 ungraded) */
+	c = evaluation_calibration(rows, 0);
+	assert_int_equal(c.n, 0);
+	assert_true(isnan(c.z_rms) && isnan(c.confidence_mean));
+}
+
 static void test_perturb_parse(void **state)
 {
 	struct grader_perturb p;
@@ -913,6 +947,7 @@ int main(void)
 		cmocka_unit_test(test_references_file),
 		cmocka_unit_test(test_open_errors),
 		cmocka_unit_test(test_grain_kappa_option),
+		cmocka_unit_test(test_evaluation_calibration),
 		cmocka_unit_test(test_perturb_parse),
 		cmocka_unit_test(test_jpeg_roundtrip_loss),
 		cmocka_unit_test(test_jpeg_roundtrip_flat),

@@ -874,6 +874,7 @@ static void test_stderr_scaling(void **state)
 {
 	struct sim_pearl_truth t;
 	struct nacre_tables tab;
+	struct pearl_fit_options o;
 	double sd[2][3];
 
 	(void)state;
@@ -882,12 +883,15 @@ static void test_stderr_scaling(void **state)
 	t.pearl.body_rgb[1] = 0.89;
 	t.pearl.body_rgb[2] = 0.87;
 	vision_level = 0.01; /* the dim frames' pearl against the enclosure */
+	/* the noise's part of ln m's stderr alone: the model's error does not scale */
+	pearl_fit_options_default(&o);
+	o.ln_roughness_model_sd = 0;
 	for (int k = 0; k < 2; k++) {
 		struct pearl_fit_result r;
 
 		setup_rig(k ? 0.25 : 1.0 / 16);
 		/* the plan's frames at 1/16 and 1/4 of their exposures */
-		fit_truth(&t, &tab, NULL, NULL, NONE, 2 + k, false, &r);
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 2 + k, false, &o, &r);
 		assert_true(r.saturated_share == 0);
 		sd[k][0] = r.ln_roughness_stderr;
 		sd[k][1] = r.param[FIT_DIAMETER_MM].stderr_;
@@ -902,6 +906,48 @@ static void test_stderr_scaling(void **state)
 			fail_msg("stderr %d: ratio %.3f for 4x the exposure (expect 2)", j, ratio);
 	}
 	nacre_tables_free(&tab);
+}
+
+/* The roughness' model error (pearl_fit_options.ln_roughness_model_sd): smooth pearls
+ * through the sim camera's noise, from lustrous to matte, read ln m within 3 of its reported
+ * standard errors of the truth (on main before the model's error, the curvature's alone:
+ * FIT_DEBUG prints both), and the reported stderr is the curvature's and the model's in
+ * quadrature. */
+static void test_roughness_model_error(void **state)
+{
+	const double lusters[3] = { 0.85, 0.55, 0.25 };
+
+	(void)state;
+	for (int k = 0; k < 3; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_options o;
+		struct pearl_fit_result r, r0;
+		double err, floor_sd;
+
+		pearl_truth(20 + k, lusters[k], 0.0, 0, &t, &tab);
+		pearl_fit_options_default(&o);
+		floor_sd = o.ln_roughness_model_sd;
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 40 + k, false, &o, &r);
+		o.ln_roughness_model_sd = 0;
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 40 + k, false, &o, &r0);
+		assert_int_equal(r.status, FIT_OK);
+		err = log(r.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "model error: luster %.2f ln m off by %+.4f, stderr %.4f "
+				"(curvature's %.4f)\n", lusters[k], err, r.ln_roughness_stderr,
+				r0.ln_roughness_stderr);
+		if (!(fabs(err) <= 3 * r.ln_roughness_stderr))
+			fail_msg("luster %.2f: ln m off by %+.4f, stderr %.4f", lusters[k], err,
+				 r.ln_roughness_stderr);
+		/* the same fit; only the stderr reported differs */
+		assert_double_equal(r.param[FIT_ROUGHNESS_M].value,
+				    r0.param[FIT_ROUGHNESS_M].value, 0);
+		assert_double_equal(r.ln_roughness_stderr * r.ln_roughness_stderr,
+				    r0.ln_roughness_stderr * r0.ln_roughness_stderr +
+					    floor_sd * floor_sd, 1e-12);
+		nacre_tables_free(&tab);
+	}
 }
 
 /* No pearl, two pearls, a pearl cut by the edge: the measurement's verdicts. */
@@ -1936,6 +1982,7 @@ int main(void)
 		cmocka_unit_test(test_fit_noiseless),
 		cmocka_unit_test(test_fit_noisy_and_deterministic),
 		cmocka_unit_test(test_stderr_scaling),
+		cmocka_unit_test(test_roughness_model_error),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
