@@ -1010,6 +1010,8 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->grain_kappa >= 0 && o->grain_kappa <= 2 && o->grain_kappa_sd >= 0 &&
 	       o->grain_kappa_sd <= 2 && o->full_res_min_broadening >= 0 &&
 	       o->drop_min_asymmetry >= 0 && o->ln_roughness_model_sd >= 0 &&
+	       o->diameter_model_sd_mm >= 0 && o->diameter_model_sd_off_round_mm >= 0 &&
+	       o->aragonite_model_sd_nm >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -1449,7 +1451,11 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 			sys = INFINITY;
 		m = roughness_less_grain(m, sigma_t, k);
 		r->param[FIT_DIAMETER_MM].value = f->g.diameter;
-		r->param[FIT_DIAMETER_MM].stderr_ = scale * sqrt(cov[(nl + 4) * npar + nl + 4]);
+		/* the curvature's and the model's error, independent */
+		r->param[FIT_DIAMETER_MM].stderr_ =
+			hypot(scale * sqrt(cov[(nl + 4) * npar + nl + 4]),
+			      f->g.shape == RENDER_SHAPE_SPHERE ? opt->diameter_model_sd_mm :
+								   opt->diameter_model_sd_off_round_mm);
 		for (int c = 0; c < 3; c++) {
 			r->param[FIT_ALBEDO_R + c].value = f->x[c];
 			r->param[FIT_ALBEDO_R + c].stderr_ = scale * sqrt(cov[c * npar + c]);
@@ -1459,7 +1465,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		r->param[FIT_BLUR_STRENGTH].value = f->x[4];
 		r->param[FIT_BLUR_STRENGTH].stderr_ = scale * sqrt(cov[4 * npar + 4]);
 		r->param[FIT_ARAGONITE_NM].value = t_nm;
-		r->param[FIT_ARAGONITE_NM].stderr_ = scale * t_sd;
+		r->param[FIT_ARAGONITE_NM].stderr_ = hypot(scale * t_sd, opt->aragonite_model_sd_nm);
 		/* the curvature's, κ's spread and the model's error, independent */
 		ln_m_sd = scale * sqrt(cov[nl * npar + nl]);
 		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys +

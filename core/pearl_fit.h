@@ -138,8 +138,15 @@ struct pearl_fit_options {
 	 * on a pearl whatever the noise (the blur against the highlight's tail, the bank's
 	 * steps); without it a smooth pearl's highlight claims errors near 0 and a pearl on a
 	 * class bound a confidence near 1. Default 0.015, measured on the sim's pearls under
-	 * config/sim.ini's plan (docs/model.md, "The roughness' model error") */
+	 * config/sim.ini's plan (docs/model.md, "The model's errors") */
 	double ln_roughness_model_sd;
+	/* ... and the diameter's (mm; a pearl fitted as a sphere, and one fitted as a spheroid
+	 * or a drop, whose shape from one view is the less certain) and the aragonite
+	 * thickness's (nm; the bank's steps), added in quadrature to their stderrs the same way.
+	 * Defaults 0.007 mm, 0.07 mm and 1.2 nm, measured as ln_roughness_model_sd */
+	double diameter_model_sd_mm;
+	double diameter_model_sd_off_round_mm;
+	double aragonite_model_sd_nm;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
 	 * default false: the tilt steps at the downsample, run until the roughness settles, read

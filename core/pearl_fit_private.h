@@ -32,8 +32,18 @@
  * not hold, added in quadrature. Its maximum likelihood over the 182 graded pearls of evaluate
  * --count 60, seeds 3003, 2024, 1001, 14014 (ln m's error against the stderr reported without
  * it): 0.015, 95 % interval 0.013-0.018. Without it a fifth of them claimed stderrs below
- * 0.005, some 1e-5, for errors of 0.01-0.07 (docs/model.md, "The roughness' model error") */
+ * 0.005, some 1e-5, for errors of 0.01-0.07 (docs/model.md, "The model's errors") */
 #define LN_ROUGHNESS_MODEL_SD 0.015
+/* ... and the diameter's and the aragonite thickness's, measured the same way on the same
+ * seeds (179 graded pearls): the diameter's 0.0073 mm (95 % 0.0065-0.0081) on the 146 fitted
+ * as spheres and 0.071 mm (0.057-0.092) on the 33 fitted as spheroids or drops (a few whose
+ * shape the model misses, 0.2 mm off: the end-on drop), the aragonite's 1.23 nm (1.10-1.38;
+ * the bank's 10 nm steps). Without them the curvature's stderrs were 250-1850 times short of
+ * the diameter's errors (rms of error / stderr) and 115-185 times of the aragonite's
+ * (docs/model.md, "The model's errors") */
+#define DIAMETER_MODEL_SD_MM 0.007
+#define DIAMETER_MODEL_SD_OFF_ROUND_MM 0.07
+#define ARAGONITE_MODEL_SD_NM 1.2
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)

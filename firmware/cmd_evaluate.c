@@ -265,9 +265,15 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 		{
 			struct evaluation_calibration cal = evaluation_calibration(rows, n);
 
-			printf("ln_m error over its stderr: rms %.2f, |z| > 2 on %d of %d (a normal's "
-			       "4.6 %%); grade confidence mean %.3f against %.3f graded exactly\n",
-			       cal.z_rms, cal.z_over_2, cal.n, cal.confidence_mean, cal.exact_share);
+			const struct evaluation_z *z[3] = { &cal.ln_m, &cal.diameter_mm,
+							    &cal.aragonite_nm };
+			const char *name[3] = { "ln_m", "diameter_mm", "aragonite_nm" };
+
+			for (int q = 0; q < 3; q++)
+				printf("%s error over its stderr: rms %.2f, |z| > 2 on %d of %d (a "
+				       "normal's 4.6 %%)\n", name[q], z[q]->rms, z[q]->over_2, z[q]->n);
+			printf("grade confidence: mean %.3f against %.3f graded exactly\n",
+			       cal.confidence_mean, cal.exact_share);
 		}
 		printf("ungradable %d", captured - graded);
 		for (int k = 0; k < reasons_n; k++)
@@ -336,9 +342,16 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 	{
 		struct evaluation_calibration cal = evaluation_calibration(rows, n);
 
-		printf("},\"calibration\":{\"n\":%d,\"ln_m_z_rms\":", cal.n);
-		print_number_json(cal.z_rms);
-		printf(",\"ln_m_z_over_2\":%d,\"confidence_mean\":", cal.z_over_2);
+		const struct evaluation_z *z[3] = { &cal.ln_m, &cal.diameter_mm, &cal.aragonite_nm };
+		const char *name[3] = { "ln_m", "diameter_mm", "aragonite_nm" };
+
+		printf("},\"calibration\":{");
+		for (int q = 0; q < 3; q++) {
+			printf("\"%s\":{\"n\":%d,\"z_rms\":", name[q], z[q]->n);
+			print_number_json(z[q]->rms);
+			printf(",\"z_over_2\":%d},", z[q]->over_2);
+		}
+		printf("\"confidence_mean\":");
 		print_number_json(cal.confidence_mean);
 		printf(",\"exact_share\":");
 		print_number_json(cal.exact_share);

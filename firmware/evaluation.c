@@ -177,6 +177,8 @@ static void grade_one(struct eval *ev, struct eval_slot *slot, struct grader_res
 	row->err_ln_m = log(res->inputs.roughness_m) - log(truth_in.roughness_m);
 	row->roughness_m[1] = res->inputs.roughness_m;
 	row->ln_m_stderr = res->fit.ln_roughness_stderr;
+	row->diameter_mm_stderr = res->fit.param[FIT_DIAMETER_MM].stderr_;
+	row->aragonite_nm_stderr = res->fit.param[FIT_ARAGONITE_NM].stderr_;
 	row->shape_tilt_rad = res->fit.shape_tilt_rad;
 	row->err_blemish = res->inputs.blemish_density_per_mm2 - truth_in.blemish_density_per_mm2;
 }
@@ -222,8 +224,8 @@ static void *worker(void *arg)
 					"smooth part %.3f rad; m before the grain's part %.4f, "
 					"kappa implied %.2f), surface %s/%s, shape %s/%s (axis ratio "
 					"%.2f / %.2f, taper %.2f / %.2f, %.0f / %.0f deg out of the "
-					"image plane), "
-					"confidence %.2f, %.2f s\n",
+					"image plane), diameter error %+.4f ± %.4f mm, aragonite "
+					"error %+.2f ± %.2f nm, confidence %.2f, %.2f s\n",
 					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
 					t->luster[row->luster[1]].name, t->luster[row->luster[0]].name,
@@ -235,8 +237,9 @@ static void *worker(void *arg)
 					vision_shape_name((enum pearl_shape_class)row->shape[0]),
 					row->axis_ratio[1], row->axis_ratio[0], fabs(row->taper[1]),
 					fabs(row->taper[0]), row->axis_out_of_plane_deg[1],
-					row->axis_out_of_plane_deg[0],
-					row->confidence, row->seconds);
+					row->axis_out_of_plane_deg[0], row->err_diameter_mm,
+					row->diameter_mm_stderr, row->err_aragonite_nm,
+					row->aragonite_nm_stderr, row->confidence, row->seconds);
 			else if (row->captured)
 				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s "
 					"(%s, axis ratio %.2f, taper %.2f, %.0f deg out of the image "
@@ -440,10 +443,24 @@ struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int 
 	return ks;
 }
 
+static void z_add(struct evaluation_z *z, double err, double stderr_, double *sum2)
+{
+	if (!isfinite(err) || !(stderr_ > 0) || !isfinite(stderr_))
+		return;
+	*sum2 += (err / stderr_) * (err / stderr_);
+	z->over_2 += fabs(err / stderr_) > 2;
+	z->n++;
+}
+
+static void z_end(struct evaluation_z *z, double sum2)
+{
+	z->rms = z->n > 0 ? sqrt(sum2 / z->n) : NAN;
+}
+
 struct evaluation_calibration evaluation_calibration(const struct evaluation_row *rows, int n)
 {
-	struct evaluation_calibration c = { 0, NAN, 0, 0, NAN, NAN };
-	double z2 = 0, conf = 0;
+	struct evaluation_calibration c = { .confidence_mean = NAN, .exact_share = NAN };
+	double s_ln_m = 0, s_diameter = 0, s_aragonite = 0, conf = 0;
 	int exact = 0;
 
 	for (int i = 0; i < n; i++) {
@@ -454,16 +471,13 @@ struct evaluation_calibration evaluation_calibration(const struct evaluation_row
 		c.graded++;
 		conf += r->confidence;
 		exact += r->grade[0] == r->grade[1];
-		if (isfinite(r->err_ln_m) && r->ln_m_stderr > 0 && isfinite(r->ln_m_stderr)) {
-			double z = r->err_ln_m / r->ln_m_stderr;
-
-			z2 += z * z;
-			c.z_over_2 += fabs(z) > 2;
-			c.n++;
-		}
+		z_add(&c.ln_m, r->err_ln_m, r->ln_m_stderr, &s_ln_m);
+		z_add(&c.diameter_mm, r->err_diameter_mm, r->diameter_mm_stderr, &s_diameter);
+		z_add(&c.aragonite_nm, r->err_aragonite_nm, r->aragonite_nm_stderr, &s_aragonite);
 	}
-	if (c.n > 0)
-		c.z_rms = sqrt(z2 / c.n);
+	z_end(&c.ln_m, s_ln_m);
+	z_end(&c.diameter_mm, s_diameter);
+	z_end(&c.aragonite_nm, s_aragonite);
 	if (c.graded > 0) {
 		c.confidence_mean = conf / c.graded;
 		c.exact_share = (double)exact / c.graded;

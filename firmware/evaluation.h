@@ -26,6 +26,7 @@ struct evaluation_row {
 	double size_mm[2];
 	double err_diameter_mm, err_aragonite_nm, err_ln_m, err_blemish;
 	double roughness_m[2], ln_m_stderr, grain; /* truth, fitted; the truth's grain control */
+	double diameter_mm_stderr, aragonite_nm_stderr; /* the fit's, of err_diameter_mm, _aragonite_nm */
 	double grain_tilt_rad, shape_tilt_rad;    /* the fit's */
 	double roughness_fit_m; /* the fit's m before the grain's broadening is taken out */
 	double kappa;   /* the grain broadening's κ the truth implies (NAN: none), below */
@@ -53,14 +54,20 @@ int evaluation_run(const struct grader *g, struct rig *rig, const struct grader_
 
 struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int count);
 
-/* Whether the uncertainties the grader reports hold, over the graded pearls: z = ln m's error
- * against the truth over its reported stderr, its rms (1 where the stderrs hold) and how many
- * |z| > 2 (4.6 % of a normal's); and the mean grade confidence against the share graded
- * exactly (equal where the confidence holds). */
+/* One parameter's errors against the truth over its reported stderrs, z = error / stderr, over
+ * the graded pearls with a finite error and a stderr > 0: their rms (1 where the stderrs
+ * hold) and how many |z| > 2 (4.6 % of a normal's). */
+struct evaluation_z {
+	int n;
+	double rms;
+	int over_2;
+};
+
+/* Whether the uncertainties the grader reports hold, over the graded pearls: z of ln m, the
+ * diameter and the aragonite thickness; and the mean grade confidence against the share
+ * graded exactly (equal where the confidence holds). */
 struct evaluation_calibration {
-	int n;                  /* graded pearls with a finite ln m error and a stderr > 0 */
-	double z_rms;
-	int z_over_2;
+	struct evaluation_z ln_m, diameter_mm, aragonite_nm;
 	int graded;
 	double confidence_mean, exact_share;
 };

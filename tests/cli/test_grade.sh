@@ -262,7 +262,8 @@ cp "$tmp/out" "$tmp/eval.txt"
 missing=
 for l in "^pearls 4 " "^grade exact " "^more than one grade off " "^luster exact " \
 	"^surface exact " "^diameter_mm error: mean " "^aragonite_nm error: " "^ln_m error: " \
-	"^blemish_density_per_mm2 error: " "^ln_m error over its stderr: rms " "^ungradable " "pearls/s" "^confusion grade " \
+	"^blemish_density_per_mm2 error: " "^ln_m error over its stderr: rms " \
+	"^diameter_mm error over its stderr: " "^grade confidence: mean " "^ungradable " "pearls/s" "^confusion grade " \
 	"^confusion luster " "^confusion surface "; do
 	grep -q -e "$l" "$tmp/eval.txt" || missing="$missing '$l'"
 done

@@ -697,8 +697,9 @@ static void test_grain_kappa_option(void **state)
 
 /* ---- perturbations ------------------------------------------------------------------------- */
 
-/* evaluate's check of the reported uncertainties: z = ln m's error over its stderr over the
- * graded pearls with a stderr, and the confidence against the exact share over all graded. */
+/* evaluate's check of the reported uncertainties: z = each parameter's error over its stderr
+ * over the graded pearls with a stderr, and the confidence against the exact share over all
+ * graded. */
 static void test_evaluation_calibration(void **state)
 {
 	struct evaluation_row rows[6];
@@ -713,20 +714,29 @@ static void test_evaluation_calibration(void **state)
 		rows[i].graded = i != 4; /* row 4 ungradable: left out */
 		rows[i].err_ln_m = ln_m_err[i];
 		rows[i].ln_m_stderr = sd[i]; /* row 5: no stderr, no z */
+		rows[i].err_diameter_mm = 0.01 * i;
+		rows[i].diameter_mm_stderr = 0.01;
+		rows[i].err_aragonite_nm = NAN; /* none: no z */
+		rows[i].aragonite_nm_stderr = 2;
 		rows[i].confidence = 0.5 + 0.1 * i;
 		rows[i].grade[0] = 1;
 		rows[i].grade[1] = i % 2 ? 2 : 1;
 	}
 	c = evaluation_calibration(rows, 6);
-	assert_int_equal(c.n, 4);
-	assert_double_equal(c.z_rms, sqrt((4.0 + 1 + 25 + 0) / 4), 1e-12);
-	assert_int_equal(c.z_over_2, 1); /* |z| 2 is not over 2 */
+	assert_int_equal(c.ln_m.n, 4);
+	assert_double_equal(c.ln_m.rms, sqrt((4.0 + 1 + 25 + 0) / 4), 1e-12);
+	assert_int_equal(c.ln_m.over_2, 1); /* |z| 2 is not over 2 */
+	assert_int_equal(c.diameter_mm.n, 5); /* z 0, 1, 2, 3, 5 */
+	assert_double_equal(c.diameter_mm.rms, sqrt((0.0 + 1 + 4 + 9 + 25) / 5), 1e-12);
+	assert_int_equal(c.diameter_mm.over_2, 2);
+	assert_int_equal(c.aragonite_nm.n, 0);
+	assert_true(isnan(c.aragonite_nm.rms));
 	assert_int_equal(c.graded, 5);
 	assert_double_equal(c.confidence_mean, (0.5 + 0.6 + 0.7 + 0.8 + 1.0) / 5, 1e-12);
 	assert_double_equal(c.exact_share, 2.0 / 5, 1e-12); /* rows 0 and 2 (4 ungraded) */
 	c = evaluation_calibration(rows, 0);
-	assert_int_equal(c.n, 0);
-	assert_true(isnan(c.z_rms) && isnan(c.confidence_mean));
+	assert_int_equal(c.ln_m.n, 0);
+	assert_true(isnan(c.ln_m.rms) && isnan(c.confidence_mean));
 }
 
 static void test_perturb_parse(void **state)

@@ -883,9 +883,10 @@ static void test_stderr_scaling(void **state)
 	t.pearl.body_rgb[1] = 0.89;
 	t.pearl.body_rgb[2] = 0.87;
 	vision_level = 0.01; /* the dim frames' pearl against the enclosure */
-	/* the noise's part of ln m's stderr alone: the model's error does not scale */
+	/* the noise's part of the stderrs alone: the model's errors do not scale */
 	pearl_fit_options_default(&o);
-	o.ln_roughness_model_sd = 0;
+	o.ln_roughness_model_sd = o.diameter_model_sd_mm = o.aragonite_model_sd_nm = 0;
+	o.diameter_model_sd_off_round_mm = 0;
 	for (int k = 0; k < 2; k++) {
 		struct pearl_fit_result r;
 
@@ -908,12 +909,14 @@ static void test_stderr_scaling(void **state)
 	nacre_tables_free(&tab);
 }
 
-/* The roughness' model error (pearl_fit_options.ln_roughness_model_sd): smooth pearls
- * through the sim camera's noise, from lustrous to matte, read ln m within 3 of its reported
- * standard errors of the truth (on main before the model's error, the curvature's alone:
- * FIT_DEBUG prints both), and the reported stderr is the curvature's and the model's in
- * quadrature. */
-static void test_roughness_model_error(void **state)
+/* The model's errors (pearl_fit_options.ln_roughness_model_sd, diameter_model_sd_mm,
+ * aragonite_model_sd_nm): smooth pearls through the sim camera's noise, from lustrous to
+ * matte, read ln m, the diameter and the aragonite thickness within 3 of their reported
+ * standard errors of the truth (before the model's errors, with the curvature's alone, they
+ * did not: FIT_DEBUG prints both), and each reported stderr is the curvature's and the model's
+ * in quadrature. Where this rig's bank of three entries gives the thickness no curvature (the
+ * parabola through them not opening upwards) its stderr stays infinite. */
+static void test_model_errors(void **state)
 {
 	const double lusters[3] = { 0.85, 0.55, 0.25 };
 
@@ -921,31 +924,49 @@ static void test_roughness_model_error(void **state)
 	for (int k = 0; k < 3; k++) {
 		struct sim_pearl_truth t;
 		struct nacre_tables tab;
-		struct pearl_fit_options o;
+		struct pearl_fit_options o, o0;
 		struct pearl_fit_result r, r0;
-		double err, floor_sd;
+		const int par[3] = { FIT_ROUGHNESS_M, FIT_DIAMETER_MM, FIT_ARAGONITE_NM };
+		double err[3], sd[3], sd0[3], floor_sd[3];
 
 		pearl_truth(20 + k, lusters[k], 0.0, 0, &t, &tab);
 		pearl_fit_options_default(&o);
-		floor_sd = o.ln_roughness_model_sd;
+		o0 = o;
+		o0.ln_roughness_model_sd = o0.diameter_model_sd_mm = o0.aragonite_model_sd_nm = 0;
+		o0.diameter_model_sd_off_round_mm = 0;
 		fit_truth_options(&t, &tab, NULL, NULL, NONE, 40 + k, false, &o, &r);
-		o.ln_roughness_model_sd = 0;
-		fit_truth_options(&t, &tab, NULL, NULL, NONE, 40 + k, false, &o, &r0);
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 40 + k, false, &o0, &r0);
 		assert_int_equal(r.status, FIT_OK);
-		err = log(r.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m);
-		if (getenv("FIT_DEBUG"))
-			fprintf(stderr, "model error: luster %.2f ln m off by %+.4f, stderr %.4f "
-				"(curvature's %.4f)\n", lusters[k], err, r.ln_roughness_stderr,
-				r0.ln_roughness_stderr);
-		if (!(fabs(err) <= 3 * r.ln_roughness_stderr))
-			fail_msg("luster %.2f: ln m off by %+.4f, stderr %.4f", lusters[k], err,
-				 r.ln_roughness_stderr);
-		/* the same fit; only the stderr reported differs */
-		assert_double_equal(r.param[FIT_ROUGHNESS_M].value,
-				    r0.param[FIT_ROUGHNESS_M].value, 0);
-		assert_double_equal(r.ln_roughness_stderr * r.ln_roughness_stderr,
-				    r0.ln_roughness_stderr * r0.ln_roughness_stderr +
-					    floor_sd * floor_sd, 1e-12);
+		err[0] = log(r.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m);
+		err[1] = r.param[FIT_DIAMETER_MM].value - t.pearl.diameter_mm;
+		err[2] = r.param[FIT_ARAGONITE_NM].value - t.nacre.aragonite_nm;
+		sd[0] = r.ln_roughness_stderr;
+		sd0[0] = r0.ln_roughness_stderr;
+		floor_sd[0] = o.ln_roughness_model_sd;
+		floor_sd[1] = o.diameter_model_sd_mm; /* spheres */
+		floor_sd[2] = o.aragonite_model_sd_nm;
+		for (int q = 1; q < 3; q++) {
+			sd[q] = r.param[par[q]].stderr_;
+			sd0[q] = r0.param[par[q]].stderr_;
+		}
+		for (int q = 0; q < 3; q++) {
+			if (getenv("FIT_DEBUG"))
+				fprintf(stderr, "model error: luster %.2f parameter %d off by %+.5f, "
+					"stderr %.5f (curvature's %.5f)\n", lusters[k], q, err[q], sd[q],
+					sd0[q]);
+			if (!isfinite(sd0[q])) {
+				/* no curvature to tell it by */
+				assert_false(isfinite(sd[q]));
+				continue;
+			}
+			if (!(fabs(err[q]) <= 3 * sd[q]))
+				fail_msg("luster %.2f: parameter %d off by %+.5f, stderr %.5f",
+					 lusters[k], q, err[q], sd[q]);
+			/* the same fit; only the stderr reported differs */
+			assert_double_equal(r.param[par[q]].value, r0.param[par[q]].value, 0);
+			assert_double_equal(sd[q] * sd[q], sd0[q] * sd0[q] + floor_sd[q] * floor_sd[q],
+					    1e-12 * fmax(1, sd[q] * sd[q]));
+		}
 		nacre_tables_free(&tab);
 	}
 }
@@ -1982,7 +2003,7 @@ int main(void)
 		cmocka_unit_test(test_fit_noiseless),
 		cmocka_unit_test(test_fit_noisy_and_deterministic),
 		cmocka_unit_test(test_stderr_scaling),
-		cmocka_unit_test(test_roughness_model_error),
+		cmocka_unit_test(test_model_errors),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
