@@ -222,7 +222,7 @@ static void *worker(void *arg)
 					"smooth part %.3f rad; m before the grain's part %.4f, "
 					"kappa implied %.2f), surface %s/%s, shape %s/%s (axis ratio "
 					"%.2f / %.2f, taper %.2f / %.2f, %.0f / %.0f deg out of the "
-					"image plane), "
+					"image plane), diameter error %+.3f mm, "
 					"confidence %.2f, %.2f s\n",
 					slot->index + 1, ev->count, (unsigned long long)row->pearl_id,
 					t->grade[row->grade[1]].name, t->grade[row->grade[0]].name,
@@ -235,7 +235,7 @@ static void *worker(void *arg)
 					vision_shape_name((enum pearl_shape_class)row->shape[0]),
 					row->axis_ratio[1], row->axis_ratio[0], fabs(row->taper[1]),
 					fabs(row->taper[0]), row->axis_out_of_plane_deg[1],
-					row->axis_out_of_plane_deg[0],
+					row->axis_out_of_plane_deg[0], row->err_diameter_mm,
 					row->confidence, row->seconds);
 			else if (row->captured)
 				fprintf(stderr, "pearl %d/%d (id %llu): ungradable (%s), truth %s "
