@@ -86,7 +86,9 @@
  * (tilt ≳ m) leaves a residual the tilt estimate does not remove, so such pearls come out
  * FIT_HIGH_RESIDUAL (or with a wide roughness stderr); the outline of a dark pearl against the
  * dark enclosure is faint, so its diameter rests on the shading; semi-baroque and baroque
- * shapes are not modelled (refused), and a drop seen end-on is fitted as a sphere. */
+ * shapes are not modelled (refused), and a drop seen within a few degrees of its axis (its
+ * outline round to the pixels) is fitted as a sphere: one whose outline is a little less
+ * round is searched as a drop seen near end-on (fit_search_end_on_drop). */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
 #include "jpeg_error.h"
@@ -209,7 +211,7 @@ static void cam_unproject_seat(const struct cam_basis *b, const struct render_ca
 
 static const char *const fit_stage_name[FIT_STAGE_COUNT] = {
 	"setup", "start", "geometry", "bank", "specular", "tilt", "tilt-spec", "full-res",
-	"texture", "curvature", "blemishes", "rest"
+	"texture", "curvature", "blemishes", "end-on-drop", "rest"
 };
 /* Charge the time and evaluations since the last call to the current stage; then stage s
  * runs (PEARLRIG_FIT_STAGES; nothing when it is not set). Returns the stage left. */
@@ -691,6 +693,11 @@ static void geom_from_measurement(const struct fit *f, const struct pearl_measur
 		g->outline_ratio = g->axis_ratio;
 		fit_frame_from_axis(g->outline_axis, g->orient);
 	} else {
+		/* a round outline: its ellipse's major axis and ratio too, which the end-on drop's
+		 * tilt starts from (fit_search_end_on_drop) */
+		memcpy(g->outline_axis, major, sizeof(major));
+		g->outline_ratio = m->minor_px > 0 && m->major_px > m->minor_px ?
+				   m->major_px / m->minor_px : 1;
 		for (int k = 0; k < 3; k++)
 			g->orient[k][k] = 1;
 	}
@@ -1009,7 +1016,8 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->shape_tilt_limit_rad > 0 && o->model_error_rel >= 0 &&
 	       o->grain_kappa >= 0 && o->grain_kappa <= 2 && o->grain_kappa_sd >= 0 &&
 	       o->grain_kappa_sd <= 2 && o->full_res_min_broadening >= 0 &&
-	       o->drop_min_asymmetry >= 0 &&
+	       o->drop_min_asymmetry >= 0 && o->end_on_drop_max_roundness >= 0 &&
+	       o->end_on_drop_max_roundness <= 1 && o->end_on_drop_max_irregularity >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
 
@@ -1227,6 +1235,10 @@ static int fit_smooth(struct fit *f, const struct geom *g0, double *t_nm, double
 		/* then the drop's taper, with this shading (fit_search_taper) */
 		if (!err)
 			err = fit_search_taper(f, &chi);
+		if (!err && f->try_end_on_drop && f->g.shape == RENDER_SHAPE_SPHERE) {
+			stage_to(f, FIT_STAGE_END_ON_DROP);
+			err = fit_search_end_on_drop(f, &chi);
+		}
 		if (err)
 			return err;
 	}
@@ -1545,6 +1557,11 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 			   "the frames need the normals tilted smoothly by %.3f rad rms (limit %.3f "
 			   "with grain %.3f rad): the shape is not the model's", r->shape_tilt_rad,
 			   shape_limit, sigma_t);
+	} else if (f->end_on_moved_mm > END_ON_SETTLED_MM) {
+		set_status(r, FIT_NOT_IDENTIFIABLE,
+			   "seen near end-on: the frames leave the diameter free along the shape "
+			   "(ratio, taper, tilt); its last refinement moved it %.3f mm (limit %.3f)",
+			   f->end_on_moved_mm, END_ON_SETTLED_MM);
 	} else if (!(r->reduced_chi2_texture <= opt->residual_limit)) {
 		set_status(r, FIT_HIGH_RESIDUAL,
 			   "reduced chi-square %.2f (%.2f with the grain's allowance) above %.2f",
@@ -1565,11 +1582,14 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 }
 
 /* One whole fit into r (with PEARLRIG_FIT_STAGES its stage line on stderr); try_end_on: a
- * round outline's spheroid seen along its axis is searched. *refused_sphere: the fit took a
- * sphere and the verdict refused it for its shape. Returns fit_run's error. */
+ * round outline's spheroid seen along its axis is searched (and on a smooth one less round
+ * than end_on_drop_max_roundness its drop too, whatever try_end_on). *again: the fit took a sphere
+ * and the verdict refused it for its shape, or without try_end_on took an end-on spheroid or
+ * drop (fit_search_end_on_drop) that is not graded: the second fit's end-on spheroid, from
+ * the first geometry search on, may be. Returns fit_run's error. */
 static int fit_once(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 		    const struct pearl_fit_options *opt, const struct pearl_fit_input *input,
-		    bool try_end_on, struct pearl_fit_result *r, bool *refused_sphere)
+		    bool try_end_on, struct pearl_fit_result *r, bool *again)
 {
 	struct fit f;
 	int err;
@@ -1580,6 +1600,9 @@ static int fit_once(const struct pearl_fit_rig *rig, const struct nacre_bank *ba
 	f.opt = opt;
 	f.try_end_on = try_end_on;
 	f.try_taper = input->measurement.asymmetry >= opt->drop_min_asymmetry;
+	f.try_end_on_drop = input->measurement.roundness < opt->end_on_drop_max_roundness &&
+			    input->measurement.outline_irregularity <
+				    opt->end_on_drop_max_irregularity;
 	f.stages_on = getenv("PEARLRIG_FIT_STAGES") != NULL;
 	f.stage = FIT_STAGE_SETUP;
 	if (f.stages_on)
@@ -1597,7 +1620,8 @@ static int fit_once(const struct pearl_fit_rig *rig, const struct nacre_bank *ba
 		fprintf(stderr, "fit stages (ms CPU/evaluations):%s (%d × %d px, %d samples, "
 			"%d box-filtered)\n", line, f.cw, f.ch, f.ns, f.nfine);
 	}
-	*refused_sphere = !err && f.shape_refused && f.g.shape == RENDER_SHAPE_SPHERE;
+	*again = !err && ((f.shape_refused && f.g.shape == RENDER_SHAPE_SPHERE) ||
+			  (!try_end_on && f.g.end_on && r->status != FIT_OK));
 	fit_free(&f);
 	return err;
 }
@@ -1622,20 +1646,21 @@ int pearl_fit(const struct pearl_fit_rig *rig, const struct nacre_bank *bank,
 	    input->frame_count > PEARL_FIT_MAX_PATTERNS)
 		return -EINVAL;
 	if (input_usable(rig, bank, input, r)) {
-		bool refused_sphere;
+		bool again;
 
-		err = fit_once(rig, bank, &opt, input, false, r, &refused_sphere);
+		err = fit_once(rig, bank, &opt, input, false, r, &again);
 		/* a round outline the sphere does not explain in shape: it may be a spheroid
 		 * seen along its axis, searched only then (the search's extra freedom would
 		 * otherwise trade a sphere's shape against its roughness early in the fit);
-		 * its fit is taken when it is graded */
-		if (!err && opt.fit_lean && refused_sphere) {
+		 * its fit is taken when it is graded (and so where the first fit's end-on
+		 * spheroid or drop is not) */
+		if (!err && opt.fit_lean && again) {
 			struct pearl_fit_result *r2 = malloc(sizeof(*r2));
 
 			if (!r2)
 				return -ENOMEM;
 			result_init(r2);
-			err = fit_once(rig, bank, &opt, input, true, r2, &refused_sphere);
+			err = fit_once(rig, bank, &opt, input, true, r2, &again);
 			r2->evaluations += r->evaluations;
 			if (!err && r2->status == FIT_OK)
 				*r = *r2;

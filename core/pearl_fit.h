@@ -150,6 +150,18 @@ struct pearl_fit_options {
 	 * up to 60° ≥ 0.0006 wherever the station does not call it round (test_drop_asymmetry);
 	 * the dev seeds' drops 0.0026-0.0085, their ovals 0-0.0011; 0: every one */
 	double drop_min_asymmetry;
+	/* a spheroid or drop seen near end-on is searched (fit_search_end_on_drop) on an outline
+	 * the station calls round but measured less round than this (pearl_measurement.
+	 * roundness); default 0.998: the 92 spheres of bench_grade 40 none 77, 2027 and 3003
+	 * measured 0.9993-1.0000 (the pixels), 77's end-on drop (its axis 14.6° from the line of
+	 * sight) 0.9954; 1: every round outline */
+	double end_on_drop_max_roundness;
+	/* ... and whose outline is smoother than this (pearl_measurement.outline_irregularity):
+	 * a less round outline notched by spots and grain is not a shape's; default 0.0025: the
+	 * backlit silhouettes of bench_grade's 120 pearls of those seeds (baroque ones aside)
+	 * measured 0.0012-0.0017, the front-lit outlines of tests/sim/test_pearl_fit.c's grainy
+	 * spheres less round than 0.998 0.0039-0.0088 */
+	double end_on_drop_max_irregularity;
 };
 
 void pearl_fit_options_default(struct pearl_fit_options *opt);

@@ -30,6 +30,8 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->grain_full_res = false;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
+	opt->end_on_drop_max_roundness = 0.998;
+	opt->end_on_drop_max_irregularity = 0.0025;
 	opt->free_highlight = false;
 	opt->refine_geometry = true;
 	opt->fit_lean = true;
@@ -87,6 +89,8 @@ static const struct option_key option_keys[] = {
 	OPT(grain_full_res, OPT_BOOL, 0, 1),
 	OPT(full_res_min_broadening, OPT_DOUBLE, 0, 1e9),
 	OPT(drop_min_asymmetry, OPT_DOUBLE, 0, 1),
+	OPT(end_on_drop_max_roundness, OPT_DOUBLE, 0, 1),
+	OPT(end_on_drop_max_irregularity, OPT_DOUBLE, 0, 1),
 };
 
 #define OPTION_COUNT (sizeof(option_keys) / sizeof(option_keys[0]))

@@ -61,6 +61,10 @@
 #define END_ON_TILT_MAX 0.5
 #define END_ON_XTOL 0.002
 #define END_ON_EVALUATIONS 30
+/* a spheroid or drop seen near end-on (fit_search_end_on_drop) whose diameter its last
+ * refinement moved more than this is not graded: half issue 6's 0.1 mm diameter target
+ * (tests/sim/test_pearl_fit.c's check_fit bound) */
+#define END_ON_SETTLED_MM 0.05
 /* tilt steps, each followed by the roughness search: at least TILT_STEPS_MIN, then until a
  * search moves ln m by less than TILT_CONVERGED_LN_M, at most TILT_STEPS_MAX (the tilt and
  * the roughness converge together: a sharper highlight needs more tilt, which sharpens it) */
@@ -140,6 +144,7 @@ enum fit_stage {
 	FIT_STAGE_TEXTURE,    /* fit_texture_directions (bank_by_texture's and the final one) */
 	FIT_STAGE_CURVATURE,  /* curvature */
 	FIT_STAGE_BLEMISHES,  /* fit_estimate_blemishes */
+	FIT_STAGE_END_ON_DROP, /* fit_search_end_on_drop */
 	FIT_STAGE_REST,       /* the rest: solves, the verdict */
 	FIT_STAGE_COUNT
 };
@@ -224,6 +229,10 @@ struct fit {
 	bool try_taper;                     /* an elongated outline's drop is searched
 					     * (fit_search_taper): the station's outline is
 					     * skewed */
+	bool try_end_on_drop;               /* a round outline's drop seen near end-on is
+					     * searched (fit_search_end_on_drop) */
+	double end_on_moved_mm;             /* ... and the diameter's change in the last round
+					     * of the spheroid or drop it took */
 	bool shape_refused;                 /* the verdict: the tilt field's smooth part beyond
 					     * the shape's limit */
 	float *rows;                        /* fit_solve_linear's rows */
@@ -407,6 +416,7 @@ int fit_search_end_on(struct fit *f, double chi_sphere, double *best);
 int fit_search_lean(struct fit *f, double *best);
 int fit_refine_lean(struct fit *f, double chi_now, double *best);
 int fit_search_taper(struct fit *f, double *best);
+int fit_search_end_on_drop(struct fit *f, double *best);
 
 /* pearl_fit_tilt.c */
 void fit_model_samples(const struct fit *f, float *m);

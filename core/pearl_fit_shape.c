@@ -162,6 +162,14 @@ out:
 	return ret;
 }
 
+/* the drop's taper (fit_search_taper, fit_search_end_on_drop) */
+#define TAPER_PROBE 0.12      /* the sign's probes' |taper| (the sim's drops: 0.1–0.3) */
+#define TAPER_MAX 0.3         /* render.h's bound */
+#define TAPER_GAIN 25.0       /* reduced chi-squares a drop must gain over its spheroid */
+#define TAPER_TRIES 4         /* the parabola's steps after the first two tapers */
+#define TAPER_TOL 0.01        /* a vertex this near a taper tried ends them */
+#define TAPER_SPECULAR_EVALUATIONS 12
+
 /* The unit vector from a point (rig frame, mm) to the camera. */
 void fit_view_dir(const struct fit *f, const double pos_mm[3], double v[3])
 {
@@ -264,12 +272,83 @@ static double nlopt_lean(unsigned n, const double *x, double *grad, void *data)
 }
 
 
+/* The meridian of r(u) = r_s(u) (1 + τ u_z) over its equatorial radius (k the spheroid's
+ * ratio), x(θ) = r_s(θ) (sin θ, cos θ) (1 + τ cos θ), r_s(θ) = (sin²θ + cos²θ / k²)^(-1/2), θ
+ * from the axis: its largest extent along the direction (sin ψ, cos ψ) given by s_psi, c_psi,
+ * max over θ in [lo, hi] of x(θ)·(sin ψ, cos ψ) (golden section: a convex meridian's extent is
+ * unimodal along it), and in *z_at (NULL: none) the axial coordinate where it is taken. */
+static double meridian_extent(double k, double taper, double s_psi, double c_psi, double lo,
+			      double hi, double *z_at)
+{
+	const double gr = 0.5 * (sqrt(5.0) - 1);
+	double best = -HUGE_VAL, z_best = 0;
+
+	for (int it = 0; it < 48; it++) {
+		double t1 = hi - gr * (hi - lo), t2 = lo + gr * (hi - lo), x[2], z[2];
+		double th[2] = { t1, t2 };
+
+		for (int q = 0; q < 2; q++) {
+			double sn = sin(th[q]), cs = cos(th[q]), rs = sqrt(sn * sn + cs * cs / (k * k));
+
+			/* in this order: taper_width's values as they were, bit for bit */
+			x[q] = (sn * s_psi + cs * c_psi) * (1 + taper * cs) / rs;
+			z[q] = cs * (1 + taper * cs) / rs;
+		}
+		if (x[0] > x[1])
+			hi = t2;
+		else
+			lo = t1;
+		for (int q = 0; q < 2; q++)
+			if (x[q] > best) {
+				best = x[q];
+				z_best = z[q];
+			}
+	}
+	if (z_at)
+		*z_at = z_best;
+	return best;
+}
+
+/* A drop of ratio a and taper τ seen near end-on, its axis u at β from the view v (cos β =
+ * u·v) and e the unit image direction of u's projection: a body of revolution's silhouette
+ * extent along an image direction at ψ from its axis is its meridian's support, r_eq h(ψ) with
+ * h(ψ) = max_θ ρ(θ) cos(θ − ψ) (orthographic; ρ = r / r_eq), so the outline is r_eq h(π/2)
+ * (taper_width) either side across e and r_eq h(π/2 ∓ β) along ±e. base's round outline is
+ * kept across e: the equator's diameter is the outline's over h(π/2), and the centre moves back
+ * along e by r_eq (h(π/2 − β) − h(π/2 + β)) / 2. The widest parallel, z_w r_eq along the axis,
+ * is z_w r_eq cos β nearer the camera than the centre, so the pinhole at distance D draws it
+ * larger by 1 / (1 − z_w r_eq cos β / D) (to first order): the diameter is smaller by that. */
+static void end_on_taper_outline(const struct fit *f, const struct geom *base, double a,
+				 double taper, const double u[3], const double view[3],
+				 struct geom *g)
+{
+	double cb = fmin(1, dot3(u, view)), sb = sqrt(fmax(0, 1 - cb * cb)), e[3], z_w, h_across;
+	double h_plus, h_minus, r_eq, dist_mm = 0;
+
+	h_across = meridian_extent(a, taper, 1, 0, 0, M_PI, &z_w);
+	h_plus = meridian_extent(a, taper, cb, sb, 0, M_PI, NULL);
+	h_minus = meridian_extent(a, taper, cb, -sb, 0, M_PI, NULL);
+	for (int k = 0; k < 3; k++) {
+		e[k] = u[k] - cb * view[k];
+		dist_mm += (f->cam.pos[k] - base->pos[k]) * (f->cam.pos[k] - base->pos[k]);
+	}
+	if (normalize3(e))
+		memset(e, 0, sizeof(e));
+	r_eq = 0.5 * base->diameter / h_across;
+	r_eq *= 1 - z_w * r_eq * cb / sqrt(dist_mm);
+	g->diameter = 2 * r_eq;
+	g->taper = taper;
+	for (int k = 0; k < 3; k++)
+		g->pos[k] = base->pos[k] - 0.5 * r_eq * (h_plus - h_minus) * e[k];
+}
+
 /* A spheroid of ratio a (polar over equatorial) whose axis points at the camera, tilted off the
  * view by (tx, ty) along the image's right and up: its silhouette is the equator's circle
  * (exactly so end-on, ρ = √(a² sin²θ + cos²θ) at a tilt θ), so a round outline may hide an
- * oval or a button seen along its axis. a = 1 is the sphere. */
-static void geom_end_on(const struct fit *f, const struct geom *base, double a, double tx,
-			double ty, struct geom *g)
+ * oval or a button seen along its axis. a = 1 is the sphere. With a taper, the drop of that
+ * spheroid seen so (end_on_taper_outline: its outline base's across the axis). */
+static void geom_end_on(const struct fit *f, const struct geom *base, double a, double taper,
+			double tx, double ty, struct geom *g)
 {
 	double view[3], u[3], right[3], up[3], d;
 
@@ -290,6 +369,8 @@ static void geom_end_on(const struct fit *f, const struct geom *base, double a, 
 		u[k] = view[k] + tx * right[k] + ty * up[k];
 	normalize3(u);
 	fit_frame_from_axis(u, g->orient);
+	if (taper != 0)
+		end_on_taper_outline(f, base, a, taper, u, view, g);
 }
 
 static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data)
@@ -297,29 +378,31 @@ static double nlopt_end_on(unsigned n, const double *x, double *grad, void *data
 	struct shape_search *es = data;
 	struct geom g;
 
-	(void)n;
 	(void)grad;
-	geom_end_on(es->f, &es->base, exp(x[0]), x[1], x[2], &g);
+	geom_end_on(es->f, &es->base, exp(x[0]), n > 3 ? x[3] : 0, x[1], x[2], &g);
 	return fit_eval_geometry(es->f, &g);
 }
 
 /* COBYLA on ln a and the axis's tilt off the view from x (budget evaluations, first steps
- * `step`); f->g and the images end at the best of it and chi_now's state (*chi). */
-static int end_on_optimize(struct fit *f, const struct geom *base, double x[3],
-			   const double step[3], int budget, double chi_now, double *chi)
+ * `step`), and with n = 4 the drop's taper x[3] too; f->g and the images end at the best of it
+ * and chi_now's state (*chi). */
+static int end_on_optimize(struct fit *f, const struct geom *base, unsigned n, double x[4],
+			   const double step[4], int budget, double chi_now, double *chi)
 {
 	struct shape_search es = { .f = f, .base = *base };
-	double lb[3] = { log(LEAN_RATIO_MIN), -END_ON_TILT_MAX, -END_ON_TILT_MAX };
-	double ub[3] = { log(LEAN_RATIO_MAX), END_ON_TILT_MAX, END_ON_TILT_MAX };
-	double x0[3] = { x[0], x[1], x[2] }, minf;
+	double lb[4] = { log(LEAN_RATIO_MIN), -END_ON_TILT_MAX, -END_ON_TILT_MAX, -TAPER_MAX };
+	double ub[4] = { log(LEAN_RATIO_MAX), END_ON_TILT_MAX, END_ON_TILT_MAX, TAPER_MAX };
+	double x0[4], minf;
 	struct geom g;
-	int err = cobyla(f, 3, x, lb, ub, step, END_ON_XTOL, budget, nlopt_end_on, &es, &minf);
+	int err;
 
+	memcpy(x0, x, n * sizeof(x[0]));
+	err = cobyla(f, n, x, lb, ub, step, END_ON_XTOL, budget, nlopt_end_on, &es, &minf);
 	if (err)
 		return err;
 	if (!(minf < chi_now))
-		memcpy(x, x0, sizeof(x0));
-	geom_end_on(f, base, exp(x[0]), x[1], x[2], &g);
+		memcpy(x, x0, n * sizeof(x[0]));
+	geom_end_on(f, base, exp(x[0]), n > 3 ? x[3] : 0, x[1], x[2], &g);
 	*chi = fit_eval_geometry(f, &g);
 	return f->err;
 }
@@ -330,7 +413,7 @@ static int end_on_optimize(struct fit *f, const struct geom *base, double x[3],
 int fit_search_end_on(struct fit *f, double chi_sphere, double *best)
 {
 	const double probe[2] = { END_ON_PROBE_OBLATE, END_ON_PROBE_PROLATE };
-	double x[3] = { 0, 0, 0 }, step[3] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
+	double x[4] = { 0, 0, 0 }, step[4] = { 0.1, 0.15, 0.15 }, chi_best = chi_sphere;
 	struct geom base = f->g, g;
 	bool spheroid = false;
 	int err;
@@ -341,7 +424,7 @@ int fit_search_end_on(struct fit *f, double chi_sphere, double *best)
 	for (int k = 0; k < 2; k++) {
 		double chi;
 
-		geom_end_on(f, &base, probe[k], 0, 0, &g);
+		geom_end_on(f, &base, probe[k], 0, 0, 0, &g);
 		chi = fit_eval_geometry(f, &g);
 		if (f->err)
 			return f->err;
@@ -356,7 +439,7 @@ int fit_search_end_on(struct fit *f, double chi_sphere, double *best)
 		*best = fit_eval_geometry(f, &base);
 		return f->err;
 	}
-	err = end_on_optimize(f, &base, x, step, END_ON_EVALUATIONS, chi_best, best);
+	err = end_on_optimize(f, &base, 3, x, step, END_ON_EVALUATIONS, chi_best, best);
 	if (!err && !(*best < chi_sphere))
 		*best = fit_eval_geometry(f, &base);
 	return err ? err : f->err;
@@ -412,10 +495,12 @@ int fit_refine_lean(struct fit *f, double chi_now, double *best)
 	int err;
 
 	if (f->g.end_on) {
-		double xe[3] = { log(f->g.axis_ratio), f->g.end_on_tilt[0], f->g.end_on_tilt[1] };
-		double se[3] = { 0.03, 0.05, 0.05 };
+		double xe[4] = { log(f->g.axis_ratio), f->g.end_on_tilt[0], f->g.end_on_tilt[1] };
+		double se[4] = { 0.03, 0.05, 0.05 };
 
-		return end_on_optimize(f, &f->g, xe, se, END_ON_EVALUATIONS / 2, chi_now, best);
+		if (f->g.taper != 0)
+			return 0; /* fit_search_end_on_drop's: its outline is fitted */
+		return end_on_optimize(f, &f->g, 3, xe, se, END_ON_EVALUATIONS / 2, chi_now, best);
 	}
 	if (f->g.shape != RENDER_SHAPE_OVAL && f->g.shape != RENDER_SHAPE_BUTTON)
 		return 0;
@@ -436,38 +521,13 @@ int fit_refine_lean(struct fit *f, double chi_now, double *best)
 
 /* ---- the drop's taper ------------------------------------------------------------------- */
 
-#define TAPER_PROBE 0.12      /* the sign's probes' |taper| (the sim's drops: 0.1–0.3) */
-#define TAPER_MAX 0.3         /* render.h's bound */
-#define TAPER_GAIN 25.0       /* reduced chi-squares a drop must gain over its spheroid */
-#define TAPER_TRIES 4         /* the parabola's steps after the first two tapers */
-#define TAPER_TOL 0.01        /* a vertex this near a taper tried ends them */
-#define TAPER_SPECULAR_EVALUATIONS 12
-
 /* The half-width of the meridian of r(u) = r_s(u) (1 + τ u_z) over its equatorial radius (k the
- * spheroid's ratio): the largest x(θ) = r_s(θ) sin θ (1 + τ cos θ), r_s(θ) = (sin²θ + cos²θ /
- * k²)^(-1/2), θ from the axis (golden section about θ = π/2; x is unimodal there for |τ| ≤ 0.3;
- * 1 + τ² k² / 2 to second order, which at k 1.1, τ 0.25 is 0.3 % wide: a twentieth of a pixel). */
+ * spheroid's ratio): the largest x(θ) = r_s(θ) sin θ (1 + τ cos θ) (meridian_extent across the
+ * axis, θ within 0.2 of the poles; x is unimodal there for |τ| ≤ 0.3; 1 + τ² k² / 2 to second
+ * order, which at k 1.1, τ 0.25 is 0.3 % wide: a twentieth of a pixel). */
 static double taper_width(double k, double taper)
 {
-	const double gr = 0.5 * (sqrt(5.0) - 1);
-	double lo = 0.2, hi = M_PI - 0.2, best = 1;
-
-	for (int it = 0; it < 48; it++) {
-		double t1 = hi - gr * (hi - lo), t2 = lo + gr * (hi - lo), x[2];
-		double th[2] = { t1, t2 };
-
-		for (int q = 0; q < 2; q++) {
-			double sn = sin(th[q]), cs = cos(th[q]);
-
-			x[q] = sn * (1 + taper * cs) / sqrt(sn * sn + cs * cs / (k * k));
-		}
-		if (x[0] > x[1])
-			hi = t2;
-		else
-			lo = t1;
-		best = fmax(best, fmax(x[0], x[1]));
-	}
-	return best;
+	return fmax(1, meridian_extent(k, taper, 1, 0, 0.2, M_PI - 0.2, NULL));
 }
 
 /* The drop of taper τ along the spheroid's axis that draws base's silhouette (base a spheroid,
@@ -519,26 +579,16 @@ static void taper_shading_set(struct fit *f, const struct taper_shading *sh)
 	fit_set_body(f);
 }
 
-/* The drop of taper τ on the lean lean_rad (geom_taper of the spheroid base) with its outline
- * fitted (fit_search_geometry: the centre and the diameter over the outline's band, then every
- * image), from the shading sh0; with `shade`, then the roughness, growth and body brightness
- * too (fit_search_specular, TAPER_SPECULAR_EVALUATIONS), into *sh: a taper moves the highlight,
- * and weighed in the spheroid's roughness it came out small (a drop of 0.25, 0.14). *chi its
- * chi-square, *g it. The outline pins the geometry to a hundredth of a pixel, so a taper is
- * weighed with its own outline, not the spheroid's moved by geom_taper's approximation. */
-static int taper_outline(struct fit *f, const struct geom *base, double taper, double lean_rad,
-			 const struct taper_shading *sh0, bool shade, double *chi, struct geom *g,
-			 struct taper_shading *sh)
+/* The geometry t (a drop, geom_taper's or geom_end_on's, or an end-on spheroid) with its
+ * outline fitted, and with `shade` its shading, as taper_outline's. */
+static int drop_outline(struct fit *f, const struct geom *t, const struct taper_shading *sh0,
+			bool shade, double *chi, struct geom *g, struct taper_shading *sh)
 {
-	struct geom t;
 	int err;
 
-	*chi = HUGE_VAL;
 	*sh = *sh0;
-	if (!geom_taper(f, base, taper, lean_rad, &t))
-		return 0;
 	taper_shading_set(f, sh0);
-	fit_eval_geometry(f, &t);
+	fit_eval_geometry(f, t);
 	if (f->err)
 		return f->err;
 	err = fit_search_geometry(f, GEOMETRY_EVALUATIONS, chi);
@@ -551,6 +601,32 @@ static int taper_outline(struct fit *f, const struct geom *base, double taper, d
 	}
 	*g = f->g;
 	return err;
+}
+
+/* The drop of taper τ on the lean lean_rad (geom_taper of the spheroid base) with its outline
+ * fitted (fit_search_geometry: the centre and the diameter over the outline's band, then every
+ * image), from the shading sh0; with `shade`, then the roughness, growth and body brightness
+ * too (fit_search_specular, TAPER_SPECULAR_EVALUATIONS), into *sh: a taper moves the highlight,
+ * and weighed in the spheroid's roughness it came out small (a drop of 0.25, 0.14). *chi its
+ * chi-square, *g it. The outline pins the geometry to a hundredth of a pixel, so a taper is
+ * weighed with its own outline, not the spheroid's moved by geom_taper's approximation. */
+static int taper_outline(struct fit *f, const struct geom *base, double taper, double lean_rad,
+			 const struct taper_shading *sh0, bool shade, double *chi, struct geom *g,
+			 struct taper_shading *sh)
+{
+	struct geom t;
+
+	*chi = HUGE_VAL;
+	*sh = *sh0;
+	if (!geom_taper(f, base, taper, lean_rad, &t))
+		return 0;
+	return drop_outline(f, &t, sh0, shade, chi, g, sh);
+}
+
+/* How many reduced chi-squares (chi0's over the values fitted) chi lowers chi0 by. */
+static double reduced_chi2_gain(const struct fit *f, double chi0, double chi)
+{
+	return (chi0 - chi) / (chi0 / (double)(f->nval > 0 ? f->nval : 1));
 }
 
 /* The drop: an elongated outline's prolate spheroid tapered along its axis (geom_taper), each
@@ -568,7 +644,7 @@ int fit_search_taper(struct fit *f, double *best)
 {
 	struct geom base, g, won;
 	struct taper_shading sh0 = { f->ln_m, f->growth, f->body_max }, sh, sh_won = sh0;
-	double chi0 = *best, chi_won = HUGE_VAL, t_won = 0, t1 = TAPER_PROBE, c[2], gain, s;
+	double chi0 = *best, chi_won = HUGE_VAL, t_won = 0, t1 = TAPER_PROBE, c[2], s;
 	int err;
 
 	if (!f->try_taper || f->g.shape != RENDER_SHAPE_OVAL || f->g.end_on || f->g.taper != 0)
@@ -664,13 +740,225 @@ int fit_search_taper(struct fit *f, double *best)
 			}
 		}
 	}
-	gain = (chi0 - chi_won) / (chi0 / (double)(f->nval > 0 ? f->nval : 1));
-	if (gain > TAPER_GAIN) {
+	if (reduced_chi2_gain(f, chi0, chi_won) > TAPER_GAIN) {
 		taper_shading_set(f, &sh_won);
 		*best = fit_eval_geometry(f, &won);
 	} else {
 		taper_shading_set(f, &sh0);
 		*best = fit_eval_geometry(f, &base);
 	}
+	return f->err;
+}
+
+/* ---- a round outline's spheroid or drop seen near end-on -------------------------------- */
+
+/* the probes (ratio, taper): the end-on spheroids' of fit_search_end_on, and the drops' at the
+ * middle of the sim feeder's ratios 1.05–1.3 and within its tapers 0.1–0.3 (the fat end
+ * towards the camera; the thin: the tapers negated); each with the axis tilted either way */
+#define END_ON_PROBES 2
+static const double end_on_spheroid_probe[END_ON_PROBES][2] = {
+	{ END_ON_PROBE_OBLATE, 0 }, { END_ON_PROBE_PROLATE, 0 } };
+static const double end_on_drop_probe[END_ON_PROBES][2] = { { 1.15, 0.12 }, { 1.15, 0.25 } };
+/* COBYLA's budget from the best probe, as fit_search_end_on's (END_ON_EVALUATIONS): it ends
+ * in the shape's valley (on bench_grade's pearl 31, from the untilted probes first tried, 80
+ * ended where 30 did) */
+#define END_ON_SHAPE_EVALUATIONS END_ON_EVALUATIONS
+/* then rounds of the outline and shading (drop_outline), each after the first from COBYLA
+ * again with steps this share of the last's (the probes' spacing the first's); the diameter
+ * a round moves is what the frames leave free along the shape's valley (ratio, taper, tilt):
+ * test_drop_end_on's first drop read +0.129, +0.076, +0.131 mm after two, three and four */
+#define END_ON_SHAPE_ROUNDS 3
+#define END_ON_SHAPE_STEP_SHARE 0.3
+/* a result whose tilt is within this of END_ON_TILT_MAX lies outside the end-on family (a
+ * drop leaning further draws a round outline too): not taken (COBYLA's xtol, END_ON_XTOL,
+ * ten times) */
+#define END_ON_TILT_EDGE (10 * END_ON_XTOL)
+
+/* The outline's extent along the axis's projection over across it for the drop of ratio a and
+ * taper τ seen with its axis β from the view: (h(π/2 − β) + h(π/2 + β)) / (2 h(π/2))
+ * (end_on_taper_outline's meridian extents). */
+static double end_on_outline_ratio(double a, double taper, double beta)
+{
+	double cb = cos(beta), sb = sin(beta);
+
+	return 0.5 * (meridian_extent(a, taper, cb, sb, 0, M_PI, NULL) +
+		      meridian_extent(a, taper, cb, -sb, 0, M_PI, NULL)) /
+	       meridian_extent(a, taper, 1, 0, 0, M_PI, NULL);
+}
+
+/* The tilt (along the image's right and up, as geom_end_on's) of the axis of the spheroid or
+ * drop of ratio a and taper τ whose outline has base's ratio ρ (outline_ratio, major over
+ * minor): the outline's ratio along the axis's projection (end_on_outline_ratio) runs from 1
+ * end-on away from 1 with the tilt β, above it for a prolate body (the axis along the
+ * outline's major axis, outline_axis), below for an oblate one (along its minor axis), so
+ * bisection on β in [0, atan END_ON_TILT_MAX] for ρ or 1/ρ; `sign` picks which way. */
+static void end_on_tilt(const struct fit *f, const struct geom *base, double a, double taper,
+			double sign, double tilt[2])
+{
+	double hi = atan(END_ON_TILT_MAX), lo = 0, view[3], dir[3], t;
+	bool prolate = end_on_outline_ratio(a, taper, hi) >= 1;
+	double target = prolate ? base->outline_ratio : 1 / base->outline_ratio;
+
+	for (int it = 0; it < 30; it++) {
+		double mid = 0.5 * (lo + hi), q = end_on_outline_ratio(a, taper, mid);
+
+		if (prolate ? q < target : q > target)
+			lo = mid;
+		else
+			hi = mid;
+	}
+	memcpy(dir, base->outline_axis, sizeof(dir));
+	if (!prolate) {
+		fit_view_dir(f, base->pos, view);
+		cross3(view, base->outline_axis, dir);
+	}
+	t = sign * tan(0.5 * (lo + hi));
+	tilt[0] = t * dot3(dir, f->cam.right);
+	tilt[1] = t * dot3(dir, f->cam.up);
+}
+
+/* The best of probes (ratio, taper; the tapers times taper_sign) seen near end-on from base,
+ * each with the axis tilted either way by the tilt that draws the outline's ratio
+ * (end_on_tilt), in the current shading: x = (ln ratio, tilt right, tilt up, taper) and *chi. */
+static int end_on_probes(struct fit *f, const struct geom *base, const double probe[][2],
+			 double taper_sign, double x[4], double *chi)
+{
+	struct geom g;
+
+	*chi = HUGE_VAL;
+	for (int k = 0; k < 2 * END_ON_PROBES; k++) {
+		double a = probe[k / 2][0], taper = taper_sign * probe[k / 2][1], tilt[2], c;
+
+		end_on_tilt(f, base, a, taper, k % 2 ? -1 : 1, tilt);
+		geom_end_on(f, base, a, taper, tilt[0], tilt[1], &g);
+		c = fit_eval_geometry(f, &g);
+		if (f->err)
+			return f->err;
+		if (c < *chi) {
+			*chi = c;
+			x[0] = log(a);
+			x[1] = tilt[0];
+			x[2] = tilt[1];
+			x[3] = taper;
+		}
+	}
+	return 0;
+}
+
+/* The end-on spheroid or drop at x (n = 3 or 4 parameters, as end_on_optimize's) refined
+ * END_ON_SHAPE_ROUNDS times: its outline and shading fitted from sh0 (drop_outline), each
+ * round after the first from COBYLA again in the last round's shading with steps `step` times
+ * END_ON_SHAPE_STEP_SHARE each round; into *won, *sh and *chi, *chi HUGE_VAL where the
+ * result's tilt is at the family's edge (END_ON_TILT_EDGE); *moved_mm the diameter's change
+ * in the last round. */
+static int end_on_refine(struct fit *f, const struct geom *base, unsigned n,
+			 const struct taper_shading *sh0, double x[4], double step[4],
+			 double *chi, struct geom *won, struct taper_shading *sh, double *moved_mm)
+{
+	double d_last = NAN;
+	struct geom g;
+	int err = 0;
+
+	*sh = *sh0;
+	*moved_mm = 0;
+	for (int round = 0; !err && round < END_ON_SHAPE_ROUNDS; round++) {
+		struct taper_shading sh_in = *sh;
+
+		for (unsigned q = 0; q < n; q++)
+			step[q] *= END_ON_SHAPE_STEP_SHARE;
+		taper_shading_set(f, &sh_in);
+		if (round) {
+			err = end_on_optimize(f, base, n, x, step, END_ON_SHAPE_EVALUATIONS, HUGE_VAL,
+					      chi);
+		} else {
+			geom_end_on(f, base, exp(x[0]), n > 3 ? x[3] : 0, x[1], x[2], &g);
+			fit_eval_geometry(f, &g);
+			err = f->err;
+		}
+		g = f->g;
+		if (!err)
+			err = drop_outline(f, &g, &sh_in, true, chi, won, sh);
+		if (round)
+			*moved_mm = fabs(won->diameter - d_last);
+		d_last = won->diameter;
+	}
+	if (!(fmax(fabs(x[1]), fabs(x[2])) < END_ON_TILT_MAX - END_ON_TILT_EDGE))
+		*chi = HUGE_VAL;
+	return err;
+}
+
+/* The end-on spheroid (n = 3, the spheroid probes) or drop (n = 4: the drop probes with either
+ * end towards the camera, each end's refined apart, as from one COBYLA does not reach the
+ * other) from the sphere base (chi0): COBYLA from the probes' best in the sphere's shading
+ * sh0, then the better refined (end_on_refine, *moved_mm as its); *chi HUGE_VAL where none
+ * beats the sphere. */
+static int end_on_shape(struct fit *f, const struct geom *base, unsigned n,
+			const struct taper_shading *sh0, double chi0, double *chi,
+			struct geom *won, struct taper_shading *sh, double *moved_mm)
+{
+	double step[4] = { 0.05, 0.15, 0.15, 0.08 }, x[4] = { 0 }, chi_best = HUGE_VAL;
+	int err;
+
+	*chi = HUGE_VAL;
+	for (int end = 0; end < (n > 3 ? 2 : 1); end++) {
+		double xe[4], c;
+
+		taper_shading_set(f, sh0);
+		err = end_on_probes(f, base, n > 3 ? end_on_drop_probe : end_on_spheroid_probe,
+				    end ? -1 : 1, xe, &c);
+		if (!err)
+			err = end_on_optimize(f, base, n, xe, step, END_ON_SHAPE_EVALUATIONS, c, &c);
+		if (err)
+			return err;
+		if (c < chi_best) {
+			chi_best = c;
+			memcpy(x, xe, sizeof(xe));
+		}
+	}
+	if (!(chi_best < chi0))
+		return 0;
+	return end_on_refine(f, base, n, sh0, x, step, chi, won, sh, moved_mm);
+}
+
+/* A round outline's spheroid or drop seen near end-on (geom_end_on; a drop's outline is its
+ * widest parallel's circle, up to 5 % wider than the equator at the sim feeder's ratio 1.3 and
+ * taper 0.3, which a sphere takes for its diameter and its shading's misfit for roughness):
+ * the end-on spheroid and drop (end_on_shape), each with its own outline and shading; the
+ * spheroid taken where it gains more than TAPER_GAIN reduced chi-squares over the sphere, the
+ * drop where it gains that over the better of the two (fit_search_taper's rule). Both, as the
+ * end-on spheroid of the second fit (pearl_fit) would otherwise be shut out by a drop in the
+ * first: a button seen near end-on fitted as a drop and refused. Only where
+ * f->try_end_on_drop. f->g and the images end at the sphere, the spheroid or the drop with its
+ * shading, f->end_on_moved_mm at the diameter's change in its last round (end_on_refine);
+ * *best: the chi-square at f->g on entry, then at the result. */
+int fit_search_end_on_drop(struct fit *f, double *best)
+{
+	struct taper_shading sh0 = { f->ln_m, f->growth, f->body_max }, sh_s, sh_d;
+	double chi0 = *best, chi_ref = chi0, chi_s, chi_d, moved_s = 0, moved_d = 0;
+	struct geom base = f->g, won_s, won_d;
+	const struct geom *take = &base;
+	const struct taper_shading *sh = &sh0;
+	int err;
+
+	if (!f->try_end_on_drop || f->g.shape != RENDER_SHAPE_SPHERE || f->g.end_on)
+		return 0;
+	err = end_on_shape(f, &base, 3, &sh0, chi0, &chi_s, &won_s, &sh_s, &moved_s);
+	if (!err && reduced_chi2_gain(f, chi0, chi_s) > TAPER_GAIN) {
+		chi_ref = chi_s;
+		take = &won_s;
+		sh = &sh_s;
+		f->end_on_moved_mm = moved_s;
+	}
+	if (!err)
+		err = end_on_shape(f, &base, 4, &sh0, chi0, &chi_d, &won_d, &sh_d, &moved_d);
+	if (err)
+		return err;
+	if (reduced_chi2_gain(f, chi_ref, chi_d) > TAPER_GAIN) {
+		take = &won_d;
+		sh = &sh_d;
+		f->end_on_moved_mm = moved_d;
+	}
+	taper_shading_set(f, sh);
+	*best = fit_eval_geometry(f, take);
 	return f->err;
 }

@@ -1824,6 +1824,44 @@ static void test_drop_asymmetry(void **state)
 	assert_true(rounds <= 3);
 }
 
+/* A drop seen near end-on (fit_search_end_on_drop): its outline is nearly round and is the
+ * drop's widest cross-section, up to 5 % wider than its equator, so a sphere fitted to it is
+ * that much too big, and its shading's misfit goes into the roughness (bench_grade's pearl 31:
+ * diameter +0.30 mm, luster 16 standard errors off, graded). Either end towards the camera,
+ * its axis 10–14° from the line of sight: the result is either not graded or has the truth's
+ * diameter within 0.1 mm and its luster within 3 standard errors. */
+static void test_drop_end_on(void **state)
+{
+	const struct {
+		double ratio, taper, lean_deg, az_deg;
+	} c[] = {
+		{ 1.11, -0.3, 76, 110 },
+		{ 1.2, 0.25, 80, 20 },
+	};
+
+	(void)state;
+	for (size_t k = 0; k < sizeof(c) / sizeof(c[0]); k++) {
+		struct sim_pearl_truth t;
+		struct pearl_fit_result r;
+		double d_err, l_err, l_sd;
+
+		fit_shape(120 + k, 0.8, RENDER_SHAPE_DROP, c[k].ratio, c[k].taper, c[k].lean_deg,
+			  c[k].az_deg, 130 + k, true, &t, &r);
+		d_err = r.param[FIT_DIAMETER_MM].value - t.pearl.diameter_mm;
+		l_err = luster_of(r.param[FIT_ROUGHNESS_M].value) - t.luster;
+		l_sd = r.ln_roughness_stderr / log(7.0);
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "end-on drop %zu: %s %s shape %d ratio %.3f taper %.3f "
+				"diameter %+.3f mm luster %+.3f ± %.3f\n", k,
+				pearl_fit_status_name(r.status), r.reason, (int)r.pearl.shape,
+				r.pearl.axis_ratio, r.pearl.taper, d_err, l_err, l_sd);
+		if (r.status != FIT_OK)
+			continue;
+		assert_true(fabs(d_err) <= 0.1);
+		assert_true(fabs(l_err) <= 3 * l_sd);
+	}
+}
+
 /* A baroque outline is not fitted: the station's shape class says the model cannot take it. */
 static void test_baroque_not_fitted(void **state)
 {
@@ -1956,6 +1994,7 @@ int main(void)
 		cmocka_unit_test(test_spheroid_lean),
 		cmocka_unit_test(test_drop_taper),
 		cmocka_unit_test(test_drop_asymmetry),
+		cmocka_unit_test(test_drop_end_on),
 		cmocka_unit_test(test_baroque_not_fitted),
 	};
 
