@@ -29,8 +29,9 @@ static const char evaluate_usage[] =
 	"exact accuracy and confusion matrix (rows truth, columns graded), the parameter errors\n"
 	"(diameter mm, aragonite nm, ln m, blemish density per mm2: mean and 95th percentile of\n"
 	"|fit - truth|, and the mean signed error), whether the reported uncertainties hold (ln\n"
-	"m's error over its stderr: rms and how many beyond 2; the mean grade confidence against\n"
-	"the share graded exactly), the ungradable count by reason, and pearls per second.\n"
+	"m's, the diameter's and the aragonite's error over its stderr: rms and how many beyond\n"
+	"2; the mean grade confidence against the share graded exactly), the ungradable count by\n"
+	"reason, and pearls per second.\n"
 	"Accuracy is over the graded pearls; ungradable ones are counted apart.\n"
 	"\n"
 	"Perturbations the fitting model does not contain (the robustness study; may repeat):\n"
@@ -265,13 +266,10 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 		{
 			struct evaluation_calibration cal = evaluation_calibration(rows, n);
 
-			const struct evaluation_z *z[3] = { &cal.ln_m, &cal.diameter_mm,
-							    &cal.aragonite_nm };
-			const char *name[3] = { "ln_m", "diameter_mm", "aragonite_nm" };
-
-			for (int q = 0; q < 3; q++)
+			for (int q = 0; q < EVALUATION_Z_COUNT; q++)
 				printf("%s error over its stderr: rms %.2f, |z| > 2 on %d of %d (a "
-				       "normal's 4.6 %%)\n", name[q], z[q]->rms, z[q]->over_2, z[q]->n);
+				       "normal's 4.6 %%)\n", evaluation_z_name[q], cal.z[q].rms,
+				       cal.z[q].over_2, cal.z[q].n);
 			printf("grade confidence: mean %.3f against %.3f graded exactly\n",
 			       cal.confidence_mean, cal.exact_share);
 		}
@@ -342,14 +340,11 @@ static void report(const struct grader *g, const struct evaluation_row *rows, in
 	{
 		struct evaluation_calibration cal = evaluation_calibration(rows, n);
 
-		const struct evaluation_z *z[3] = { &cal.ln_m, &cal.diameter_mm, &cal.aragonite_nm };
-		const char *name[3] = { "ln_m", "diameter_mm", "aragonite_nm" };
-
 		printf("},\"calibration\":{");
-		for (int q = 0; q < 3; q++) {
-			printf("\"%s\":{\"n\":%d,\"z_rms\":", name[q], z[q]->n);
-			print_number_json(z[q]->rms);
-			printf(",\"z_over_2\":%d},", z[q]->over_2);
+		for (int q = 0; q < EVALUATION_Z_COUNT; q++) {
+			printf("\"%s\":{\"n\":%d,\"z_rms\":", evaluation_z_name[q], cal.z[q].n);
+			print_number_json(cal.z[q].rms);
+			printf(",\"z_over_2\":%d},", cal.z[q].over_2);
 		}
 		printf("\"confidence_mean\":");
 		print_number_json(cal.confidence_mean);

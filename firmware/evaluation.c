@@ -443,41 +443,40 @@ struct evaluation_kappa evaluation_kappa(const struct evaluation_row *rows, int 
 	return ks;
 }
 
-static void z_add(struct evaluation_z *z, double err, double stderr_, double *sum2)
-{
-	if (!isfinite(err) || !(stderr_ > 0) || !isfinite(stderr_))
-		return;
-	*sum2 += (err / stderr_) * (err / stderr_);
-	z->over_2 += fabs(err / stderr_) > 2;
-	z->n++;
-}
-
-static void z_end(struct evaluation_z *z, double sum2)
-{
-	z->rms = z->n > 0 ? sqrt(sum2 / z->n) : NAN;
-}
+const char *const evaluation_z_name[EVALUATION_Z_COUNT] = { "ln_m", "diameter_mm",
+							    "aragonite_nm" };
 
 struct evaluation_calibration evaluation_calibration(const struct evaluation_row *rows, int n)
 {
 	struct evaluation_calibration c = { .confidence_mean = NAN, .exact_share = NAN };
-	double s_ln_m = 0, s_diameter = 0, s_aragonite = 0, conf = 0;
+	double sum2[EVALUATION_Z_COUNT] = { 0 }, conf = 0;
 	int exact = 0;
 
 	for (int i = 0; i < n; i++) {
 		const struct evaluation_row *r = &rows[i];
+		const double err[EVALUATION_Z_COUNT] = { r->err_ln_m, r->err_diameter_mm,
+							 r->err_aragonite_nm };
+		const double sd[EVALUATION_Z_COUNT] = { r->ln_m_stderr, r->diameter_mm_stderr,
+							r->aragonite_nm_stderr };
 
 		if (!r->done || !r->graded)
 			continue;
 		c.graded++;
 		conf += r->confidence;
 		exact += r->grade[0] == r->grade[1];
-		z_add(&c.ln_m, r->err_ln_m, r->ln_m_stderr, &s_ln_m);
-		z_add(&c.diameter_mm, r->err_diameter_mm, r->diameter_mm_stderr, &s_diameter);
-		z_add(&c.aragonite_nm, r->err_aragonite_nm, r->aragonite_nm_stderr, &s_aragonite);
+		for (int q = 0; q < EVALUATION_Z_COUNT; q++) {
+			double z;
+
+			if (!isfinite(err[q]) || !(sd[q] > 0) || !isfinite(sd[q]))
+				continue;
+			z = err[q] / sd[q];
+			sum2[q] += z * z;
+			c.z[q].over_2 += fabs(z) > 2;
+			c.z[q].n++;
+		}
 	}
-	z_end(&c.ln_m, s_ln_m);
-	z_end(&c.diameter_mm, s_diameter);
-	z_end(&c.aragonite_nm, s_aragonite);
+	for (int q = 0; q < EVALUATION_Z_COUNT; q++)
+		c.z[q].rms = c.z[q].n > 0 ? sqrt(sum2[q] / c.z[q].n) : NAN;
 	if (c.graded > 0) {
 		c.confidence_mean = conf / c.graded;
 		c.exact_share = (double)exact / c.graded;

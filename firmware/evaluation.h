@@ -63,11 +63,17 @@ struct evaluation_z {
 	int over_2;
 };
 
+/* The parameters whose z evaluation_calibration takes, and their names (as the rows' err_
+ * fields and the report's lines have them) */
+enum evaluation_z_param { EVALUATION_Z_LN_M, EVALUATION_Z_DIAMETER_MM, EVALUATION_Z_ARAGONITE_NM,
+			  EVALUATION_Z_COUNT };
+extern const char *const evaluation_z_name[EVALUATION_Z_COUNT];
+
 /* Whether the uncertainties the grader reports hold, over the graded pearls: z of ln m, the
  * diameter and the aragonite thickness; and the mean grade confidence against the share
  * graded exactly (equal where the confidence holds). */
 struct evaluation_calibration {
-	struct evaluation_z ln_m, diameter_mm, aragonite_nm;
+	struct evaluation_z z[EVALUATION_Z_COUNT];
 	int graded;
 	double confidence_mean, exact_share;
 };

@@ -723,20 +723,21 @@ static void test_evaluation_calibration(void **state)
 		rows[i].grade[1] = i % 2 ? 2 : 1;
 	}
 	c = evaluation_calibration(rows, 6);
-	assert_int_equal(c.ln_m.n, 4);
-	assert_double_equal(c.ln_m.rms, sqrt((4.0 + 1 + 25 + 0) / 4), 1e-12);
-	assert_int_equal(c.ln_m.over_2, 1); /* |z| 2 is not over 2 */
-	assert_int_equal(c.diameter_mm.n, 5); /* z 0, 1, 2, 3, 5 */
-	assert_double_equal(c.diameter_mm.rms, sqrt((0.0 + 1 + 4 + 9 + 25) / 5), 1e-12);
-	assert_int_equal(c.diameter_mm.over_2, 2);
-	assert_int_equal(c.aragonite_nm.n, 0);
-	assert_true(isnan(c.aragonite_nm.rms));
+	assert_int_equal(c.z[EVALUATION_Z_LN_M].n, 4);
+	assert_double_equal(c.z[EVALUATION_Z_LN_M].rms, sqrt((4.0 + 1 + 25 + 0) / 4), 1e-12);
+	assert_int_equal(c.z[EVALUATION_Z_LN_M].over_2, 1); /* |z| 2 is not over 2 */
+	assert_int_equal(c.z[EVALUATION_Z_DIAMETER_MM].n, 5); /* z 0, 1, 2, 3, 5 */
+	assert_double_equal(c.z[EVALUATION_Z_DIAMETER_MM].rms, sqrt((0.0 + 1 + 4 + 9 + 25) / 5),
+			    1e-12);
+	assert_int_equal(c.z[EVALUATION_Z_DIAMETER_MM].over_2, 2);
+	assert_int_equal(c.z[EVALUATION_Z_ARAGONITE_NM].n, 0);
+	assert_true(isnan(c.z[EVALUATION_Z_ARAGONITE_NM].rms));
 	assert_int_equal(c.graded, 5);
 	assert_double_equal(c.confidence_mean, (0.5 + 0.6 + 0.7 + 0.8 + 1.0) / 5, 1e-12);
 	assert_double_equal(c.exact_share, 2.0 / 5, 1e-12); /* rows 0 and 2 (4 ungraded) */
 	c = evaluation_calibration(rows, 0);
-	assert_int_equal(c.ln_m.n, 0);
-	assert_true(isnan(c.ln_m.rms) && isnan(c.confidence_mean));
+	assert_int_equal(c.z[EVALUATION_Z_LN_M].n, 0);
+	assert_true(isnan(c.z[EVALUATION_Z_LN_M].rms) && isnan(c.confidence_mean));
 }
 
 static void test_perturb_parse(void **state)
