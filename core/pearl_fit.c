@@ -303,6 +303,9 @@ static void fit_free_arrays(struct fit *f)
 	free(f->rows);
 	free(f->clipped);
 	f->clipped = NULL;
+	free(f->lm_buf);
+	f->lm_buf = NULL;
+	f->lm_cap = 0;
 	fit_rows_static_free(f);
 	free(f->plain_idx);
 	free(f->plain_smp);

@@ -75,6 +75,11 @@ struct pearl_fit_options {
 	int downsample;            /* fit at 1/downsample of the frame size; default 2 */
 	int max_evaluations;       /* NLopt budget of the roughness search: half per start, a
 				    * third per grain step, half for the polish; default 60 */
+	bool roughness_gauss_newton; /* the roughness searches from a fitted state by
+				    * Levenberg–Marquardt on the residuals
+				    * (core/levenberg_marquardt.h), else BOBYQA on χ² as the
+				    * searches from the scan's starts are; default false: κ
+				    * (grain_kappa) is measured with BOBYQA's (docs/model.md) */
 	int starts;                /* parts of the roughness range a search may start in (one
 				    * from the best of a coarse scan, another from each part whose
 				    * scan comes within 50 %); default 2 */

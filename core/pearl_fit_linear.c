@@ -8,9 +8,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-#if defined(__SSE__)
-#include <xmmintrin.h>
-#endif
+#include "v4f.h"
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -123,28 +121,6 @@ static void nnls_normal(const double *A, const double *b, int n, double *x)
 enum { ROW_A, ROW_I, ROW_B, ROW_H, ROW_T, ROW_W, ROW_FIELDS };
 #define ROW_BLOCK 64 /* rows summed in single precision before the double sums */
 
-typedef float v4f __attribute__((vector_size(16)));
-
-static inline v4f v4f_load(const float *p)
-{
-	v4f v;
-
-	memcpy(&v, p, sizeof(v));
-	return v;
-}
-
-static inline v4f v4f_set1(double x)
-{
-	float y = (float)x;
-
-	return (v4f){ y, y, y, y };
-}
-
-static inline double v4f_sum(v4f v)
-{
-	return ((double)v[0] + v[1]) + ((double)v[2] + v[3]);
-}
-
 /* Huber's weights at x: w min(1, k / |z|), z the normalised residual (4 rows at a time),
  * of rows v0 .. v1 − 1 into we[0 .. v1 − v0 − 1]. */
 static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t v0, size_t v1,
@@ -161,15 +137,9 @@ static void rows_huber(const struct fit *f, float *const r[ROW_FIELDS], size_t v
 		    v4f_load(r[ROW_I] + v) * xi - v4f_load(r[ROW_B] + v) * xb;
 		if (hl) /* else the column is 0, and e − 0 is e */
 			e -= v4f_load(r[ROW_H] + v) * xh;
-		z = e * e * w;
-#if defined(__SSE__)
-		z = (v4f)_mm_max_ps(_mm_sqrt_ps((__m128)z), (__m128)k);
-#else
-		for (int q = 0; q < 4; q++)
-			z[q] = fmaxf(sqrtf(z[q]), HUBER_K);
-#endif
+		z = v4f_max(v4f_sqrt(e * e * w), k);
 		w = w * (k / z);
-		memcpy(we + (v - v0), &w, sizeof(w));
+		v4f_store(we + (v - v0), w);
 	}
 }
 
@@ -300,10 +270,26 @@ static int rows_alloc(struct fit *f, size_t need)
 	return f->rows_cap ? 0 : -ENOMEM;
 }
 
+/* The normalised residuals z = (t − A x) √w of rows v0 .. v0 + m − 1 (m a multiple of 4) into
+ * z (fit_solve_linear's z_out). */
+static void rows_z(float *const r[ROW_FIELDS], size_t v0, size_t m, double xa, double xi,
+		   double xb, double xh, float *z)
+{
+	v4f a = v4f_set1(xa), i = v4f_set1(xi), b = v4f_set1(xb), h = v4f_set1(xh);
+
+	for (size_t v = v0; v < v0 + m; v += 4) {
+		v4f e = v4f_load(r[ROW_T] + v) - v4f_load(r[ROW_A] + v) * a -
+			v4f_load(r[ROW_I] + v) * i - v4f_load(r[ROW_B] + v) * b -
+			v4f_load(r[ROW_H] + v) * h;
+
+		v4f_store(z + (v - v0), e * v4f_sqrt(v4f_load(r[ROW_W] + v)));
+	}
+}
+
 void fit_solve_linear(struct fit *f)
 {
 	int n = f->nlin, hl = n > 5;
-	size_t need = (size_t)f->P * f->ns + 4, *nc = f->rows_nc, nv, ncl;
+	size_t need = (size_t)f->P * f->ns + 4, *nc = f->rows_nc, nv, ncl, zo = 0;
 	double A[NLIN_MAX * NLIN_MAX], b[NLIN_MAX], chi2 = 0;
 	float *rr[3][ROW_FIELDS];
 
@@ -451,11 +437,14 @@ void fit_solve_linear(struct fit *f)
 
 				z2[v] = e * e * rw[q];
 			}
+			if (f->z_out)
+				rows_z(rr[c], v0, m, xa, xi, xb, xh, f->z_out + zo + v0);
 			if (f->robust)
 				huber_rho(z2, m);
 			for (size_t v = 0; v < m; v++)
 				chi2 += z2[v];
 		}
+		zo += nc[c];
 	}
 	/* clipped values: the model must reach their lower bound */
 	for (size_t k = 0; k < ncl; k++) {
@@ -470,7 +459,11 @@ void fit_solve_linear(struct fit *f)
 		 * true value */
 		if (m < lb)
 			chi2 += (lb - m) * (lb - m) / (f->vg * lb + f->vf);
+		if (f->z_out)
+			f->z_out[zo + k] = m < lb ? (float)((lb - m) / sqrt(f->vg * lb + f->vf)) : 0.0f;
 	}
+	f->z_n = zo + ncl;
+	f->z_n_rows = zo;
 	f->chi2 = chi2 + f->chi2_bg;
 	f->nval = (long)nv + f->nval_bg;
 	f->evals++;

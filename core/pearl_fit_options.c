@@ -16,6 +16,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	memset(opt, 0, sizeof(*opt));
 	opt->downsample = 2;
 	opt->max_evaluations = 60;
+	opt->roughness_gauss_newton = false;
 	opt->starts = 2;
 	opt->residual_limit = 4;
 	opt->identifiable_rel = 0.25;
@@ -73,6 +74,7 @@ struct option_key {
 static const struct option_key option_keys[] = {
 	OPT(downsample, OPT_INT, 1, 16),
 	OPT(max_evaluations, OPT_INT, 1, 100000),
+	OPT(roughness_gauss_newton, OPT_BOOL, 0, 1),
 	OPT(starts, OPT_INT, 1, 64),
 	OPT(residual_limit, OPT_DOUBLE, 0.01, 1e9),
 	OPT(identifiable_rel, OPT_DOUBLE, 1e-3, 1e3),

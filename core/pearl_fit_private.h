@@ -292,6 +292,11 @@ struct fit {
 	float *best_img[4];
 	int best_on, best_ok;
 	double best_chi, best_x[3], best_at[5];
+	/* fit_solve_linear: when z_out is set, every row's and clipped value's normalised residual
+	 * into it (z_n of them, the rows' z_n_rows first, their padding as 0), for the roughness search's Jacobian;
+	 * lm_buf that search's residual vectors (lm_cap floats each, LM_BUFFERS of them) */
+	float *z_out, *lm_buf;
+	size_t z_n, z_n_rows, lm_cap;
 	/* the untilted samples of the geometry smp_g (render_samples' over the crop), and the
 	 * sub-samples of the pixels sub_have marks ([npx × ds²], fine_build's): a geometry
 	 * sampled again (the tilt steps, each search's box-filter flags) takes them from here,
@@ -455,6 +460,7 @@ extern int fit_post_direct;
 double fit_noise_gradient_rms(void);
 int fit_texture_directions(struct fit *f, double sigma_t);
 double fit_chi2_texture(const struct fit *f);
+
 double fit_texture_variance(const struct fit *f, size_t q);
 
 /* pearl_fit_full_res.c */

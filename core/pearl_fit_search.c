@@ -2,6 +2,7 @@
  * ln m and growth) and the nacre bank's scan with its thickness parabola. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
+#include "levenberg_marquardt.h"
 
 #include <errno.h>
 #include <math.h>
@@ -102,7 +103,78 @@ static double nlopt_specular(unsigned n, const double *x, double *grad, void *da
 	return chi;
 }
 
-/* BOBYQA on (u, v) from (ln m0, growth0); leaves the state at the best point. */
+/* lm_minimise's evaluation: nlopt_specular's at (u, v = u + w[, ln body]), with the
+ * residuals into z. */
+struct lm_specular_ctx {
+	struct fit *f;
+	unsigned n;
+};
+
+static double lm_specular(void *ctx, const double *uw, float *z, size_t *m, size_t *m_huber)
+{
+	struct lm_specular_ctx *c = ctx;
+	double x[3] = { uw[0], uw[0] + uw[1], c->n > 2 ? uw[2] : 0 }, chi;
+
+	c->f->z_out = z;
+	chi = nlopt_specular(c->n, x, NULL, c->f);
+	c->f->z_out = NULL;
+	*m = c->f->z_n;
+	*m_huber = c->f->robust ? c->f->z_n_rows : 0;
+	return chi;
+}
+
+/* The forward differences' steps of (u, w, ln body) for the Jacobian: small beside ln m's
+ * standard errors (0.015 and more with the model's error), well above the float renders'
+ * rounding */
+static const double lm_step[3] = { 0.004, 0.004, 0.01 };
+/* ... and a step's largest move: BOBYQA's first steps (fit_search_specular) */
+static const double lm_max_step[3] = { 0.2, 0.2, 0.4 };
+
+/* Levenberg–Marquardt (lm_minimise) on (u, w[, ln body]), w = v − u = ln(1 + BLUR_MID
+ * growth) the blur's width over the highlight's: the growth's bounds are then the box's (on
+ * (u, v) a growth at its bound is flat in v, and a Jacobian's column 0 there), and
+ * Gauss–Newton does not need the (u, v) that BOBYQA's steps do. To BOBYQA's tolerances;
+ * x in and out as (u, v[, ln body]). */
+static int lm_search_specular(struct fit *f, const double *lb_uv, const double *ub_uv, int n,
+			      int budget, double *x, double *minf)
+{
+	struct lm_specular_ctx c = { f, (unsigned)n };
+	size_t cap = 3 * f->rows_cap;
+	double lb[3] = { lb_uv[0], log(1 + BLUR_MID * GROWTH_MIN), lb_uv[2] };
+	double ub[3] = { ub_uv[0], log(1 + BLUR_MID * GROWTH_MAX), ub_uv[2] };
+	double uw[3] = { x[0], x[1] - x[0], x[2] };
+	struct lm_problem lm = {
+		.n = n, .budget = budget, .lb = lb, .ub = ub, .h = lm_step, .max_step = lm_max_step,
+		.ftol = 0.5,
+		.xtol = 4e-3, .huber_k = f->robust ? HUBER_K : 0, .eval = lm_specular, .ctx = &c,
+	};
+	int err, used;
+
+	if (cap > f->lm_cap) {
+		free(f->lm_buf);
+		f->lm_buf = malloc(sizeof(float) * LM_BUFFERS * cap);
+		f->lm_cap = f->lm_buf ? cap : 0;
+		if (!f->lm_buf)
+			return -ENOMEM;
+	}
+	lm.buf = f->lm_buf;
+	lm.cap = f->lm_cap;
+	uw[1] = fmin(fmax(uw[1], lb[1]), ub[1]);
+	err = lm_minimise(&lm, uw, minf, &used);
+	x[0] = uw[0];
+	x[1] = uw[0] + uw[1];
+	if (n > 2)
+		x[2] = uw[2];
+	return err;
+}
+
+/* A search of (u, v) from (ln m0, growth0), with the body's brightness too (with_body);
+ * leaves the state at the best point. The searches from the coarse scan's starts (fit_smooth,
+ * with_body 0) are BOBYQA's: its first steps of 0.2 explore, and a narrow highlight over a
+ * wide blur has a basin of its own that Levenberg–Marquardt, going downhill from the start,
+ * did not leave (seed 3003's pearl 6: m 0.232 for 0.144). The others start from a fitted
+ * state, and are Levenberg–Marquardt's (lm_search_specular) where
+ * pearl_fit_options.roughness_gauss_newton is set. */
 int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 		    int with_body, double *best)
 {
@@ -141,13 +213,18 @@ int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 	f->best_on = f->best_img[0] && f->best_img[1] && f->best_img[2] && f->best_img[3];
 	f->best_ok = 0;
 	f->best_chi = HUGE_VAL;
-	ret = nlopt_optimize(o, x, &minf);
+	if (f->opt->roughness_gauss_newton && with_body) {
+		ret = lm_search_specular(f, lb, ub, n, budget, x, &minf);
+	} else {
+		ret = nlopt_optimize(o, x, &minf);
+		ret = ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED ? -EIO : 0;
+	}
 	nlopt_destroy(o);
 	f->best_on = 0;
 	if (f->err)
 		return f->err;
-	if (ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED)
-		return -EIO;
+	if (ret)
+		return ret;
 	if (f->best_ok && !memcmp(x, f->best_x, sizeof(double) * n)) {
 		/* the optimum's images are the kept ones */
 		swap_best(f);

@@ -971,6 +971,47 @@ static void test_model_errors(void **state)
 	}
 }
 
+/* The roughness searches from a fitted state by Levenberg–Marquardt (roughness_gauss_newton)
+ * and by BOBYQA (the default) find the same optimum: ln m within a third of its standard error of each other
+ * (the model's error left out of it), and Levenberg–Marquardt's misfit no worse than
+ * BOBYQA's by more than 1 %, on a smooth pearl (plain least squares after the first search)
+ * and a grainy one (Huber's weights through the tilt steps). */
+static void test_roughness_search_agrees(void **state)
+{
+	const double grains[2] = { 0.0, 0.5 };
+
+	(void)state;
+	for (int k = 0; k < 2; k++) {
+		struct sim_pearl_truth t;
+		struct nacre_tables tab;
+		struct pearl_fit_options o_lm, o_bq;
+		struct pearl_fit_result r_lm, r_bq;
+		double d, sd;
+
+		pearl_truth(30 + k, 0.6, grains[k], 0, &t, &tab);
+		pearl_fit_options_default(&o_bq);
+		o_bq.ln_roughness_model_sd = 0;
+		assert_false(o_bq.roughness_gauss_newton);
+		o_lm = o_bq;
+		o_lm.roughness_gauss_newton = true;
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 50 + k, false, &o_lm, &r_lm);
+		fit_truth_options(&t, &tab, NULL, NULL, NONE, 50 + k, false, &o_bq, &r_bq);
+		assert_int_equal(r_lm.status, FIT_OK);
+		assert_int_equal(r_bq.status, FIT_OK);
+		d = log(r_lm.param[FIT_ROUGHNESS_M].value / r_bq.param[FIT_ROUGHNESS_M].value);
+		sd = r_bq.ln_roughness_stderr;
+		if (getenv("FIT_DEBUG"))
+			fprintf(stderr, "grain %.1f: ln m %+.5f apart, stderr %.5f; reduced chi2 "
+				"%.4f / %.4f; evaluations %d / %d\n", grains[k], d, sd,
+				r_lm.reduced_chi2, r_bq.reduced_chi2, r_lm.evaluations,
+				r_bq.evaluations);
+		if (!(fabs(d) <= sd / 3))
+			fail_msg("grain %.1f: ln m %+.5f apart, stderr %.5f", grains[k], d, sd);
+		assert_true(r_lm.reduced_chi2 <= 1.01 * r_bq.reduced_chi2);
+		nacre_tables_free(&tab);
+	}
+}
+
 /* No pearl, two pearls, a pearl cut by the edge: the measurement's verdicts. */
 static void test_status_from_the_frames(void **state)
 {
@@ -2042,6 +2083,7 @@ int main(void)
 		cmocka_unit_test(test_fit_noisy_and_deterministic),
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_model_errors),
+		cmocka_unit_test(test_roughness_search_agrees),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
