@@ -27,6 +27,11 @@
  * X Y COS": full-frame pixel of its centre, cosine of its normal to the camera).
  * BENCH_GRADE_NO_BATCH set: no two-core batch. BENCH_GRADE_DIGEST=1: a line per pearl with
  * the result's numbers in hexadecimal floating point (to check a speed change is bit for bit).
+ * BENCH_GRADE_COMPARE="NAME=VALUE,..." also fits every pearl with those options on top of
+ * the run's, next to its own fit (timed the same way, before it on every other pearl, so
+ * that the machine's drift and warm caches fall on both), and prints that fit's medians, the
+ * medians of the per-pearl ratios of this run's CPU time and evaluations over it, and its
+ * gradable pearls and luster class right.
  * BENCH_GRADE_FIT="NAME=VALUE,..." sets the fitter's options (pearl_fit_options_parse: the
  * names of struct pearl_fit_options, as a rig's [grading] keys), for `make chart-grade`. */
 #include <math.h>
@@ -359,6 +364,22 @@ static int luster_class(double l)
 	return k < 0 ? 0 : k > 3 ? 3 : k;
 }
 
+/* bench_grade's BENCH_GRADE_COMPARE fit of one pearl: its CPU time and evaluations. */
+static int compared_fit(const struct nacre_bank *bank, const struct pearl_fit_input *in,
+			const struct pearl_fit_options *bopt, int i, double *cpu_s,
+			double *evaluations, struct pearl_fit_result *rb)
+{
+	double c0 = thread_cpu_s();
+
+	if (pearl_fit(&rig, bank, in, bopt, rb)) {
+		fprintf(stderr, "bench_grade: pearl %d: the compared fit failed\n", i);
+		return 1;
+	}
+	*cpu_s = thread_cpu_s() - c0;
+	*evaluations = rb->evaluations;
+	return 0;
+}
+
 int main(int argc, char **argv)
 {
 	int count = argc > 1 ? atoi(argv[1]) : 10;
@@ -387,6 +408,11 @@ int main(int argc, char **argv)
 	struct pearl_fit_options fopt;
 	const char *fit_env = getenv("BENCH_GRADE_FIT");
 	const char *fit_list = fit_env && *fit_env ? fit_env : NULL;
+	const char *base_env = getenv("BENCH_GRADE_COMPARE");
+	const char *base_list = base_env && *base_env ? base_env : NULL;
+	struct pearl_fit_options bopt;
+	double base_cpu[MAXN], base_ev[MAXN], cpu_ratio[MAXN], ev_ratio[MAXN];
+	int base_ok = 0, base_right = 0;
 
 	if (count < 1 || count > MAXN) {
 		fprintf(stderr, "bench_grade: COUNT must be 1..%d\n", MAXN);
@@ -401,6 +427,15 @@ int main(int argc, char **argv)
 
 		if (pearl_fit_options_parse(&fopt, fit_list, why, sizeof(why))) {
 			fprintf(stderr, "bench_grade: BENCH_GRADE_FIT: %s\n", why);
+			return 1;
+		}
+	}
+	bopt = fopt;
+	if (base_list) {
+		char why[256];
+
+		if (pearl_fit_options_parse(&bopt, base_list, why, sizeof(why))) {
+			fprintf(stderr, "bench_grade: BENCH_GRADE_COMPARE: %s\n", why);
 			return 1;
 		}
 	}
@@ -441,7 +476,7 @@ int main(int argc, char **argv)
 	for (int i = 0; i < count; i++) {
 		struct vision_params vp;
 		struct pearl_fit_input *in = &input[i < BATCH ? i : BATCH];
-		struct pearl_fit_result r;
+		struct pearl_fit_result r, rb;
 		struct outcome *o = &out[i];
 		struct image *fr = frames[i < BATCH ? i : BATCH];
 		struct jpeg_error *je = jerr[i < BATCH ? i : BATCH];
@@ -486,6 +521,10 @@ int main(int argc, char **argv)
 		vision_measure(&fr[NPAT], &vp, &in->measurement);
 
 		omp_set_num_threads(1);
+		/* the compared fit first on every other pearl, so that neither has the
+		 * other's warm caches throughout */
+		if (base_list && i % 2 && compared_fit(&bank, in, &bopt, i, &base_cpu[i], &base_ev[i], &rb))
+			return 1;
 		c0 = thread_cpu_s();
 		w0 = bench_now_s();
 		if (pearl_fit(&rig, &bank, in, &fopt, &r)) {
@@ -494,6 +533,9 @@ int main(int argc, char **argv)
 		}
 		o->wall_s = bench_now_s() - w0;
 		o->cpu_s = thread_cpu_s() - c0;
+		if (base_list && !(i % 2) &&
+		    compared_fit(&bank, in, &bopt, i, &base_cpu[i], &base_ev[i], &rb))
+			return 1;
 		o->index = i;
 		o->status = r.status;
 		o->evaluations = r.evaluations;
@@ -512,6 +554,16 @@ int main(int argc, char **argv)
 		o->b_seen = true_spots((int)(first + i), &truth[i].pearl, fopt.zone_deg, spots_print);
 		wall[i] = o->wall_s;
 		cpu[i] = o->cpu_s;
+		if (base_list) {
+			cpu_ratio[i] = o->cpu_s / base_cpu[i];
+			ev_ratio[i] = (double)r.evaluations / rb.evaluations;
+			if (rb.status == FIT_OK) {
+				double l = log(rb.param[FIT_ROUGHNESS_M].value / 0.35) / log(1.0 / 7);
+
+				base_ok++;
+				base_right += luster_class(l) == luster_class(o->l_true);
+			}
+		}
 		if (r.status == FIT_OK) {
 			n_ok++;
 			class_right += luster_class(o->l_true + o->l_err) == luster_class(o->l_true);
@@ -562,6 +614,15 @@ int main(int argc, char **argv)
 		for (int i = 0; i < count; i++)
 			ev[i] = out[i].evaluations;
 		printf("  model evaluations per pearl      median %5.0f\n", bench_median(ev, count));
+	}
+	if (base_list) {
+		printf("  compared with (%s)\n", base_list);
+		printf("    one core, per pearl            median %8.1f ms CPU, %5.0f evaluations\n",
+		       1e3 * bench_median(base_cpu, count), bench_median(base_ev, count));
+		printf("    this run over that one         median %8.3f CPU, %5.3f evaluations (per pearl)\n",
+		       bench_median(cpu_ratio, count), bench_median(ev_ratio, count));
+		printf("    gradable %d of %d, luster class right %d of %d\n", base_ok, count,
+		       base_right, base_ok);
 	}
 	if (nbatch)
 		printf("  both cores, batch of %2d         %8.2f pearls/s\n", nbatch,
