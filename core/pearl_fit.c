@@ -1021,7 +1021,8 @@ static int options_ok(const struct pearl_fit_options *o)
 	       o->grain_kappa_sd <= 2 && o->full_res_min_broadening >= 0 &&
 	       o->drop_min_asymmetry >= 0 && o->ln_roughness_model_sd >= 0 &&
 	       o->diameter_model_sd_mm >= 0 && o->diameter_model_sd_off_round_mm >= 0 &&
-	       o->aragonite_model_sd_nm >= 0 && o->end_on_drop_max_roundness >= 0 &&
+	       o->aragonite_model_sd_nm >= 0 && o->aragonite_model_sd_jpeg_nm >= 0 &&
+	       o->end_on_drop_max_roundness >= 0 &&
 	       o->end_on_drop_max_roundness <= 1 && o->end_on_drop_max_irregularity >= 0 &&
 	       o->zone_deg > 0 && o->zone_deg <= 90 && o->blemish_min_area_mm2 >= 0;
 }
@@ -1315,7 +1316,7 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 	const struct pearl_fit_options *opt = f->opt;
 	struct geom g0;
 	double t_nm = NAN, t_sd = INFINITY, cov[NPAR_MAX * NPAR_MAX], dof, tilt_var = 0, sigma_t = 0;
-	double m, scale, zone_area = 0, chi2_tex, ln_m_sd, shape_limit;
+	double m, scale, zone_area = 0, chi2_tex, ln_m_sd, shape_limit, t_model_sd;
 	int err, npar, spots = 0;
 	bool jpeg = false;
 	double luma_scale = 0;
@@ -1480,7 +1481,9 @@ static int fit_run(struct fit *f, const struct pearl_fit_input *input, struct pe
 		r->param[FIT_BLUR_STRENGTH].value = f->x[4];
 		r->param[FIT_BLUR_STRENGTH].stderr_ = scale * sqrt(cov[4 * npar + 4]);
 		r->param[FIT_ARAGONITE_NM].value = t_nm;
-		r->param[FIT_ARAGONITE_NM].stderr_ = hypot(scale * t_sd, opt->aragonite_model_sd_nm);
+		/* the model's error, the larger on JPEG frames */
+		t_model_sd = jpeg ? opt->aragonite_model_sd_jpeg_nm : opt->aragonite_model_sd_nm;
+		r->param[FIT_ARAGONITE_NM].stderr_ = hypot(scale * t_sd, t_model_sd);
 		/* the curvature's, κ's spread and the model's error, independent */
 		ln_m_sd = scale * sqrt(cov[nl * npar + nl]);
 		r->ln_roughness_stderr = sqrt(ln_m_sd * ln_m_sd + sys * sys +

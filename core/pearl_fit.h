@@ -152,6 +152,10 @@ struct pearl_fit_options {
 	double diameter_model_sd_mm;
 	double diameter_model_sd_off_round_mm;
 	double aragonite_model_sd_nm;
+	/* ... the thickness's in place of aragonite_model_sd_nm where a frame was a JPEG: what
+	 * the compression error's weights leave (1.5 nm, the same at quality 85 and 60;
+	 * docs/model.md, "The model's errors") */
+	double aragonite_model_sd_jpeg_nm;
 	/* the grain's tilt and the roughness fitted again at the frames' full resolution when
 	 * the pearl has grain (grain_full_res, pearl_fit_full_res.c), never on JPEG frames;
 	 * default false: the tilt steps at the downsample, run until the roughness settles, read

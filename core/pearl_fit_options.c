@@ -32,6 +32,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	opt->diameter_model_sd_mm = DIAMETER_MODEL_SD_MM;
 	opt->diameter_model_sd_off_round_mm = DIAMETER_MODEL_SD_OFF_ROUND_MM;
 	opt->aragonite_model_sd_nm = ARAGONITE_MODEL_SD_NM;
+	opt->aragonite_model_sd_jpeg_nm = ARAGONITE_MODEL_SD_JPEG_NM;
 	opt->grain_full_res = false;
 	opt->full_res_min_broadening = 0.05;
 	opt->drop_min_asymmetry = 0.0004;
@@ -96,6 +97,7 @@ static const struct option_key option_keys[] = {
 	OPT(diameter_model_sd_mm, OPT_DOUBLE, 0, 10),
 	OPT(diameter_model_sd_off_round_mm, OPT_DOUBLE, 0, 10),
 	OPT(aragonite_model_sd_nm, OPT_DOUBLE, 0, 100),
+	OPT(aragonite_model_sd_jpeg_nm, OPT_DOUBLE, 0, 100),
 	OPT(grain_full_res, OPT_BOOL, 0, 1),
 	OPT(full_res_min_broadening, OPT_DOUBLE, 0, 1e9),
 	OPT(drop_min_asymmetry, OPT_DOUBLE, 0, 1),

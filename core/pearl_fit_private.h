@@ -44,6 +44,7 @@
 #define DIAMETER_MODEL_SD_MM 0.007
 #define DIAMETER_MODEL_SD_OFF_ROUND_MM 0.07
 #define ARAGONITE_MODEL_SD_NM 1.2
+#define ARAGONITE_MODEL_SD_JPEG_NM 1.5 /* ... on JPEG frames */
 #define NLIN_MAX 6            /* a_R, a_G, a_B, s_I, s_B, s_H */
 #define NNL 5                 /* ln m, growth, X, Y, D (the Jacobian's nonlinear columns) */
 #define NPAR_MAX (NLIN_MAX + NNL)

@@ -1551,6 +1551,27 @@ static void test_jpeg_grain_roughness(void **state)
 		if (r.status == FIT_OK && !(fabs(l_err) <= 3 * l_sd))
 			fail_msg("grain %.2f: luster off by %.3f with stderr %.3f under JPEG", grain[k],
 				 l_err, l_sd);
+		if (k == 0) {
+			/* the thickness's model error on JPEG frames is aragonite_model_sd_jpeg_nm's,
+			 * in place of the plain frames' (set far off here to show it unused) */
+			struct pearl_fit_options o1, o0;
+			struct pearl_fit_result r1, r0;
+			double sd1, sd0;
+
+			pearl_fit_options_default(&o1);
+			o1.aragonite_model_sd_nm = 7;
+			o0 = o1;
+			o0.aragonite_model_sd_jpeg_nm = 0;
+			assert_int_equal(pearl_fit(&rig, &bank, &in, &o1, &r1), 0);
+			assert_int_equal(pearl_fit(&rig, &bank, &in, &o0, &r0), 0);
+			sd1 = r1.param[FIT_ARAGONITE_NM].stderr_;
+			sd0 = r0.param[FIT_ARAGONITE_NM].stderr_;
+			assert_double_equal(r1.param[FIT_ARAGONITE_NM].value,
+					    r.param[FIT_ARAGONITE_NM].value, 0);
+			assert_double_equal(sd1, r.param[FIT_ARAGONITE_NM].stderr_, 0);
+			if (isfinite(sd0))
+				assert_double_equal(sd1 * sd1, sd0 * sd0 + 1.5 * 1.5, 1e-9);
+		}
 		if (r.status == FIT_NOT_IDENTIFIABLE)
 			assert_false(r.param[FIT_ROUGHNESS_M].identifiable);
 		for (int p = 0; p < NPAT; p++)
