@@ -46,8 +46,13 @@ lights_off_last() {
 		for (i = 2; i <= NF; i++) if ($i != 0) exit 1 }'
 }
 
-json_lines() { # FILE: how many JSON lines
-	grep -c '^{' "$1" 2> /dev/null || true
+json_lines() { # FILE: how many JSON lines (0 while it is not there yet: a run just started
+	# in the background may not have opened its stdout, and wait_lines must then wait)
+	if [ -f "$1" ]; then
+		grep -c '^{' "$1" || true
+	else
+		echo 0
+	fi
 }
 
 reset_run() {
