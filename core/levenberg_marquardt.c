@@ -3,6 +3,7 @@
  * a derivative-free search of χ² alone (BOBYQA) builds its quadratic from one value a
  * point. */
 #include "levenberg_marquardt.h"
+#include "cholesky.h"
 
 #include <errno.h>
 #include <math.h>
@@ -18,52 +19,24 @@
 static int damped_step(const double *H, const double *g, int n, const int *free_, double lambda,
 		       double *delta)
 {
-	double A[LM_MAX_PARAMS * LM_MAX_PARAMS], b[LM_MAX_PARAMS];
-	int idx[LM_MAX_PARAMS], k = 0;
+	double A[LM_MAX_PARAMS * LM_MAX_PARAMS], b[LM_MAX_PARAMS], sol[LM_MAX_PARAMS];
+	int any = 0;
 
-	for (int j = 0; j < n; j++)
-		if (free_[j])
-			idx[k++] = j;
-	if (!k)
-		return -1;
-	for (int a = 0; a < k; a++) {
-		for (int c = 0; c < k; c++)
-			A[a * k + c] = H[idx[a] * n + idx[c]];
-		A[a * k + a] *= 1 + lambda;
-		b[a] = -g[idx[a]];
+	for (int a = 0; a < n; a++) {
+		any |= free_[a];
+		for (int c = 0; c < n; c++)
+			A[a * n + c] = H[a * n + c];
+		A[a * n + a] *= 1 + lambda;
+		b[a] = -g[a];
 		for (int j = 0; j < n; j++)
 			if (!free_[j])
-				b[a] -= H[idx[a] * n + j] * delta[j];
+				b[a] -= H[a * n + j] * delta[j];
 	}
-	/* Cholesky of the k × k system in place */
-	for (int j = 0; j < k; j++) {
-		double d = A[j * k + j];
-
-		for (int q = 0; q < j; q++)
-			d -= A[j * k + q] * A[j * k + q];
-		if (!(d > 0))
-			return -1;
-		A[j * k + j] = sqrt(d);
-		for (int i = j + 1; i < k; i++) {
-			double s = A[i * k + j];
-
-			for (int q = 0; q < j; q++)
-				s -= A[i * k + q] * A[j * k + q];
-			A[i * k + j] = s / A[j * k + j];
-		}
-	}
-	for (int i = 0; i < k; i++) {
-		for (int q = 0; q < i; q++)
-			b[i] -= A[i * k + q] * b[q];
-		b[i] /= A[i * k + i];
-	}
-	for (int i = k - 1; i >= 0; i--) {
-		for (int q = i + 1; q < k; q++)
-			b[i] -= A[q * k + i] * b[q];
-		b[i] /= A[i * k + i];
-	}
-	for (int a = 0; a < k; a++)
-		delta[idx[a]] = b[a];
+	if (!any || chol_solve_subset(A, b, n, free_, sol))
+		return -1;
+	for (int a = 0; a < n; a++)
+		if (free_[a])
+			delta[a] = sol[a];
 	return 0;
 }
 

@@ -8,56 +8,11 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include "cholesky.h"
 #include "v4f.h"
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
-
-/* Solve A x = b (n × n symmetric positive definite, row-major) by Cholesky on the index set
- * `free_` (others 0). Returns 0 or -1 (not positive definite). */
-int fit_chol_solve_subset(const double *A, const double *b, int n, const int *free_,
-		      double *x)
-{
-	double L[NPAR_MAX * NPAR_MAX], y[NPAR_MAX];
-	int idx[NPAR_MAX], m = 0;
-
-	for (int j = 0; j < n; j++) {
-		x[j] = 0;
-		if (free_[j])
-			idx[m++] = j;
-	}
-	for (int i = 0; i < m; i++)
-		for (int j = 0; j <= i; j++) {
-			double s = A[idx[i] * n + idx[j]];
-
-			for (int k = 0; k < j; k++)
-				s -= L[i * NPAR_MAX + k] * L[j * NPAR_MAX + k];
-			if (i == j) {
-				if (!(s > 0))
-					return -1;
-				L[i * NPAR_MAX + i] = sqrt(s);
-			} else {
-				L[i * NPAR_MAX + j] = s / L[j * NPAR_MAX + j];
-			}
-		}
-	for (int i = 0; i < m; i++) {
-		double s = b[idx[i]];
-
-		for (int k = 0; k < i; k++)
-			s -= L[i * NPAR_MAX + k] * y[k];
-		y[i] = s / L[i * NPAR_MAX + i];
-	}
-	for (int i = m - 1; i >= 0; i--) {
-		double s = y[i];
-
-		for (int k = i + 1; k < m; k++)
-			s -= L[k * NPAR_MAX + i] * y[k];
-		y[i] = s / L[i * NPAR_MAX + i];
-	}
-	for (int i = 0; i < m; i++)
-		x[idx[i]] = y[i];
-	return 0;
-}
 
 /* min ½ xᵀAx − bᵀx subject to x >= 0 (Lawson & Hanson's active set on the normal equations).
  * A column with no information (zero diagonal) stays at 0. */
@@ -74,7 +29,7 @@ static void nnls_normal(const double *A, const double *b, int n, double *x)
 		int worst = -1, add = -1;
 		double gmax = 0;
 
-		if (fit_chol_solve_subset(A, b, n, free_, xs)) {
+		if (chol_solve_subset(A, b, n, free_, xs)) {
 			/* degenerate: drop the free column with the smallest diagonal */
 			int k = -1;
 

@@ -416,8 +416,6 @@ int fit_spec_current(const struct fit *f);
 int fit_render_specular(struct fit *f);
 
 /* pearl_fit_linear.c */
-int fit_chol_solve_subset(const double *A, const double *b, int n, const int *free_,
-		      double *x);
 void fit_solve_linear(struct fit *f);
 
 /* pearl_fit_search.c */

@@ -2,6 +2,7 @@
  * leaves unknown (sigma points of its tilt and sheen) and the chi-square that allows for it. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
+#include "cholesky.h"
 
 #include <errno.h>
 #include <math.h>
@@ -222,7 +223,7 @@ double fit_chi2_texture(const struct fit *f)
 		if (!n)
 			continue;
 		d2 = rr;
-		if (!fit_chol_solve_subset(M, b, TEX_DIRS, all, u))
+		if (!chol_solve_subset(M, b, TEX_DIRS, all, u))
 			for (int j = 0; j < TEX_DIRS; j++)
 				d2 -= b[j] * u[j];
 		z2 = fmax(d2, 0) / n;

@@ -2,6 +2,7 @@
  * scale into a shape the model lacks and the grain itself. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
+#include "cholesky.h"
 
 #include <errno.h>
 #include <math.h>
@@ -333,7 +334,7 @@ void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, dou
 			if (n < 12)
 				return;
 			for (int k = 0; k < 3; k++)
-				if (fit_chol_solve_subset(A, b[k], 6, all, coef[k]))
+				if (chol_solve_subset(A, b[k], 6, all, coef[k]))
 					return;
 		}
 	}
