@@ -272,7 +272,8 @@ int lm_minimise(const struct lm_problem *lm, double *x, double *chi2, int *evalu
 			jac_kind = JAC_NONE;
 			continue;
 		}
-		if (!last && bounded_step(lm, x, H, g, free_, lambda, x1, &fall))
+		/* (undamped, the step is the one just made) */
+		if (!last && lambda > 0 && bounded_step(lm, x, H, g, free_, lambda, x1, &fall))
 			break;
 		chi1 = lm->eval(lm->ctx, x1, z1, &m1, &mh);
 		used++;
