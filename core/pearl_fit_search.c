@@ -123,12 +123,15 @@ static double lm_specular(void *ctx, const double *uw, float *z, size_t *m, size
 	return chi;
 }
 
+/* Both searches' tolerances: a fall of χ² (absolute) and a move of x (|δ|₁) to stop at */
+#define SPECULAR_FTOL 0.5
+#define SPECULAR_XTOL 4e-3
+/* BOBYQA's first steps of (u, v, ln body), and Levenberg–Marquardt's largest */
+static const double specular_step[3] = { 0.2, 0.2, 0.4 };
 /* The forward differences' steps of (u, w, ln body) for the Jacobian: small beside ln m's
  * standard errors (0.015 and more with the model's error), well above the float renders'
  * rounding */
 static const double lm_step[3] = { 0.004, 0.004, 0.01 };
-/* ... and a step's largest move: BOBYQA's first steps (fit_search_specular) */
-static const double lm_max_step[3] = { 0.2, 0.2, 0.4 };
 
 /* Levenberg–Marquardt (lm_minimise) on (u, w[, ln body]), w = v − u = ln(1 + BLUR_MID
  * growth) the blur's width over the highlight's: the growth's bounds are then the box's (on
@@ -144,9 +147,9 @@ static int lm_search_specular(struct fit *f, const double *lb_uv, const double *
 	double ub[3] = { ub_uv[0], log(1 + BLUR_MID * GROWTH_MAX), ub_uv[2] };
 	double uw[3] = { x[0], x[1] - x[0], x[2] };
 	struct lm_problem lm = {
-		.n = n, .budget = budget, .lb = lb, .ub = ub, .h = lm_step, .max_step = lm_max_step,
-		.ftol = 0.5,
-		.xtol = 4e-3, .huber_k = f->robust ? HUBER_K : 0, .eval = lm_specular, .ctx = &c,
+		.n = n, .budget = budget, .lb = lb, .ub = ub, .h = lm_step,
+		.max_step = specular_step, .ftol = SPECULAR_FTOL, .xtol = SPECULAR_XTOL,
+		.huber_k = f->robust ? HUBER_K : 0, .eval = lm_specular, .ctx = &c,
 	};
 	int err, used;
 
@@ -168,6 +171,27 @@ static int lm_search_specular(struct fit *f, const double *lb_uv, const double *
 	return err;
 }
 
+/* BOBYQA on (u, v[, ln body]) from x within [lb, ub]: 0, −ENOMEM or −EIO (NLopt failed). */
+static int bobyqa_search_specular(struct fit *f, const double *lb, const double *ub, int n,
+				  int budget, double *x, double *minf)
+{
+	nlopt_opt o = nlopt_create(NLOPT_LN_BOBYQA, (unsigned)n);
+	int ret;
+
+	if (!o)
+		return -ENOMEM;
+	nlopt_set_lower_bounds(o, lb);
+	nlopt_set_upper_bounds(o, ub);
+	nlopt_set_initial_step(o, specular_step);
+	nlopt_set_min_objective(o, nlopt_specular, f);
+	nlopt_set_xtol_abs1(o, SPECULAR_XTOL);
+	nlopt_set_ftol_abs(o, SPECULAR_FTOL);
+	nlopt_set_maxeval(o, budget);
+	ret = nlopt_optimize(o, x, minf);
+	nlopt_destroy(o);
+	return ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED ? -EIO : 0;
+}
+
 /* A search of (u, v) from (ln m0, growth0), with the body's brightness too (with_body);
  * leaves the state at the best point. The searches from the coarse scan's starts (fit_smooth,
  * with_body 0) are BOBYQA's: its first steps of 0.2 explore, and a narrow highlight over a
@@ -181,28 +205,16 @@ int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 	double lb[3] = { LN_M_MIN, LN_M_MIN, log(0.02) };
 	double ub[3] = { LN_M_MAX, LN_M_MAX + log(1 + BLUR_MID * GROWTH_MAX), 0 };
 	double x[3] = { ln_m0, ln_m0 + log(1 + BLUR_MID * growth0), log(f->body_max) };
-	double step[3] = { 0.2, 0.2, 0.4 }, minf = HUGE_VAL;
+	double minf = HUGE_VAL;
 	int n = with_body ? 3 : 2, ret;
-	nlopt_opt o = nlopt_create(NLOPT_LN_BOBYQA, (unsigned)n);
 
-	if (!o)
-		return -ENOMEM;
 	x[2] = fmin(fmax(x[2], lb[2]), ub[2]);
 	/* the box-filtered pixels of the start point, kept through the search */
 	fit_eval_specular(f, ln_m0, growth0);
 	if (!f->err)
 		f->err = fit_fine_flag(f);
-	if (f->err) {
-		nlopt_destroy(o);
+	if (f->err)
 		return f->err;
-	}
-	nlopt_set_lower_bounds(o, lb);
-	nlopt_set_upper_bounds(o, ub);
-	nlopt_set_initial_step(o, step);
-	nlopt_set_min_objective(o, nlopt_specular, f);
-	nlopt_set_xtol_abs1(o, 4e-3);
-	nlopt_set_ftol_abs(o, 0.5);
-	nlopt_set_maxeval(o, budget);
 	if (!f->best_img[0]) {
 		size_t g = (size_t)f->L * f->npx * 3, p = (size_t)f->P * f->npx * 3;
 		size_t sz[4] = { g, g, p, p };
@@ -213,13 +225,10 @@ int fit_search_specular(struct fit *f, double ln_m0, double growth0, int budget,
 	f->best_on = f->best_img[0] && f->best_img[1] && f->best_img[2] && f->best_img[3];
 	f->best_ok = 0;
 	f->best_chi = HUGE_VAL;
-	if (f->opt->roughness_gauss_newton && with_body) {
+	if (f->opt->roughness_gauss_newton && with_body)
 		ret = lm_search_specular(f, lb, ub, n, budget, x, &minf);
-	} else {
-		ret = nlopt_optimize(o, x, &minf);
-		ret = ret < 0 && ret != NLOPT_ROUNDOFF_LIMITED ? -EIO : 0;
-	}
-	nlopt_destroy(o);
+	else
+		ret = bobyqa_search_specular(f, lb, ub, n, budget, x, &minf);
 	f->best_on = 0;
 	if (f->err)
 		return f->err;
