@@ -193,7 +193,7 @@ bench: deps
 # the grader's first run also with its roughness searches by Levenberg-Marquardt, an option
 # off by default, pearl by pearl)
 bench-run: $(PEARLRIG) $(BENCH_BIN)
-	@for b in $(BENCH_BIN); do BENCH_GRADE_COMPARE=roughness_gauss_newton=1 $$b || exit 1; done
+	@for b in $(BENCH_BIN); do BENCH_GRADE_COMPARE=roughness_gauss_newton=0 $$b || exit 1; done
 	@$(BUILD)/bench/bench_grade 10 jpeg85
 
 # The speed-accuracy charts (issue 4): measures (minutes; converged tables cached in

@@ -78,8 +78,9 @@ struct pearl_fit_options {
 	bool roughness_gauss_newton; /* the roughness searches from a fitted state by
 				    * Levenberg–Marquardt on the residuals
 				    * (core/levenberg_marquardt.h), else BOBYQA on χ² as the
-				    * searches from the scan's starts are; default false: κ
-				    * (grain_kappa) is measured with BOBYQA's (docs/model.md) */
+				    * searches from the scan's starts are; default true (κ,
+				    * grain_kappa, measured with it: docs/model.md, "The
+				    * outline's coverage") */
 	int starts;                /* parts of the roughness range a search may start in (one
 				    * from the best of a coarse scan, another from each part whose
 				    * scan comes within 50 %); default 2 */

@@ -16,7 +16,7 @@ void pearl_fit_options_default(struct pearl_fit_options *opt)
 	memset(opt, 0, sizeof(*opt));
 	opt->downsample = 2;
 	opt->max_evaluations = 60;
-	opt->roughness_gauss_newton = false;
+	opt->roughness_gauss_newton = true;
 	opt->starts = 2;
 	opt->residual_limit = 4;
 	opt->identifiable_rel = 0.25;

@@ -12,13 +12,16 @@
 #include "render.h"
 
 /* κ of the grain's broadening under config/sim.ini's plan: the rms the truth implies with the
- * tilt steps run until the roughness settles (TILT_STEPS_MIN..MAX) at the downsample: 0.54,
- * 0.53, 0.55, 0.45, sd 0.27, 0.29, 0.27, 0.25 (evaluate --count 60, seeds 3003, 2024, 1001,
- * 14014). With five steps and the refit at full resolution (grain_full_res) it was 0.40,
+ * tilt steps run until the roughness settles (TILT_STEPS_MIN..MAX) at the downsample, with the
+ * outline's coverage exact and Levenberg–Marquardt's searches (roughness_gauss_newton): 0.441,
+ * 0.485, 0.411, sd 0.19, 0.26, 0.20 (evaluate --count 60, seeds 3003, 2024, 1001; pooled rms
+ * 0.448; held out, 23023, 0.435). With the count of 4 × 4 covered sub-rays and BOBYQA's
+ * searches it was 0.54, 0.53, 0.55, 0.45, sd 0.27, 0.29, 0.27, 0.25 (seeds 3003, 2024, 1001,
+ * 14014): κ 0.5. With five steps and the refit at full resolution (grain_full_res) it was 0.40,
  * 0.34, 0.42, sd 0.29, 0.24, 0.30 (--count 80, seeds 3003, 2024, 1001), with five steps
  * alone 0.55–0.61; 0.9 ± 0.3 when the highlight's values were left out of the tilt (the
  * theory's 1 were the highlight's whole tilt unexplained) */
-#define GRAIN_KAPPA 0.5
+#define GRAIN_KAPPA 0.45
 #define GRAIN_KAPPA_SD 0.3
 /* ... and on JPEG frames (never refitted) κ² grows by GRAIN_KAPPA_JPEG_GAIN per unit of the
  * luma table's scale beyond GRAIN_KAPPA_JPEG_ONSET (jpeg_error.luma_scale: 0.1 at IJG quality

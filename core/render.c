@@ -32,7 +32,7 @@
 #define LOBE_LUT_MAX 16384
 #define MAX_BLEMISHES 4096
 #define MAX_BLUR_LAYERS 32
-#define AA_GRID 4           /* silhouette supersampling: AA_GRID × AA_GRID rays */
+#define EDGE_BISECTIONS 12  /* the outline's crossing of a pixel to 1/4096 of its diagonal */
 #define MC_NL 19            /* Monte Carlo blur LUT: θ_l 0..90° (5°) */
 #define MC_NV 46            /* θ_v 0..90° (2°) */
 #define MC_NP 25            /* φ 0..180° (7.5°) */
@@ -1810,9 +1810,114 @@ static inline int ray_pinhole(const struct render_context *ctx, float fx, float 
 	return 1;
 }
 
-/* Any shape, any camera: one ray per pixel inside the shape's inner bound; AA_GRID² coverage
- * rays in the band where the pixel may straddle the outline (shaded once, at the centre ray's
- * hit or else the first covering ray's). The camera is chosen once per frame (template by
+/* The share of the unit pixel square on the inner side of a straight edge through its centre
+ * offset s along the edge's outward unit normal (nx, ny) (the centre inside for s > 0): 0
+ * below −(a + b)/2 and 1 above, a = |nx|, b = |ny|, between them the area of a corner's
+ * triangle, t² / (2ab) at t = s + (a + b)/2 from the corner, then a strip growing 1 / max(a, b)
+ * per unit of t. Continuous in s and the normal. */
+static float square_inside(float s, float nx, float ny)
+{
+	float a = fabsf(nx), b = fabsf(ny), lo = a < b ? a : b, hi = a < b ? b : a;
+	float t = s + 0.5f * (a + b);
+
+	if (t <= 0)
+		return 0;
+	if (t >= a + b)
+		return 1;
+	if (lo < 1e-6f)
+		return minf(maxf(s + 0.5f, 0), 1);
+	if (t <= lo)
+		return t * t / (2 * a * b);
+	if (t <= hi)
+		return (t - 0.5f * lo) / hi;
+	return 1 - (a + b - t) * (a + b - t) / (2 * a * b);
+}
+
+static inline int ray_at(const struct render_context *ctx, int pinhole, float fx, float fy,
+			 float q[3], float d[3])
+{
+	return pinhole ? ray_pinhole(ctx, fx, fy, q, d) : ray_ortho(ctx, fx, fy, q, d);
+}
+
+static inline int covered_at(const struct render_context *ctx, int pinhole, float fx, float fy)
+{
+	float q[3], d[3];
+
+	return ray_at(ctx, pinhole, fx, fy, q, d) && render_geometry_covers(&ctx->geom, q, d);
+}
+
+/* The coverage of pixel (x, y) in the band where the outline may cross it, *have whether the
+ * centre ray hit (then *hit and v are its). Where the pixel's four corners and centre agree the
+ * outline does not cross it (a convex outline's sagitta over a pixel is 1/(8R) px at a radius
+ * of R px): 0 or 1. Else the outline is found between a covered and an uncovered one of those
+ * points by EDGE_BISECTIONS bisections, its normal there is the surface's seen across the view
+ * (the plane through the eye tangent to the surface at the silhouette has the normal N, so the
+ * outline's image normal is (N·right, −N·up) in pixels), and the coverage is the pixel's
+ * share inside that straight edge (square_inside): continuous as the outline moves, which a
+ * count of covered sub-rays is not (steps of 1/16 that an outline search sees as χ² steps).
+ * An uncovered centre takes the shading of the inner end of the bisection. */
+static float edge_coverage(const struct render_context *ctx, int x, int y, int pinhole,
+			   int *have, struct render_hit *hit, float v[3])
+{
+	const float corner[4][2] = { { 0, 0 }, { 1, 0 }, { 0, 1 }, { 1, 1 } };
+	float in[2] = { x + 0.5f, y + 0.5f }, out[2] = { x + 0.5f, y + 0.5f }, q[3], d[3];
+	float nx, ny, nl, s, right[3] = { 1, 0, 0 }, up[3] = { 0, 1, 0 };
+	int ncov = 0, pick = -1;
+	struct render_hit h;
+
+	for (int c = 0; c < 4; c++) {
+		int k = covered_at(ctx, pinhole, x + corner[c][0], y + corner[c][1]);
+
+		ncov += k;
+		if (k != *have && pick < 0)
+			pick = c;
+	}
+	if (pick < 0)
+		return (float)*have;
+	if (*have) {
+		out[0] = x + corner[pick][0];
+		out[1] = y + corner[pick][1];
+	} else {
+		in[0] = x + corner[pick][0];
+		in[1] = y + corner[pick][1];
+	}
+	for (int it = 0; it < EDGE_BISECTIONS; it++) {
+		float m[2] = { 0.5f * (in[0] + out[0]), 0.5f * (in[1] + out[1]) };
+		int k = covered_at(ctx, pinhole, m[0], m[1]);
+
+		in[0] = k ? m[0] : in[0];
+		in[1] = k ? m[1] : in[1];
+		out[0] = k ? out[0] : m[0];
+		out[1] = k ? out[1] : m[1];
+	}
+	if (!ray_at(ctx, pinhole, in[0], in[1], q, d) || !render_geometry_hit(&ctx->geom, q, d, &h))
+		return (float)ncov / 4; /* the bracketing disagrees: not seen, the corners' share */
+	if (!*have) {
+		*have = 1;
+		*hit = h;
+		for (int k = 0; k < 3; k++)
+			v[k] = -d[k];
+	}
+	if (pinhole)
+		for (int k = 0; k < 3; k++) {
+			right[k] = ctx->cam_right[k];
+			up[k] = ctx->cam_up[k];
+		}
+	nx = h.normal[0] * right[0] + h.normal[1] * right[1] + h.normal[2] * right[2];
+	ny = -(h.normal[0] * up[0] + h.normal[1] * up[1] + h.normal[2] * up[2]);
+	nl = sqrtf(nx * nx + ny * ny);
+	if (!(nl > 1e-6f))
+		return (float)ncov / 4;
+	nx /= nl;
+	ny /= nl;
+	s = (0.5f * (in[0] + out[0]) - (x + 0.5f)) * nx + (0.5f * (in[1] + out[1]) - (y + 0.5f)) * ny;
+	return square_inside(s, nx, ny);
+}
+
+
+/* Any shape, any camera: one ray per pixel inside the shape's inner bound; in the band where
+ * the pixel may straddle the outline its coverage by edge_coverage (shaded once, at the centre
+ * ray's hit or else at the inner end of the outline's bisection). The camera is chosen once per frame (template by
  * inlining). Covered pixels are gathered into blocks and shaded together. */
 static inline void row_generic(const struct render_context *ctx, const struct frame *f, int y,
 			       int pinhole)
@@ -1844,49 +1949,10 @@ static inline void row_generic(const struct render_context *ctx, const struct fr
 			for (int k = 0; k < 3; k++)
 				v[k] = -d[k];
 		}
-		if (b2 < lo2 || ctx->hard_edge) {
+		if (b2 < lo2 || ctx->hard_edge)
 			cov = have ? 1 : 0;
-		} else {
-			int n = 0, corners = 0;
-
-			/* the four outer rays of the grid first: when they and the centre ray agree,
-			 * the smooth outline does not cross the pixel */
-			for (int c = 0; c < 4; c++) {
-				float fx = x + ((c & 1) * (AA_GRID - 1) + 0.5f) / AA_GRID;
-				float fy = y + ((c >> 1) * (AA_GRID - 1) + 0.5f) / AA_GRID, qs[3], ds[3];
-				int in = pinhole ? ray_pinhole(ctx, fx, fy, qs, ds) :
-						   ray_ortho(ctx, fx, fy, qs, ds);
-
-				corners += in && render_geometry_covers(g, qs, ds);
-			}
-			if (corners == 4 * have) {
-				cov = (float)have;
-				goto done;
-			}
-			for (int sy = 0; sy < AA_GRID; sy++)
-				for (int sx = 0; sx < AA_GRID; sx++) {
-					float fx = x + (sx + 0.5f) / AA_GRID;
-					float fy = y + (sy + 0.5f) / AA_GRID, qs[3], ds[3];
-					int in;
-
-					in = pinhole ? ray_pinhole(ctx, fx, fy, qs, ds) :
-						       ray_ortho(ctx, fx, fy, qs, ds);
-					if (!in)
-						continue;
-					if (!have) {
-						if (!render_geometry_hit(g, qs, ds, &hit))
-							continue;
-						have = 1;
-						for (int k = 0; k < 3; k++)
-							v[k] = -ds[k];
-					} else if (!render_geometry_covers(g, qs, ds)) {
-						continue;
-					}
-					n++;
-				}
-			cov = (float)n / (AA_GRID * AA_GRID);
-		}
-done:
+		else
+			cov = edge_coverage(ctx, x, y, pinhole, &have, &hit, v);
 		if (!(have && cov > 0)) {
 			store_zero(f, (size_t)y * w + x, cov);
 			continue;
@@ -1977,42 +2043,10 @@ static int sample_pixel(const struct render_context *ctx, int x, int y, struct r
 		for (int k = 0; k < 3; k++)
 			v[k] = -d[k];
 	}
-	if (b2 < lo2 || ctx->hard_edge) {
+	if (b2 < lo2 || ctx->hard_edge)
 		cov = have ? 1 : 0;
-	} else {
-		int cnt = 0, corners = 0;
-
-		for (int c = 0; c < 4; c++) {
-			float fx = x + ((c & 1) * (AA_GRID - 1) + 0.5f) / AA_GRID;
-			float fy = y + ((c >> 1) * (AA_GRID - 1) + 0.5f) / AA_GRID, qs[3], ds[3];
-			int in = ray_pinhole(ctx, fx, fy, qs, ds);
-
-			corners += in && render_geometry_covers(g, qs, ds);
-		}
-		if (corners == 4 * have) {
-			cov = (float)have;
-		} else {
-			for (int sy = 0; sy < AA_GRID; sy++)
-				for (int sx = 0; sx < AA_GRID; sx++) {
-					float fx = x + (sx + 0.5f) / AA_GRID;
-					float fy = y + (sy + 0.5f) / AA_GRID, qs[3], ds[3];
-
-					if (!ray_pinhole(ctx, fx, fy, qs, ds))
-						continue;
-					if (!have) {
-						if (!render_geometry_hit(g, qs, ds, &hit))
-							continue;
-						have = 1;
-						for (int k = 0; k < 3; k++)
-							v[k] = -ds[k];
-					} else if (!render_geometry_covers(g, qs, ds)) {
-						continue;
-					}
-					cnt++;
-				}
-			cov = (float)cnt / (AA_GRID * AA_GRID);
-		}
-	}
+	else
+		cov = edge_coverage(ctx, x, y, 1, &have, &hit, v);
 	if (!(have && cov > 0))
 		return 0;
 	s->x = x;

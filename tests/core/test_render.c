@@ -559,6 +559,73 @@ static void test_alpha_coverage(void **state)
 	render_output_free(&o);
 }
 
+/* The area of the pixel [x0, x0 + 1] × [y0, y0 + 1] inside the circle of radius r about (cx,
+ * cy): the clipped chord integrated over x by the midpoint rule (4000 steps). */
+static double square_in_circle(double x0, double y0, double cx, double cy, double r)
+{
+	double area = 0;
+
+	for (int i = 0; i < 4000; i++) {
+		double x = x0 + (i + 0.5) / 4000, h = r * r - (x - cx) * (x - cx), lo, hi;
+
+		if (h <= 0)
+			continue;
+		h = sqrt(h);
+		lo = fmax(y0, cy - h);
+		hi = fmin(y0 + 1, cy + h);
+		area += hi > lo ? (hi - lo) / 4000 : 0;
+	}
+	return area;
+}
+
+/* The outline's coverage where the shape is not drawn by the sphere's closed form (a drop of
+ * ratio 1 and no taper: the sphere by the root search and edge_coverage): each pixel's alpha is
+ * the share of the pixel inside the circle to 0.4/R at a radius of R px (a straight edge's
+ * area: the arc's sagitta over a pixel's diagonal is 2/(8R), the area it leaves about 2/3 of
+ * that times √2), wherever the centre sits within a pixel, so it moves continuously with the
+ * pearl (a count of 4 × 4 covered sub-rays moves in steps of 1/16, and is 1/32 off on
+ * average). */
+static void test_outline_coverage_exact(void **state)
+{
+	(void)state;
+	const int n = 128;
+	const double offsets[4][2] = { { 0, 0 }, { 0.013, 0 }, { 0.25, 0.17 }, { 0.4711, -0.31 } };
+	double r_px = 0.4 * n, worst = 0;
+
+	for (int k = 0; k < 4; k++) {
+		struct render_scene s;
+		struct render_output o;
+		double mm_per_px, cx, cy, sum = 0;
+
+		plain_scene(&s, n, 20, 40);
+		s.pearl.shape = RENDER_SHAPE_DROP;
+		s.pearl.axis_ratio = 1;
+		s.pearl.taper = 0;
+		mm_per_px = s.pearl.diameter_mm / 2 / r_px;
+		s.pearl.position_mm[0] = offsets[k][0] * mm_per_px;
+		s.pearl.position_mm[1] = -offsets[k][1] * mm_per_px;
+		cx = n / 2.0 + offsets[k][0];
+		cy = n / 2.0 + offsets[k][1];
+		render_scene_out(&s, &o);
+		for (int y = 0; y < n; y++)
+			for (int x = 0; x < n; x++) {
+				double a = image_at(&o.composite, x, y)[3];
+				double e = square_in_circle(x, y, cx, cy, r_px);
+
+				sum += a;
+				worst = fmax(worst, fabs(a - e));
+				if (!(fabs(a - e) <= 0.4 / r_px))
+					fail_msg("offset %d: pixel (%d, %d) alpha %.4f, the circle's %.4f",
+						 k, x, y, a, e);
+			}
+		/* the scale assumed: the disc's area */
+		assert_double_equal(sum, M_PI * r_px * r_px, 0.002 * M_PI * r_px * r_px);
+		render_output_free(&o);
+	}
+	print_message("# outline coverage: alpha within %.4f of the pixel's share of the disc\n",
+		      worst);
+}
+
 static void test_prepare_rejects(void **state)
 {
 	(void)state;
@@ -1467,6 +1534,7 @@ int main(void)
 		cmocka_unit_test(test_seed_determinism),
 		cmocka_unit_test(test_texture_turns_with_pearl),
 		cmocka_unit_test(test_alpha_coverage),
+		cmocka_unit_test(test_outline_coverage_exact),
 		cmocka_unit_test(test_prepare_rejects),
 		cmocka_unit_test(test_spheroid_silhouette_ratio),
 		cmocka_unit_test(test_oval_orientation_turns_silhouette),

@@ -971,12 +971,16 @@ static void test_model_errors(void **state)
 	}
 }
 
-/* The roughness searches from a fitted state by Levenberg–Marquardt (roughness_gauss_newton)
- * and by BOBYQA (the default) find the same optimum: ln m within a third of its standard error of each other
- * (the model's error left out of it), and Levenberg–Marquardt's misfit no worse than
- * BOBYQA's by more than 1 %, on a smooth pearl (plain least squares after the first search)
- * and a grainy one (Huber's weights through the tilt steps). */
-static void test_roughness_search_agrees(void **state)
+/* The roughness searches from a fitted state by Levenberg–Marquardt (roughness_gauss_newton,
+ * the default) and by BOBYQA, on a smooth pearl (plain least squares after the first search)
+ * and a grainy one (Huber's weights through the tilt steps): Levenberg–Marquardt's ln m
+ * within 3 of its standard errors of the truth (the model's error left out of them; κ's spread
+ * in them on the grainy one), and its misfit no worse than BOBYQA's by more than 1 %. The two
+ * are not held to each other: BOBYQA stops where one step gains less than its ftol (0.5 in
+ * χ²), and on the smooth sphere, with the outline's coverage exact, that was 7 of the
+ * curvature's standard errors short in ln m (m 0.10928 against LM's 0.10897 and the truth's
+ * 0.10890; its body brightness still rising 1 % a step). */
+static void test_roughness_search_against_truth(void **state)
 {
 	const double grains[2] = { 0.0, 0.5 };
 
@@ -986,33 +990,33 @@ static void test_roughness_search_agrees(void **state)
 		struct nacre_tables tab;
 		struct pearl_fit_options o_lm, o_bq;
 		struct pearl_fit_result r_lm, r_bq;
-		double d, sd;
+		double e, sd;
 
 		pearl_truth(30 + k, 0.6, grains[k], 0, &t, &tab);
-		pearl_fit_options_default(&o_bq);
-		o_bq.ln_roughness_model_sd = 0;
-		assert_false(o_bq.roughness_gauss_newton);
-		o_lm = o_bq;
-		o_lm.roughness_gauss_newton = true;
+		pearl_fit_options_default(&o_lm);
+		o_lm.ln_roughness_model_sd = 0;
+		assert_true(o_lm.roughness_gauss_newton);
+		o_bq = o_lm;
+		o_bq.roughness_gauss_newton = false;
 		fit_truth_options(&t, &tab, NULL, NULL, NONE, 50 + k, false, &o_lm, &r_lm);
 		fit_truth_options(&t, &tab, NULL, NULL, NONE, 50 + k, false, &o_bq, &r_bq);
 		assert_int_equal(r_lm.status, FIT_OK);
 		assert_int_equal(r_bq.status, FIT_OK);
-		d = log(r_lm.param[FIT_ROUGHNESS_M].value / r_bq.param[FIT_ROUGHNESS_M].value);
-		sd = r_bq.ln_roughness_stderr;
+		e = log(r_lm.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m);
+		sd = r_lm.ln_roughness_stderr;
 		if (getenv("FIT_DEBUG"))
-			fprintf(stderr, "grain %.1f: ln m %+.5f apart, stderr %.5f; reduced chi2 "
-				"%.4f / %.4f; evaluations %d / %d\n", grains[k], d, sd,
+			fprintf(stderr, "grain %.1f: ln m %+.5f off (BOBYQA's %+.5f), stderr %.5f; "
+				"reduced chi2 %.4f / %.4f; evaluations %d / %d\n", grains[k], e,
+				log(r_bq.param[FIT_ROUGHNESS_M].value / t.pearl.roughness_m), sd,
 				r_lm.reduced_chi2, r_bq.reduced_chi2, r_lm.evaluations,
 				r_bq.evaluations);
-		if (!(fabs(d) <= sd / 3))
-			fail_msg("grain %.1f: ln m %+.5f apart, stderr %.5f", grains[k], d, sd);
+		if (!(fabs(e) <= 3 * sd))
+			fail_msg("grain %.1f: ln m %+.5f off, stderr %.5f", grains[k], e, sd);
 		assert_true(r_lm.reduced_chi2 <= 1.01 * r_bq.reduced_chi2);
 		nacre_tables_free(&tab);
 	}
 }
 
-/* No pearl, two pearls, a pearl cut by the edge: the measurement's verdicts. */
 static void test_status_from_the_frames(void **state)
 {
 	struct sim_pearl_truth t, t2;
@@ -2104,7 +2108,7 @@ int main(void)
 		cmocka_unit_test(test_fit_noisy_and_deterministic),
 		cmocka_unit_test(test_stderr_scaling),
 		cmocka_unit_test(test_model_errors),
-		cmocka_unit_test(test_roughness_search_agrees),
+		cmocka_unit_test(test_roughness_search_against_truth),
 		cmocka_unit_test(test_blemish_count),
 		cmocka_unit_test(test_blemish_grain),
 		cmocka_unit_test(test_blemish_light_grain),
