@@ -1861,7 +1861,8 @@ static float edge_coverage(const struct render_context *ctx, int x, int y, int p
 {
 	const float corner[4][2] = { { 0, 0 }, { 1, 0 }, { 0, 1 }, { 1, 1 } };
 	float in[2] = { x + 0.5f, y + 0.5f }, out[2] = { x + 0.5f, y + 0.5f }, q[3], d[3];
-	float nx, ny, nl, s, right[3] = { 1, 0, 0 }, up[3] = { 0, 1, 0 };
+	const float *right = ctx->cam_right, *up = ctx->cam_up; /* the orthographic's: x, y */
+	float nx, ny, nl, s;
 	int ncov = 0, pick = -1;
 	struct render_hit h;
 
@@ -1898,11 +1899,6 @@ static float edge_coverage(const struct render_context *ctx, int x, int y, int p
 		for (int k = 0; k < 3; k++)
 			v[k] = -d[k];
 	}
-	if (pinhole)
-		for (int k = 0; k < 3; k++) {
-			right[k] = ctx->cam_right[k];
-			up[k] = ctx->cam_up[k];
-		}
 	nx = h.normal[0] * right[0] + h.normal[1] * right[1] + h.normal[2] * right[2];
 	ny = -(h.normal[0] * up[0] + h.normal[1] * up[1] + h.normal[2] * up[2]);
 	nl = sqrtf(nx * nx + ny * ny);
@@ -1914,11 +1910,10 @@ static float edge_coverage(const struct render_context *ctx, int x, int y, int p
 	return square_inside(s, nx, ny);
 }
 
-
 /* Any shape, any camera: one ray per pixel inside the shape's inner bound; in the band where
  * the pixel may straddle the outline its coverage by edge_coverage (shaded once, at the centre
- * ray's hit or else at the inner end of the outline's bisection). The camera is chosen once per frame (template by
- * inlining). Covered pixels are gathered into blocks and shaded together. */
+ * ray's hit or else at the inner end of the outline's bisection). The camera is chosen once
+ * per frame (template by inlining). Covered pixels are gathered into blocks and shaded together. */
 static inline void row_generic(const struct render_context *ctx, const struct frame *f, int y,
 			       int pinhole)
 {
@@ -1937,8 +1932,7 @@ static inline void row_generic(const struct render_context *ctx, const struct fr
 		struct render_hit hit;
 		int have = 0, ok;
 
-		ok = pinhole ? ray_pinhole(ctx, x + 0.5f, y + 0.5f, q, d) :
-			       ray_ortho(ctx, x + 0.5f, y + 0.5f, q, d);
+		ok = ray_at(ctx, pinhole, x + 0.5f, y + 0.5f, q, d);
 		b2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
 		if (!ok || b2 >= hi2) {
 			store_zero(f, (size_t)y * w + x, 0);
