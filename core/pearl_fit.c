@@ -341,6 +341,7 @@ void fit_free(struct fit *f)
 	fit_terms_drop(f);
 	fit_free_arrays(f);
 	free(f->smp);
+	render_colour_cache_free(f->colours);
 	memset(f, 0, sizeof(*f));
 }
 
@@ -417,6 +418,7 @@ void fit_scene(const struct fit *f, const struct geom *g, unsigned mask,
 	s->blur.strength = 1;
 	s->mask = mask;
 	s->flags = RENDER_FLAG_MEAN_TEXTURE;
+	s->colour_cache = f->colours;
 }
 
 /* ---- set-up: frames, window, background ------------------------------------------------- */
@@ -718,6 +720,8 @@ int fit_setup(struct fit *f, const struct pearl_fit_input *in, struct geom *g0)
 	double dist, mm_per_px, cpx[2], depth, r_r, half, c[2], r_out, reach;
 	int err;
 
+	if (!f->colours && render_colour_cache_new(&f->colours))
+		return -ENOMEM;
 	f->camera = rig->camera;
 	f->camera.kind = RENDER_CAMERA_PINHOLE;
 	err = cam_basis_init(&f->camera, &f->cam);

@@ -286,6 +286,9 @@ struct fit {
 	 * roughness, blur or body makes its lobes again (render_context_respecular) */
 	struct render_context *spec_ctx;
 	int spec_entry;
+	/* the LEDs' colours under the bank's tables, for every context the fit prepares
+	 * (fit_scene; render.h's render_colour_cache) */
+	struct render_colour_cache *colours;
 	/* the state the specular images (chl, cb, phl, pb) were rendered at: ln m, growth, the
 	 * body tint and the entry; spec_ok while the samples are those they were made of
 	 * (cleared with the terms) and no other render wrote them */

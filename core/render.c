@@ -21,12 +21,13 @@
 
 #include "colour.h"
 #include "film.h"
+#include "render_colours.h"
 #include "render_geometry.h"
 #include "render_noise.h"
 #include "rng.h"
 #include "subsurface_mc.h"
 
-#define COS_LUT_N 256     /* entries uniform in cos θ on [0, 1], linear interpolation */
+#define COS_LUT_N RENDER_COS_LUT_N /* entries uniform in cos θ on [0, 1] (render_colours.h) */
 #define LOBE_STEPS_PER_M 24 /* lobe table samples per narrowest width m, in tan δ */
 #define LOBE_SPAN_M 6.0   /* the lobe table ends at tan δ = 6 m_widest: D < 1e-15 D(0) */
 #define LOBE_LUT_MAX 16384
@@ -1027,51 +1028,37 @@ static int validate(const struct render_scene *s)
 	return 0;
 }
 
-/* Resample a per-angle RGB table (rows at 0..90° uniformly) onto the uniform cos θ LUT,
- * scaled by w and added to lut; negative (out-of-gamut) channels are clamped to 0. */
-static void resample_to_cos(const double *rgb, int angle_count, double w, float (*lut)[3])
+/* lut[j] += w × values[j] (render_colours.h's resampled, clamped tables). */
+static void add_to_lut(const double (*values)[3], double w, float (*lut)[3])
 {
-	for (int j = 0; j < COS_LUT_N; j++) {
-		double c = (double)j / (COS_LUT_N - 1);
-		double pos = acos(c) * (180.0 / M_PI) / 90.0 * (angle_count - 1);
-		int a = (int)pos;
-		double f;
-
-		if (a > angle_count - 2)
-			a = angle_count - 2;
-		if (a < 0)
-			a = 0;
-		f = pos - a;
-		for (int k = 0; k < 3; k++) {
-			double x = rgb[3 * a + k] + f * (rgb[3 * (a + 1) + k] - rgb[3 * a + k]);
-
-			lut[j][k] += (float)(w * (x > 0 ? x : 0));
-		}
-	}
+	for (int j = 0; j < COS_LUT_N; j++)
+		for (int k = 0; k < 3; k++)
+			lut[j][k] += (float)(w * values[j][k]);
 }
 
-/* Reduce light k's tables to linear sRGB and fill its LUTs. */
-static int prepare_light(struct render_context *ctx, int k, double *xyz, double *rgb,
-			 double *ones)
+/* Light k's direction, power and colours (its LUTs), the colours from the scene's cache
+ * when it has one (else computed into scratch). */
+static int prepare_light(struct render_context *ctx, int k, struct render_light_colours *scratch)
 {
 	const struct render_light *light = &ctx->scene.lights[k];
 	const struct nacre_tables *t = ctx->scene.pearl.tables;
-	int n = t->spec.angle_count;
-	struct colour_weights cw;
-	double white_xyz[3], white[3], el = light->el_deg * M_PI / 180.0;
-	double az = light->az_deg * M_PI / 180.0, lc[3], body_power = light->power;
-	int err = colour_weights_init(&cw, &t->spec.grid, &light->spectrum);
+	const struct render_light_colours *lc;
+	double el = light->el_deg * M_PI / 180.0;
+	double az = light->az_deg * M_PI / 180.0, lc_dir[3], body_power = light->power;
+	int err = render_light_colours_get(ctx->scene.colour_cache, &light->spectrum, t,
+					   (ctx->scene.flags & RENDER_FLAG_UNTINTED_HIGHLIGHT) != 0,
+					   scratch, &lc);
 
 	if (err)
 		return err;
 	ctx->light_kind[k] = light->kind;
-	lc[0] = sin(el) * cos(az);
-	lc[1] = sin(el) * sin(az);
-	lc[2] = cos(el);
+	lc_dir[0] = sin(el) * cos(az);
+	lc_dir[1] = sin(el) * sin(az);
+	lc_dir[2] = cos(el);
 	/* camera frame → world: the identity for the orthographic camera */
 	for (int c = 0; c < 3; c++)
-		ctx->l[k][c] = (float)(lc[0] * ctx->cam_right[c] + lc[1] * ctx->cam_up[c] +
-				       lc[2] * ctx->cam_back[c]);
+		ctx->l[k][c] = (float)(lc_dir[0] * ctx->cam_right[c] + lc_dir[1] * ctx->cam_up[c] +
+				       lc_dir[2] * ctx->cam_back[c]);
 	if (light->kind == RENDER_LIGHT_DISC) {
 		double d2 = 0;
 
@@ -1086,31 +1073,13 @@ static int prepare_light(struct render_context *ctx, int k, double *xyz, double 
 		body_power = light->power / d2;
 	}
 	ctx->power[k] = (float)light->power;
-	colour_spectrum_to_xyz(&cw, ones, white_xyz);
-	colour_xyz_to_srgb_linear(white_xyz, white);
 	for (int c = 0; c < 3; c++)
-		ctx->prgb[k][c] = (float)(light->power * (white[c] > 0 ? white[c] : 0));
-
-	nacre_table_to_xyz(t, t->body, &cw, xyz);
-	for (int a = 0; a < n; a++)
-		colour_xyz_to_srgb_linear(xyz + 3 * a, rgb + 3 * a);
-	resample_to_cos(rgb, n, body_power * ctx->scene.pearl.interference_strength / M_PI,
-			ctx->body);
-	resample_to_cos(rgb, n, body_power * ctx->scene.pearl.interference_strength / M_PI,
-			(float (*)[3])(ctx->body_light + (size_t)k * COS_LUT_N * 3));
-
-	nacre_table_to_xyz(t, t->highlight, &cw, xyz);
-	for (int a = 0; a < n; a++) {
-		if (ctx->scene.flags & RENDER_FLAG_UNTINTED_HIGHLIGHT) {
-			/* the tint's luminance in the light's white: energy kept, hue dropped */
-			for (int c = 0; c < 3; c++)
-				rgb[3 * a + c] = xyz[3 * a + 1] * (white[c] > 0 ? white[c] : 0);
-			continue;
-		}
-		colour_xyz_to_srgb_linear(xyz + 3 * a, rgb + 3 * a);
-	}
-	resample_to_cos(rgb, n, 1.0, (float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3));
-	colour_weights_free(&cw);
+		ctx->prgb[k][c] = (float)(light->power * (lc->white[c] > 0 ? lc->white[c] : 0));
+	add_to_lut(lc->body, body_power * ctx->scene.pearl.interference_strength / M_PI,
+		   ctx->body);
+	add_to_lut(lc->body, body_power * ctx->scene.pearl.interference_strength / M_PI,
+		   (float (*)[3])(ctx->body_light + (size_t)k * COS_LUT_N * 3));
+	add_to_lut(lc->highlight, 1.0, (float (*)[3])(ctx->hl_tint + (size_t)k * COS_LUT_N * 3));
 	return 0;
 }
 
@@ -1485,9 +1454,9 @@ static int prepare_camera(struct render_context *ctx)
 int render_prepare(const struct render_scene *scene, struct render_context **out)
 {
 	struct render_context *ctx;
-	const struct nacre_tables *t;
-	double *xyz = NULL, *rgb = NULL, *ones = NULL, d;
-	int err = validate(scene), n;
+	struct render_light_colours *scratch = NULL;
+	double d;
+	int err = validate(scene);
 
 	*out = NULL;
 	if (err)
@@ -1497,8 +1466,6 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 		return -ENOMEM;
 	ctx->scene = *scene;
 	ctx->mask = scene->mask;
-	t = scene->pearl.tables;
-	n = t->spec.angle_count;
 	d = scene->pearl.diameter_mm;
 	render_geometry_init(&ctx->geom, &scene->pearl);
 	err = prepare_camera(ctx);
@@ -1516,17 +1483,15 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 			      sizeof(float));
 	ctx->body_light = calloc((size_t)(scene->light_count ? scene->light_count : 1) *
 				 COS_LUT_N * 3, sizeof(float));
-	xyz = malloc(sizeof(double) * 3 * n);
-	rgb = malloc(sizeof(double) * 3 * n);
-	ones = malloc(sizeof(double) * t->spec.grid.count);
-	if (!ctx->hl_tint || !ctx->blemish || !ctx->body_light || !xyz || !rgb || !ones) {
+	if (!scene->colour_cache && scene->light_count > 0)
+		scratch = malloc(sizeof(*scratch));
+	if (!ctx->hl_tint || !ctx->blemish || !ctx->body_light ||
+	    (!scene->colour_cache && scene->light_count > 0 && !scratch)) {
 		err = -ENOMEM;
 		goto fail;
 	}
-	for (int i = 0; i < t->spec.grid.count; i++)
-		ones[i] = 1.0;
 	for (int k = 0; k < scene->light_count; k++) {
-		err = prepare_light(ctx, k, xyz, rgb, ones);
+		err = prepare_light(ctx, k, scratch);
 		if (err)
 			goto fail;
 	}
@@ -1561,15 +1526,11 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 	ctx->hl_strength = (float)scene->pearl.highlight_strength;
 	ctx->mirror_strength = (float)scene->pearl.mirror_strength;
 	prepare_texture(ctx);
-	free(xyz);
-	free(rgb);
-	free(ones);
+	free(scratch);
 	*out = ctx;
 	return 0;
 fail:
-	free(xyz);
-	free(rgb);
-	free(ones);
+	free(scratch);
 	render_context_free(ctx);
 	return err;
 }

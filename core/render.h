@@ -192,7 +192,19 @@ struct render_scene {
 	struct render_blur blur;
 	unsigned mask; /* RENDER_MASK bits to compute */
 	unsigned flags; /* RENDER_FLAG_* (0 by default) */
+	struct render_colour_cache *colour_cache; /* NULL by default: below */
 };
+
+/* The lights' colours under the nacre tables — each light's colour weights and both tables
+ * reduced to linear sRGB, the costliest part of render_prepare and independent of the
+ * geometry, roughness and strengths — kept for the next contexts of the same lights and
+ * tables (the fitter's, which prepares thousands of contexts a pearl). A scene's
+ * colour_cache is read and filled by render_prepare, with the same results as without it.
+ * A cache is one thread's at a time, and holds while the tables it has seen are neither
+ * changed nor freed. */
+struct render_colour_cache;
+int render_colour_cache_new(struct render_colour_cache **cache); /* 0 or -ENOMEM */
+void render_colour_cache_free(struct render_colour_cache *cache);
 
 /* A hard silhouette: coverage 1 where the pixel centre's ray hits the pearl, else 0 (no
  * analytic coverage, no supersampling of the outline). */

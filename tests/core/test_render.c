@@ -1059,6 +1059,17 @@ static void test_environment_image(void **state)
 
 /* Dense spots (the z-sorted band search), grain, a disc light, every shape path: the same bytes
  * on one thread and on every thread. */
+/* A disc light of radius 2 mm at (30, 0, 30) mm, power 1000, otherwise base. */
+static void disc_light_like(struct render_light *l, const struct render_light *base)
+{
+	*l = *base;
+	l->kind = RENDER_LIGHT_DISC;
+	l->position_mm[0] = 30;
+	l->position_mm[2] = 30;
+	l->radius_mm = 2;
+	l->power = 1000;
+}
+
 static void test_threads_same_bytes(void **state)
 {
 	(void)state;
@@ -1080,12 +1091,7 @@ static void test_threads_same_bytes(void **state)
 		s.pearl.blemish_density_per_mm2 = 8;
 		s.pearl.grain_strength = 0.3;
 		s.light_count = 2;
-		s.lights[1] = s.lights[0];
-		s.lights[1].kind = RENDER_LIGHT_DISC;
-		s.lights[1].position_mm[0] = 30;
-		s.lights[1].position_mm[2] = 30;
-		s.lights[1].radius_mm = 2;
-		s.lights[1].power = 1000;
+		disc_light_like(&s.lights[1], &s.lights[0]);
 		omp_set_num_threads(1);
 		render_scene_out(&s, &a);
 		omp_set_num_threads(threads > 1 ? threads : 2);
@@ -1521,6 +1527,71 @@ static void test_sphere_spot_coverage_unchanged(void **state)
 	assert_true(seen_mid >= 2);
 }
 
+/* The lights' colour cache changes no byte: renders with one (filled, then read, across two
+ * nacre tables, the untinted highlight, a disc light and more lights' spectra than it has
+ * slots, so some are replaced and made again) equal those without. */
+static void expect_cache_same_bytes(const struct render_scene *s, struct render_colour_cache *c)
+{
+	struct render_scene sc = *s;
+	struct render_output a, b;
+	size_t n = (size_t)s->camera.width * s->camera.height;
+
+	sc.colour_cache = NULL;
+	render_scene_out(&sc, &a);
+	sc.colour_cache = c;
+	render_scene_out(&sc, &b);
+	for (int j = 0; j < RENDER_COMPONENT_COUNT; j++)
+		assert_memory_equal(a.component[j].pixels, b.component[j].pixels,
+				    sizeof(float) * 3 * n);
+	assert_memory_equal(a.composite.pixels, b.composite.pixels, sizeof(float) * 4 * n);
+	render_output_free(&a);
+	render_output_free(&b);
+}
+
+static void test_colour_cache_same_bytes(void **state)
+{
+	struct nacre_tables thin;
+	struct nacre n;
+	struct nacre_table_spec spec;
+	struct render_colour_cache *cache;
+	struct render_scene s;
+
+	(void)state;
+	nacre_default(&n);
+	n.periods = 30;
+	n.aragonite_nm *= 0.8;
+	nacre_table_spec_default(&spec);
+	spec.angle_count = 31;
+	spec.samples = 4;
+	assert_int_equal(nacre_tables_build(&n, &spec, &thin), 0);
+	assert_int_equal(render_colour_cache_new(&cache), 0);
+	plain_scene(&s, 24, 30, 30);
+	s.light_count = 3;
+	s.lights[1] = s.lights[0];
+	s.lights[1].az_deg = 200;
+	s.lights[1].spectrum.kind = ILLUMINANT_A;
+	disc_light_like(&s.lights[2], &s.lights[0]);
+	s.lights[2].spectrum = illuminant_narrowband(520, 30);
+	for (int round = 0; round < 2; round++) {
+		s.pearl.tables = &tables;
+		expect_cache_same_bytes(&s, cache);
+		s.pearl.tables = &thin;
+		expect_cache_same_bytes(&s, cache);
+		s.flags = RENDER_FLAG_UNTINTED_HIGHLIGHT;
+		expect_cache_same_bytes(&s, cache);
+		s.flags = 0;
+	}
+	/* more spectra than slots, one light each, then the first again (replaced by then) */
+	s.light_count = 1;
+	s.pearl.tables = &tables;
+	for (int k = 0; k <= 40; k++) {
+		s.lights[0].spectrum = illuminant_narrowband(400 + 7 * (k % 40), 25);
+		expect_cache_same_bytes(&s, cache);
+	}
+	render_colour_cache_free(cache);
+	nacre_tables_free(&thin);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -1551,6 +1622,7 @@ int main(void)
 		cmocka_unit_test(test_hard_edge_and_untinted_highlight),
 		cmocka_unit_test(test_spot_direction_spheroids),
 		cmocka_unit_test(test_sphere_spot_coverage_unchanged),
+		cmocka_unit_test(test_colour_cache_same_bytes),
 	};
 
 	return cmocka_run_group_tests(tests, setup_tables, teardown_tables);
