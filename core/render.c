@@ -34,6 +34,7 @@
 #define MAX_BLEMISHES 4096
 #define MAX_BLUR_LAYERS 32
 #define EDGE_BISECTIONS 12  /* the outline's crossing of a pixel to 1/4096 of its diagonal */
+#define EDGE_BISECTION_END (1.0 / 8192) /* the closed form's bracket, as the bisection's */
 #define MC_NL 19            /* Monte Carlo blur LUT: θ_l 0..90° (5°) */
 #define MC_NV 46            /* θ_v 0..90° (2°) */
 #define MC_NP 25            /* φ 0..180° (7.5°) */
@@ -1807,24 +1808,69 @@ static inline int covered_at(const struct render_context *ctx, int pinhole, floa
 	return ray_at(ctx, pinhole, fx, fy, q, d) && render_geometry_covers(&ctx->geom, q, d);
 }
 
+/* The pinhole's ray direction at pixel point (fx, fy), not normalised (ray_pinhole's). */
+static void pinhole_direction(const struct render_context *ctx, float fx, float fy, double d[3])
+{
+	float xs = (fx - ctx->pp_px[0]) * ctx->pitch_mm;
+	float ys = (ctx->pp_px[1] - fy) * ctx->pitch_mm;
+
+	for (int k = 0; k < 3; k++)
+		d[k] = xs * ctx->cam_right[k] + ys * ctx->cam_up[k] - ctx->focal_mm * ctx->cam_back[k];
+}
+
+/* Where the outline crosses the segment of pixel points from in (covered) to out (not), as a
+ * share t of it: in closed form for the spheroids (render_geometry_outline_crossing; the
+ * pinhole's rays share the eye and their direction is linear in the pixel point, the
+ * orthographic's share the direction and their point is linear). 1 and *t, or 0. */
+static int outline_crossing(const struct render_context *ctx, int pinhole, const float in[2],
+			    const float out[2], double *t)
+{
+	double o0[3], o1[3] = { 0, 0, 0 }, d0[3], d1[3] = { 0, 0, 0 };
+
+	if (pinhole) {
+		double e[3];
+
+		for (int k = 0; k < 3; k++)
+			o0[k] = ctx->cam_w[k];
+		pinhole_direction(ctx, in[0], in[1], d0);
+		pinhole_direction(ctx, out[0], out[1], e);
+		for (int k = 0; k < 3; k++)
+			d1[k] = e[k] - d0[k];
+	} else {
+		float q0[3], q1[3], d[3];
+
+		ray_ortho(ctx, in[0], in[1], q0, d);
+		ray_ortho(ctx, out[0], out[1], q1, d);
+		for (int k = 0; k < 3; k++) {
+			o0[k] = q0[k];
+			o1[k] = (double)q1[k] - q0[k];
+			d0[k] = d[k];
+		}
+	}
+	return render_geometry_outline_crossing(&ctx->geom, o0, o1, d0, d1, t);
+}
+
 /* The coverage of pixel (x, y) in the band where the outline may cross it, *have whether the
  * centre ray hit (then *hit and v are its). Where the pixel's four corners and centre agree the
  * outline does not cross it (a convex outline's sagitta over a pixel is 1/(8R) px at a radius
  * of R px): 0 or 1. Else the outline is found between a covered and an uncovered one of those
- * points by EDGE_BISECTIONS bisections, its normal there is the surface's seen across the view
- * (the plane through the eye tangent to the surface at the silhouette has the normal N, so the
- * outline's image normal is (N·right, −N·up) in pixels), and the coverage is the pixel's
- * share inside that straight edge (square_inside): continuous as the outline moves, which a
- * count of covered sub-rays is not (steps of 1/16 that an outline search sees as χ² steps).
- * An uncovered centre takes the shading of the inner end of the bisection. */
+ * points (in closed form on a spheroid, outline_crossing, else by EDGE_BISECTIONS bisections),
+ * its normal there is the surface's seen across the view (the plane through the eye tangent
+ * to the surface at the silhouette has the normal N, so the outline's image normal is
+ * (N·right, −N·up) in pixels), and the coverage is the pixel's share inside that straight
+ * edge (square_inside): continuous as the outline moves, which a count of covered sub-rays is
+ * not (steps of 1/16 that an outline search sees as χ² steps). An uncovered centre takes the
+ * shading of the inner end of the bracket, the bisection's last or EDGE_BISECTION_END of the
+ * segment inside the closed form's crossing. */
 static float edge_coverage(const struct render_context *ctx, int x, int y, int pinhole,
 			   int *have, struct render_hit *hit, float v[3])
 {
 	const float corner[4][2] = { { 0, 0 }, { 1, 0 }, { 0, 1 }, { 1, 1 } };
 	float in[2] = { x + 0.5f, y + 0.5f }, out[2] = { x + 0.5f, y + 0.5f }, q[3], d[3];
+	float in0[2], out0[2];
 	const float *right = ctx->cam_right, *up = ctx->cam_up; /* the orthographic's: x, y */
 	float nx, ny, nl, s;
-	int ncov = 0, pick = -1;
+	int ncov = 0, pick = -1, found = 0;
 	struct render_hit h;
 
 	for (int c = 0; c < 4; c++) {
@@ -1843,17 +1889,39 @@ static float edge_coverage(const struct render_context *ctx, int x, int y, int p
 		in[0] = x + corner[pick][0];
 		in[1] = y + corner[pick][1];
 	}
-	for (int it = 0; it < EDGE_BISECTIONS; it++) {
-		float m[2] = { 0.5f * (in[0] + out[0]), 0.5f * (in[1] + out[1]) };
-		int k = covered_at(ctx, pinhole, m[0], m[1]);
+	memcpy(in0, in, sizeof(in0));
+	memcpy(out0, out, sizeof(out0));
+	{
+		double t;
 
-		in[0] = k ? m[0] : in[0];
-		in[1] = k ? m[1] : in[1];
-		out[0] = k ? out[0] : m[0];
-		out[1] = k ? out[1] : m[1];
+		if (outline_crossing(ctx, pinhole, in0, out0, &t)) {
+			float ti = (float)fmax(t - EDGE_BISECTION_END, 0);
+			float to = (float)fmin(t + EDGE_BISECTION_END, 1);
+
+			for (int k = 0; k < 2; k++) {
+				in[k] = in0[k] + ti * (out0[k] - in0[k]);
+				out[k] = in0[k] + to * (out0[k] - in0[k]);
+			}
+			found = ray_at(ctx, pinhole, in[0], in[1], q, d) &&
+				render_geometry_hit(&ctx->geom, q, d, &h);
+		}
 	}
-	if (!ray_at(ctx, pinhole, in[0], in[1], q, d) || !render_geometry_hit(&ctx->geom, q, d, &h))
-		return (float)ncov / 4; /* the bracketing disagrees: not seen, the corners' share */
+	if (!found) {
+		memcpy(in, in0, sizeof(in));
+		memcpy(out, out0, sizeof(out));
+		for (int it = 0; it < EDGE_BISECTIONS; it++) {
+			float m[2] = { 0.5f * (in[0] + out[0]), 0.5f * (in[1] + out[1]) };
+			int k = covered_at(ctx, pinhole, m[0], m[1]);
+
+			in[0] = k ? m[0] : in[0];
+			in[1] = k ? m[1] : in[1];
+			out[0] = k ? out[0] : m[0];
+			out[1] = k ? out[1] : m[1];
+		}
+		if (!ray_at(ctx, pinhole, in[0], in[1], q, d) ||
+		    !render_geometry_hit(&ctx->geom, q, d, &h))
+			return (float)ncov / 4; /* the bracketing disagrees: not seen, the corners' share */
+	}
 	if (!*have) {
 		*have = 1;
 		*hit = h;

@@ -190,6 +190,71 @@ int render_geometry_covers(const struct render_geometry *g, const float q[3], co
 		       &f1);
 }
 
+/* w in the pearl frame scaled to the unit sphere, (x/a, y/a, z/c), in double. */
+static void to_unit_sphere(const struct render_geometry *g, const double w[3], double x[3])
+{
+	for (int k = 0; k < 3; k++)
+		x[k] = g->rot[0][k] * w[0] + g->rot[1][k] * w[1] + g->rot[2][k] * w[2];
+	x[0] /= g->a_mm;
+	x[1] /= g->a_mm;
+	x[2] /= g->c_mm;
+}
+
+static double dot3d(const double a[3], const double b[3])
+{
+	return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+int render_geometry_outline_crossing(const struct render_geometry *g, const double o0[3],
+				     const double o1[3], const double d0[3], const double d1[3],
+				     double *t)
+{
+	double O[3], F[3], D[3], E[3], q2, q1, q0, root[2];
+	int nr = 0;
+
+	if (!is_spheroid(g))
+		return 0;
+	to_unit_sphere(g, o0, O);
+	to_unit_sphere(g, o1, F);
+	to_unit_sphere(g, d0, D);
+	to_unit_sphere(g, d1, E);
+	/* in the unit sphere's frame the discriminant is (O·D)² − |D|² (|O|² − 1) with O and D
+	 * linear in t and one of them constant: t² q2 + 2 t q1 + q0 */
+	if (dot3d(F, F) == 0) {
+		double b0 = dot3d(O, D), b1 = dot3d(O, E), c = dot3d(O, O) - 1;
+
+		q2 = b1 * b1 - c * dot3d(E, E);
+		q1 = b0 * b1 - c * dot3d(D, E);
+		q0 = b0 * b0 - c * dot3d(D, D);
+	} else if (dot3d(E, E) == 0) {
+		double b0 = dot3d(O, D), b1 = dot3d(F, D), a = dot3d(D, D);
+
+		q2 = b1 * b1 - a * dot3d(F, F);
+		q1 = b0 * b1 - a * dot3d(O, F);
+		q0 = b0 * b0 - a * (dot3d(O, O) - 1);
+	} else {
+		return 0;
+	}
+	/* the roots without cancellation (Numerical Recipes §5.6): r = −(q1 + sgn(q1) √Δ) */
+	{
+		double disc = q1 * q1 - q0 * q2, r;
+
+		if (!(disc >= 0))
+			return 0;
+		r = -(q1 + copysign(sqrt(disc), q1));
+		if (q2 != 0)
+			root[nr++] = r / q2;
+		if (r != 0)
+			root[nr++] = q0 / r;
+	}
+	for (int i = 0; i < nr; i++)
+		if (root[i] >= 0 && root[i] <= 1) {
+			*t = root[i];
+			return 1;
+		}
+	return 0;
+}
+
 int render_geometry_hit(const struct render_geometry *g, const float q[3], const float d[3],
 			struct render_hit *hit)
 {

@@ -40,6 +40,15 @@ int render_geometry_hit(const struct render_geometry *g, const float q[3], const
 /* Whether the ray hits (the same bracketing, no refinement): for silhouette coverage. */
 int render_geometry_covers(const struct render_geometry *g, const float q[3], const float d[3]);
 
+/* Where the outline crosses the rays x = o(t) + s D(t), o(t) = o0 + t o1, D(t) = d0 + t d1
+ * (world frame, relative to the centre; D need not be unit; o1 or d1 zero: a pinhole's rays
+ * share the eye, an orthographic camera's their direction), t in [0, 1], for the spheroids:
+ * the root of the line's discriminant with the quadric, (o·A D)² − (D·A D)(o·A o − 1), a
+ * quadratic in t. 1 and *t, or 0 (another shape, or no root in [0, 1]). */
+int render_geometry_outline_crossing(const struct render_geometry *g, const double o0[3],
+				     const double o1[3], const double d0[3], const double d1[3],
+				     double *t);
+
 /* The radial function r(u) in mm at the pearl-frame unit direction u, and ∂r/∂u (u treated as
  * a free 3-vector) in grad. */
 float render_geometry_radius(const struct render_geometry *g, const float u[3], float grad[3]);

@@ -626,6 +626,181 @@ static void test_outline_coverage_exact(void **state)
 		      worst);
 }
 
+/* The outline's crossing in closed form (render_geometry_outline_crossing) against the
+ * tangent's: a sphere's orthographic rays leave it at x = a, a pinhole's at the tangent cone's
+ * half-angle asin(a / L); a leaning spheroid's crossing is where its ray grazes it. */
+static void test_outline_crossing_closed_form(void **state)
+{
+	struct render_pearl p;
+	struct render_geometry g;
+	double t, a = 4, L = 120;
+
+	(void)state;
+	render_scene_default(&(struct render_scene){ 0 });
+	memset(&p, 0, sizeof(p));
+	p.shape = RENDER_SHAPE_SPHERE;
+	p.diameter_mm = 2 * a;
+	p.axis_ratio = 1;
+	render_rotation_axis_angle((double[3]){ 0, 0, 1 }, 0, p.orientation);
+	render_geometry_init(&g, &p);
+	/* orthographic: the ray through (x, 0.5, 0) along −z, x from 3 to 5 */
+	assert_true(render_geometry_outline_crossing(&g, (double[3]){ 3, 0.5, 0 },
+						     (double[3]){ 2, 0, 0 }, (double[3]){ 0, 0, -1 },
+						     (double[3]){ 0, 0, 0 }, &t));
+	assert_double_equal(3 + 2 * t, sqrt(a * a - 0.25), 1e-6);
+	/* pinhole at (0, 0, L): direction (u, 0, −L), u from 0 to 10 */
+	assert_true(render_geometry_outline_crossing(&g, (double[3]){ 0, 0, L },
+						     (double[3]){ 0, 0, 0 }, (double[3]){ 0, 0, -L },
+						     (double[3]){ 10, 0, 0 }, &t));
+	assert_double_equal(10 * t / L, tan(asin(a / L)), 1e-9);
+	/* no crossing within the segment, and shapes it does not take */
+	assert_false(render_geometry_outline_crossing(&g, (double[3]){ 5, 0, 0 },
+						      (double[3]){ 1, 0, 0 }, (double[3]){ 0, 0, -1 },
+						      (double[3]){ 0, 0, 0 }, &t));
+	p.shape = RENDER_SHAPE_DROP;
+	p.taper = 0.2;
+	render_geometry_init(&g, &p);
+	assert_false(render_geometry_outline_crossing(&g, (double[3]){ 3, 0.5, 0 },
+						      (double[3]){ 2, 0, 0 }, (double[3]){ 0, 0, -1 },
+						      (double[3]){ 0, 0, 0 }, &t));
+	/* a prolate spheroid leaning 50°: at the crossing the ray grazes it (hit just inside,
+	 * miss just outside) */
+	p.shape = RENDER_SHAPE_OVAL;
+	p.taper = 0;
+	p.axis_ratio = 1.3;
+	render_rotation_axis_angle((double[3]){ 1, 0.4, 0 }, 50, p.orientation);
+	render_geometry_init(&g, &p);
+	for (int k = 0; k < 4; k++) {
+		double y0 = -3 + 2 * k, x;
+		float q[3], d[3] = { 0, 0, -1 };
+
+		assert_true(render_geometry_outline_crossing(&g, (double[3]){ 0, y0, 0 },
+							     (double[3]){ 7, 0, 0 },
+							     (double[3]){ 0, 0, -1 },
+							     (double[3]){ 0, 0, 0 }, &t));
+		x = 7 * t;
+		q[0] = (float)(x - 1e-3);
+		q[1] = (float)y0;
+		q[2] = 0;
+		assert_true(render_geometry_covers(&g, q, d));
+		q[0] = (float)(x + 1e-3);
+		assert_false(render_geometry_covers(&g, q, d));
+	}
+}
+
+/* The share of pixel (px, py) inside the ellipse X·B X ≤ 1 (mm about the centre (cx, cy) mm,
+ * orthographic pixels of mm_per_px, row 0 at the top, the image h px high, w wide): the
+ * chord's length within the pixel's rows, integrated over 4000 columns. */
+static double pixel_in_ellipse(int px, int py, int w, int h, double mm_per_px, double cx,
+			       double cy, const double B[2][2])
+{
+	const int cols = 4000;
+	double y_lo = (0.5 * h - py - 1) * mm_per_px - cy, y_hi = (0.5 * h - py) * mm_per_px - cy;
+	double sum = 0;
+
+	for (int k = 0; k < cols; k++) {
+		double X = (px + (k + 0.5) / cols - 0.5 * w) * mm_per_px - cx;
+		/* B11 Y² + 2 B01 X Y + B00 X² − 1 ≤ 0 */
+		double qa = B[1][1], qb = B[0][1] * X, qc = B[0][0] * X * X - 1, disc = qb * qb - qa * qc;
+		double lo, hi;
+
+		if (disc <= 0)
+			continue;
+		lo = (-qb - sqrt(disc)) / qa;
+		hi = (-qb + sqrt(disc)) / qa;
+		lo = fmax(lo, y_lo);
+		hi = fmin(hi, y_hi);
+		if (hi > lo)
+			sum += (hi - lo) / mm_per_px;
+	}
+	return sum / cols;
+}
+
+/* The renderer's outline by the closed form: a sphere under the pinhole camera against the
+ * same surface as an untapered drop (bisection, exact on a sphere's surface), alike to the
+ * bisection's resolution; a leaning spheroid under the orthographic camera against the exact
+ * share of each pixel inside its silhouette's ellipse (the Schur complement of its quadric
+ * in the view's axis), within the straight edge's 0.4 / ρ (ρ the least radius of curvature,
+ * px; test_outline_coverage_exact's bound). */
+static void test_outline_closed_form_coverage(void **state)
+{
+	const int n = 96;
+	struct render_scene s;
+	struct render_output a, b;
+	double worst = 0, worst_exact = 0;
+
+	(void)state;
+	plain_scene(&s, n, 20, 40);
+	/* the pearl's diameter 0.6 of the field at 150 mm */
+	s.camera.kind = RENDER_CAMERA_PINHOLE;
+	s.camera.position_mm[2] = 150;
+	s.camera.focal_length_mm = 50;
+	s.camera.sensor_width_mm = 50 * s.pearl.diameter_mm / 0.6 / 150;
+	s.pearl.position_mm[0] = 0.37;
+	s.pearl.position_mm[1] = -0.21;
+	render_scene_out(&s, &a);
+	s.pearl.shape = RENDER_SHAPE_DROP;
+	s.pearl.axis_ratio = 1;
+	s.pearl.taper = 0;
+	render_scene_out(&s, &b);
+	for (int y = 0; y < n; y++)
+		for (int x = 0; x < n; x++) {
+			double e = fabs(image_at(&a.composite, x, y)[3] - image_at(&b.composite, x, y)[3]);
+
+			worst = fmax(worst, e);
+			if (!(e <= 1e-3))
+				fail_msg("pinhole sphere: pixel (%d, %d) alpha %.5f by the closed form, "
+					 "%.5f by bisection", x, y, image_at(&a.composite, x, y)[3],
+					 image_at(&b.composite, x, y)[3]);
+		}
+	render_output_free(&a);
+	render_output_free(&b);
+
+	plain_scene(&s, n, 20, 40);
+	s.pearl.shape = RENDER_SHAPE_OVAL;
+	s.pearl.axis_ratio = 1.25;
+	s.pearl.position_mm[0] = 0.37;
+	s.pearl.position_mm[1] = -0.21;
+	render_rotation_axis_angle((double[3]){ 1, 0.3, 0.2 }, 35, s.pearl.orientation);
+	render_scene_out(&s, &a);
+	{
+		double ra = s.pearl.diameter_mm / 2, rc = ra * s.pearl.axis_ratio;
+		double mm_per_px = rc / (0.5 * s.camera.fill * n), M[3][3], B[2][2], tr, det, l1, l2;
+		double rho_px;
+
+		/* M = R diag(1/a², 1/a², 1/c²) Rᵀ; the outline along z: B = M_xy − M_xz M_zx / M_zz */
+		for (int i = 0; i < 3; i++)
+			for (int j = 0; j < 3; j++)
+				M[i][j] = s.pearl.orientation[i][0] * s.pearl.orientation[j][0] / (ra * ra) +
+					  s.pearl.orientation[i][1] * s.pearl.orientation[j][1] / (ra * ra) +
+					  s.pearl.orientation[i][2] * s.pearl.orientation[j][2] / (rc * rc);
+		for (int i = 0; i < 2; i++)
+			for (int j = 0; j < 2; j++)
+				B[i][j] = M[i][j] - M[i][2] * M[2][j] / M[2][2];
+		/* semi-axes 1/√λ; the least radius of curvature b² / a */
+		tr = B[0][0] + B[1][1];
+		det = B[0][0] * B[1][1] - B[0][1] * B[1][0];
+		l1 = 0.5 * (tr + sqrt(tr * tr - 4 * det));
+		l2 = 0.5 * (tr - sqrt(tr * tr - 4 * det));
+		rho_px = (1 / l1) / (1 / sqrt(l2)) / mm_per_px;
+		for (int y = 0; y < n; y++)
+			for (int x = 0; x < n; x++) {
+				double al = image_at(&a.composite, x, y)[3];
+				double ex = pixel_in_ellipse(x, y, n, n, mm_per_px, s.pearl.position_mm[0],
+							     s.pearl.position_mm[1], B);
+
+				worst_exact = fmax(worst_exact, fabs(al - ex));
+				if (!(fabs(al - ex) <= 0.4 / rho_px))
+					fail_msg("orthographic spheroid: pixel (%d, %d) alpha %.5f, the "
+						 "ellipse's %.5f (limit %.5f)", x, y, al, ex,
+						 0.4 / rho_px);
+			}
+	}
+	render_output_free(&a);
+	print_message("# outline by the closed form: within %.5f of bisection (sphere), %.5f of "
+		      "the exact share (spheroid)\n", worst, worst_exact);
+}
+
 static void test_prepare_rejects(void **state)
 {
 	(void)state;
@@ -1606,6 +1781,8 @@ int main(void)
 		cmocka_unit_test(test_texture_turns_with_pearl),
 		cmocka_unit_test(test_alpha_coverage),
 		cmocka_unit_test(test_outline_coverage_exact),
+		cmocka_unit_test(test_outline_crossing_closed_form),
+		cmocka_unit_test(test_outline_closed_form_coverage),
 		cmocka_unit_test(test_prepare_rejects),
 		cmocka_unit_test(test_spheroid_silhouette_ratio),
 		cmocka_unit_test(test_oval_orientation_turns_silhouette),
