@@ -97,12 +97,55 @@ static void spot_point(const struct fit *f, const double x[3], double out[3])
 		out[k] = x[k] * s;
 }
 
-/* One value's weighted sums over a window (blemish_fit_at): the plane's normal matrix G
- * ([i][j], j ≤ i), its right sides for X and r, and X·X, X·r, r·r. */
+/* A window's weighted sums (blemish_fit_at), each value's side by side so that a pixel's
+ * values are summed together: the plane's normal matrix G (its lower triangle: Σ w, Σ w dx,
+ * Σ w dx², Σ w dy, Σ w dx dy, Σ w dy²), its right sides for X and r, and X·X, X·r, r·r. */
+#define BLEMISH_VALUES (3 * PEARL_FIT_MAX_PATTERNS)
 struct blemish_sums {
-	double G[9], gx[3], gr[3], xx, xr, rr;
-	int used;
+	double g00[BLEMISH_VALUES], g10[BLEMISH_VALUES], g11[BLEMISH_VALUES];
+	double g20[BLEMISH_VALUES], g21[BLEMISH_VALUES], g22[BLEMISH_VALUES];
+	double x0[BLEMISH_VALUES], x1[BLEMISH_VALUES], x2[BLEMISH_VALUES];
+	double r0[BLEMISH_VALUES], r1[BLEMISH_VALUES], r2[BLEMISH_VALUES];
+	double xx[BLEMISH_VALUES], xr[BLEMISH_VALUES], rr[BLEMISH_VALUES];
+	int used[BLEMISH_VALUES];
 };
+
+/* Pixel q0's values (w, t, r at q0 + o) into the sums at window offset (dx, dy) with the
+ * template's coverage T: the plane's and r's sums over every value with data (a value without
+ * has w = t = r = 0, whose terms are 0), X's only where T > 0 (else its terms are 0). */
+static void blemish_sums_add(struct blemish_sums *a, const struct blemish_data *bd, size_t q0,
+			     double T, double dx, double dy)
+{
+	const float *wv = bd->wv + q0, *tv = bd->tv + q0, *rv = bd->rv + q0;
+	int nv = bd->nv;
+
+	for (int o = 0; o < nv; o++) {
+		double w = wv[o], r = rv[o], wx = w * dx, wy = w * dy;
+
+		a->r0[o] += w * r;
+		a->r1[o] += wx * r;
+		a->r2[o] += wy * r;
+		a->g00[o] += w;
+		a->g10[o] += wx;
+		a->g11[o] += wx * dx;
+		a->g20[o] += wy;
+		a->g21[o] += wy * dx;
+		a->g22[o] += wy * dy;
+		a->rr[o] += w * r * r;
+		a->used[o] += w > 0;
+	}
+	if (!(T > 0))
+		return;
+	for (int o = 0; o < nv; o++) {
+		double w = wv[o], r = rv[o], X = T * tv[o], wx = w * dx, wy = w * dy;
+
+		a->x0[o] += w * X;
+		a->x1[o] += wx * X;
+		a->x2[o] += wy * X;
+		a->xx[o] += w * X * X;
+		a->xr[o] += w * X * r;
+	}
+}
 
 /* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
  * the residual's squares under the profile (the planes taken out) that the spot's term
@@ -114,7 +157,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
 	double Tw[W * W], J[2][3], sub[4][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
-	struct blemish_sums acc[3 * PEARL_FIT_MAX_PATTERNS];
+	struct blemish_sums sums, *acc = &sums;
 	int c = cy * f->cw + cx;
 
 	/* the surface's Jacobian per pixel at the centre, by differences */
@@ -177,49 +220,23 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
 	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert3 reads) */
-	memset(acc, 0, sizeof(acc[0]) * (size_t)bd->nv);
+	memset(acc, 0, sizeof(*acc));
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
 			double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
-			const double ph[3] = { 1, dx, dy };
-			size_t q0;
 
 			if (T < 0)
 				continue;
-			q0 = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv;
-			for (int o = 0; o < bd->nv; o++) {
-				struct blemish_sums *a = &acc[o];
-				double w = bd->wv[q0 + o], X, r, wx, wy;
-
-				if (!(w > 0))
-					continue;
-				X = T * bd->tv[q0 + o];
-				r = bd->rv[q0 + o];
-				/* w ph_i ph_j unrolled, ph = (1, dx, dy): × 1 is exact */
-				wx = w * ph[1];
-				wy = w * ph[2];
-				a->gx[0] += w * X;
-				a->gx[1] += wx * X;
-				a->gx[2] += wy * X;
-				a->gr[0] += w * r;
-				a->gr[1] += wx * r;
-				a->gr[2] += wy * r;
-				a->G[0] += w;
-				a->G[3] += wx;
-				a->G[4] += wx * ph[1];
-				a->G[6] += wy;
-				a->G[7] += wy * ph[1];
-				a->G[8] += wy * ph[2];
-				a->xx += w * X * X;
-				a->xr += w * X * r;
-				a->rr += w * r * r;
-				a->used++;
-			}
+			blemish_sums_add(acc, bd, (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv, T,
+					 dx, dy);
 		}
 	for (int o = 0; o < bd->nv; o++) {
-		double *G = acc[o].G, *gx = acc[o].gx, *gr = acc[o].gr, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = acc[o].xx, xr = acc[o].xr, rr = acc[o].rr, xx_raw;
-		int used = acc[o].used;
+		double G[9] = { acc->g00[o], 0, 0, acc->g10[o], acc->g11[o], 0, acc->g20[o],
+				acc->g21[o], acc->g22[o] };
+		double gx[3] = { acc->x0[o], acc->x1[o], acc->x2[o] };
+		double gr[3] = { acc->r0[o], acc->r1[o], acc->r2[o] }, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = acc->xx[o], xr = acc->xr[o], rr = acc->rr[o], xx_raw;
+		int used = acc->used[o];
 
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */
