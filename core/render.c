@@ -20,7 +20,6 @@
 #endif
 
 #include "colour.h"
-#include "film.h"
 #include "render_colours.h"
 #include "render_geometry.h"
 #include "render_noise.h"
@@ -1496,24 +1495,21 @@ int render_prepare(const struct render_scene *scene, struct render_context **out
 		if (err)
 			goto fail;
 	}
-	err = prepare_lobes(ctx);
-	if (err)
-		goto fail;
+	/* the lobes for the highlight and blur alone (render_context_respecular makes a
+	 * context's that has none) */
+	if (scene->mask & (RENDER_MASK(RENDER_HIGHLIGHT) | RENDER_MASK(RENDER_BLUR))) {
+		err = prepare_lobes(ctx);
+		if (err)
+			goto fail;
+	}
 	if (scene->blur.model == RENDER_BLUR_MONTE_CARLO_TABLE) {
 		err = prepare_mc(ctx);
 		if (err)
 			goto fail;
 	}
 	ctx->hard_edge = (scene->flags & RENDER_FLAG_HARD_EDGE) != 0;
-	for (int j = 0; j < COS_LUT_N; j++) {
-		/* unpolarised Fresnel reflectance air → aragonite (Macleod §2.2, film.h) */
-		double c = (double)j / (COS_LUT_N - 1);
-		struct film_rt rt = fresnel_power(1.0, scene->pearl.tables->nacre.aragonite_index,
-						  acos(c), FILM_POL_UNPOLARISED);
-
-		ctx->fresnel[j] = (float)(isfinite(rt.R) ? fmin(fmax(rt.R, 0), 1) : 1);
-	}
-	ctx->fresnel[0] = 1.0f; /* grazing limit */
+	render_fresnel_lut_get(scene->colour_cache, scene->pearl.tables->nacre.aragonite_index,
+			       ctx->fresnel);
 	if (scene->surroundings.kind == RENDER_SURROUNDINGS_IMAGE)
 		ctx->env = scene->surroundings.image;
 	for (int c = 0; c < 3; c++) {

@@ -7,6 +7,7 @@
 #include <string.h>
 
 #include "colour.h"
+#include "film.h"
 
 #define COLOUR_CACHE_SLOTS 32 /* lights × tables kept (the fit's 4–8 lights, a few entries) */
 
@@ -23,6 +24,9 @@ struct colour_slot {
 struct render_colour_cache {
 	int used, next; /* slots filled; the next to replace (round robin) once all are */
 	struct colour_slot slot[COLOUR_CACHE_SLOTS];
+	bool fresnel_ok;
+	double fresnel_index;
+	float fresnel[RENDER_COS_LUT_N];
 };
 
 int render_colour_cache_new(struct render_colour_cache **cache)
@@ -154,4 +158,31 @@ int render_light_colours_get(struct render_colour_cache *cache, const struct ill
 	s->untinted = untinted;
 	*out = &s->colours;
 	return 0;
+}
+
+static void fresnel_lut(double aragonite_index, float lut[RENDER_COS_LUT_N])
+{
+	for (int j = 0; j < RENDER_COS_LUT_N; j++) {
+		/* unpolarised Fresnel reflectance air → aragonite (Macleod §2.2, film.h) */
+		double c = (double)j / (RENDER_COS_LUT_N - 1);
+		struct film_rt rt = fresnel_power(1.0, aragonite_index, acos(c), FILM_POL_UNPOLARISED);
+
+		lut[j] = (float)(isfinite(rt.R) ? fmin(fmax(rt.R, 0), 1) : 1);
+	}
+	lut[0] = 1.0f; /* grazing limit */
+}
+
+void render_fresnel_lut_get(struct render_colour_cache *cache, double aragonite_index,
+			    float lut[RENDER_COS_LUT_N])
+{
+	if (!cache) {
+		fresnel_lut(aragonite_index, lut);
+		return;
+	}
+	if (!cache->fresnel_ok || cache->fresnel_index != aragonite_index) {
+		fresnel_lut(aragonite_index, cache->fresnel);
+		cache->fresnel_index = aragonite_index;
+		cache->fresnel_ok = true;
+	}
+	memcpy(lut, cache->fresnel, sizeof(cache->fresnel));
 }

@@ -35,4 +35,10 @@ int render_light_colours_get(struct render_colour_cache *cache, const struct ill
 			     struct render_light_colours *scratch,
 			     const struct render_light_colours **out);
 
+/* The unpolarised Fresnel reflectance air → aragonite at cos θ = j / (RENDER_COS_LUT_N − 1)
+ * (clamped to [0, 1], 1 at grazing) into lut, from cache (NULL: none) when it holds this
+ * index's, computed and kept there otherwise. */
+void render_fresnel_lut_get(struct render_colour_cache *cache, double aragonite_index,
+			    float lut[RENDER_COS_LUT_N]);
+
 #endif

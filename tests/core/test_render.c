@@ -1703,8 +1703,9 @@ static void test_sphere_spot_coverage_unchanged(void **state)
 }
 
 /* The lights' colour cache changes no byte: renders with one (filled, then read, across two
- * nacre tables, the untinted highlight, a disc light and more lights' spectra than it has
- * slots, so some are replaced and made again) equal those without. */
+ * nacre tables of different aragonite indices, the untinted highlight, a disc light and more
+ * lights' spectra than it has slots, so some are replaced and made again) equal those
+ * without. */
 static void expect_cache_same_bytes(const struct render_scene *s, struct render_colour_cache *c)
 {
 	struct render_scene sc = *s;
@@ -1735,6 +1736,7 @@ static void test_colour_cache_same_bytes(void **state)
 	nacre_default(&n);
 	n.periods = 30;
 	n.aragonite_nm *= 0.8;
+	n.aragonite_index -= 0.05; /* another Fresnel table too */
 	nacre_table_spec_default(&spec);
 	spec.angle_count = 31;
 	spec.samples = 4;
