@@ -111,6 +111,9 @@ $(BUILD)/%.o: %.c
 # BENCH_GRADE_DIGEST lines are the same); `make HOT_OPTFLAGS=` leaves them at OPTFLAGS.
 HOT_OPTFLAGS ?= -O3
 $(patsubst core/%.c,$(BUILD)/core/%.o,$(wildcard core/pearl_fit*.c)) $(BUILD)/core/render.o: CFLAGS += $(HOT_OPTFLAGS)
+# The drop's march several points at a time: sqrtf without errno's branch (the same values;
+# nothing here reads errno)
+$(BUILD)/core/render_geometry.o: CFLAGS += $(HOT_OPTFLAGS) -fno-math-errno
 
 # C++ only in the shims for libraries with no C API (see docs/architecture.md).
 $(BUILD)/core/%.o: core/%.cpp

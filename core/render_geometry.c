@@ -76,6 +76,15 @@ static inline void to_world(const struct render_geometry *g, const float p[3], f
 		w[k] = g->rot[k][0] * p[0] + g->rot[k][1] * p[1] + g->rot[k][2] * p[2];
 }
 
+/* The spheroid's r_s = (u_⊥²/a² + u_z²/c²)^(−1/2) at the unit direction u (pearl frame). */
+static inline __attribute__((always_inline)) float spheroid_r(const struct render_geometry *g,
+							      float u0, float u1, float u2)
+{
+	float s2 = (u0 * u0 + u1 * u1) * g->inv_a2 + u2 * u2 * g->inv_c2;
+
+	return 1 / sqrtf(s2);
+}
+
 float render_geometry_radius(const struct render_geometry *g, const float u[3], float grad[3])
 {
 	if (g->shape == RENDER_SHAPE_BAROQUE) {
@@ -87,10 +96,9 @@ float render_geometry_radius(const struct render_geometry *g, const float u[3], 
 			grad[k] = g->relief * RELIEF_FREQ * gn[k];
 		return g->a_mm + g->relief * n;
 	} else {
-		/* spheroid r_s = (u_⊥²/a² + u_z²/c²)^(−1/2), ∂r_s/∂u = −r_s³ (u_x/a², u_y/a², u_z/c²);
-		 * taper r = r_s (1 + τ u_z), ∂r/∂u = (1 + τ u_z) ∂r_s/∂u + τ r_s e_z */
-		float s2 = (u[0] * u[0] + u[1] * u[1]) * g->inv_a2 + u[2] * u[2] * g->inv_c2;
-		float rs = 1 / sqrtf(s2), rs3 = rs * rs * rs, t = 1 + g->taper * u[2];
+		/* ∂r_s/∂u = −r_s³ (u_x/a², u_y/a², u_z/c²); taper r = r_s (1 + τ u_z),
+		 * ∂r/∂u = (1 + τ u_z) ∂r_s/∂u + τ r_s e_z */
+		float rs = spheroid_r(g, u[0], u[1], u[2]), rs3 = rs * rs * rs, t = 1 + g->taper * u[2];
 
 		grad[0] = -t * rs3 * u[0] * g->inv_a2;
 		grad[1] = -t * rs3 * u[1] * g->inv_a2;
@@ -99,12 +107,30 @@ float render_geometry_radius(const struct render_geometry *g, const float u[3], 
 	}
 }
 
+/* |x| − r(x/|x|) at x = q + s d for the spheroids and the drop, and |x| in *len (the value
+ * is meaningless where |x| ≤ 1e-20: radial_f's then). */
+static inline __attribute__((always_inline)) float
+tapered_f(const struct render_geometry *g, const float q[3], const float d[3], float s, float *len)
+{
+	float x0 = q[0] + s * d[0], x1 = q[1] + s * d[1], x2 = q[2] + s * d[2];
+	float l = sqrtf(x0 * x0 + x1 * x1 + x2 * x2), u0 = x0 / l, u1 = x1 / l, u2 = x2 / l;
+
+	*len = l;
+	return l - spheroid_r(g, u0, u1, u2) * (1 + g->taper * u2);
+}
+
 /* f(s) = |x| − r(x/|x|) at x = q + s d (pearl frame). */
 static inline float radial_f(const struct render_geometry *g, const float q[3], const float d[3],
 			     float s)
 {
-	float x[3] = { q[0] + s * d[0], q[1] + s * d[1], q[2] + s * d[2] }, gr[3], len, u[3];
+	float x[3], gr[3], len, u[3], f;
 
+	if (g->shape != RENDER_SHAPE_BAROQUE) {
+		f = tapered_f(g, q, d, s, &len);
+		return len > 1e-20f ? f : -g->r_min_mm;
+	}
+	for (int k = 0; k < 3; k++)
+		x[k] = q[k] + s * d[k];
 	len = sqrtf(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
 	if (!(len > 1e-20f))
 		return -g->r_min_mm;
@@ -113,13 +139,24 @@ static inline float radial_f(const struct render_geometry *g, const float q[3], 
 	return len - render_geometry_radius(g, u, gr);
 }
 
+/* tapered_f at the march's points s = −half + step i, i = 1 .. MARCH_STEPS, into f[i − 1]
+ * and |x| there into len[i − 1], several points at a time (radial_f's values where
+ * |x| > 1e-20; the caller takes its −r_min elsewhere). */
+static void drop_march(const struct render_geometry *g, const float q[3], const float d[3],
+		       float half, float step, float f[MARCH_STEPS], float len[MARCH_STEPS])
+{
+#pragma omp simd
+	for (int i = 0; i < MARCH_STEPS; i++)
+		f[i] = tapered_f(g, q, d, -half + step * (float)(i + 1), &len[i]);
+}
+
 /* Bracket the first sign change of f along the chord of the bounding sphere: 1 and [*s0, *s1]
  * with f(s0) >= 0 > f(s1), or 0. */
 static int bracket(const struct render_geometry *g, const float q[3], const float d[3], float b2,
 		   float *s0, float *s1, float *f0, float *f1)
 {
 	float rmax2 = g->r_max_mm * g->r_max_mm, rmin2 = g->r_min_mm * g->r_min_mm, half, step;
-	float sp, fp;
+	float sp, fp, march[MARCH_STEPS], march_len[MARCH_STEPS];
 
 	if (b2 >= rmax2)
 		return 0;
@@ -139,9 +176,15 @@ static int bracket(const struct render_geometry *g, const float q[3], const floa
 		return 1;
 	}
 	step = 2 * half / MARCH_STEPS;
+	if (g->shape == RENDER_SHAPE_DROP)
+		drop_march(g, q, d, half, step, march, march_len);
 	for (int i = 1; i <= MARCH_STEPS; i++) {
-		float s = -half + step * (float)i, f = radial_f(g, q, d, s);
+		float s = -half + step * (float)i, f;
 
+		if (g->shape != RENDER_SHAPE_DROP)
+			f = radial_f(g, q, d, s);
+		else
+			f = march_len[i - 1] > 1e-20f ? march[i - 1] : -g->r_min_mm;
 		if (f < 0) {
 			*s0 = sp;
 			*f0 = fp;
