@@ -19,7 +19,6 @@
 #include <xmmintrin.h>
 #endif
 
-#include "colour.h"
 #include "render_colours.h"
 #include "render_geometry.h"
 #include "render_noise.h"
