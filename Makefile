@@ -193,8 +193,8 @@ bench: deps
 	@$(MAKE) --no-print-directory bench-run
 
 # (and the grader again on JPEG frames, as real photos come: their compression error's path;
-# the grader's first run also with its roughness searches by Levenberg-Marquardt, an option
-# off by default, pearl by pearl)
+# the grader's first run also with its roughness searches by BOBYQA in place of the default
+# Levenberg-Marquardt, pearl by pearl)
 bench-run: $(PEARLRIG) $(BENCH_BIN)
 	@for b in $(BENCH_BIN); do BENCH_GRADE_COMPARE=roughness_gauss_newton=0 $$b || exit 1; done
 	@$(BUILD)/bench/bench_grade 10 jpeg85

@@ -157,7 +157,7 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
 	double Tw[W * W], J[2][3], sub[4][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
-	struct blemish_sums sums, *acc = &sums;
+	struct blemish_sums acc;
 	int c = cy * f->cw + cx;
 
 	/* the surface's Jacobian per pixel at the centre, by differences */
@@ -220,23 +220,23 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
 	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert3 reads) */
-	memset(acc, 0, sizeof(*acc));
+	memset(&acc, 0, sizeof(acc));
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
 			double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
 
 			if (T < 0)
 				continue;
-			blemish_sums_add(acc, bd, (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv, T,
+			blemish_sums_add(&acc, bd, (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv, T,
 					 dx, dy);
 		}
 	for (int o = 0; o < bd->nv; o++) {
-		double G[9] = { acc->g00[o], 0, 0, acc->g10[o], acc->g11[o], 0, acc->g20[o],
-				acc->g21[o], acc->g22[o] };
-		double gx[3] = { acc->x0[o], acc->x1[o], acc->x2[o] };
-		double gr[3] = { acc->r0[o], acc->r1[o], acc->r2[o] }, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = acc->xx[o], xr = acc->xr[o], rr = acc->rr[o], xx_raw;
-		int used = acc->used[o];
+		double G[9] = { acc.g00[o], 0, 0, acc.g10[o], acc.g11[o], 0, acc.g20[o],
+				acc.g21[o], acc.g22[o] };
+		double gx[3] = { acc.x0[o], acc.x1[o], acc.x2[o] };
+		double gr[3] = { acc.r0[o], acc.r1[o], acc.r2[o] }, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = acc.xx[o], xr = acc.xr[o], rr = acc.rr[o], xx_raw;
+		int used = acc.used[o];
 
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */

@@ -1742,15 +1742,24 @@ static inline int ray_ortho(const struct render_context *ctx, float fx, float fy
 	return 1;
 }
 
-static inline int ray_pinhole(const struct render_context *ctx, float fx, float fy, float q[3],
-			      float d[3])
+/* The pinhole's ray direction at pixel point (fx, fy), not normalised. */
+static inline void pinhole_direction(const struct render_context *ctx, float fx, float fy,
+				     float d[3])
 {
 	float xs = (fx - ctx->pp_px[0]) * ctx->pitch_mm;
-	float ys = (ctx->pp_px[1] - fy) * ctx->pitch_mm, len, c[3], tc;
-	const float *w = ctx->cam_w;
+	float ys = (ctx->pp_px[1] - fy) * ctx->pitch_mm;
 
 	for (int k = 0; k < 3; k++)
 		d[k] = xs * ctx->cam_right[k] + ys * ctx->cam_up[k] - ctx->focal_mm * ctx->cam_back[k];
+}
+
+static inline int ray_pinhole(const struct render_context *ctx, float fx, float fy, float q[3],
+			      float d[3])
+{
+	float len, c[3], tc;
+	const float *w = ctx->cam_w;
+
+	pinhole_direction(ctx, fx, fy, d);
 	len = sqrtf(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
 	for (int k = 0; k < 3; k++)
 		d[k] /= len;
@@ -1803,16 +1812,6 @@ static inline int covered_at(const struct render_context *ctx, int pinhole, floa
 	return ray_at(ctx, pinhole, fx, fy, q, d) && render_geometry_covers(&ctx->geom, q, d);
 }
 
-/* The pinhole's ray direction at pixel point (fx, fy), not normalised (ray_pinhole's). */
-static void pinhole_direction(const struct render_context *ctx, float fx, float fy, double d[3])
-{
-	float xs = (fx - ctx->pp_px[0]) * ctx->pitch_mm;
-	float ys = (ctx->pp_px[1] - fy) * ctx->pitch_mm;
-
-	for (int k = 0; k < 3; k++)
-		d[k] = xs * ctx->cam_right[k] + ys * ctx->cam_up[k] - ctx->focal_mm * ctx->cam_back[k];
-}
-
 /* Where the outline crosses the segment of pixel points from in (covered) to out (not), as a
  * share t of it: in closed form for the spheroids (render_geometry_outline_crossing; the
  * pinhole's rays share the eye and their direction is linear in the pixel point, the
@@ -1823,14 +1822,15 @@ static int outline_crossing(const struct render_context *ctx, int pinhole, const
 	double o0[3], o1[3] = { 0, 0, 0 }, d0[3], d1[3] = { 0, 0, 0 };
 
 	if (pinhole) {
-		double e[3];
+		float a[3], b[3];
 
-		for (int k = 0; k < 3; k++)
+		pinhole_direction(ctx, in[0], in[1], a);
+		pinhole_direction(ctx, out[0], out[1], b);
+		for (int k = 0; k < 3; k++) {
 			o0[k] = ctx->cam_w[k];
-		pinhole_direction(ctx, in[0], in[1], d0);
-		pinhole_direction(ctx, out[0], out[1], e);
-		for (int k = 0; k < 3; k++)
-			d1[k] = e[k] - d0[k];
+			d0[k] = a[k];
+			d1[k] = (double)b[k] - a[k];
+		}
 	} else {
 		float q0[3], q1[3], d[3];
 

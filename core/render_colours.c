@@ -145,10 +145,8 @@ int render_light_colours_get(struct render_colour_cache *cache, const struct ill
 	}
 	s->tables = NULL; /* not a match until filled */
 	err = render_light_colours_compute(spectrum, t, untinted, &s->colours);
-	if (err) {
-		s->body = s->highlight = NULL;
+	if (err)
 		return err;
-	}
 	s->tables = t;
 	s->body = t->body;
 	s->highlight = t->highlight;
