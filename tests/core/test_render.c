@@ -636,7 +636,6 @@ static void test_outline_crossing_closed_form(void **state)
 	double t, a = 4, L = 120;
 
 	(void)state;
-	render_scene_default(&(struct render_scene){ 0 });
 	memset(&p, 0, sizeof(p));
 	p.shape = RENDER_SHAPE_SPHERE;
 	p.diameter_mm = 2 * a;
