@@ -110,13 +110,12 @@ struct blemish_sums {
 	int used[BLEMISH_VALUES];
 };
 
-/* Pixel q0's values (w, t, r at q0 + o) into the sums at window offset (dx, dy) with the
- * template's coverage T: the plane's and r's sums over every value with data (a value without
- * has w = t = r = 0, whose terms are 0), X's only where T > 0 (else its terms are 0). */
-static void blemish_sums_add(struct blemish_sums *a, const struct blemish_data *bd, size_t q0,
-			     double T, double dx, double dy)
+/* Pixel q0's values (w, r at q0 + o) into the plane's and r's sums at window offset (dx, dy),
+ * over every value with data (a value without has w = r = 0, whose terms are 0). */
+static void blemish_plane_add(struct blemish_sums *a, const struct blemish_data *bd, size_t q0,
+			      double dx, double dy)
 {
-	const float *wv = bd->wv + q0, *tv = bd->tv + q0, *rv = bd->rv + q0;
+	const float *wv = bd->wv + q0, *rv = bd->rv + q0;
 	int nv = bd->nv;
 
 	for (int o = 0; o < nv; o++) {
@@ -134,8 +133,15 @@ static void blemish_sums_add(struct blemish_sums *a, const struct blemish_data *
 		a->rr[o] += w * r * r;
 		a->used[o] += w > 0;
 	}
-	if (!(T > 0))
-		return;
+}
+
+/* And its X = T t terms, for a template coverage T > 0 (elsewhere they are 0). */
+static void blemish_spot_add(struct blemish_sums *a, const struct blemish_data *bd, size_t q0,
+			     double T, double dx, double dy)
+{
+	const float *wv = bd->wv + q0, *tv = bd->tv + q0, *rv = bd->rv + q0;
+	int nv = bd->nv;
+
 	for (int o = 0; o < nv; o++) {
 		double w = wv[o], r = rv[o], X = T * tv[o], wx = w * dx, wy = w * dy;
 
@@ -147,13 +153,112 @@ static void blemish_sums_add(struct blemish_sums *a, const struct blemish_data *
 	}
 }
 
+/* The plane's and r's sums do not depend on the template: blemish_scan makes them for every
+ * centre at once, separably. Per pixel row, each pixel's sums over the BLEMISH_WIN pixels
+ * either side in its row (of the pixels with data, dx from the centre): */
+enum { ROW_W, ROW_WX, ROW_WXX, ROW_WR, ROW_WXR, ROW_WRR, ROW_USED, ROW_SUMS };
+#define BLEMISH_ROWS (2 * BLEMISH_WIN + 1)
+
+/* The row sums of a ring of BLEMISH_ROWS pixel rows: row y's in slot y mod BLEMISH_ROWS, each
+ * [ROW_SUMS][cw][nv]. */
+struct blemish_rows {
+	double *sum;
+	int held[BLEMISH_ROWS]; /* the row each slot holds, −1: none */
+	size_t slot_len;
+};
+
+static int blemish_rows_init(struct blemish_rows *rw, const struct fit *f,
+			     const struct blemish_data *bd)
+{
+	rw->slot_len = (size_t)ROW_SUMS * f->cw * bd->nv;
+	rw->sum = malloc(sizeof(double) * rw->slot_len * BLEMISH_ROWS);
+	for (int k = 0; k < BLEMISH_ROWS; k++)
+		rw->held[k] = -1;
+	return rw->sum ? 0 : -ENOMEM;
+}
+
+/* Row y's sums into its slot (unless there already). */
+static const double *blemish_row(struct blemish_rows *rw, const struct fit *f,
+				 const struct blemish_data *bd, int y)
+{
+	int nv = bd->nv, k = y % BLEMISH_ROWS;
+	double *h = rw->sum + (size_t)k * rw->slot_len;
+	size_t plane = (size_t)f->cw * nv;
+
+	if (rw->held[k] == y)
+		return h;
+	memset(h, 0, sizeof(double) * rw->slot_len);
+	for (int x = 0; x < f->cw; x++)
+		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
+			int xx = x + dx;
+			const float *wv, *rv;
+			double *hx = h + (size_t)x * nv;
+
+			if (xx < 0 || xx >= f->cw || !bd->ok[y * f->cw + xx])
+				continue;
+			wv = bd->wv + (size_t)(y * f->cw + xx) * nv;
+			rv = bd->rv + (size_t)(y * f->cw + xx) * nv;
+			for (int o = 0; o < nv; o++) {
+				double w = wv[o], r = rv[o], wx = w * dx;
+
+				hx[ROW_W * plane + o] += w;
+				hx[ROW_WX * plane + o] += wx;
+				hx[ROW_WXX * plane + o] += wx * dx;
+				hx[ROW_WR * plane + o] += w * r;
+				hx[ROW_WXR * plane + o] += wx * r;
+				hx[ROW_WRR * plane + o] += w * r * r;
+				hx[ROW_USED * plane + o] += w > 0;
+			}
+		}
+	rw->held[k] = y;
+	return h;
+}
+
+/* Centre (cx, cy)'s plane and r sums over its window from its rows' (dy from the centre);
+ * the X terms 0. The same sums as blemish_plane_add's over the window's pixels with data,
+ * in another order. */
+static void blemish_plane_sums(struct blemish_rows *rw, const struct fit *f,
+			       const struct blemish_data *bd, int cx, int cy,
+			       struct blemish_sums *a)
+{
+	int nv = bd->nv;
+	size_t plane = (size_t)f->cw * nv;
+
+	memset(a, 0, sizeof(*a));
+	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++) {
+		int y = cy + dy;
+		const double *h;
+
+		if (y < 0 || y >= f->ch)
+			continue;
+		h = blemish_row(rw, f, bd, y) + (size_t)cx * nv;
+		for (int o = 0; o < nv; o++) {
+			double w = h[ROW_W * plane + o], wx = h[ROW_WX * plane + o];
+			double wr = h[ROW_WR * plane + o];
+
+			a->g00[o] += w;
+			a->g10[o] += wx;
+			a->g11[o] += h[ROW_WXX * plane + o];
+			a->g20[o] += dy * w;
+			a->g21[o] += dy * wx;
+			a->g22[o] += dy * dy * w;
+			a->r0[o] += wr;
+			a->r1[o] += h[ROW_WXR * plane + o];
+			a->r2[o] += dy * wr;
+			a->rr[o] += h[ROW_WRR * plane + o];
+			a->used[o] += (int)h[ROW_USED * plane + o];
+		}
+	}
+}
+
 /* The fit about centre pixel (cx, cy) shifted by (ox, oy) pixels: β̂, σ(β̂) and the share of
  * the residual's squares under the profile (the planes taken out) that the spot's term
  * explains; with window_chi2 (else NULL) the residual's χ² over the window with the planes
- * taken out and no spot; 0, or -1 where the window does not determine β. */
+ * taken out and no spot; 0, or -1 where the window does not determine β. plane: the
+ * centre's plane and r sums made already (blemish_plane_sums), or NULL. */
 static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, int cx, int cy,
-			  double ox, double oy, double *beta, double *sigma, double *explained,
-			  double *window_chi2)
+			  double ox, double oy, const struct blemish_sums *plane, double *beta,
+			  double *sigma, double *explained, double *window_chi2)
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
 	double Tw[W * W], J[2][3], sub[4][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
@@ -220,15 +325,21 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
 	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert3 reads) */
-	memset(&acc, 0, sizeof(acc));
+	if (plane)
+		acc = *plane;
+	else
+		memset(&acc, 0, sizeof(acc));
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
 			double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
+			size_t q0 = (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv;
 
 			if (T < 0)
 				continue;
-			blemish_sums_add(&acc, bd, (size_t)((cy + dy) * f->cw + cx + dx) * bd->nv, T,
-					 dx, dy);
+			if (!plane)
+				blemish_plane_add(&acc, bd, q0, dx, dy);
+			if (T > 0)
+				blemish_spot_add(&acc, bd, q0, T, dx, dy);
 		}
 	for (int o = 0; o < bd->nv; o++) {
 		double G[9] = { acc.g00[o], 0, 0, acc.g10[o], acc.g11[o], 0, acc.g20[o],
@@ -351,8 +462,8 @@ static bool blemish_beats_own_tilt(const struct fit *f, const struct blemish_dat
 		return true; /* the window's tilt is its own: nothing to compare */
 	at_own.rv = own->rv;
 	/* the template and weights of the search's fit, which determined β here */
-	if (blemish_fit_at(f, bd, x, y, sx, sy, &b, &s, &e, &chi2_spot) ||
-	    blemish_fit_at(f, &at_own, x, y, sx, sy, &b, &s, &e, &chi2_own))
+	if (blemish_fit_at(f, bd, x, y, sx, sy, NULL, &b, &s, &e, &chi2_spot) ||
+	    blemish_fit_at(f, &at_own, x, y, sx, sy, NULL, &b, &s, &e, &chi2_own))
 		return true;
 	return chi2_spot - z * z + 2 * kappa * kappa <= chi2_own + 2 * k * kappa * kappa;
 }
@@ -367,6 +478,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 			struct blemish_spot *spots, int max, int *count, double *area_mm2)
 {
 	struct blemish_data bd = { NULL, NULL, NULL, NULL, NULL, f->P * 3 };
+	struct blemish_rows rows = { NULL, { 0 }, 0 };
 	float *z = malloc(sizeof(float) * (size_t)f->npx), *sg = malloc(sizeof(float) * (size_t)f->npx);
 	float *az = malloc(sizeof(float) * (size_t)f->npx);
 	unsigned char *zone = calloc((size_t)f->npx, 1);
@@ -425,14 +537,22 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 		}
 	}
 	/* every centre with data: z and σ (outside the zone too: a spot centred outside is a
-	 * peak there, not in the zone next to it) */
+	 * peak there, not in the zone next to it); the centres' plane sums from their rows'
+	 * (fit_post_direct: each window's own, as blemish_fit_at sums them) */
+	err = blemish_rows_init(&rows, f, &bd);
+	if (err)
+		goto out;
 	for (int px = 0; px < f->npx; px++) {
+		struct blemish_sums plane;
 		double b, s, e;
 
 		z[px] = NAN;
 		if (!bd.ok[px])
 			continue;
-		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0, &b, &s, &e, NULL)) {
+		if (!fit_post_direct)
+			blemish_plane_sums(&rows, f, &bd, px % f->cw, px / f->cw, &plane);
+		if (blemish_fit_at(f, &bd, px % f->cw, px / f->cw, 0, 0,
+				   fit_post_direct ? NULL : &plane, &b, &s, &e, NULL)) {
 			zone[px] = 0;
 			continue;
 		}
@@ -490,7 +610,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 				for (int ox = -1; ox <= 1; ox++) {
 					double bb, ss, ee;
 
-					if (blemish_fit_at(f, &bd, x, y, ox / 3.0, oy / 3.0, &bb, &ss,
+					if (blemish_fit_at(f, &bd, x, y, ox / 3.0, oy / 3.0, NULL, &bb, &ss,
 							   &ee, NULL) == 0 &&
 					    bb / ss > best) {
 						best = bb / ss;
@@ -534,6 +654,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 		bd.rv = NULL;
 	}
 out:
+	free(rows.sum);
 	free(bd.p);
 	free(bd.ok);
 	free(bd.tv);

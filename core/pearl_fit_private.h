@@ -458,7 +458,8 @@ double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_o
 int fit_spd_invert(double *a, int n);
 int fit_curvature(struct fit *f, double *cov, int *npar);
 /* tests: the closing stages as they were (curvature's estimate and texture's images rendered
- * again, not kept; the blemishes' second search run without candidates) */
+ * again, not kept; the blemishes' second search run without candidates, each spot window's
+ * plane sums its own, not from row sums) */
 extern int fit_post_direct;
 
 /* pearl_fit_texture.c */

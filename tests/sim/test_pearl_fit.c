@@ -1237,9 +1237,10 @@ static void test_spd_invert3(void **state)
 }
 
 /* The closing stages' shortcuts (fit_curvature's cached estimate, the texture directions'
- * images at the estimate kept, no second blemish search without candidates) against those
- * stages the direct way (fit_post_direct): the same result bit for bit, on a spotted grainy
- * pearl (its candidates' tilt refilled and restored) and a clean one. */
+ * images at the estimate kept, no second blemish search without candidates, the spot
+ * search's window sums of its planes made separably from row sums) against those stages the
+ * direct way (fit_post_direct): the same result bit for bit, on a spotted grainy pearl (its
+ * candidates' tilt refilled and restored) and a clean one. */
 static void test_closing_stages_kept(void **state)
 {
 	const double grain[2] = { 0.4, 0.5 }, density[2] = { 0.1, 0 };
