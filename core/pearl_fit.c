@@ -884,7 +884,7 @@ static void residual_rms(const struct fit *f, double *rms, int *pixels)
 
 				if (!(f->w[o] > 0))
 					continue;
-				r = f->y[o] - fit_model_value(f, p, px, c, NULL);
+				r = f->y[o] - fit_model_value(f, p, px, c);
 				s += r * r;
 				n++;
 				used = 1;
@@ -959,8 +959,8 @@ static double sharpness_ratio(const struct fit *f)
 						if (!ok)
 							break;
 						dy[a] = 0.5 * (f->y[oh] - f->y[ol]);
-						dm[a] = 0.5 * (fit_model_value(f, p, hi, c, NULL) -
-							       fit_model_value(f, p, lo, c, NULL));
+						dm[a] = 0.5 * (fit_model_value(f, p, hi, c) -
+							       fit_model_value(f, p, lo, c));
 						var += 0.25 * (1 / f->w[ol] + 1 / f->w[oh]);
 					}
 					if (!ok)

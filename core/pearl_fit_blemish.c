@@ -516,7 +516,7 @@ static int blemish_scan(struct fit *f, double zone_cos, double beta_min, double 
 
 				if (!(f->w[o] > 0))
 					continue;
-				m = fit_model_value(f, p, px, c, NULL);
+				m = fit_model_value(f, p, px, c);
 				spec = f->F[p] * f->smp[i].coverage *
 				       (f->phl[q] * f->x[5] + f->pb[q] * f->x[4]);
 				t = BLEMISH_GREY * f->F[p] * f->smp[i].coverage * f->pd[q] - (m - bgpart);

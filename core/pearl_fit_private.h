@@ -337,6 +337,33 @@ static inline void value_row(const struct fit *f, int p, int i, int c, double *c
 		*offset += fa * f->phl[o];
 }
 
+/* The model at value (pattern p, pixel px, channel c) with the current images and linear
+ * parameters: value_row's sum without the other channels' albedo terms (0 × x ≥ 0 adds
+ * +0); the background where the pixel has no sample. Inline: the fit's loops over values
+ * call it millions of times. */
+static inline double fit_model_value(const struct fit *f, int p, int px, int c)
+{
+	int i = f->pix_smp[px];
+	size_t o;
+	double a, fa, bg, m;
+
+	if (i < 0)
+		return f->bg[p][c];
+	o = ((size_t)p * f->npx + i) * 3 + c;
+	a = f->smp[i].coverage;
+	fa = f->F[p] * a;
+	bg = f->bg[p][c];
+	m = a * f->cm[(size_t)i * 3 + c] * bg + (1 - a) * bg;
+	if (f->nlin <= 5)
+		m += fa * f->phl[o];
+	m += fa * f->pd[o] * f->x[c];
+	m += fa * f->pi[o] * f->x[3];
+	m += fa * f->pb[o] * f->x[4];
+	if (f->nlin > 5)
+		m += fa * f->phl[o] * f->x[5];
+	return m;
+}
+
 /* The images a static and a specular render write (fit_render_static, fit_render_specular):
  * their samples' values, per LED group or pattern, to buf (save) or back from it; buf of
  * fit_images_size floats. */
@@ -454,7 +481,6 @@ double fit_tilt_rms(const struct fit *f, double var_noise);
 void fit_tilt_split(const struct fit *f, double var_noise, double *fine_rad, double *broad_rad);
 
 /* pearl_fit_uncertainty.c */
-double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out);
 int fit_spd_invert(double *a, int n);
 int fit_curvature(struct fit *f, double *cov, int *npar);
 /* tests: the closing stages as they were (curvature's estimate and texture's images rendered

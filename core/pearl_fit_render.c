@@ -620,7 +620,7 @@ static void combine(const struct fit *f, const float *comp, float *out)
 static double model_static_value(const struct fit *f, int p, int px, int c)
 {
 	int i = f->pix_smp[px];
-	double m = fit_model_value(f, p, px, c, NULL), fa;
+	double m = fit_model_value(f, p, px, c), fa;
 	size_t o;
 
 	if (i < 0)

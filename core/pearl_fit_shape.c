@@ -92,7 +92,7 @@ static double band_chi2(struct geom_search *gs, const struct geom *g)
 		for (int p = 0; p < f->P; p++)
 			for (int c = 0; c < 3; c++) {
 				size_t o = ((size_t)p * f->npx + px) * 3 + c;
-				double m = fit_model_value(f, p, px, c, NULL), r = f->y[o] - m;
+				double m = fit_model_value(f, p, px, c), r = f->y[o] - m;
 
 				if (f->w[o] > 0)
 					chi2 += f->w[o] * r * r;

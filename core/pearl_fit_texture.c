@@ -209,7 +209,7 @@ double fit_chi2_texture(const struct fit *f)
 
 				if (!(w > 0))
 					continue;
-				m = fit_model_value(f, p, px, c, NULL);
+				m = fit_model_value(f, p, px, c);
 				r = f->y[o] - m;
 				w = 1 / (1 / w + floor2 * m * m);
 				rr += w * r * r;

@@ -15,7 +15,7 @@ void fit_model_samples(const struct fit *f, float *m)
 		for (int i = 0; i < f->ns; i++)
 			for (int c = 0; c < 3; c++)
 				m[((size_t)p * f->ns + i) * 3 + c] =
-					(float)fit_model_value(f, p, f->spx[i], c, NULL);
+					(float)fit_model_value(f, p, f->spx[i], c);
 }
 
 /* The tangent basis at normal n: e1 along the camera's right, e2 = n × e1. */

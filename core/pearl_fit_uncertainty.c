@@ -1,5 +1,5 @@
-/* The fit's uncertainties: the model's value at a pixel and the Gauss–Newton curvature JᵀWJ
- * at the optimum, inverted for the parameters' covariance. */
+/* The fit's uncertainties: the Gauss–Newton curvature JᵀWJ at the optimum, inverted for the
+ * parameters' covariance. */
 #include "pearl_fit.h"
 #include "pearl_fit_private.h"
 
@@ -50,29 +50,16 @@ static void value_index_free(struct value_index *vi)
 	free(vi->c);
 }
 
-double fit_model_value(const struct fit *f, int p, int px, int c, double *cols_out)
+/* The model at value (p, px, c) as fit_model_value, with its columns for the linear
+ * parameters into cols (value_row's; all 0 where the pixel has no sample). */
+static double model_value_cols(const struct fit *f, int p, int px, int c, double *cols)
 {
 	int i = f->pix_smp[px];
-	double off, m, local[NLIN_MAX], *cols = cols_out ? cols_out : local;
+	double off, m;
 
 	if (i < 0) {
 		memset(cols, 0, sizeof(double) * NLIN_MAX);
 		return f->bg[p][c];
-	}
-	if (!cols_out) {
-		/* the same sum without the other channels' albedo terms: 0 × x ≥ 0 adds +0 */
-		size_t o = ((size_t)p * f->npx + i) * 3 + c;
-		double a = f->smp[i].coverage, fa = f->F[p] * a, bg = f->bg[p][c];
-
-		m = a * f->cm[(size_t)i * 3 + c] * bg + (1 - a) * bg;
-		if (f->nlin <= 5)
-			m += fa * f->phl[o];
-		m += fa * f->pd[o] * f->x[c];
-		m += fa * f->pi[o] * f->x[3];
-		m += fa * f->pb[o] * f->x[4];
-		if (f->nlin > 5)
-			m += fa * f->phl[o] * f->x[5];
-		return m;
 	}
 	value_row(f, p, i, c, cols, &off);
 	m = off;
@@ -328,7 +315,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 			}
 			err = render_state(f, &g, q >= 2);
 			for (int v = 0; v < vi.n && !err; v++) {
-				double m = fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], NULL);
+				double m = fit_model_value(f, vi.p[v], vi.px[v], vi.c[v]);
 				float *dv = &d[(size_t)v * NNL + q];
 
 				*dv = sgn < 0 ? (float)m : (float)((m - *dv) / span);
@@ -352,7 +339,7 @@ int fit_curvature(struct fit *f, double *cov, int *npar)
 		double row[NPAR_MAX], wt = f->w[((size_t)vi.p[v] * f->npx + vi.px[v]) * 3 + vi.c[v]];
 		int nz[NPAR_MAX], nn = 0;
 
-		fit_model_value(f, vi.p[v], vi.px[v], vi.c[v], row);
+		model_value_cols(f, vi.p[v], vi.px[v], vi.c[v], row);
 		for (int q = 0; q < NNL; q++)
 			row[f->nlin + q] = d[(size_t)v * NNL + q];
 		/* the other channels' albedo columns are 0 (value_row): their terms add +0 to A,
