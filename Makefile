@@ -108,12 +108,14 @@ $(BUILD)/%.o: %.c
 
 # The fitter's and the renderer's inner loops at -O3: vectorised where -O2 leaves them scalar,
 # and without -ffast-math nothing is reassociated, so the values are -O2's (bench_grade's
-# BENCH_GRADE_DIGEST lines are the same); `make HOT_OPTFLAGS=` leaves them at OPTFLAGS.
+# BENCH_GRADE_DIGEST lines are the same); `make HOT_OPTFLAGS=` leaves them at OPTFLAGS. With
+# -fno-math-errno: sqrt and sqrtf inline, without errno's branch, and in vectorised loops (the
+# same values, correctly rounded either way; none of these files reads errno after a math
+# call — pearl_fit_options.c reads strtod's, and is not among them).
 HOT_OPTFLAGS ?= -O3
-$(patsubst core/%.c,$(BUILD)/core/%.o,$(wildcard core/pearl_fit*.c)) $(BUILD)/core/render.o: CFLAGS += $(HOT_OPTFLAGS)
-# The drop's march several points at a time: sqrtf without errno's branch (the same values;
-# nothing here reads errno)
-$(BUILD)/core/render_geometry.o: CFLAGS += $(HOT_OPTFLAGS) -fno-math-errno
+HOT_OBJS := $(patsubst core/%.c,$(BUILD)/core/%.o,$(filter-out core/pearl_fit_options.c,\
+	$(wildcard core/pearl_fit*.c))) $(BUILD)/core/render.o $(BUILD)/core/render_geometry.o
+$(HOT_OBJS): CFLAGS += $(HOT_OPTFLAGS) -fno-math-errno
 
 # C++ only in the shims for libraries with no C API (see docs/architecture.md).
 $(BUILD)/core/%.o: core/%.cpp

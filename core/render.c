@@ -345,7 +345,8 @@ struct shade_tmp {
 };
 
 /* d[t] = √s[t] for t < n, s[t] >= 0: a loop of its own so that the loops around it
- * vectorise (sqrtf keeps errno, so it does not). Correctly rounded either way. */
+ * vectorise also where sqrtf keeps errno (the Makefile's -fno-math-errno aside). Correctly
+ * rounded either way. */
 static inline void sqrt_n(float *restrict d, const float *restrict s, int n)
 {
 	int t = 0;
