@@ -114,7 +114,8 @@ $(BUILD)/%.o: %.c
 # call — pearl_fit_options.c reads strtod's, and is not among them).
 HOT_OPTFLAGS ?= -O3
 HOT_OBJS := $(patsubst core/%.c,$(BUILD)/core/%.o,$(filter-out core/pearl_fit_options.c,\
-	$(wildcard core/pearl_fit*.c))) $(BUILD)/core/render.o $(BUILD)/core/render_geometry.o
+	$(wildcard core/pearl_fit*.c))) $(BUILD)/core/render.o $(BUILD)/core/render_geometry.o \
+	$(BUILD)/core/levenberg_marquardt.o
 $(HOT_OBJS): CFLAGS += $(HOT_OPTFLAGS) -fno-math-errno
 
 # C++ only in the shims for libraries with no C API (see docs/architecture.md).
