@@ -2406,7 +2406,8 @@ shade_specular_into(const struct render_context *ctx, const struct render_specul
 
 		for (int q0 = t->pairs[j]; q0 < t->pairs[j + 1]; q0 += BLK) {
 			int nq = t->pairs[j + 1] - q0 < BLK ? t->pairs[j + 1] - q0 : BLK;
-			float ikh[BLK], ikb[BLK];
+			float ikh[BLK], ikb[BLK], lim_h = (float)(ctx->d_hl.count - 1);
+			float ish = ctx->d_hl.inv_step;
 
 			/* as light_general */
 			lobe_narrowing(t->t2 + q0, nq, wh, ikh);
@@ -2417,10 +2418,13 @@ shade_specular_into(const struct render_context *ctx, const struct render_specul
 				/* as shade_block */
 				float g1v[2] = { g1c[iv][0] + fv * (g1c[iv + 1][0] - g1c[iv][0]),
 						 g1c[iv][1] + fv * (g1c[iv + 1][1] - g1c[iv][1]) };
+				/* the highlight only where its lobe's table reaches (beyond it adds
+				 * +0: lobe_at's ok) */
+				int hl_here = do_hl && t->sn[q] * ikh[u] * ish < lim_h;
 
 				specular_lobes_at(ctx, k, t->e[q], t->nl[q], t->inl[q], t->fnl[q],
 						  t->sn[q], t->s2c[q], t->ilh[q], t->flh[q], g1v,
-						  ikh[u], ikb[u], 1, do_hl, do_blur, o + hl_at,
+						  ikh[u], ikb[u], 1, hl_here, do_blur, o + hl_at,
 						  o + blur_at, 1);
 			}
 		}
