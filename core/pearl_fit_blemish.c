@@ -324,7 +324,8 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 		}
 	/* per value: X = T t and r regressed on (1, dx, dy); β from what is left of both. The
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
-	 * value's in the window's raster order; G's lower triangle (all fit_spd_invert3 reads) */
+	 * value's in the window's raster order (the plane's and r's the caller's where given);
+	 * G's lower triangle (all fit_spd_invert3 reads) */
 	if (plane)
 		acc = *plane;
 	else
