@@ -2391,6 +2391,7 @@ shade_specular_into(const struct render_context *ctx, const struct render_specul
 	int do_hl = (ctx->mask & RENDER_MASK(RENDER_HIGHLIGHT)) != 0;
 	int do_blur = (ctx->mask & RENDER_MASK(RENDER_BLUR)) != 0;
 	float wh = ctx->widen_hl, wb = ctx->widen_blur;
+	float ish = ctx->d_hl.inv_step, lim_h = (float)(ctx->d_hl.count - 1);
 
 	if (!specular_terms_apply(ctx))
 		return -EOPNOTSUPP;
@@ -2406,8 +2407,7 @@ shade_specular_into(const struct render_context *ctx, const struct render_specul
 
 		for (int q0 = t->pairs[j]; q0 < t->pairs[j + 1]; q0 += BLK) {
 			int nq = t->pairs[j + 1] - q0 < BLK ? t->pairs[j + 1] - q0 : BLK;
-			float ikh[BLK], ikb[BLK], lim_h = (float)(ctx->d_hl.count - 1);
-			float ish = ctx->d_hl.inv_step;
+			float ikh[BLK], ikb[BLK];
 
 			/* as light_general */
 			lobe_narrowing(t->t2 + q0, nq, wh, ikh);
