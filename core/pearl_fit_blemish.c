@@ -255,14 +255,15 @@ static void blemish_plane_sums(struct blemish_rows *rw, const struct fit *f,
  * the residual's squares under the profile (the planes taken out) that the spot's term
  * explains; with window_chi2 (else NULL) the residual's χ² over the window with the planes
  * taken out and no spot; 0, or -1 where the window does not determine β. plane: the
- * centre's plane and r sums made already (blemish_plane_sums), or NULL. */
+ * centre's plane and r sums made already (blemish_plane_sums; the X terms are added to it in
+ * place), or NULL. */
 static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, int cx, int cy,
-			  double ox, double oy, const struct blemish_sums *plane, double *beta,
+			  double ox, double oy, struct blemish_sums *plane, double *beta,
 			  double *sigma, double *explained, double *window_chi2)
 {
 	enum { W = 2 * BLEMISH_WIN + 1 };
 	double Tw[W * W], J[2][3], sub[4][3], pc[3], a2, sxx = 0, sxr = 0, srr = 0, swin = 0;
-	struct blemish_sums acc;
+	struct blemish_sums own, *acc = plane ? plane : &own;
 	int c = cy * f->cw + cx;
 
 	/* the surface's Jacobian per pixel at the centre, by differences */
@@ -326,10 +327,8 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 	 * sums pixel by pixel over every value at once (the values of a pixel adjacent), each
 	 * value's in the window's raster order (the plane's and r's the caller's where given);
 	 * G's lower triangle (all fit_spd_invert3 reads) */
-	if (plane)
-		acc = *plane;
-	else
-		memset(&acc, 0, sizeof(acc));
+	if (!plane)
+		memset(&own, 0, sizeof(own));
 	for (int dy = -BLEMISH_WIN; dy <= BLEMISH_WIN; dy++)
 		for (int dx = -BLEMISH_WIN; dx <= BLEMISH_WIN; dx++) {
 			double T = Tw[(dy + BLEMISH_WIN) * W + dx + BLEMISH_WIN];
@@ -338,17 +337,17 @@ static int blemish_fit_at(const struct fit *f, const struct blemish_data *bd, in
 			if (T < 0)
 				continue;
 			if (!plane)
-				blemish_plane_add(&acc, bd, q0, dx, dy);
+				blemish_plane_add(acc, bd, q0, dx, dy);
 			if (T > 0)
-				blemish_spot_add(&acc, bd, q0, T, dx, dy);
+				blemish_spot_add(acc, bd, q0, T, dx, dy);
 		}
 	for (int o = 0; o < bd->nv; o++) {
-		double G[9] = { acc.g00[o], 0, 0, acc.g10[o], acc.g11[o], 0, acc.g20[o],
-				acc.g21[o], acc.g22[o] };
-		double gx[3] = { acc.x0[o], acc.x1[o], acc.x2[o] };
-		double gr[3] = { acc.r0[o], acc.r1[o], acc.r2[o] }, cxp[3] = { 0 }, crp[3] = { 0 };
-		double xx = acc.xx[o], xr = acc.xr[o], rr = acc.rr[o], xx_raw;
-		int used = acc.used[o];
+		double G[9] = { acc->g00[o], 0, 0, acc->g10[o], acc->g11[o], 0, acc->g20[o],
+				acc->g21[o], acc->g22[o] };
+		double gx[3] = { acc->x0[o], acc->x1[o], acc->x2[o] };
+		double gr[3] = { acc->r0[o], acc->r1[o], acc->r2[o] }, cxp[3] = { 0 }, crp[3] = { 0 };
+		double xx = acc->xx[o], xr = acc->xr[o], rr = acc->rr[o], xx_raw;
+		int used = acc->used[o];
 
 		/* a plane needs more than three pixels; values the highlight leaves on a few
 		 * pixels in a line make G singular */
